@@ -1,0 +1,32 @@
+# acevis: the two commands are `make demo` and `make test` (both set up first, idempotently).
+PY := .venv/bin/python
+ACEVIS := .venv/bin/acevis
+OUT ?= out/demo
+POLICY ?= breyer-ig
+SEED ?= 0
+
+.PHONY: setup setup-browser demo test test-fast bench lint clean
+
+setup:
+	bash scripts/setup.sh
+
+setup-browser:
+	bash scripts/setup.sh --browser
+
+demo: setup
+	$(ACEVIS) run --policy $(POLICY) --seed $(SEED) --out $(OUT)
+
+test: setup-browser
+	$(PY) -m pytest -q
+
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow and not browser"
+
+bench: setup
+	$(ACEVIS) bench
+
+lint:
+	.venv/bin/ruff check acevis tests benchmarks
+
+clean:
+	rm -rf out .pytest_cache

@@ -1,0 +1,91 @@
+"""The ``acevis`` command: a thin dispatcher to subcommands in :mod:`acevis.commands`.
+
+Each subcommand module defines ``add_arguments(parser)`` and ``main(args) -> int``; heavy imports
+happen inside ``main`` so that ``acevis --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("acevis.commands.run", "run one closed-loop episode (SAPIEN scene or recorded bag), write .rrd/.mcap"),
+    "eval": ("acevis.commands.evaluate", "batch-evaluate policies over seeded scenes: table, CSV, plots"),
+    "view": ("acevis.commands.view", "open recordings in the Viser web app; query imagined affordances"),
+    "datagen": ("acevis.commands.datagen", "generate ground-truth grasp data in SAPIEN for training"),
+    "train": ("acevis.commands.train", "train the ACE-NBV model on generated data"),
+    "bench": ("acevis.commands.bench", "performance benchmarks (TSDF, rendering, grasps, model, logging)"),
+    "export-bag": ("acevis.commands.export_bag", "write a simulated episode as a ROS 2 bag (MCAP)"),
+    "policies": ("acevis.commands.policies", "list the NBV policies and their parameters"),
+}
+
+EPILOG = """examples:
+  acevis run --policy breyer-ig --seed 0 --out out/ep0     one episode on the SAPIEN scene
+  acevis run --source bag:recordings/session.mcap --bbox ...  the same engine on a recorded session
+  acevis eval --policies top-view,breyer-ig --episodes 20 --out out/eval
+  acevis view out/ep0/episode.mcap                          replay in the browser
+  acevis <command> --help                                   options of one command
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="acevis",
+        description="Affordance-driven next-best-view planning for grasping (ACE-NBV): simulate, "
+        "record, evaluate and inspect what the engine thought.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    from acevis import __version__
+
+    parser.add_argument("--version", action="version", version=f"acevis {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, summary) in COMMANDS.items():
+        sub.add_parser(name, help=summary, add_help=False)
+    return parser
+
+
+def _command_parser(name: str) -> tuple[argparse.ArgumentParser, object]:
+    module_name, summary = COMMANDS[name]
+    module = importlib.import_module(module_name)
+    doc = (module.__doc__ or summary).strip()
+    p = argparse.ArgumentParser(
+        prog=f"acevis {name}", description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    module.add_arguments(p)  # type: ignore[attr-defined]
+    return p, module
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if not argv or argv[0] in ("-h", "--help"):
+        parser.print_help()
+        return 0
+    if argv[0] == "--version":
+        parser.parse_args(argv)
+    name = argv[0]
+    if name not in COMMANDS:
+        close = [c for c in COMMANDS if c.startswith(name[:2])]
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        parser.error(f"unknown command {name!r}{hint}; commands: {', '.join(COMMANDS)}")
+    try:
+        sub, module = _command_parser(name)
+    except ModuleNotFoundError as e:
+        if e.name and e.name.startswith("acevis.commands"):
+            print(f"acevis {name}: not available in this version", file=sys.stderr)
+            return 2
+        raise
+    args = sub.parse_args(argv[1:])
+    return int(module.main(args) or 0)  # type: ignore[attr-defined]
+
+
+def entrypoint() -> None:
+    """Console-script entry point."""
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        sys.exit(130)

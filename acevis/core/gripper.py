@@ -1,0 +1,57 @@
+"""Geometry of the Franka Panda parallel gripper, in the grasp frame (see :mod:`acevis.core.grasp`).
+
+Grasp frame: origin midway between the finger pads, +z approach (towards the object, the
+fingertips lie at +z), +y the closing axis. The simulator places the hand so that its fingers
+match this geometry; the geometric detector checks collisions against it; viewers draw it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class GripperGeometry:
+    """Dimensions in metres, grasp frame."""
+
+    max_width: float = 0.08
+    """Largest opening between the finger pads."""
+    finger_length: float = 0.045
+    """Along z, from the finger root (palm) to the tip."""
+    tip_offset: float = 0.01
+    """Fingertips sit at z = +tip_offset (the grasp centre is this far behind the tips)."""
+    finger_thickness: float = 0.012
+    """Along y, each finger."""
+    finger_width: float = 0.02
+    """Along x, each finger."""
+    palm_size: tuple[float, float, float] = (0.06, 0.21, 0.065)
+    """Hand body (x, y, z); it lies behind the finger roots."""
+    hand_to_grasp: float = 0.0934
+    """Distance along z from the Panda hand frame (``panda_hand``) to the grasp centre."""
+
+    @property
+    def finger_root_z(self) -> float:
+        return self.tip_offset - self.finger_length
+
+    def T_hand_grasp(self) -> NDArray[np.float64]:
+        """Pose of the grasp frame in the ``panda_hand`` frame (same axes, offset along z)."""
+        T = np.eye(4)
+        T[2, 3] = self.hand_to_grasp
+        return T
+
+    def finger_boxes(self, width: float) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+        """Axis-aligned boxes (centre (3,), half-extents (3,)) of both fingers opened to ``width``."""
+        zc = self.tip_offset - self.finger_length / 2
+        half = np.array([self.finger_width / 2, self.finger_thickness / 2, self.finger_length / 2])
+        yc = width / 2 + self.finger_thickness / 2
+        return [(np.array([0.0, yc, zc]), half), (np.array([0.0, -yc, zc]), half)]
+
+    def palm_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        sx, sy, sz = self.palm_size
+        return np.array([0.0, 0.0, self.finger_root_z - sz / 2]), np.array([sx / 2, sy / 2, sz / 2])
+
+
+PANDA_GRIPPER = GripperGeometry()

@@ -1,0 +1,1 @@
+"""acevis.core.policies"""

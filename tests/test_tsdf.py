@@ -1,0 +1,112 @@
+"""TSDF integration: agreement with Open3D, batching, surface extraction and input validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acevis.core.geometry import CameraIntrinsics, invert, look_at, task_frame_for_bbox
+from acevis.core.tsdf import DepthImageError, TSDFVolume
+
+
+def open3d_reference(depths, intr, poses, T_world_task):
+    o3d = pytest.importorskip("open3d", reason="open3d is the reference implementation (installed by setup.sh)")
+    vol = o3d.pipelines.integration.UniformTSDFVolume(
+        length=0.3, resolution=40, sdf_trunc=4 * 0.3 / 40,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
+        origin=T_world_task[:3, 3].reshape(3, 1),
+    )
+    pinhole = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+    for d, T in zip(depths, poses):
+        color = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            color, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=3.0, convert_rgb_to_intensity=False
+        )
+        vol.integrate(rgbd, pinhole, invert(T))
+    tw = np.asarray(vol.extract_volume_tsdf()).reshape(40, 40, 40, 2)
+    # extract_volume_tsdf() is ordered x-major (index = (x * R + y) * R + z), like our [i, j, k]
+    return tw[..., 0], tw[..., 1]
+
+
+def test_matches_open3d_on_observed_voxels(sphere_scene, small_camera):
+    center, radius, bbox, render = sphere_scene
+    poses = [look_at([0.25, 0.0, 0.30], center), look_at([0.5, 0.3, 0.3], center), look_at([0.5, 0.0, 0.45], center)]
+    depths = [render(small_camera, T) for T in poses]
+    T_world_task = task_frame_for_bbox(bbox)
+    vol = TSDFVolume(T_world_task)
+    for d, T in zip(depths, poses):
+        vol.integrate(d, small_camera, T)
+    ref_t, ref_w = open3d_reference(depths, small_camera, poses, T_world_task)
+    ours_t, ours_w = vol.tsdf.numpy(), vol.weight.numpy()
+    both = (ref_w > 0) & (ours_w > 0)
+    assert both.sum() > 5000
+    # observed sets agree except at the odd voxel on a projection boundary
+    assert np.mean((ref_w > 0) != (ours_w > 0)) < 0.01
+    err = np.abs(ours_t[both] - ref_t[both])
+    assert np.percentile(err, 99) < 0.02, np.percentile(err, 99)
+    assert np.median(err) < 5e-3
+
+
+def test_batched_equals_sequential(sphere_scene, small_camera):
+    center, radius, bbox, render = sphere_scene
+    poses = np.stack([look_at([0.25, -0.1, 0.30], center), look_at([0.6, 0.25, 0.35], center)])
+    depths = np.stack([render(small_camera, T) for T in poses])
+    T = task_frame_for_bbox(bbox)
+    seq, bat = TSDFVolume(T), TSDFVolume(T)
+    for d, P in zip(depths, poses):
+        seq.integrate(d, small_camera, P)
+    bat.integrate(depths, small_camera, poses)
+    np.testing.assert_allclose(seq.tsdf.numpy(), bat.tsdf.numpy(), atol=1e-5)
+    np.testing.assert_array_equal(seq.weight.numpy(), bat.weight.numpy())
+
+
+def test_surface_lies_on_the_sphere(sphere_scene, small_camera):
+    center, radius, bbox, render = sphere_scene
+    vol = TSDFVolume(task_frame_for_bbox(bbox))
+    for T in [look_at([0.25, 0.0, 0.30], center), look_at([0.5, 0.0, 0.45], center)]:
+        vol.integrate(render(small_camera, T), small_camera, T)
+    snap = vol.snapshot()
+    verts, faces = snap.surface_mesh()
+    assert len(faces) > 100
+    d_sphere = np.abs(np.linalg.norm(verts - center, axis=1) - radius)
+    d_plane = np.abs(verts[:, 2])
+    on_surface = np.minimum(d_sphere, d_plane) < 0.75 * snap.voxel_size
+    assert on_surface.mean() > 0.95
+    pts = snap.surface_points()
+    assert len(pts) > 100 and np.all(np.isfinite(pts))
+
+
+def test_unobserved_space_stays_unobserved(sphere_scene, small_camera):
+    center, radius, bbox, render = sphere_scene
+    vol = TSDFVolume(task_frame_for_bbox(bbox))
+    T = look_at([0.25, 0.0, 0.30], center)
+    vol.integrate(render(small_camera, T), small_camera, T)
+    # the far side of the sphere (+x, below its equator) is hidden from a camera at -x
+    far = vol.T_world_task.copy()
+    idx = np.floor((center + np.array([radius + 0.01, 0.0, -0.01]) - vol.T_world_task[:3, 3]) / vol.voxel_size).astype(int)
+    assert vol.weight[tuple(idx)] == 0
+    assert far is not None
+
+
+@pytest.mark.parametrize(
+    "depth, message",
+    [
+        (np.full((120, 160), np.nan, np.float32), "NaN"),
+        (np.zeros((100, 160), np.float32), "shape"),
+        (np.zeros((120, 160), np.uint16), "dtype"),
+        (-np.ones((120, 160), np.float32), "negative"),
+    ],
+)
+def test_bad_depth_is_rejected_with_a_clear_message(depth, message, small_camera, front_pose):
+    vol = TSDFVolume(np.eye(4))
+    before = vol.tsdf.clone()
+    with pytest.raises(DepthImageError, match=message):
+        vol.integrate(depth, small_camera, front_pose)
+    assert np.array_equal(before.numpy(), vol.tsdf.numpy())
+
+
+def test_intrinsics_scaling_keeps_the_field_of_view():
+    intr = CameraIntrinsics.from_fov(640, 480, 42.5)
+    small = intr.scaled(40, 30)
+    assert small.width == 40 and small.height == 30
+    assert abs(small.fov_y - intr.fov_y) < 1e-3
