@@ -1,0 +1,54 @@
+"""Performance benchmarks behind ``acevis bench``.
+
+Each area is a module here with ``run(opts: BenchOptions) -> list[BenchResult]``; results print
+as a table (measured numbers and ratios, never pass/fail) and can be saved as JSON.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+AREAS: dict[str, str] = {
+    "tsdf": "acevis.bench.tsdf",
+    "sim": "acevis.bench.sim",
+    "loop": "acevis.bench.loop",
+    "model": "acevis.bench.model",
+    "record": "acevis.bench.record",
+    "eval": "acevis.bench.evaluation",
+    "viewer": "acevis.bench.viewer",
+}
+"""Area name -> module; ``acevis bench --only a,b`` picks some."""
+
+
+@dataclass
+class BenchOptions:
+    quick: bool = False
+    """Fewer repetitions (CI smoke runs)."""
+    device: str = "cpu"
+    extra: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class BenchResult:
+    """One measured number: ``name`` (what), ``value`` in ``unit``, and an optional target/note."""
+
+    area: str
+    name: str
+    value: float
+    unit: str
+    note: str = ""
+
+
+def time_call(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> float:
+    """Median wall time of ``fn()`` in seconds over ``repeat`` runs after ``warmup`` runs."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(max(1, repeat)):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples)

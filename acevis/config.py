@@ -1,0 +1,106 @@
+"""Typed dataclass configs on the command line.
+
+A config is a dataclass whose fields carry a docstring-like ``help`` in their metadata
+(``field(default=..., metadata={"help": "..."})``) or a plain string literal right under them
+(picked up from the source). :func:`add_config_arguments` turns the fields into ``--prefix-name``
+options and :func:`config_from_args` builds the dataclass back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import textwrap
+import typing
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """Docstrings written under dataclass fields (``x: int = 1`` then ``\"\"\"doc\"\"\"``)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            src = textwrap.dedent(inspect.getsource(klass))
+        except (OSError, TypeError):
+            continue
+        body = ast.parse(src).body[0].body  # type: ignore[attr-defined]
+        for a, b in zip(body, body[1:]):
+            if isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name):
+                if isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str):
+                    docs[a.target.id] = " ".join(b.value.value.split())
+    for f in dataclasses.fields(cls):
+        if "help" in f.metadata:
+            docs[f.name] = f.metadata["help"]
+    return docs
+
+
+def _parse_tuple(text: str, elem: type) -> tuple:
+    return tuple(elem(v) for v in text.replace(" ", "").split(",") if v)
+
+
+def add_config_arguments(parser: argparse.ArgumentParser | Any, cls: type, prefix: str = "",
+                         title: str | None = None) -> None:
+    """Add one ``--{prefix}{field-name}`` option per field of dataclass ``cls``."""
+    doc = (cls.__doc__ or "").strip()
+    if doc.startswith(cls.__name__ + "("):  # the signature dataclasses put there
+        doc = ""
+    group = parser.add_argument_group(title or f"{cls.__name__} options", doc.split("\n")[0] or None)
+    docs = field_docs(cls)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.name.startswith("_") or f.metadata.get("cli") is False:
+            continue
+        typ = hints[f.name]
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
+        )
+        opt = "--" + prefix + f.name.replace("_", "-")
+        help_ = docs.get(f.name, "")
+        dest = prefix.replace("-", "_") + f.name
+        origin = typing.get_origin(typ)
+        if typ is bool:
+            group.add_argument(opt, dest=dest, action=argparse.BooleanOptionalAction, default=default,
+                               help=f"{help_} (default: {default})")
+        elif origin is tuple:
+            elem = typing.get_args(typ)[0]
+            group.add_argument(opt, dest=dest, default=default, type=lambda s, e=elem: _parse_tuple(s, e),
+                               metavar="A,B,...", help=f"{help_} (default: {','.join(map(str, default))})")
+        elif typ in (int, float, str):
+            group.add_argument(opt, dest=dest, type=typ, default=default, help=f"{help_} (default: {default})")
+        elif origin is typing.Literal:
+            choices = typing.get_args(typ)
+            group.add_argument(opt, dest=dest, choices=choices, default=default, help=f"{help_} (default: {default})")
+        else:
+            continue  # nested / complex fields are not exposed on the command line
+
+
+def config_from_args(cls: type[T], args: argparse.Namespace, prefix: str = "", **overrides: Any) -> T:
+    """Build ``cls`` from parsed arguments added by :func:`add_config_arguments`."""
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        dest = prefix.replace("-", "_") + f.name
+        if hasattr(args, dest):
+            kwargs[f.name] = getattr(args, dest)
+    kwargs.update(overrides)
+    return cls(**kwargs)
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """A JSON-able dict of a (nested) dataclass config."""
+    def conv(v: Any) -> Any:
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple | list):
+            return [conv(x) for x in v]
+        if isinstance(v, dict):
+            return {str(k): conv(x) for k, x in v.items()}
+        if hasattr(v, "tolist"):
+            return v.tolist()
+        return v
+    return conv(cfg)
