@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -47,14 +48,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _command_parser(name: str) -> tuple[argparse.ArgumentParser, object]:
+def _command_parser(name: str, argv: list[str]) -> tuple[argparse.ArgumentParser, object]:
     module_name, summary = COMMANDS[name]
     module = importlib.import_module(module_name)
     doc = (module.__doc__ or summary).strip()
     p = argparse.ArgumentParser(
         prog=f"acevis {name}", description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    module.add_arguments(p)  # type: ignore[attr-defined]
+    add = module.add_arguments  # type: ignore[attr-defined]
+    if "argv" in inspect.signature(add).parameters:  # options that depend on others (e.g. --policy)
+        add(p, argv=argv)
+    else:
+        add(p)
     return p, module
 
 
@@ -72,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         hint = f" (did you mean {', '.join(close)}?)" if close else ""
         parser.error(f"unknown command {name!r}{hint}; commands: {', '.join(COMMANDS)}")
     try:
-        sub, module = _command_parser(name)
+        sub, module = _command_parser(name, argv[1:])
     except ModuleNotFoundError as e:
         if e.name and e.name.startswith("acevis.commands"):
             print(f"acevis {name}: not available in this version", file=sys.stderr)

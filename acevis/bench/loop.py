@@ -1,0 +1,43 @@
+"""Episode wall time on the SAPIEN scene, per policy, with the time spent in each stage."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from acevis.bench import BenchOptions, BenchResult
+
+
+def run(opts: BenchOptions) -> list[BenchResult]:
+    from acevis.core.loop import LoopConfig, run_episode
+    from acevis.core.policies import make_policy
+    from acevis.sim import SimSource
+    from acevis.sim.config import SimConfig
+
+    seeds = [0] if opts.quick else [0, 1, 2]
+    policies = ["top-view", "breyer-ig"]
+    out: list[BenchResult] = []
+    t0 = time.perf_counter()
+    source = SimSource(SimConfig())
+    out.append(BenchResult("loop", "source start-up (SAPIEN world, first render)", time.perf_counter() - t0, "s"))
+    try:
+        for name in policies:
+            walls, views, stages = [], [], {}
+            for seed in seeds:
+                policy = make_policy(name)
+                t = time.perf_counter()
+                res = run_episode(source, policy, seed, config=LoopConfig(device=opts.device))
+                walls.append(time.perf_counter() - t)
+                views.append(res.end.n_views)
+                for step in res.steps:
+                    for k, v in step.timings.items():
+                        stages.setdefault(k, []).append(v)
+            out.append(BenchResult("loop", f"{name}: episode wall time", float(np.mean(walls)), "s",
+                                   f"{len(seeds)} seeds, mean {np.mean(views):.1f} views"))
+            for k in ("observe", "integrate", "detect", "plan"):
+                if k in stages:
+                    out.append(BenchResult("loop", f"{name}: {k} per step", 1e3 * float(np.median(stages[k])), "ms"))
+    finally:
+        source.close()
+    return out

@@ -1,0 +1,171 @@
+"""Run one closed-loop episode and record everything it thought.
+
+The source is the SAPIEN Panda scene (default) or a recorded ROS 2 bag (`--source bag:PATH`,
+which needs `--bbox`). The episode is written to OUT/episode.rrd (Rerun) and OUT/episode.mcap
+(Foxglove/MCAP), plus OUT/config.json (the resolved configuration), and a one-line summary is
+printed. Policy parameters appear below once a policy is chosen:
+`acevis run --policy breyer-ig --help`.
+
+examples:
+  acevis run --policy breyer-ig --seed 0 --out out/ep0
+  acevis run --policy top-view --seed 3 --no-mcap
+  acevis run --source bag:recordings/session.mcap --bbox 0.45,-0.05,0.0,0.55,0.05,0.1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+DEFAULT_POLICY = "breyer-ig"
+
+
+def _peek(argv: list[str] | None, flag: str, default: str) -> str:
+    argv = argv or []
+    for i, a in enumerate(argv):
+        if a == flag and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith(flag + "="):
+            return a.split("=", 1)[1]
+    return default
+
+
+def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> None:
+    from acevis.config import add_config_arguments
+    from acevis.core.loop import LoopConfig
+    from acevis.core.policies import get_spec, policy_specs
+
+    specs = policy_specs()
+    p.add_argument("--policy", default=DEFAULT_POLICY, metavar="NAME",
+                   help=f"NBV policy (default {DEFAULT_POLICY}): " + ", ".join(specs))
+    p.add_argument("--seed", type=int, default=0, help="scene seed (same seed, same scene; default 0)")
+    p.add_argument("--out", default=None, help="output folder (default out/<policy>-seed<seed>)")
+    p.add_argument("--source", default="sim", help="'sim' (SAPIEN Panda scene) or 'bag:PATH' (ROS 2 bag in MCAP)")
+    p.add_argument("--rrd", action=argparse.BooleanOptionalAction, default=True, help="write episode.rrd (Rerun)")
+    p.add_argument("--mcap", action=argparse.BooleanOptionalAction, default=True, help="write episode.mcap")
+    p.add_argument("--view", action="store_true", help="stream the episode live into the Viser app")
+    p.add_argument("--port", type=int, default=8080, help="viewer port with --view (default 8080)")
+    p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    bag = p.add_argument_group("recorded session (--source bag:PATH)")
+    bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres)")
+    bag.add_argument("--depth-topic", default=None, help="sensor_msgs/Image depth topic")
+    bag.add_argument("--info-topic", default=None, help="sensor_msgs/CameraInfo topic")
+    bag.add_argument("--camera-frame", default=None, help="optical frame of the depth camera")
+    bag.add_argument("--base-frame", default=None, help="robot base / world frame")
+    add_config_arguments(p, LoopConfig, title="closed loop")
+    try:
+        from acevis.sim.config import SimConfig
+
+        add_config_arguments(p, SimConfig, prefix="sim-", title="simulation (--source sim)")
+    except ModuleNotFoundError:
+        pass
+    name = _peek(argv, "--policy", DEFAULT_POLICY)
+    if name in specs:
+        spec = get_spec(name)
+        add_config_arguments(p, spec.config_cls, title=f"policy {name}")
+
+
+def build_source(args: argparse.Namespace) -> Any:
+    """The SAPIEN scene or a recorded bag, from the parsed options."""
+    from acevis.config import config_from_args
+
+    if args.source == "sim":
+        from acevis.sim import SimSource
+        from acevis.sim.config import SimConfig
+
+        return SimSource(config_from_args(SimConfig, args, prefix="sim-"))
+    if args.source.startswith("bag:"):
+        from acevis.core.geometry import Bbox
+        from acevis.record.bag_source import BagSource, BagTopics
+
+        path = Path(args.source[4:])
+        if not path.exists():
+            raise SystemExit(f"acevis run: bag file not found: {path}")
+        if not args.bbox:
+            raise SystemExit("acevis run: --source bag:... needs --bbox x0,y0,z0,x1,y1,z1 (the target, base frame)")
+        topics = BagTopics()
+        over = {k: getattr(args, k) for k in ("depth_topic", "info_topic", "camera_frame", "base_frame") if getattr(args, k)}
+        import dataclasses
+
+        topics = dataclasses.replace(topics, **over)
+        return BagSource(path, Bbox.parse(args.bbox), topics)
+    raise SystemExit(f"acevis run: --source must be 'sim' or 'bag:PATH', got {args.source!r}")
+
+
+def main(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from acevis.config import config_from_args, config_to_dict
+    from acevis.core.loop import LoopConfig, run_episode
+    from acevis.core.policies import UnknownPolicyError, get_spec, make_policy
+    from acevis.core.protocols import UnreachableViewError
+    from acevis.provenance import provenance
+
+    console = Console(stderr=True, quiet=args.quiet)
+    try:
+        spec = get_spec(args.policy)
+    except UnknownPolicyError as e:
+        print(f"acevis run: {e}", file=sys.stderr)
+        return 2
+    loop_cfg = config_from_args(LoopConfig, args)
+    policy_cfg = config_from_args(spec.config_cls, args)
+    out = Path(args.out or f"out/{args.policy}-seed{args.seed}")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with console.status("starting the source ..."):
+        source = build_source(args)
+        policy = make_policy(args.policy, policy_cfg)
+    run_config = {
+        "command": "run",
+        "policy": args.policy,
+        "seed": args.seed,
+        "source": args.source,
+        "loop": config_to_dict(loop_cfg),
+        "policy_config": config_to_dict(policy_cfg),
+        "sim": config_to_dict(getattr(source, "config", None)) if getattr(source, "config", None) is not None else None,
+    }
+    (out / "config.json").write_text(json.dumps(run_config, indent=2))
+
+    from acevis.record import make_sinks
+
+    sinks = make_sinks(out, rrd=args.rrd, mcap=args.mcap, threaded=True)
+    live = None
+    if args.view:
+        from acevis.viewer.live import LiveViewer
+
+        live = LiveViewer(port=args.port)
+        console.print(f"live viewer at {live.url}")
+        sinks.sinks.append(live) if hasattr(sinks, "sinks") else None
+
+    status = console.status(f"{args.policy} seed {args.seed}: resetting the scene ...")
+    status.start()
+
+    def on_step(rec: Any) -> None:
+        status.update(
+            f"{args.policy} seed {args.seed}: step {rec.step + 1}/{loop_cfg.t_max}, "
+            f"best q {rec.best_quality:.2f}, {rec.stop_reason.value}"
+        )
+
+    try:
+        result = run_episode(source, policy, args.seed, sinks, loop_cfg, run_config, provenance(), on_step)
+    except UnreachableViewError as e:
+        status.stop()
+        print(f"acevis run: {e}", file=sys.stderr)
+        return 1
+    finally:
+        status.stop()
+        sinks.close()
+        source.close()
+    end = result.end
+    files = [str(out / n) for n, on in (("episode.rrd", args.rrd), ("episode.mcap", args.mcap)) if on]
+    print(
+        f"{end.outcome.value} | {args.policy} seed {args.seed} | views {end.n_views} | "
+        f"stop {end.stop_reason.value} | best q {end.info.get('best_quality', 0.0):.2f} | "
+        f"planning {end.planning_time:.2f} s | episode {end.total_time:.1f} s | wall {time.perf_counter() - t0:.1f} s | "
+        + " ".join(files)
+    )
+    return 0

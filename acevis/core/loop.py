@@ -1,0 +1,277 @@
+"""The closed loop of ACE-NBV (paper Alg. 1): observe -> integrate -> predict grasps -> stop? -> plan.
+
+:func:`run_episode` is the one orchestrator: sources produce observations, the policy and its grasp
+detector compute, and every result is handed to the sinks as a :class:`StepRecord`. Logging never
+changes what is computed; sinks are closed by the caller (or by :func:`run_episode` with
+``close_sinks=True``) on every exit path.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from acevis.core.geometry import Bbox, task_frame_for_bbox
+from acevis.core.grasp import Grasp, GraspSet
+from acevis.core.protocols import ExecutionResult, Sink, Source, UnreachableViewError
+from acevis.core.records import (
+    CandidateView,
+    EpisodeEnd,
+    EpisodeSetup,
+    EpisodeStart,
+    GraspOutcome,
+    Observation,
+    StepRecord,
+    StopReason,
+)
+from acevis.core.tsdf import TSDFVolume
+
+
+@dataclass
+class LoopConfig:
+    """The stopping rule and budget of the closed loop (paper: q_max = 0.95, T_max = 8)."""
+
+    q_max: float = 0.95
+    """Stop and grasp as soon as the best current grasp quality exceeds this."""
+    t_max: int = 8
+    """Most views (observations) per episode, the first one included."""
+    q_min: float = 0.9
+    """Execute the best grasp at the end only if its quality reaches this; otherwise abort."""
+    tsdf_resolution: int = 40
+    """TSDF voxels per side."""
+    tsdf_size: float = 0.30
+    """TSDF cube side in metres (the task frame sits under the target bbox)."""
+    execute: bool = True
+    """Execute the chosen grasp on the source (off: report the grasp, outcome not_executable)."""
+    device: str = "cpu"
+    """Torch device for the TSDF and the model (cpu or cuda)."""
+
+
+class GraspDetector(Protocol):
+    """Predicts grasps on the target from the current TSDF."""
+
+    def detect(
+        self,
+        volume: TSDFVolume,
+        bbox: Bbox,
+        view_dir: NDArray[np.float64] | None,
+        generator: torch.Generator,
+    ) -> GraspSet:
+        """Grasps (world frame) for the object in ``bbox``; ``view_dir`` (3,) is the optical axis of
+        the latest view (the grasp view of a view-aware model)."""
+        ...
+
+
+@dataclass
+class StepContext:
+    """What a policy sees when it plans (read-only by convention).
+
+    ``cache`` is per-step scratch space shared by the detector and the planner (e.g. the model's
+    encoded features, so the TSDF is encoded once per step).
+    """
+
+    step: int
+    setup: EpisodeSetup
+    volume: TSDFVolume
+    observation: Observation
+    grasps: GraspSet
+    visited: list[NDArray[np.float64]]
+    source: Source
+    generator: torch.Generator
+    cache: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Plan:
+    """A policy's answer: the candidates it scored, the index of the next view (None = stop) and
+    the reason when it stops."""
+
+    candidates: list[CandidateView]
+    chosen: int | None
+    reason: StopReason = StopReason.CONTINUE
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Policy(Protocol):
+    """A next-best-view policy (see :mod:`acevis.core.policies`)."""
+
+    name: str
+    detector: GraspDetector
+    stop_on_quality: bool
+    checkpoint_hash: str
+
+    def reset(self, setup: EpisodeSetup, source: Source) -> None: ...
+
+    def first_view(self, setup: EpisodeSetup) -> NDArray[np.float64]:
+        """The pose of the first observation (usually ``setup.T_world_cam0``)."""
+        ...
+
+    def detect(self, ctx: StepContext) -> GraspSet:
+        """Grasps on the current TSDF (usually ``self.detector.detect(...)``)."""
+        ...
+
+    def plan(self, ctx: StepContext) -> Plan: ...
+
+
+@dataclass
+class EpisodeResult:
+    """What :func:`run_episode` returns (the same data the sinks received)."""
+
+    start: EpisodeStart
+    steps: list[StepRecord]
+    end: EpisodeEnd
+    execution: ExecutionResult | None
+
+
+def _best(grasps: GraspSet) -> tuple[int | None, float]:
+    i = grasps.best_index()
+    return i, (float(grasps.qualities[i]) if i is not None else 0.0)
+
+
+def resolve_first_view(source: Source, T: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The reachable variant (another roll about the optical axis) of a requested first view."""
+    res = source.resolve_views(np.asarray(T, dtype=np.float64)[None])
+    if not bool(res.reachable[0]):
+        raise UnreachableViewError(
+            f"the policy's first view (camera at {np.round(T[:3, 3], 3).tolist()}) cannot be reached"
+        )
+    return res.T_world_cam[0]
+
+
+def run_episode(
+    source: Source,
+    policy: Policy,
+    seed: int,
+    sinks: Sink | None = None,
+    config: LoopConfig | None = None,
+    run_config: dict[str, Any] | None = None,
+    provenance: dict[str, Any] | None = None,
+    on_step: Callable[[StepRecord], None] | None = None,
+) -> EpisodeResult:
+    """Run one closed-loop episode on ``source`` with ``policy`` for ``seed``.
+
+    ``run_config`` (the resolved configuration) and ``provenance`` (versions, git commit) go into
+    the :class:`EpisodeStart` so recordings describe themselves. ``on_step`` is called after each
+    step (progress display). Sinks are not closed here.
+    """
+    cfg = config or LoopConfig()
+    t_episode = time.perf_counter()
+    generator = torch.Generator().manual_seed(int(seed))
+    setup = source.reset(seed)
+    policy.reset(setup, source)
+    prov = provenance or {}
+    start = EpisodeStart(
+        episode_id=uuid.uuid4().hex[:12],
+        policy=policy.name,
+        setup=setup,
+        config=dict(run_config or {}),
+        versions=dict(prov.get("versions", {})),
+        checkpoint_hash=getattr(policy, "checkpoint_hash", ""),
+        git_commit=str(prov.get("git_commit", "")),
+        source=getattr(source, "name", "sim"),
+    )
+    if sinks is not None:
+        sinks.start(start)
+
+    volume = TSDFVolume(
+        task_frame_for_bbox(setup.target_bbox, cfg.tsdf_size),
+        resolution=cfg.tsdf_resolution,
+        size=cfg.tsdf_size,
+        device=cfg.device,
+    )
+    T_next = resolve_first_view(source, policy.first_view(setup))
+    visited: list[NDArray[np.float64]] = []
+    steps: list[StepRecord] = []
+    planning_time = 0.0
+    stop = StopReason.CONTINUE
+    grasps = GraspSet.empty()
+    best_i: int | None = None
+
+    for step in range(max(1, cfg.t_max)):
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        obs = source.observe(T_next)
+        t1 = time.perf_counter()
+        volume.integrate(obs.depth, obs.intrinsics, obs.T_world_cam)
+        t2 = time.perf_counter()
+        visited.append(np.asarray(obs.T_world_cam, dtype=np.float64))
+        ctx = StepContext(step, setup, volume, obs, GraspSet.empty(), visited, source, generator)
+        grasps = policy.detect(ctx)
+        ctx.grasps = grasps
+        t3 = time.perf_counter()
+        timings.update(observe=t1 - t0, integrate=t2 - t1, detect=t3 - t2)
+        best_i, best_q = _best(grasps)
+
+        plan = Plan([], None)
+        if policy.stop_on_quality and best_q > cfg.q_max:
+            stop = StopReason.QUALITY_REACHED
+        elif step + 1 >= cfg.t_max:
+            stop = StopReason.MAX_VIEWS
+        else:
+            plan = policy.plan(ctx)
+            stop = StopReason.CONTINUE if plan.chosen is not None else plan.reason
+            if stop is StopReason.CONTINUE and plan.chosen is None:
+                stop = StopReason.POLICY_DONE
+        t4 = time.perf_counter()
+        timings["plan"] = t4 - t3
+        timings["step"] = t4 - t0
+        planning_time += timings["detect"] + timings["plan"]
+
+        record = StepRecord(
+            step=step,
+            observation=obs,
+            tsdf=volume.snapshot(),
+            grasps=grasps,
+            best_grasp=best_i,
+            candidates=plan.candidates,
+            chosen=plan.chosen,
+            stop_reason=stop,
+            timings=timings,
+            info={"best_quality": best_q, "n_grasps": len(grasps), **plan.info},
+        )
+        steps.append(record)
+        if sinks is not None:
+            sinks.step(record)
+        if on_step is not None:
+            on_step(record)
+        if stop is not StopReason.CONTINUE:
+            break
+        assert plan.chosen is not None
+        T_next = plan.candidates[plan.chosen].T_world_cam
+
+    best_grasp: Grasp | None = grasps[best_i] if best_i is not None else None
+    execution: ExecutionResult | None = None
+    if best_grasp is None or best_grasp.quality < cfg.q_min:
+        outcome = GraspOutcome.ABORTED
+        executed = None
+    elif not cfg.execute:
+        outcome, executed = GraspOutcome.NOT_EXECUTABLE, best_grasp
+    else:
+        execution = source.execute(best_grasp)
+        outcome, executed = execution.outcome, best_grasp
+    end = EpisodeEnd(
+        outcome=outcome,
+        executed_grasp=executed,
+        n_views=len(steps),
+        stop_reason=stop,
+        planning_time=planning_time,
+        total_time=time.perf_counter() - t_episode,
+        info={
+            "best_quality": float(best_grasp.quality) if best_grasp is not None else 0.0,
+            **({k: v for k, v in execution.info.items() if _jsonable(v)} if execution else {}),
+        },
+    )
+    if sinks is not None:
+        sinks.end(end)
+    return EpisodeResult(start, steps, end, execution)
+
+
+def _jsonable(v: Any) -> bool:
+    return isinstance(v, bool | int | float | str) or v is None

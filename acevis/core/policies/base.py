@@ -1,0 +1,106 @@
+"""Shared pieces of the built-in policies: detector choice and candidate-view generation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from acevis.core.grasp import GraspSet
+from acevis.core.loop import GraspDetector, Plan, StepContext
+from acevis.core.protocols import Source
+from acevis.core.records import CandidateView, EpisodeSetup
+from acevis.core.views import breyer_candidate_views, view_direction
+
+
+@dataclass
+class DetectorChoice:
+    """Which grasp detector a policy uses."""
+
+    detector: Literal["geometric", "model"] = "geometric"
+    """Grasp detector on the TSDF: 'geometric' (model-free antipodal) or 'model' (the ACE-NBV network)."""
+
+
+@dataclass
+class CandidateViewConfig:
+    """The NBV candidate set (Breyer et al.): a sphere around the target bbox."""
+
+    distance: float = 0.3
+    """Radius of the view sphere beyond half the bbox height (metres)."""
+    polar_deg: tuple[float, ...] = (15.0, 30.0)
+    """Angles of the candidate views from the vertical (degrees)."""
+    n_azimuth: int = 8
+    """Azimuths per polar angle (every 360/n degrees)."""
+
+
+def make_detector(kind: str, device: str = "cpu") -> GraspDetector:
+    """The geometric antipodal detector or the learned one (lazy imports)."""
+    if kind == "geometric":
+        from acevis.core.antipodal import AntipodalDetector
+
+        return AntipodalDetector()
+    if kind == "model":
+        from acevis.core.imagine import ModelGraspDetector
+
+        return ModelGraspDetector(device=device)
+    raise ValueError(f"unknown detector {kind!r}: choose 'geometric' or 'model'")
+
+
+class PolicyBase:
+    """Default behaviour: start at the setup's initial view, detect with ``self.detector``."""
+
+    name = "base"
+    stop_on_quality = True
+    checkpoint_hash = ""
+
+    def __init__(self, detector: GraspDetector) -> None:
+        self.detector = detector
+        self.source: Source | None = None
+        self.setup: EpisodeSetup | None = None
+
+    def reset(self, setup: EpisodeSetup, source: Source) -> None:
+        self.setup, self.source = setup, source
+
+    def first_view(self, setup: EpisodeSetup) -> NDArray[np.float64]:
+        return setup.T_world_cam0
+
+    def detect(self, ctx: StepContext) -> GraspSet:
+        return self.detector.detect(
+            ctx.volume, ctx.setup.target_bbox, view_direction(ctx.observation.T_world_cam), ctx.generator
+        )
+
+    def plan(self, ctx: StepContext) -> Plan:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def candidate_poses(ctx: StepContext, cfg: CandidateViewConfig) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Candidate camera poses (K, 4, 4) resolved by the source, and which are reachable (K,).
+
+    A recorded session can only be observed where it was recorded: then the candidates are the
+    recorded views.
+    """
+    recorded = ctx.source.recorded_views()
+    if recorded is not None:
+        poses = np.asarray(recorded, dtype=np.float64)
+        return poses, np.ones(len(poses), dtype=bool)
+    wanted = breyer_candidate_views(ctx.setup.target_bbox, cfg.distance, cfg.polar_deg, cfg.n_azimuth)
+    res = ctx.source.resolve_views(wanted)
+    return res.T_world_cam, np.asarray(res.reachable, dtype=bool)
+
+
+def scored_candidates(
+    poses: NDArray[np.float64], reachable: NDArray[np.bool_], scores: NDArray[np.floating]
+) -> list[CandidateView]:
+    return [
+        CandidateView(T_world_cam=poses[i], score=float(scores[i]), reachable=bool(reachable[i]))
+        for i in range(len(poses))
+    ]
+
+
+def argmax_reachable(scores: NDArray[np.floating], reachable: NDArray[np.bool_]) -> int | None:
+    if not reachable.any():
+        return None
+    s = np.where(reachable, np.asarray(scores, dtype=np.float64), -np.inf)
+    return int(np.argmax(s))

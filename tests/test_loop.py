@@ -1,0 +1,144 @@
+"""The closed loop's control flow: stopping rules, the view budget, sinks, abort/execute."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+from acevis.core.grasp import GraspSet
+from acevis.core.loop import LoopConfig, run_episode
+from acevis.core.policies import UnknownPolicyError, make_policy
+from acevis.core.policies.base import PolicyBase
+from acevis.core.protocols import ListSink, MultiSink, ThreadedSink
+from acevis.core.records import GraspOutcome, StopReason
+from analytic_source import AnalyticSource
+
+
+class FixedQualityDetector:
+    """A grasp at the target centre whose quality follows a schedule over calls."""
+
+    def __init__(self, qualities):
+        self.qualities = list(qualities)
+        self.calls = 0
+
+    def detect(self, volume, bbox, view_dir, generator: torch.Generator) -> GraspSet:
+        q = self.qualities[min(self.calls, len(self.qualities) - 1)]
+        self.calls += 1
+        return GraspSet(bbox.center[None], np.eye(3)[None], np.array([0.04]), np.array([q]))
+
+
+def policy_with(name: str, qualities, **kw):
+    p = make_policy(name, **kw)
+    p.detector = FixedQualityDetector(qualities)
+    return p
+
+
+def test_stops_when_quality_exceeds_q_max_and_executes():
+    src = AnalyticSource()
+    res = run_episode(src, policy_with("breyer-ig", [0.5, 0.97]), seed=0)
+    assert [s.stop_reason for s in res.steps] == [StopReason.CONTINUE, StopReason.QUALITY_REACHED]
+    assert res.end.n_views == 2 and len(src.observed) == 2
+    assert res.end.outcome is GraspOutcome.SUCCESS and len(src.executed) == 1
+    assert res.steps[0].chosen is not None and res.steps[0].candidates
+
+
+def test_view_budget_then_abort_below_q_min():
+    src = AnalyticSource()
+    res = run_episode(src, policy_with("breyer-ig", [0.3], min_gain=0.0), seed=0, config=LoopConfig(t_max=3))
+    assert res.end.n_views == 3
+    assert res.steps[-1].stop_reason is StopReason.MAX_VIEWS
+    assert res.end.outcome is GraspOutcome.ABORTED and src.executed == []
+
+
+def test_budget_reached_with_a_good_enough_grasp_executes_it():
+    src = AnalyticSource()
+    res = run_episode(src, policy_with("breyer-ig", [0.92], min_gain=0.0), seed=0, config=LoopConfig(t_max=2))
+    assert res.end.stop_reason is StopReason.MAX_VIEWS
+    assert res.end.outcome is GraspOutcome.SUCCESS
+
+
+def test_initial_view_takes_one_view():
+    src = AnalyticSource()
+    res = run_episode(src, policy_with("initial-view", [0.5]), seed=0)
+    assert res.end.n_views == 1 and res.steps[0].stop_reason is StopReason.POLICY_DONE
+    np.testing.assert_allclose(src.observed[0], src.reset(0).T_world_cam0)
+
+
+def test_top_view_looks_straight_down():
+    src = AnalyticSource()
+    res = run_episode(src, policy_with("top-view", [0.5]), seed=0)
+    z = res.steps[0].observation.T_world_cam[:3, 2]
+    np.testing.assert_allclose(z, [0, 0, -1], atol=1e-9)
+
+
+def test_fixed_trajectory_takes_all_four_views_even_with_good_grasps():
+    src = AnalyticSource()
+    res = run_episode(src, policy_with("fixed-traj", [0.99]), seed=0)
+    assert res.end.n_views == 4
+    pos = np.array([T[:3, 3] for T in src.observed])
+    c = src.centers[0]
+    d = np.linalg.norm(pos[:, :2] - c[:2], axis=1)
+    np.testing.assert_allclose(d, d[0], atol=1e-9)  # on a circle around the target
+    assert len({tuple(np.round(p, 4)) for p in pos}) == 4
+
+
+def test_unreachable_candidates_are_never_chosen():
+    src = AnalyticSource(reach_radius=0.62)
+    res = run_episode(src, policy_with("breyer-ig", [0.3], min_gain=0.0), seed=0, config=LoopConfig(t_max=3))
+    for step in res.steps[:-1]:
+        chosen = step.chosen_view
+        assert chosen is not None and chosen.reachable
+        assert any(not c.reachable for c in step.candidates)
+
+
+def test_sinks_receive_everything_in_order_and_do_not_change_results():
+    a = ListSink()
+    res_logged = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97]), seed=1,
+                             sinks=MultiSink([a]))
+    res_plain = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97]), seed=1)
+    assert len(a.starts) == 1 and len(a.ends) == 1 and [s.step for s in a.steps] == [0, 1, 2]
+    for x, y in zip(res_logged.steps, res_plain.steps):
+        np.testing.assert_array_equal(x.tsdf.tsdf, y.tsdf.tsdf)
+        assert x.chosen == y.chosen
+        np.testing.assert_array_equal([c.score for c in x.candidates], [c.score for c in y.candidates])
+
+
+class BlockingSink(ListSink):
+    def __init__(self, gate: threading.Event):
+        super().__init__()
+        self.gate = gate
+
+    def step(self, record):
+        self.gate.wait(timeout=30)
+        super().step(record)
+
+
+def test_a_slow_sink_does_not_stall_the_loop():
+    gate = threading.Event()
+    inner = BlockingSink(gate)
+    sink = ThreadedSink(inner)
+    res = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97]), seed=0, sinks=sink)
+    assert res.end.n_views == 3  # the loop finished while the sink was still blocked on step 0
+    assert len(inner.steps) == 0
+    gate.set()
+    sink.close()
+    assert len(inner.steps) == 3 and len(inner.ends) == 1 and inner.closed
+
+
+def test_unknown_policy_names_the_alternatives():
+    with pytest.raises(UnknownPolicyError, match="breyer-ig"):
+        make_policy("breyer")
+
+
+def test_policy_overrides_are_checked():
+    with pytest.raises(ValueError, match="no parameter"):
+        make_policy("top-view", heigth=0.4)
+    assert make_policy("top-view", height=0.4).cfg.height == 0.4
+
+
+def test_base_policy_is_abstract():
+    with pytest.raises(NotImplementedError):
+        PolicyBase(FixedQualityDetector([0.1])).plan(None)  # type: ignore[arg-type]
