@@ -1,0 +1,430 @@
+"""Model-free antipodal grasp detection on the TSDF (batched torch).
+
+The detector samples thousands of parallel-jaw grasp candidates around the target, rejects those
+whose gripper would hit anything that is occupied *or unobserved* (conservative: weight-0 voxels
+count as occupied), and scores the rest by how antipodal, well supported, clear and observed
+their contacts are. Everything runs as a few batched tensor passes (trilinear ``grid_sample``
+over all candidate points at once), each pass only over the candidates the previous one kept.
+
+Frames: the grasp frame of :mod:`acevis.core.grasp` (+z approach, +y closing axis, origin
+between the finger pads, fingertips at ``+tip_offset``); results are in the world frame.
+
+Fields sampled from the TSDF (task frame, trilinear):
+
+* ``S`` = tsdf where observed, -1 where unobserved: ``S < 0`` is "not known to be free".
+  ``S * trunc`` approximates the distance to the nearest surface (along the camera rays).
+* ``O`` = share of observed voxels around a point, in [0, 1].
+* ``grad S`` (central differences): the outward surface normal at contacts.
+
+Pipeline per call:
+
+1. Candidates: centres near the observed target surface (voxels with tsdf <= 0 in the bbox,
+   moved a random distance inward along the normal) plus uniform ones in the bbox; approach
+   directions top-down, tilted on the upper hemisphere, and along the latest view; in-plane
+   angles in [0, pi) (half-turn symmetry), half of them aligned with the local surface normal.
+2. Closing line through the centre: the centre must be inside the object; the two contacts are
+   where the line leaves it on either side; both must lie on *observed* surface. The grasp is
+   re-centred midway between the contacts (the Panda's fingers close symmetrically).
+3. Collision: fingers opened to ``max_width`` and the palm, sampled on a grid of points, must
+   keep ``min_clearance`` from anything not known to be free.
+4. Closing sweep: lines across the finger pads (``pad_x`` x ``pad_z``) must meet nothing before
+   the object's contacts on the central line; the pad lines near the centre that touch the
+   object there form the contact patch; contact normals are averaged over the patch.
+5. Score = antipodality x patch x clearance x observed-ness, each in [0, 1] (see
+   :class:`GeometricDetectorConfig`); width = contact distance + ``width_margin``, clipped to
+   [0, ``max_width``].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from acevis.core.geometry import Bbox
+from acevis.core.grasp import W_MAX, GraspSet, rotation_from_view_angle
+from acevis.core.gripper import PANDA_GRIPPER, GripperGeometry
+from acevis.core.raycast import GridTensors
+from acevis.core.tsdf import TSDFSnapshot, TSDFVolume
+
+
+@dataclass
+class GeometricDetectorConfig:
+    """Model-free antipodal grasp detector on the TSDF."""
+
+    num_candidates: int = 4096
+    """Grasp candidates sampled per call."""
+    surface_fraction: float = 0.75
+    """Share of candidate centres drawn near the observed target surface (the rest uniform in the bbox)."""
+    max_inward_offset: float = 0.025
+    """Surface centres move inward along the surface normal by a uniform distance up to this (metres)."""
+    top_down_fraction: float = 0.3
+    """Share of candidates approaching straight down."""
+    view_fraction: float = 0.2
+    """Share of candidates approaching along the latest view direction (when one is given and not pointing up)."""
+    tilt_deg: tuple[float, ...] = (30.0, 60.0, 90.0)
+    """Tilts of the other approach directions from straight down (degrees; 90 = horizontal)."""
+    n_azimuth: int = 8
+    """Azimuths per tilt (every 360 / n degrees)."""
+    normal_aligned_fraction: float = 0.5
+    """Share of surface candidates whose closing axis follows the surface normal (the rest: uniform angle)."""
+    friction_cone_deg: float = 20.0
+    """Half-angle of the friction cone: both contact normals must lie within it around the closing axis (degrees)."""
+    line_step: float = 0.002
+    """Spacing of the samples along closing lines (metres)."""
+    min_clearance: float = 0.001
+    """Fingers (opened to max width) and palm must stay this far from anything occupied or unobserved (metres)."""
+    clearance_scale: float = 0.005
+    """Clearance at which the clearance factor of the score reaches 1 (metres)."""
+    contact_tolerance: float = 0.004
+    """A pad line is in contact when it meets the object within this of the finger's stop (metres); a line
+    that meets anything further out than the contact by more than this rejects the grasp (closing sweep)."""
+    pad_x: tuple[float, ...] = (-0.007, 0.0, 0.007)
+    """Offsets across the finger width of the closing-sweep lines (metres, grasp x)."""
+    pad_z: tuple[float, ...] = (-0.03, -0.015, 0.0, 0.008)
+    """Offsets along the approach of the closing-sweep lines (metres, grasp z; fingertips at +tip_offset)."""
+    patch_depth: float = 0.015
+    """Sweep lines at z >= -patch_depth form the contact patch (the score's patch factor is the share in contact)."""
+    min_observed: float = 0.5
+    """Share of observed voxels a contact needs (below: rejected); the observed-ness factor rises from here to 1."""
+    min_width: float = 0.004
+    """Thinnest object part to grasp (contact distance, metres)."""
+    width_margin: float = 0.01
+    """Added to the contact distance for the reported opening width (metres)."""
+    max_grasps: int = 0
+    """Return at most this many grasps, best first (0: all that pass)."""
+
+
+@dataclass
+class _Fields:
+    """Sampling fields over the task cube, read with ``grid_sample`` at *grid coordinates*
+    (``g = M p_world + m`` in [-1, 1]^3, axis order (k, j, i); see :meth:`to_grid`).
+
+    S (1, 1, R, R, R), Obs (= O, 1, 1, R, R, R), grad (1, 3, R, R, R) of S in task axes per metre.
+    """
+
+    S: torch.Tensor
+    Obs: torch.Tensor
+    grad: torch.Tensor
+    M: torch.Tensor  # (3, 3) world -> grid coordinates (linear part)
+    m: torch.Tensor  # (3,)
+    R_tw: torch.Tensor  # (3, 3) task <- world rotation
+    trunc: float
+
+    def to_grid(self, p_world: torch.Tensor) -> torch.Tensor:
+        return p_world @ self.M.T + self.m
+
+    def dir_to_grid(self, d_world: torch.Tensor) -> torch.Tensor:
+        return d_world @ self.M.T
+
+    @staticmethod
+    def _sample(field: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        shape = g.shape[:-1]
+        n = int(np.prod(shape)) if len(shape) else 1
+        if n == 0:
+            return field.new_zeros(shape + (field.shape[1],))
+        out = torch.nn.functional.grid_sample(field, g.reshape(1, n, 1, 1, 3), mode="bilinear",
+                                              padding_mode="border", align_corners=True)
+        return out.reshape(field.shape[1], n).T.reshape(shape + (field.shape[1],))
+
+    def s_at(self, g: torch.Tensor) -> torch.Tensor:
+        """S at grid points (..., 3) -> (...)."""
+        return self._sample(self.S, g)[..., 0]
+
+    def o_at(self, g: torch.Tensor) -> torch.Tensor:
+        """O at grid points (..., 3) -> (...)."""
+        return self._sample(self.Obs, g)[..., 0]
+
+    def normal_at(self, g: torch.Tensor) -> torch.Tensor:
+        """Unit outward normals (world) (..., 3) at grid points (..., 3) (zero where the gradient vanishes)."""
+        grad = self._sample(self.grad, g) @ self.R_tw  # task -> world (row vectors times R_tw = R_wt applied)
+        return torch.nn.functional.normalize(grad, dim=-1, eps=1e-9)
+
+
+def _fields(grid: GridTensors) -> _Fields:
+    obs = (grid.weight > 0).to(torch.float32)
+    S = torch.where(obs > 0, grid.tsdf, -torch.ones_like(grid.tsdf))
+    gx, gy, gz = torch.gradient(S, spacing=grid.voxel_size)
+    T_tw = grid.T_task_world()
+    R = grid.resolution
+    scale = 2.0 / ((R - 1) * grid.voxel_size)
+    perm = np.array([[0, 0, 1], [0, 1, 0], [1, 0, 0]], dtype=np.float64)  # (i, j, k) -> (k, j, i)
+    M = scale * perm @ T_tw[:3, :3]
+    m = perm @ (T_tw[:3, 3] / grid.voxel_size - 0.5) * (2.0 / (R - 1)) - 1.0
+    f32 = dict(dtype=torch.float32, device=grid.device)
+    return _Fields(
+        S[None, None].contiguous(), obs[None, None].contiguous(), torch.stack([gx, gy, gz])[None].contiguous(),
+        torch.as_tensor(M, **f32), torch.as_tensor(m, **f32), torch.as_tensor(T_tw[:3, :3], **f32), grid.trunc,
+    )
+
+
+def approach_directions(tilt_deg: tuple[float, ...], n_azimuth: int) -> NDArray[np.float64]:
+    """Unit approach directions (M, 3), world: straight down first, then each tilt from straight
+    down at ``n_azimuth`` azimuths (approach z = -cos(tilt))."""
+    dirs = [np.array([0.0, 0.0, -1.0])]
+    for tilt in tilt_deg:
+        if tilt <= 0:
+            continue
+        th = math.radians(tilt)
+        for k in range(n_azimuth):
+            ph = 2 * math.pi * k / n_azimuth
+            dirs.append(np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), -math.cos(th)]))
+    return np.stack(dirs)
+
+
+def _as_generator(generator: torch.Generator | np.random.Generator | int | None) -> torch.Generator:
+    if isinstance(generator, torch.Generator):
+        return generator
+    if isinstance(generator, np.random.Generator):
+        return torch.Generator().manual_seed(int(generator.integers(0, 2**62)))
+    return torch.Generator().manual_seed(0 if generator is None else int(generator))
+
+
+class AntipodalDetector:
+    """Geometric antipodal grasps on the TSDF; see the module docstring for the method.
+
+    ``detect(volume, bbox, view_dir, generator) -> GraspSet`` (world frame, best first), with
+    extras ``contacts`` (N, 2, 3) world, ``antipodality``, ``patch``, ``clearance`` (metres),
+    ``observed`` (N,) and ``approach_source`` (N,) int (0 top-down, 1 tilted, 2 view).
+    """
+
+    def __init__(self, config: GeometricDetectorConfig | None = None, gripper: GripperGeometry = PANDA_GRIPPER) -> None:
+        self.config = config or GeometricDetectorConfig()
+        self.gripper = gripper
+        c = self.config
+        if c.num_candidates < 1:
+            raise ValueError(f"GeometricDetectorConfig.num_candidates must be >= 1, got {c.num_candidates}")
+        if not 0.0 < c.friction_cone_deg < 90.0:
+            raise ValueError(f"GeometricDetectorConfig.friction_cone_deg must be in (0, 90), got {c.friction_cone_deg}")
+        if c.line_step <= 0:
+            raise ValueError(f"GeometricDetectorConfig.line_step must be > 0, got {c.line_step}")
+        self._dirs = approach_directions(c.tilt_deg, c.n_azimuth)
+        self._finger_points, self._palm_points = self._collision_points()
+
+    # -- geometry ------------------------------------------------------------------------------
+    def _collision_points(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Points in the grasp frame on both fingers opened to max width (P1, 3) and on the palm (P2, 3)."""
+        g = self.gripper
+        W = g.max_width
+        xs = np.linspace(-g.finger_width / 2, g.finger_width / 2, 3)
+        zs = np.linspace(g.finger_root_z, g.tip_offset, 7)
+        pts = []
+        for side in (1.0, -1.0):
+            ys = side * np.array([W / 2, W / 2 + g.finger_thickness])
+            pts.append(np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), -1).reshape(-1, 3))
+        (cx, cy, cz), (hx, hy, hz) = g.palm_box()
+        px = np.linspace(cx - hx, cx + hx, 4)
+        py = np.linspace(cy - hy, cy + hy, 12)
+        pz = np.linspace(cz + hz, cz - hz, 3)
+        palm = np.stack(np.meshgrid(px, py, pz, indexing="ij"), -1).reshape(-1, 3)
+        return np.concatenate(pts), palm
+
+    # -- sampling ------------------------------------------------------------------------------
+    def _sample(
+        self, grid: GridTensors, fields: _Fields, bbox: Bbox, view_dir: NDArray | None, gen: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Candidate centres (N, 3) world, rotations (N, 3, 3) world, approach source (N,) long."""
+        c = self.config
+        N = c.num_candidates
+        dev = grid.device
+        lo = torch.as_tensor(bbox.lo, dtype=torch.float32)
+        hi = torch.as_tensor(bbox.hi, dtype=torch.float32)
+        # surface voxels of the target: observed, at or just behind a surface, centre in the bbox
+        v = grid.voxel_size
+        surf = (grid.weight > 0) & (grid.tsdf <= 0.0) & (grid.tsdf > -0.75)
+        idx = torch.nonzero(surf).to(torch.float32).cpu()
+        T_wt = torch.as_tensor(grid.T_world_task, dtype=torch.float32)
+        pts = ((idx + 0.5) * v) @ T_wt[:3, :3].T + T_wt[:3, 3]
+        pts = pts[((pts >= lo) & (pts <= hi)).all(1)]
+        n_surf = int(round(N * c.surface_fraction)) if len(pts) else 0
+        n_uni = N - n_surf
+        centres = torch.empty((N, 3))
+        normals = torch.zeros((N, 3))
+        has_normal = torch.zeros(N, dtype=torch.bool)
+        if n_surf:
+            pick = torch.randint(len(pts), (n_surf,), generator=gen)
+            p = pts[pick] + (torch.rand((n_surf, 3), generator=gen) - 0.5) * v
+            n = fields.normal_at(fields.to_grid(p.to(dev))).cpu()
+            depth = torch.rand(n_surf, generator=gen) * c.max_inward_offset
+            centres[:n_surf] = p - n * depth[:, None]
+            normals[:n_surf] = n
+            has_normal[:n_surf] = n.norm(dim=1) > 0.5
+        centres[n_surf:] = lo + torch.rand((n_uni, 3), generator=gen) * (hi - lo)
+
+        # approach directions: [view?, top-down, tilted...] with the configured shares
+        dirs = torch.as_tensor(self._dirs, dtype=torch.float32)
+        n_tilt = len(dirs) - 1
+        probs = [c.top_down_fraction] + [(1.0 - c.top_down_fraction) / max(n_tilt, 1)] * n_tilt
+        source = [0] + [1] * n_tilt
+        if view_dir is not None:
+            vd = np.asarray(view_dir, dtype=np.float64).reshape(3)
+            nv = np.linalg.norm(vd)
+            if nv > 1e-9 and vd[2] / nv < 0.2:  # an approach from below the horizon is no use on a table
+                dirs = torch.cat([torch.as_tensor(vd / nv, dtype=torch.float32)[None], dirs])
+                probs = [c.view_fraction] + [p_ * (1.0 - c.view_fraction) for p_ in probs]
+                source = [2] + source
+        pr = torch.as_tensor(probs, dtype=torch.float64)
+        choice = torch.multinomial(pr / pr.sum(), N, replacement=True, generator=gen)
+        approach = dirs[choice]
+        src = torch.as_tensor(source)[choice]
+
+        # in-plane angles: uniform on [0, pi), or closing axis along the surface normal
+        angle = torch.rand(N, generator=gen).to(torch.float64) * math.pi
+        aligned = has_normal & (torch.rand(N, generator=gen) < c.normal_aligned_fraction)
+        rot = rotation_from_view_angle(approach.numpy(), angle.numpy())
+        if aligned.any():
+            a = approach[aligned].to(torch.float64)
+            n = normals[aligned].to(torch.float64)
+            n_p = n - (n * a).sum(1, keepdim=True) * a
+            ok = n_p.norm(dim=1) > 0.3  # normal nearly along the approach: no preferred axis
+            y = torch.nn.functional.normalize(n_p, dim=1)
+            rot0 = torch.as_tensor(rotation_from_view_angle(a.numpy(), np.zeros(len(a))))
+            x0, y0 = rot0[:, :, 0], rot0[:, :, 1]
+            ang = torch.remainder(torch.atan2(-(y * x0).sum(1), (y * y0).sum(1)), math.pi)
+            ang = torch.where(ok, ang, angle[aligned])
+            rot[aligned.numpy()] = rotation_from_view_angle(a.numpy(), ang.numpy())
+        return centres.to(dev), torch.as_tensor(rot, dtype=torch.float32, device=dev), src.to(dev)
+
+    # -- detection -----------------------------------------------------------------------------
+    @torch.no_grad()
+    def detect(
+        self,
+        volume: TSDFVolume | TSDFSnapshot,
+        bbox: Bbox,
+        view_dir: NDArray[np.floating] | None = None,
+        generator: torch.Generator | np.random.Generator | int | None = None,
+    ) -> GraspSet:
+        """Grasps on the object in ``bbox`` (world) from the TSDF ``volume``, world frame, best first.
+
+        ``view_dir`` (3,) is the world optical axis of the latest view (adds approaches along it);
+        ``generator`` seeds the candidate sampling (same seed, same grasps).
+        """
+        c, g = self.config, self.gripper
+        grid = GridTensors.of(volume)
+        fields = _fields(grid)
+        gen = _as_generator(generator)
+        dev = grid.device
+        centres, rot, src = self._sample(grid, fields, bbox, view_dir, gen)
+        W = g.max_width
+        tol = c.contact_tolerance
+        f32 = dict(dtype=torch.float32, device=dev)
+
+        # 1. central closing line: the centre inside, the nearest free samples on both sides, the
+        #    contacts (zero crossings) there on observed surface; re-centre between them
+        n_half = int(math.ceil(W / c.line_step))
+        ys = torch.arange(-n_half, n_half + 1, **f32) * c.line_step  # (M,) line offsets along y
+        m0, M = n_half, len(ys)
+        cg = fields.to_grid(centres)  # (N, 3) grid coordinates
+        yg = fields.dir_to_grid(rot[:, :, 1])  # grid displacement per metre along y
+        S = fields.s_at(cg[:, None] + ys[None, :, None] * yg[:, None])  # (N, M)
+        free = S >= 0
+        mi = torch.arange(M, device=dev)
+        left_free, right_free = free & (mi < m0), free & (mi > m0)
+        il = torch.where(left_free, mi, torch.full_like(mi, -1)).amax(1)
+        ir = torch.where(right_free, mi, torch.full_like(mi, M)).amin(1)
+        keep = ~free[:, m0] & left_free.any(1) & right_free.any(1)
+        il, ir = il.clamp(0, M - 2), ir.clamp(1, M - 1)
+        yl = _crossing(S, ys, il, il + 1)
+        yr = _crossing(S, ys, ir, ir - 1)
+        width_c = yr - yl
+        keep &= (width_c >= c.min_width) & (width_c <= W - 2 * c.min_clearance)
+        # observed-ness at the contacts (only for the survivors)
+        k1 = torch.nonzero(keep).squeeze(1)
+        o = fields.o_at(torch.stack([cg[k1] + yl[k1, None] * yg[k1], cg[k1] + yr[k1, None] * yg[k1]], 1))
+        obs_c = o.amin(1) if len(k1) else o.new_zeros(0)
+        k1 = k1[obs_c >= c.min_observed]
+        obs_c = obs_c[obs_c >= c.min_observed]
+        shift = 0.5 * (yl + yr)[k1]
+        half_w = 0.5 * width_c[k1]
+        centres = centres[k1] + shift[:, None] * rot[k1, :, 1]
+        rot, src = rot[k1], src[k1]
+
+        # 2. collision of the opened gripper at the re-centred pose: fingers, then the palm
+        cg = fields.to_grid(centres)
+        axes_g = fields.dir_to_grid(rot.transpose(1, 2))  # (N, 3 axes, 3) grid displacement per metre
+        clearance = torch.full((len(centres),), float("inf"), **f32)
+        alive = torch.arange(len(centres), device=dev)
+        for P in (self._finger_points, self._palm_points):
+            Pt = torch.as_tensor(P, **f32)
+            pts = cg[alive, None] + torch.einsum("pa,nag->npg", Pt, axes_g[alive])
+            smin = fields.s_at(pts).amin(1) * fields.trunc if len(alive) else clearance[:0]
+            clearance[alive] = torch.minimum(clearance[alive], smin)
+            alive = alive[smin >= c.min_clearance]
+        centres, rot, src, half_w, obs_c, shift, cg, axes_g, clearance = (
+            centres[alive], rot[alive], src[alive], half_w[alive], obs_c[alive], shift[alive], cg[alive],
+            axes_g[alive], clearance[alive])
+
+        # 3. closing sweep over the pad lines, the contact patch and its normals
+        px, pz = torch.as_tensor(c.pad_x, **f32), torch.as_tensor(c.pad_z, **f32)
+        lx, lz = (t.reshape(-1) for t in torch.meshgrid(px, pz, indexing="ij"))  # (L,)
+        n_w = int(math.ceil(0.5 * W / c.line_step))
+        ys2 = torch.linspace(-0.5 * W, 0.5 * W, 2 * n_w + 1, **f32)  # (M2,)
+        M2 = len(ys2)
+        base = cg[:, None] + lx[None, :, None] * axes_g[:, None, 0] + lz[None, :, None] * axes_g[:, None, 2]  # (N, L, 3)
+        S2 = fields.s_at(base[:, :, None] + ys2[None, None, :, None] * axes_g[:, None, None, 1])  # (N, L, M2)
+        occ2 = S2 < 0
+        mi2 = torch.arange(M2, device=dev)
+        hit_line = occ2.any(2)  # (N, L)
+        # outermost occupied sample from each end; the contact is the crossing to the free one outside
+        i_r = torch.where(occ2, mi2, torch.full_like(mi2, -1)).amax(2).clamp(min=0)
+        i_l = torch.where(occ2, mi2, torch.full_like(mi2, M2)).amin(2).clamp(max=M2 - 1)
+        y_r = torch.where(hit_line, _crossing(S2, ys2, (i_r + 1).clamp(max=M2 - 1), i_r), torch.full_like(S2[..., 0], -1.0))
+        y_l = torch.where(hit_line, _crossing(S2, ys2, (i_l - 1).clamp(min=0), i_l), torch.full_like(S2[..., 0], 1.0))
+        stop_r, stop_l = y_r.amax(1), y_l.amin(1)
+        ok = (stop_r <= half_w + tol) & (stop_l >= -half_w - tol)  # nothing in the sweep beyond the contacts
+        patch_line = (lz >= -c.patch_depth - 1e-9)[None]
+        in_r = hit_line & patch_line & ((y_r - half_w[:, None]).abs() <= tol)
+        in_l = hit_line & patch_line & ((y_l + half_w[:, None]).abs() <= tol)
+        patch = 0.5 * (in_r.sum(1) + in_l.sum(1)).to(torch.float32) / max(int(patch_line.sum()), 1)
+        nrm = fields.normal_at(torch.stack([base + y_r[..., None] * axes_g[:, None, 1],
+                                            base + y_l[..., None] * axes_g[:, None, 1]], 2))  # (N, L, 2, 3)
+        n_r = torch.nn.functional.normalize((nrm[:, :, 0] * in_r[..., None]).sum(1), dim=1, eps=1e-9)
+        n_l = torch.nn.functional.normalize((nrm[:, :, 1] * in_l[..., None]).sum(1), dim=1, eps=1e-9)
+        # the +y finger pushes along -y onto a surface whose outward normal should be +y (and v.v.)
+        yax = rot[:, :, 1]
+        cos_min = torch.minimum((n_r * yax).sum(1), -(n_l * yax).sum(1))
+        theta = torch.arccos(cos_min.clamp(-1.0, 1.0))
+        fc = math.radians(c.friction_cone_deg)
+        ok &= (theta <= fc) & in_r.any(1) & in_l.any(1)
+        antipodality = (1.0 - (theta / fc) ** 4).clamp(0.0, 1.0)
+        f_clear = (clearance / c.clearance_scale).clamp(0.0, 1.0)
+        f_obs = ((obs_c - c.min_observed) / max(1.0 - c.min_observed, 1e-6)).clamp(0.0, 1.0)
+        quality = antipodality * patch * f_clear * f_obs
+        ok &= quality > 0
+        width = (stop_r - stop_l + c.width_margin).clamp(0.0, min(W, W_MAX))
+
+        i3 = torch.nonzero(ok).squeeze(1)
+        order = i3[torch.argsort(-quality[i3], stable=True)]
+        if c.max_grasps > 0:
+            order = order[: c.max_grasps]
+        contacts = torch.stack([centres[order] + stop_l[order, None] * yax[order],
+                                centres[order] + stop_r[order, None] * yax[order]], 1)
+
+        def np_(t: torch.Tensor) -> NDArray:
+            return t.detach().cpu().numpy().astype(np.float64)
+
+        return GraspSet(
+            np_(centres[order]), np_(rot[order]), np_(width[order]), np_(quality[order]),
+            {
+                "contacts": np_(contacts),
+                "antipodality": np_(antipodality[order]),
+                "patch": np_(patch[order]),
+                "clearance": np_(clearance[order]),
+                "observed": np_(f_obs[order]),
+                "approach_source": src[order].cpu().numpy().astype(np.int64),
+                "shift": np_(shift[order]),
+            },
+        )
+
+
+def _crossing(S: torch.Tensor, ys: torch.Tensor, i_free: torch.Tensor, i_occ: torch.Tensor) -> torch.Tensor:
+    """Offset along a line where ``S`` (..., M) crosses zero between samples ``i_free`` (S >= 0) and
+    ``i_occ`` (S < 0) (index tensors (...)); the occupied sample's offset where they coincide."""
+    sf = S.gather(-1, i_free[..., None])[..., 0]
+    so = S.gather(-1, i_occ[..., None])[..., 0]
+    w = (sf / (sf - so).clamp(min=1e-6)).clamp(0.0, 1.0)
+    w = torch.where(i_free == i_occ, torch.ones_like(w), w)
+    return ys[i_free] + w * (ys[i_occ] - ys[i_free])

@@ -1,0 +1,341 @@
+"""Ray casting through a TSDF, batched over views and pixels (torch).
+
+Rays start at the camera centres of ``T_world_cam`` ``(K, 4, 4)`` (OpenCV axes) and pass through
+the pixel centres of a pinhole camera (usually a scaled-down one, e.g. 40x30). Each ray is clipped
+to the TSDF cube and sampled every ``step_voxels`` voxels; the surface is the first zero crossing
+from + to - between two *observed* samples (the TSDF's weight > 0), as a depth camera would see it.
+Depths are returned along the optical axis (z-depth, like depth images), 0 where a ray hits
+nothing.
+
+Sampling is either ``"trilinear"`` (grid_sample over the observed voxels only: the unobserved
+ones, whose tsdf holds the initial 1, are left out of the average so they make no spurious
+crossings) or ``"nearest"`` (the voxel containing the sample).
+
+This module also holds the small sampling helpers the geometric grasp detector and the
+information gain share: :class:`GridTensors`, :func:`sample_trilinear` and :func:`march`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+
+from acevis.core.geometry import CameraIntrinsics, invert
+from acevis.core.tsdf import TSDFSnapshot, TSDFVolume
+
+SampleMode = Literal["trilinear", "nearest"]
+
+_OBSERVED_FRACTION = 0.5
+"""A trilinear sample counts as observed when at least this share of its interpolation weight
+falls on observed voxels."""
+
+
+@dataclass
+class GridTensors:
+    """The TSDF as torch tensors, whatever it came as (a live volume or a snapshot).
+
+    tsdf, weight: (R, R, R) float32 on ``device``, index [i, j, k] = (x, y, z) in the task frame;
+    T_world_task (4, 4) float64; voxel_size metres; trunc metres (truncation distance).
+    """
+
+    tsdf: torch.Tensor
+    weight: torch.Tensor
+    T_world_task: NDArray[np.float64]
+    voxel_size: float
+    trunc: float
+
+    @staticmethod
+    def of(tsdf: TSDFVolume | TSDFSnapshot | GridTensors, device: str | torch.device | None = None) -> GridTensors:
+        if isinstance(tsdf, GridTensors):
+            return tsdf
+        if isinstance(tsdf, TSDFVolume):
+            dev = tsdf.device if device is None else torch.device(device)
+            return GridTensors(tsdf.tsdf.to(dev), tsdf.weight.to(dev), tsdf.T_world_task, tsdf.voxel_size, tsdf.trunc)
+        if isinstance(tsdf, TSDFSnapshot):
+            dev = torch.device("cpu" if device is None else device)
+            return GridTensors(
+                torch.as_tensor(tsdf.tsdf, dtype=torch.float32, device=dev),
+                torch.as_tensor(tsdf.weight, dtype=torch.float32, device=dev),
+                np.asarray(tsdf.T_world_task, dtype=np.float64),
+                float(tsdf.voxel_size),
+                float(tsdf.voxel_size * tsdf.trunc_voxels),
+            )
+        raise TypeError(f"expected a TSDFVolume or TSDFSnapshot, got {type(tsdf).__name__}")
+
+    @property
+    def resolution(self) -> int:
+        return int(self.tsdf.shape[0])
+
+    @property
+    def size(self) -> float:
+        return self.voxel_size * self.resolution
+
+    @property
+    def device(self) -> torch.device:
+        return self.tsdf.device
+
+    def T_task_world(self) -> NDArray[np.float64]:
+        return invert(self.T_world_task)
+
+
+def sample_trilinear(channels: torch.Tensor, points_vox: torch.Tensor, padding: str = "border") -> torch.Tensor:
+    """Trilinear samples ``(N, C)`` of ``channels`` ``(C, R, R, R)`` at continuous voxel
+    coordinates ``points_vox`` ``(N, 3)`` (voxel centres at integers, order i, j, k).
+
+    ``padding`` as in :func:`torch.nn.functional.grid_sample` ("border" repeats the edge voxels,
+    "zeros" reads 0 outside).
+    """
+    C, R = channels.shape[0], channels.shape[1]
+    n = points_vox.shape[0]
+    if n == 0:
+        return channels.new_zeros((0, C))
+    # grid_sample reads (x, y, z) = (W, H, D) = (k, j, i); align_corners maps -1/+1 to the end centres
+    g = points_vox.flip(-1) * (2.0 / (R - 1)) - 1.0
+    out = F.grid_sample(channels[None], g.reshape(1, n, 1, 1, 3), mode="bilinear", padding_mode=padding,
+                        align_corners=True)
+    return out.reshape(C, n).T
+
+
+def camera_rays(
+    T_task_cam: torch.Tensor, intrinsics: CameraIntrinsics
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ray origins ``(K, 3)`` and directions ``(K, H*W, 3)`` (task frame) of every pixel centre.
+
+    Directions are scaled so that their camera-frame z is 1: the ray parameter is the z-depth.
+    Pixels are in row-major order (v, then u).
+    """
+    dev, dt = T_task_cam.device, T_task_cam.dtype
+    u = torch.arange(intrinsics.width, device=dev, dtype=dt)
+    v = torch.arange(intrinsics.height, device=dev, dtype=dt)
+    vv, uu = torch.meshgrid(v, u, indexing="ij")
+    d_cam = torch.stack([(uu - intrinsics.cx) / intrinsics.fx, (vv - intrinsics.cy) / intrinsics.fy,
+                         torch.ones_like(uu)], -1).reshape(-1, 3)
+    dirs = torch.einsum("kij,nj->kni", T_task_cam[:, :3, :3], d_cam)
+    return T_task_cam[:, :3, 3], dirs
+
+
+def ray_box(origins: torch.Tensor, dirs: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Slab test: entry and exit parameters ``(...)`` of rays ``o + t d`` (``(..., 3)``) through the
+    box ``[lo, hi]`` (3,); ``t_near > t_far`` where a ray misses."""
+    inv = 1.0 / torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
+    t0 = (lo - origins) * inv
+    t1 = (hi - origins) * inv
+    t_near = torch.minimum(t0, t1).amax(-1)
+    t_far = torch.maximum(t0, t1).amin(-1)
+    return t_near, t_far
+
+
+@dataclass
+class MarchSamples:
+    """Samples along N rays, S steps each (padded).
+
+    t (N, S) ray parameter; value (N, S) tsdf at the sample; observed (N, S) bool; index (N, S)
+    long flat voxel index ``(i * R + j) * R + k`` of the voxel containing the sample, -1 outside
+    the cube or beyond the ray's end; valid (N, S) bool (inside the ray's [t0, t1]).
+    """
+
+    t: torch.Tensor
+    value: torch.Tensor
+    observed: torch.Tensor
+    index: torch.Tensor
+    valid: torch.Tensor
+
+
+def march(
+    grid: GridTensors,
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    t0: torch.Tensor,
+    t1: torch.Tensor,
+    step: float,
+    mode: SampleMode = "trilinear",
+    channels: torch.Tensor | None = None,
+    with_index: bool = True,
+) -> MarchSamples:
+    """Sample N rays ``origins + t dirs`` (task frame, ``(N, 3)`` each) from ``t0`` to ``t1`` ``(N,)``
+    every ``step`` metres of arc length.
+
+    ``channels`` is the ``(2, R, R, R)`` stack from :func:`observed_channels` (computed when not
+    given; pass it to reuse across calls). ``with_index=False`` skips the voxel indices (trilinear
+    mode only; ``index`` is then empty).
+    """
+    R, v = grid.resolution, grid.voxel_size
+    dev = origins.device
+    n = origins.shape[0]
+    norm = dirs.norm(dim=-1).clamp(min=1e-12)
+    dt = step / norm  # (N,) parameter increment per step
+    counts = torch.where(t1 >= t0, torch.floor((t1 - t0) / dt + 1e-4).long() + 1, torch.zeros_like(t0, dtype=torch.long))
+    n_steps = max(int(counts.max().item()), 1) if n else 1
+    s = torch.arange(n_steps, device=dev)
+    valid = s[None] < counts[:, None]  # (N, S)
+    t = torch.addcmul(t0[:, None], s[None].to(origins.dtype), dt[:, None])
+    # continuous voxel coordinates (voxel i spans [i, i + 1)) as one affine map of t
+    a = origins / v
+    b = dirs / v
+    need_index = with_index or mode == "nearest"
+    flat = torch.empty((0,), dtype=torch.long, device=dev)
+    inside = valid
+    if need_index:
+        ijk = torch.floor(a[:, None] + t[..., None] * b[:, None]).long()  # (N, S, 3)
+        inside = valid & ((ijk >= 0) & (ijk < R)).all(-1)
+        flat = (ijk[..., 0] * R + ijk[..., 1]) * R + ijk[..., 2]
+        flat = torch.where(inside, flat, torch.full_like(flat, -1))
+    if mode == "nearest":
+        safe = flat.clamp(min=0)
+        value = grid.tsdf.reshape(-1)[safe]
+        observed = inside & (grid.weight.reshape(-1)[safe] > 0)
+    elif mode == "trilinear":
+        ch = observed_channels(grid) if channels is None else channels
+        # grid_sample coordinates: order (k, j, i), centres at -1 ... +1 (align_corners)
+        k = 2.0 / (R - 1)
+        ag = (a.flip(-1) - 0.5) * k - 1.0
+        bg = b.flip(-1) * k
+        g = ag[:, None] + t[..., None] * bg[:, None]  # (N, S, 3)
+        smp = F.grid_sample(ch[None], g.reshape(1, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
+                            align_corners=True).reshape(2, n, n_steps)
+        frac = smp[1]
+        value = smp[0] / frac.clamp(min=1e-6)
+        observed = valid & (frac >= _OBSERVED_FRACTION)
+    else:
+        raise ValueError(f"march: mode must be 'trilinear' or 'nearest', got {mode!r}")
+    return MarchSamples(t, value, observed, flat, valid)
+
+
+def observed_channels(grid: GridTensors) -> torch.Tensor:
+    """``(2, R, R, R)``: tsdf * observed and observed (0/1), for masked trilinear sampling."""
+    obs = (grid.weight > 0).to(grid.tsdf.dtype)
+    return torch.stack([grid.tsdf * obs, obs])
+
+
+def first_crossing(ms: MarchSamples, kind: Literal["surface", "any"] = "surface") -> tuple[torch.Tensor, torch.Tensor]:
+    """First sign change along each ray between two consecutive observed samples.
+
+    ``kind="surface"``: from + to - (a surface seen from the front); ``"any"``: either way (also
+    leaving an object through its observed front side). Returns ``(step (N,) long, t (N,))``: the
+    index of the sample *after* the crossing (-1 where none) and the interpolated zero crossing's
+    ray parameter (0 where none).
+    """
+    a, b = ms.value[:, :-1], ms.value[:, 1:]
+    both = ms.observed[:, :-1] & ms.observed[:, 1:]
+    down = (a > 0) & (b <= 0)
+    cross = both & (down if kind == "surface" else down | ((a <= 0) & (b > 0)))
+    n, s1 = cross.shape
+    if s1 == 0:
+        return torch.full((n,), -1, dtype=torch.long, device=ms.t.device), ms.t.new_zeros(n)
+    has = cross.any(1)
+    j = torch.argmax(cross.to(torch.uint8), dim=1)  # first True
+    ar = torch.arange(n, device=ms.t.device)
+    fa, fb = a[ar, j], b[ar, j]
+    ta, tb = ms.t[ar, j], ms.t[ar, j + 1]
+    denom = fa - fb
+    w = torch.where(denom.abs() > 1e-9, fa / denom, torch.full_like(fa, 0.5)).clamp(0.0, 1.0)
+    t_hit = torch.where(has, ta + w * (tb - ta), torch.zeros_like(ta))
+    step = torch.where(has, j + 1, torch.full_like(j, -1))
+    return step, t_hit
+
+
+@dataclass
+class RaycastResult:
+    """What the TSDF shows from K views.
+
+    depth: (K, H, W) float32 z-depth metres of the first + to - crossing (0: no surface);
+    hit: (K, H, W) bool; voxel_indices: (K, H, W, S) long flat voxel indices
+    ``(i * R + j) * R + k`` of the samples before the hit (-1 elsewhere), only when asked for.
+    """
+
+    depth: torch.Tensor
+    hit: torch.Tensor
+    voxel_indices: torch.Tensor | None = None
+
+    def depth_numpy(self) -> NDArray[np.float32]:
+        return self.depth.detach().cpu().numpy().astype(np.float32)
+
+
+def as_pose_batch(T_world_cam: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Camera poses as a (K, 4, 4) float64 batch (a single (4, 4) becomes K = 1)."""
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    if T.shape == (4, 4):
+        T = T[None]
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"T_world_cam must be (K, 4, 4) or (4, 4), got shape {T.shape}")
+    return T
+
+
+@torch.no_grad()
+def raycast(
+    tsdf: TSDFVolume | TSDFSnapshot,
+    T_world_cam: NDArray[np.floating],
+    intrinsics: CameraIntrinsics,
+    step_voxels: float = 0.5,
+    mode: SampleMode = "trilinear",
+    return_voxels: bool = False,
+    near: float = 0.0,
+    far: float = 10.0,
+    max_samples_per_chunk: int = 4_000_000,
+) -> RaycastResult:
+    """Render the TSDF's surface from ``T_world_cam`` ``(K, 4, 4)`` (or one ``(4, 4)``) with
+    ``intrinsics`` (any resolution; a scaled-down camera keeps it cheap).
+
+    Rays are clipped to the cube and to ``[near, far]`` z-depth and sampled every
+    ``step_voxels`` voxels. ``return_voxels`` adds the flat indices of the voxels each ray passed
+    before its hit (all its voxels in the cube when it hits nothing).
+    """
+    grid = GridTensors.of(tsdf)
+    T = as_pose_batch(T_world_cam)
+    K, H, W = len(T), intrinsics.height, intrinsics.width
+    dev = grid.device
+    T_task_cam = torch.as_tensor(grid.T_task_world() @ T, dtype=torch.float32, device=dev)
+    origins, dirs = camera_rays(T_task_cam, intrinsics)
+    n_pix = H * W
+    o = origins[:, None].expand(K, n_pix, 3).reshape(-1, 3)
+    d = dirs.reshape(-1, 3)
+    lo = torch.zeros(3, device=dev)
+    hi = torch.full((3,), grid.size, device=dev)
+    t_near, t_far = ray_box(o, d, lo, hi)
+    t0 = t_near.clamp(min=near)
+    t1 = t_far.clamp(max=far)
+    N = o.shape[0]
+    depth = torch.zeros(N, device=dev)
+    hit = torch.zeros(N, dtype=torch.bool, device=dev)
+    step = step_voxels * grid.voxel_size
+    dt = step / d.norm(dim=-1).clamp(min=1e-12)
+    n_steps = torch.where(t1 > t0, torch.floor((t1 - t0) / dt + 1e-4).long() + 1, torch.zeros_like(t0, dtype=torch.long))
+    ch = observed_channels(grid) if mode == "trilinear" else None
+    S = int(n_steps.max().item()) if N else 0
+    voxels = torch.full((N, max(S, 1)), -1, dtype=torch.long, device=dev) if return_voxels else None
+    # march in blocks of steps (each block overlaps the next by one sample so no crossing is
+    # missed) and drop the rays that have hit: most rays stop well before leaving the cube
+    block = 32
+    alive = torch.nonzero(n_steps > 0).squeeze(1)
+    chunk = max(1, max_samples_per_chunk // (block + 1))
+    for b0 in range(0, max(S, 1), block):
+        if len(alive) == 0:
+            break
+        alive = alive[n_steps[alive] > b0]
+        still: list[torch.Tensor] = []
+        for c0 in range(0, len(alive), chunk):
+            sel = alive[c0:c0 + chunk]
+            ts = t0[sel] + b0 * dt[sel]
+            te = t0[sel] + (torch.minimum(n_steps[sel] - 1, torch.full_like(n_steps[sel], b0 + block)) * dt[sel])
+            ms = march(grid, o[sel], d[sel], ts, te, step, mode, ch, with_index=return_voxels)
+            j, t_hit = first_crossing(ms, "surface")
+            got = j >= 0
+            depth[sel[got]] = t_hit[got]
+            hit[sel[got]] = True
+            if voxels is not None:
+                # samples of this block before the hit (the block's last sample is the next one's first)
+                idx = ms.index[:, :block]
+                s_ = torch.arange(idx.shape[1], device=dev)
+                before = torch.where(got[:, None], s_[None] < j[:, None], torch.ones_like(idx, dtype=torch.bool))
+                w = min(block, S - b0, idx.shape[1])
+                voxels[sel, b0:b0 + w] = torch.where(before, idx, torch.full_like(idx, -1))[:, :w]
+            still.append(sel[~got])
+        alive = torch.cat(still) if still else alive[:0]
+    if voxels is not None:
+        voxels = voxels.reshape(K, H, W, -1)
+    return RaycastResult(depth.reshape(K, H, W), hit.reshape(K, H, W), voxels)
