@@ -1,0 +1,87 @@
+"""Names shared by the writers and readers: MCAP topics and frames, Rerun entity paths, timelines.
+
+MCAP (``episode.mcap``), Foxglove protobuf schemas unless noted; all messages of step ``i`` are
+logged at ``log_time = (i + 1) * step_period`` (one step per second by default, so Foxglove and
+Rerun play an episode back step by step); header timestamps carry the source's clock
+(``Observation.stamp``: sim time or bag time)::
+
+    /tf                      FrameTransform  world->base, world->camera, world->task,
+                                             world->candidate_<i>, world->chosen
+    /camera/calibration      CameraCalibration (frame camera)
+    /camera/depth            RawImage 32FC1 metres (frame camera), exact float32
+    /chosen/calibration      CameraCalibration of the imagined images (frame chosen)
+    /chosen/imagined_depth   RawImage 32FC1 metres, the chosen candidate's imagined depth
+    /chosen/quality_map      RawImage 32FC1 in [0, 1] (NaN: no grasp projects there)
+    /world/tsdf              VoxelGrid (frame task), fields tsdf, weight float32, exact
+    /world/tsdf/surface      PointCloud (frame world) of near-surface voxel centres
+    /world/scene             SceneUpdate: object meshes, target bbox (at start)
+    /world/grasps            SceneUpdate: grippers coloured by quality, the best one highlighted
+    /world/candidates        SceneUpdate: candidate frustums coloured by score, chosen highlighted
+    /world/executed_grasp    SceneUpdate (at end)
+    /metrics                 acevis.StepSummary (plots: best quality, scores, timings)
+    /acevis/episode_start    acevis.Record: the EpisodeStart, exact
+    /acevis/step             acevis.Record: the StepRecord (depth and TSDF by reference), exact
+    /acevis/episode_end      acevis.Record: the EpisodeEnd, exact
+    metadata "acevis"        config, seed, versions, checkpoint hash, git commit, ...
+    metadata "acevis.end"    outcome, views, stop reason, times (when the episode finished)
+
+Rerun (``episode.rrd``), timelines ``step`` (sequence) and ``sim_time`` (duration, seconds)::
+
+    /world                       view coordinates (right-handed, z up)
+    /world/scene/<name>          Mesh3D of each object (target in orange), static
+    /world/target_bbox           Boxes3D, static
+    /world/base                  Transform3D + axes
+    /world/tsdf/mesh             Mesh3D of the TSDF zero level set
+    /world/tsdf/bounds           Boxes3D of the TSDF cube
+    /world/camera                Transform3D + Pinhole of the observation
+    /world/camera/depth          depth image (PNG uint16 mm by default)
+    /world/candidates/<i>        Transform3D + Pinhole coloured by score; AnyValues score, reachable
+    /world/candidates/<i>/imagined_depth, /quality_map   the candidate's imagined images
+    /world/chosen                the chosen candidate (highlighted frustum)
+    /world/chosen/imagined_depth, /world/chosen/quality_map
+    /world/grasps                LineStrips3D grippers coloured by quality; AnyValues quality, width
+    /world/grasps/best           the best grasp, highlighted
+    /world/executed_grasp        the executed grasp (at the end)
+    /metrics/best_quality, /metrics/max_score, /metrics/chosen_score, /metrics/n_grasps,
+    /metrics/scores/<i>, /metrics/timings/<stage>     Scalars
+    /episode                     TextDocument (config, provenance), /episode/log TextLog per step
+"""
+
+from __future__ import annotations
+
+TOPIC_TF = "/tf"
+TOPIC_CALIB = "/camera/calibration"
+TOPIC_DEPTH = "/camera/depth"
+TOPIC_CHOSEN_CALIB = "/chosen/calibration"
+TOPIC_CHOSEN_DEPTH = "/chosen/imagined_depth"
+TOPIC_CHOSEN_QUALITY = "/chosen/quality_map"
+TOPIC_TSDF = "/world/tsdf"
+TOPIC_SURFACE = "/world/tsdf/surface"
+TOPIC_SCENE = "/world/scene"
+TOPIC_GRASPS = "/world/grasps"
+TOPIC_CANDIDATES = "/world/candidates"
+TOPIC_EXECUTED = "/world/executed_grasp"
+TOPIC_METRICS = "/metrics"
+TOPIC_START = "/acevis/episode_start"
+TOPIC_STEP = "/acevis/step"
+TOPIC_END = "/acevis/episode_end"
+
+FRAME_WORLD = "world"
+FRAME_BASE = "base"
+FRAME_CAMERA = "camera"
+FRAME_TASK = "task"
+FRAME_CHOSEN = "chosen"
+
+
+def frame_candidate(i: int) -> str:
+    return f"candidate_{i}"
+
+
+METADATA_START = "acevis"
+METADATA_END = "acevis.end"
+
+STEP_PERIOD_NS = 1_000_000_000
+"""Default spacing of steps on the MCAP log-time axis."""
+
+RR_TIMELINE_STEP = "step"
+RR_TIMELINE_SIM = "sim_time"

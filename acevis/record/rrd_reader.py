@@ -1,0 +1,191 @@
+"""A small reader of acevis ``.rrd`` files (Rerun 0.41 ``rerun.chunk.RrdReader``), enough to check
+what a recording holds: entity paths, components, steps, depth images and scalar series.
+
+The ``.rrd`` is for viewing; the exact data lives in the ``.mcap`` (:func:`acevis.record.open`).
+"""
+
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+_CONTROL = "rerun.controls.RowId"
+
+
+@dataclass
+class EntityData:
+    """What was logged at one entity path: components -> list of (step or None, value) rows."""
+
+    path: str
+    rows: dict[str, list[tuple[int | None, Any]]] = field(default_factory=dict)
+    static: bool = False
+
+    @property
+    def components(self) -> set[str]:
+        return set(self.rows)
+
+    def latest(self, component: str) -> Any:
+        rows = self.rows.get(component) or []
+        return rows[-1][1] if rows else None
+
+
+@dataclass
+class RrdContents:
+    """The contents of an ``.rrd``: ``entities`` by path, ``recording_id``, ``application_id``,
+    ``has_blueprint`` and ``properties`` (``/__properties/...`` entities as plain dicts)."""
+
+    path: Path
+    entities: dict[str, EntityData]
+    recording_id: str
+    application_id: str
+    has_blueprint: bool
+    timelines: set[str]
+
+    @property
+    def entity_paths(self) -> set[str]:
+        return set(self.entities)
+
+    def steps(self) -> list[int]:
+        """Every value of the ``step`` timeline that holds data."""
+        out: set[int] = set()
+        for e in self.entities.values():
+            for rows in e.rows.values():
+                out.update(s for s, _ in rows if s is not None)
+        return sorted(out)
+
+    def depth_image_sizes(self, entity: str = "/world/camera/depth") -> dict[int, tuple[int, int]]:
+        """``{step: (width, height)}`` of the depth images at ``entity`` (encoded or raw)."""
+        e = self.entities.get(entity)
+        if e is None:
+            raise KeyError(f"{self.path}: no entity {entity}; have {sorted(self.entities)[:20]}...")
+        out: dict[int, tuple[int, int]] = {}
+        for step, blob in e.rows.get("EncodedDepthImage:blob", []):
+            out[step if step is not None else -1] = _png_size(bytes(blob))
+        for step, fmt in e.rows.get("DepthImage:format", []):
+            out[step if step is not None else -1] = (int(fmt["width"]), int(fmt["height"]))
+        return out
+
+    def depth_images(self, entity: str = "/world/camera/depth") -> dict[int, NDArray[np.float32]]:
+        """``{step: depth (H, W) float32 metres}`` decoded from PNG or raw buffers and ``meter``."""
+        e = self.entities[entity]
+        meters = {s: float(v) for s, v in e.rows.get("EncodedDepthImage:meter", []) + e.rows.get("DepthImage:meter", [])}
+        out: dict[int, NDArray[np.float32]] = {}
+        for step, blob in e.rows.get("EncodedDepthImage:blob", []):
+            raw = _decode_png16(bytes(blob))
+            out[step] = (raw.astype(np.float64) / meters.get(step, 1.0)).astype(np.float32)
+        fmts = dict(e.rows.get("DepthImage:format", []))
+        for step, buf in e.rows.get("DepthImage:buffer", []):
+            f = fmts[step]
+            dt = _channel_dtype(int(f["channel_datatype"]))
+            a = np.frombuffer(bytes(buf), dt).reshape(int(f["height"]), int(f["width"]))
+            out[step] = (a.astype(np.float64) / meters.get(step, 1.0)).astype(np.float32)
+        return out
+
+    def scalars(self, entity: str) -> dict[int, float]:
+        """``{step: value}`` of a ``Scalars`` series."""
+        e = self.entities[entity]
+        return {s: float(v[0] if isinstance(v, list | tuple) else v) for s, v in e.rows.get("Scalars:scalars", [])
+                if s is not None}
+
+    def properties(self, name: str) -> dict[str, Any]:
+        """A recording property sent with ``send_property(name, AnyValues(...))``."""
+        e = self.entities.get(f"/__properties/{name}")
+        if e is None:
+            return {}
+        return {k: (v[-1][1][0] if isinstance(v[-1][1], list) and len(v[-1][1]) == 1 else v[-1][1])
+                for k, v in e.rows.items()}
+
+
+def _channel_dtype(code: int) -> Any:
+    """Rerun ChannelDatatype code -> numpy dtype."""
+    import rerun as rr
+
+    name = rr.ChannelDatatype(code).name.lower()
+    return np.dtype({"u8": np.uint8, "i8": np.int8, "u16": np.uint16, "i16": np.int16, "u32": np.uint32,
+                     "i32": np.int32, "u64": np.uint64, "i64": np.int64, "f16": np.float16, "f32": np.float32,
+                     "f64": np.float64}[name])
+
+
+def _png_size(blob: bytes) -> tuple[int, int]:
+    if blob[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError("not a PNG blob")
+    w, h = struct.unpack(">II", blob[16:24])
+    return int(w), int(h)
+
+
+def _decode_png16(blob: bytes) -> NDArray[np.uint16]:
+    try:
+        import cv2
+
+        a = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_UNCHANGED)
+        if a is not None:
+            return a
+    except ImportError:
+        pass
+    import io
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(blob)))
+
+
+def read_rrd(path: str | Path) -> RrdContents:
+    """Read every chunk of the (first) recording in an ``.rrd`` into :class:`RrdContents`."""
+    import rerun.chunk as rc
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer" on files of killed runs
+        reader = rc.RrdReader(path)
+        recs = reader.recordings()
+        bps = reader.blueprints()
+        entities: dict[str, EntityData] = {}
+        timelines: set[str] = set()
+        for chunk in reader.stream():
+            batch = chunk.to_record_batch()
+            meta = batch.schema.metadata or {}
+            ep = meta.get(b"rerun:entity_path", b"").decode()
+            ent = entities.setdefault(ep, EntityData(ep))
+            names = batch.schema.names
+            index_cols = [n for n in names if _is_index(batch.schema.field(n))]
+            timelines.update(index_cols)
+            ent.static = ent.static or not index_cols
+            steps = batch.column("step").to_pylist() if "step" in names else [None] * batch.num_rows
+            for n in names:
+                if n == _CONTROL or n in index_cols:
+                    continue
+                vals = batch.column(n).to_pylist()
+                rows = ent.rows.setdefault(n, [])
+                for s, v in zip(steps, vals):
+                    if v is None:
+                        continue
+                    rows.append((s, v[0] if isinstance(v, list) and len(v) == 1 else v))
+    return RrdContents(path, entities, recs[0].recording_id if recs else "", recs[0].application_id if recs else "",
+                       bool(bps), timelines)
+
+
+def _is_index(f: Any) -> bool:
+    md = f.metadata or {}
+    return md.get(b"rerun:kind") == b"index"
+
+
+def rerun_cli() -> str:
+    """Path of the ``rerun`` executable next to this Python (the venv's)."""
+    exe = Path(sys.executable).parent / "rerun"
+    return str(exe) if exe.exists() else "rerun"
+
+
+def verify_rrd(path: str | Path, check_footers: bool = True) -> subprocess.CompletedProcess[str]:
+    """Run ``rerun rrd verify`` on ``path`` (``check_footers=False`` for files of killed runs)."""
+    cmd = [rerun_cli(), "rrd", "verify", *([] if check_footers else ["--check-footers", "false"]), str(path)]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
