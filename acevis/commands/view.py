@@ -1,0 +1,99 @@
+"""Open episode recordings in the Viser web app: scrub through the steps, toggle layers, and ask the
+model what it imagines from any view (drag the camera gizmo or use your browser's camera).
+
+With no PATH the bundled sample recording (recordings/*.mcap) opens. The app binds 127.0.0.1
+unless --host says otherwise, and prints its URL. Several PATHs open together (a dropdown picks
+one); a file that cannot be read is named with the reason.
+
+examples:
+  acevis view out/ep0/episode.mcap                 one run (the file, or its folder)
+  acevis view out/a/episode.mcap out/b/episode.mcap   compare two runs
+  acevis view                                      the bundled sample episode
+  acevis view out/ep0 --port 8090 --host 0.0.0.0   serve to the local network
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("paths", nargs="*", metavar="PATH",
+                   help="episode recordings (.mcap written by `acevis run`, or a run folder); default: the sample")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--checkpoint", default=None, help="ACE-NBV checkpoint for 'imagine' (default: the shipped one)")
+    p.add_argument("--device", default="cpu", help="torch device for the model (cpu or cuda)")
+    p.add_argument("--no-model", action="store_true", help="do not load the model (information gain only)")
+
+
+def resolve_paths(paths: list[str]) -> tuple[list[Path], str]:
+    """The files to open and a note about where they came from ("" when given)."""
+    if paths:
+        return [Path(p) for p in paths], ""
+    from acevis.viewer.episodes import sample_recordings, sniff
+
+    samples = [p for p in sample_recordings() if _is_episode(p, sniff)]
+    if not samples:
+        return [], ("no PATH given and no sample recording is bundled (recordings/*.mcap holds no acevis "
+                    "episode yet): pass a recording, e.g. `acevis view out/ep0/episode.mcap` "
+                    "(write one with `acevis run --out out/ep0`)")
+    return samples[:1], f"no PATH given: opening the sample recording {samples[0]}"
+
+
+def _is_episode(path: Path, sniff) -> bool:  # type: ignore[no-untyped-def]
+    try:
+        return sniff(path) != "ros2-bag"
+    except Exception:
+        return False
+
+
+def main(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from acevis.viewer.episodes import RecordingError, load_recording
+
+    console = Console(stderr=True)
+    paths, note = resolve_paths(list(args.paths))
+    if not paths:
+        print(f"acevis view: {note}", file=sys.stderr)
+        return 2
+    if note:
+        console.print(note)
+    episodes, failed = [], []
+    for p in paths:
+        try:
+            with console.status(f"loading {p} ..."):
+                ep = load_recording(p)
+        except RecordingError as e:
+            print(f"acevis view: {e}", file=sys.stderr)
+            failed.append(p)
+            continue
+        episodes.append(ep)
+        extra = f" ({ep.problem})" if ep.problem else ""
+        console.print(f"loaded {ep.label}: {ep.n_steps} steps{extra}")
+    if not episodes:
+        return 2
+
+    from acevis.viewer.app import ViewerApp
+    from acevis.viewer.scoring import InformationGainScorer, default_scorers
+
+    if args.no_model:
+        scorers, notes = [InformationGainScorer()], ["ace-nbv: not loaded (--no-model)"]
+    else:
+        with console.status("loading the ACE-NBV model ..."):
+            scorers, notes = default_scorers(args.checkpoint, args.device)
+    for n in notes:
+        console.print(f"[yellow]note[/yellow]: {n}")
+    app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes)
+    moved = f" (port {args.port} was taken)" if app.server.get_port() != args.port and args.port != 0 else ""
+    print(f"acevis viewer at {app.url}{moved}: open it in a browser; Ctrl-C to quit", flush=True)
+    try:
+        app.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.close()
+    return 0

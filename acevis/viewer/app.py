@@ -1,0 +1,334 @@
+"""The viewer application: one viser server, the scene layers, the panels and the state that ties
+them together (which episode, which step, which candidate, playing or not).
+
+Every change goes through :class:`ViewerApp` methods (``set_step``, ``select_candidate``, ...),
+whether it comes from a GUI callback, the play thread, a live run or a test, so the scene and the
+panels never disagree. All GUI state is shared by every connected browser.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from acevis.viewer.episodes import ViewerEpisode
+from acevis.viewer.imagine_panel import ImaginePanel, StepContext
+from acevis.viewer.layers import SceneLayers
+from acevis.viewer.panels import (
+    NONE_OPTION,
+    LayersPanel,
+    PlaybackPanel,
+    PlotPanel,
+    SummaryPanel,
+    ViewsPanel,
+    candidate_options,
+    option_index,
+)
+from acevis.viewer.scoring import ViewScorer
+
+
+@dataclass
+class ViewerState:
+    """What is on screen: ``episode`` index into the app's episodes, ``step`` index, ``selected``
+    candidate (None: follow the chosen one), ``playing``."""
+
+    episode: int = 0
+    step: int = 0
+    selected: int | None = None
+    playing: bool = False
+
+
+class ViewerApp:
+    """The acevis web app (see module docstring).
+
+    episodes: what to show (more can be added with :meth:`add_episode`); host/port: where to serve
+    (port 0 picks a free one; a taken port moves to the next free one: read :attr:`url`);
+    scorers: the interactive scorers (default: :func:`acevis.viewer.scoring.default_scorers`);
+    notes: lines shown under the scorer picker (why a scorer is missing); warm_up: run each
+    scorer once on the first step in the background, so the first "imagine" click does not pay
+    torch's one-off start-up costs.
+    """
+
+    def __init__(self, episodes: list[ViewerEpisode] | None = None, host: str = "127.0.0.1", port: int = 8080,
+                 scorers: list[ViewScorer] | None = None, notes: list[str] | None = None,
+                 verbose: bool = False, max_grasps: int = 25, title: str = "acevis", warm_up: bool = True) -> None:
+        import viser
+
+        self.episodes: list[ViewerEpisode] = list(episodes or [])
+        self.state = ViewerState()
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._drawing = False
+        self._closed = False
+        self.last_draw_seconds = 0.0
+        if scorers is None:
+            from acevis.viewer.scoring import default_scorers
+
+            scorers, found_notes = default_scorers()
+            notes = list(notes or []) + found_notes
+        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=verbose)
+        self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        gui = self.server.gui
+        self.status = gui.add_markdown("")
+        self.layers = SceneLayers(self.server, on_candidate_click=self.select_candidate, max_grasps=max_grasps)
+        self.playback = PlaybackPanel(gui, [e.label for e in self.episodes])
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Views", icon="camera"):
+            self.views = ViewsPanel(gui)
+        with tabs.add_tab("Imagine", icon="sparkles"):
+            self.imagine = ImaginePanel(self.server, gui, scorers, list(notes or []), self._step_context)
+        with tabs.add_tab("Plot", icon="chart-line"):
+            self.plot = PlotPanel(gui)
+        with tabs.add_tab("Episode", icon="info-circle"):
+            self.summary = SummaryPanel(gui)
+        with tabs.add_tab("Layers", icon="stack-2"):
+            self.layer_panel = LayersPanel(gui, self.layers, max_grasps)
+        self.tabs = tabs
+        self._wire()
+        self._player = threading.Thread(target=self._play_loop, name="acevis-viewer-play", daemon=True)
+        self._player.start()
+        if self.episodes:
+            self.set_episode(0)
+        else:
+            self.status.content = "no episode loaded yet: waiting for a run"
+        self._warm_thread: threading.Thread | None = None
+        if warm_up:
+            self._warm_thread = threading.Thread(target=self.warm_up, name="acevis-viewer-warm-up", daemon=True)
+            self._warm_thread.start()
+
+    # -- properties -----------------------------------------------------------------------------
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        return f"http://{shown}:{self.server.get_port()}"
+
+    @property
+    def episode(self) -> ViewerEpisode | None:
+        return self.episodes[self.state.episode] if self.episodes else None
+
+    @property
+    def record(self) -> Any:
+        ep = self.episode
+        return ep.step(self.state.step) if ep is not None and ep.steps else None
+
+    # -- wiring ---------------------------------------------------------------------------------
+    def _wire(self) -> None:
+        pb = self.playback
+
+        @pb.step.on_update
+        def _(_e: Any) -> None:
+            if int(pb.step.value) != self.state.step:
+                self.set_step(int(pb.step.value), from_slider=True)
+
+        @pb.play.on_click
+        def _(_e: Any) -> None:
+            self.set_playing(not self.state.playing)
+
+        @pb.recording.on_update
+        def _(_e: Any) -> None:
+            labels = [e.label for e in self.episodes]
+            if pb.recording.value in labels and labels.index(pb.recording.value) != self.state.episode:
+                self.set_episode(labels.index(pb.recording.value))
+
+        @self.views.candidate.on_update
+        def _(_e: Any) -> None:
+            if self._drawing:
+                return  # our own update while redrawing
+            k = option_index(self.views.candidate.value)
+            if k != self.state.selected:
+                self.select_candidate(k)
+
+        @self.layer_panel.n_grasps.on_update
+        def _(_e: Any) -> None:
+            self.layers.max_grasps = int(self.layer_panel.n_grasps.value)
+            self.refresh()
+
+    def _step_context(self) -> StepContext | None:
+        ep, rec = self.episode, self.record
+        if ep is None or rec is None or ep.start is None:
+            return None
+        return StepContext((ep.key, rec.step), rec, ep.start.setup.target_bbox)
+
+    # -- state changes --------------------------------------------------------------------------
+    def set_episode(self, index: int) -> None:
+        """Show episode ``index`` from its first step."""
+        with self._lock:
+            self.state = ViewerState(episode=max(0, min(int(index), len(self.episodes) - 1)), playing=self.state.playing)
+            ep = self.episode
+            assert ep is not None
+            self.playback.recording.value = ep.label
+            self.layers.show_episode(ep)
+            self.summary.show(ep)
+            self.playback.set_range(ep.n_steps)
+            self.imagine.frustum = None
+            self.set_step(0)
+            self.imagine.reset_query()
+
+    def set_step(self, i: int, from_slider: bool = False) -> None:
+        """Show step ``i`` (clamped) of the current episode."""
+        with self._lock:
+            ep = self.episode
+            if ep is None or not ep.steps:
+                return
+            i = max(0, min(int(i), ep.n_steps - 1))
+            changed = i != self.state.step
+            self.state.step = i
+            if changed:
+                self.state.selected = None
+            if not from_slider and int(self.playback.step.value) != i:
+                self.playback.step.value = i
+            self._draw()
+
+    def select_candidate(self, k: int | None) -> None:
+        """Outline candidate ``k`` (None: back to the chosen view) and show its images."""
+        with self._lock:
+            rec = self.record
+            if rec is None:
+                return
+            if k is not None and not 0 <= k < len(rec.candidates):
+                k = None
+            self.state.selected = k
+            self._draw()
+
+    def set_playing(self, playing: bool) -> None:
+        with self._lock:
+            ep = self.episode
+            if playing and ep is not None and self.state.step >= ep.n_steps - 1 and not ep.live:
+                self.set_step(0)  # play again from the start
+            self.state.playing = bool(playing)
+            self.playback.set_playing(self.state.playing)
+
+    def refresh(self) -> None:
+        """Redraw the current step (after a layer option changed or a live episode grew)."""
+        with self._lock:
+            self._draw()
+
+    def _draw(self) -> None:
+        ep, rec = self.episode, self.record
+        if ep is None or rec is None:
+            return
+        t0 = time.perf_counter()
+        sel = self.state.selected
+        self.layers.show_step(ep, self.state.step, sel)
+        opts = candidate_options(rec)
+        want = opts[sel + 1] if sel is not None and sel + 1 < len(opts) else NONE_OPTION
+        self._drawing = True
+        try:
+            if tuple(self.views.candidate.options) != tuple(opts):
+                self.views.candidate.options = opts
+            if self.views.candidate.value != want:
+                self.views.candidate.value = want
+        finally:
+            self._drawing = False
+        self.views.show(rec, sel)
+        self.plot.show(ep, self.state.step)
+        dt = time.perf_counter() - t0
+        n = ep.n_steps
+        live = " · live" if ep.live else ""
+        self.playback.step_text.content = (
+            f"step **{rec.step}** of {n - 1}{live} · best quality {rec.best_quality:.2f} · "
+            f"`{rec.stop_reason.value}`")
+        warn = f"  \n**{ep.problem}**" if ep.problem else ""
+        self.status.content = f"**{ep.label}**{warn}"
+        self.last_draw_seconds = dt
+
+    def _play_loop(self) -> None:
+        while not self._stop.is_set():
+            fps = float(self.playback.fps.value) if self.state.playing else 4.0
+            self._stop.wait(1.0 / max(fps, 0.1))
+            if not self.state.playing:
+                continue
+            ep = self.episode
+            if ep is None:
+                continue
+            if self.state.step >= ep.n_steps - 1:
+                if not ep.live:
+                    self.set_playing(False)
+                continue
+            self.set_step(self.state.step + 1)
+
+    def warm_up(self) -> None:
+        """Score the shown step's camera view once with every scorer (fills the feature cache and
+        torch's kernels); errors are ignored here and reported when the user clicks."""
+        ctx = self._step_context()
+        if ctx is None:
+            return
+        for s in self.imagine.scorers:
+            if self._stop.is_set():
+                return
+            try:
+                s.score(ctx.key, ctx.record, ctx.bbox, ctx.record.observation.T_world_cam[None])
+            except Exception:
+                pass
+
+    # -- live episodes --------------------------------------------------------------------------
+    def add_episode(self, ep: ViewerEpisode, show: bool = True) -> int:
+        """Add an episode (e.g. a new live run); returns its index."""
+        with self._lock:
+            self.episodes.append(ep)
+            labels = [e.label for e in self.episodes]
+            self.playback.recording.options = labels
+            self.playback.recording.visible = len(labels) > 1
+            idx = len(self.episodes) - 1
+            if show:
+                self.set_episode(idx)
+            return idx
+
+    def episode_changed(self, ep: ViewerEpisode) -> None:
+        """A live episode got a start, a step or its end: update the panels (and jump to the
+        newest step when "follow" is on and it is on screen)."""
+        with self._lock:
+            if self.episode is not ep:
+                return
+            labels = [e.label for e in self.episodes]
+            if self.playback.recording.options != tuple(labels):
+                self.playback.recording.options = labels
+                self.playback.recording.value = ep.label
+            self.playback.set_range(ep.n_steps)
+            self.summary.show(ep)
+            if ep.key != self.layers.episode_key:
+                self.layers.show_episode(ep)
+            if ep.steps and (self.playback.follow.value or self.state.step >= ep.n_steps):
+                self.set_step(ep.n_steps - 1)
+                if self.imagine.query_T is None:
+                    self.imagine.reset_query()
+            else:
+                self._draw()
+
+    # -- lifetime -------------------------------------------------------------------------------
+    def wait_for_client(self, timeout: float = 30.0) -> bool:
+        """Block until a browser is connected (True) or ``timeout`` seconds pass (False)."""
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if self.server.get_clients():
+                return True
+            time.sleep(0.05)
+        return False
+
+    def serve_forever(self) -> None:
+        """Block until interrupted (Ctrl-C), then close."""
+        try:
+            while not self._stop.is_set():
+                self._stop.wait(0.5)
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the play thread and the server (idempotent)."""
+        if self._closed:
+            return
+        self._stop.set()
+        self._closed = True
+        self._player.join(timeout=2.0)
+        if self._warm_thread is not None:
+            self._warm_thread.join(timeout=10.0)
+        self.server.stop()
+
+    def __enter__(self) -> ViewerApp:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

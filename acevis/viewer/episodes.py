@@ -1,0 +1,169 @@
+"""The episodes the viewer shows: loaded from recordings, or filled live by a running loop.
+
+A :class:`ViewerEpisode` holds the same objects the loop hands its sinks (``EpisodeStart``,
+``StepRecord`` list, ``EpisodeEnd``), so a replayed recording and a live run look identical to
+the rest of the app. :func:`load_recording` opens a file and raises :class:`RecordingError`
+naming the file and the reason when it cannot.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from acevis.core.records import EpisodeEnd, EpisodeStart, StepRecord
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+"""First 8 bytes of every MCAP file."""
+
+
+class RecordingError(RuntimeError):
+    """A file the viewer cannot show; the message names the file and why."""
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        super().__init__(f"cannot open {self.path}: {reason}")
+
+
+@dataclass
+class ViewerEpisode:
+    """One episode on screen: ``start`` (None until a live run starts), ``steps`` in order,
+    ``end`` (None while running or when the recording was cut short). ``label`` names it in the
+    recording dropdown; ``path`` is the file it came from (None when live); ``problem`` says what
+    is wrong with it, if anything (e.g. a truncated file). ``version`` increases whenever a live
+    episode changes."""
+
+    label: str
+    start: EpisodeStart | None
+    steps: list[StepRecord] = field(default_factory=list)
+    end: EpisodeEnd | None = None
+    path: Path | None = None
+    live: bool = False
+    problem: str = ""
+    version: int = 0
+    lock: threading.RLock = field(default_factory=threading.RLock, repr=False, compare=False)
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.steps)
+
+    @property
+    def key(self) -> str:
+        """Identifies the episode in caches (episode id, else the label)."""
+        return self.start.episode_id if self.start is not None else self.label
+
+    def step(self, i: int) -> StepRecord:
+        """Step ``i`` (clamped into range); raises IndexError when there are no steps yet."""
+        if not self.steps:
+            raise IndexError(f"episode {self.label!r} has no steps yet")
+        return self.steps[max(0, min(int(i), len(self.steps) - 1))]
+
+
+def episode_label(start: EpisodeStart | None, path: Path | None = None) -> str:
+    """``"<file name> · <policy> seed <seed>"`` (or the live form)."""
+    who = f"{start.policy} seed {start.setup.seed}" if start is not None else "waiting for an episode"
+    return f"{path.name} · {who}" if path is not None else f"live · {who}"
+
+
+def sniff(path: Path) -> str:
+    """What kind of file ``path`` is, from its MCAP header alone (works on truncated files):
+    ``"ros2-bag"`` (profile ``ros2``: a recorded session) or ``"mcap"`` (anything else, e.g. an
+    episode written by acevis).
+
+    Raises :class:`RecordingError` for missing files, folders and files that are not MCAP.
+    """
+    if not path.exists():
+        raise RecordingError(path, "no such file")
+    if path.is_dir():
+        if (path / "episode.mcap").is_file():
+            return "episode-folder"
+        mcaps = sorted(path.glob("*.mcap"))
+        hint = f" (it holds {', '.join(p.name for p in mcaps[:3])}: pass one of those)" if mcaps else ""
+        raise RecordingError(path, f"it is a folder without an episode.mcap{hint}")
+    try:
+        with path.open("rb") as f:
+            head = f.read(4096)
+    except OSError as e:
+        raise RecordingError(path, f"it cannot be read ({e.strerror or e})") from e
+    if not head.startswith(MCAP_MAGIC):
+        what = "it is empty" if not head else "it is not an MCAP file (wrong magic bytes)"
+        if path.suffix == ".rrd":
+            what += "; .rrd files open in the Rerun viewer (`rerun FILE`): pass the episode's .mcap here"
+        raise RecordingError(path, what)
+    try:
+        import io
+
+        from mcap import records as R
+        from mcap.stream_reader import StreamReader
+
+        for rec in StreamReader(io.BytesIO(head), skip_magic=False, emit_chunks=False).records:
+            if isinstance(rec, R.Header):
+                return "ros2-bag" if rec.profile == "ros2" else "mcap"
+            break
+    except Exception:  # a header cut short: let the episode reader say what is wrong
+        pass
+    return "mcap"
+
+
+def _reader() -> Callable[[Path], Any]:
+    """``acevis.record.open`` when the record layer exports it, else its MCAP reader."""
+    import acevis.record as record
+
+    opener = getattr(record, "open", None)
+    if opener is not None:
+        return opener
+    from acevis.record.mcap_reader import read_episode
+
+    return read_episode
+
+
+def load_recording(path: str | Path) -> ViewerEpisode:
+    """Open an acevis episode recording (``.mcap``, or a run folder holding ``episode.mcap``).
+
+    Raises :class:`RecordingError` naming the file and the reason (missing, not MCAP, not an
+    acevis episode, a ROS 2 bag that must be run through the engine first, no steps). A file left
+    by a killed run opens with the steps it holds; ``problem`` then says so.
+    """
+    p = Path(path)
+    kind = sniff(p)
+    if kind == "episode-folder":
+        p = p / "episode.mcap"
+        kind = sniff(p)
+    if kind == "ros2-bag":
+        raise RecordingError(
+            p, "it is a recorded session (ROS 2 bag), not an acevis episode: run the engine on it first, "
+            f"e.g. `acevis run --source bag:{p} --bbox x0,y0,z0,x1,y1,z1 --view`, then open the "
+            "episode.mcap it writes")
+    try:
+        ep = _reader()(p)
+    except RecordingError:
+        raise
+    except Exception as e:
+        msg = str(e)
+        prefix = f"{p}: "
+        raise RecordingError(p, msg[len(prefix):] if msg.startswith(prefix) else f"{type(e).__name__}: {msg}") from e
+    steps = list(ep.steps)
+    if not steps:
+        raise RecordingError(p, "the episode has no steps (was the run killed before its first view?)")
+    problem = ""
+    if getattr(ep, "truncated", False):
+        problem = f"the recording is incomplete ({getattr(ep, 'problem', '') or 'no footer'}): showing its {len(steps)} steps"
+    return ViewerEpisode(episode_label(ep.start, p), ep.start, steps, getattr(ep, "end", None), path=p,
+                         problem=problem)
+
+
+def sample_recordings(root: Path | None = None) -> list[Path]:
+    """The sample recordings that ship with acevis (``recordings/*.mcap`` next to the package,
+    or under the current directory), sorted by name."""
+    here = Path(__file__).resolve().parents[2]
+    roots = [root] if root is not None else [here / "recordings", Path.cwd() / "recordings"]
+    seen: dict[Path, None] = {}
+    for r in roots:
+        if r.is_dir():
+            for f in sorted(r.glob("*.mcap")):
+                seen.setdefault(f.resolve(), None)
+    return list(seen)

@@ -1,0 +1,247 @@
+"""GUI panels of the replay: playback, layer toggles, the selected view's images, the plot over
+steps and the episode summary. Each panel only builds and fills widgets; the app wires the
+callbacks (:mod:`acevis.viewer.app`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from acevis.core.records import CandidateView, StepRecord
+from acevis.viewer import colormaps as cm
+from acevis.viewer.episodes import ViewerEpisode
+from acevis.viewer.layers import LAYERS, SceneLayers
+
+IMAGE_HEIGHT = 180
+"""Images in the panel are upscaled (nearest) to at least this many rows."""
+NONE_OPTION = "(none)"
+
+
+def decimate(img: NDArray, max_rows: int) -> NDArray:
+    """Every n-th row and column so that ``img`` has at most ``max_rows`` rows (bandwidth)."""
+    f = int(np.ceil(img.shape[0] / max_rows)) if img.shape[0] > max_rows else 1
+    return img[::f, ::f]
+
+
+class PlaybackPanel:
+    """Recording picker, step slider, play/pause and speed."""
+
+    def __init__(self, gui: Any, labels: list[str]) -> None:
+        self.gui = gui
+        self.recording = gui.add_dropdown("recording", labels or ["(no recording)"],
+                                          initial_value=(labels or ["(no recording)"])[0],
+                                          hint="the loaded recordings; pick one to replay")
+        self.recording.visible = len(labels) > 1
+        self.step = gui.add_slider("step", min=0, max=1, step=1, initial_value=0,
+                                   hint="the step (view) of the episode shown")
+        self.step_text = gui.add_markdown("")
+        with gui.add_folder("play", expand_by_default=True):
+            self.play = gui.add_button("play", icon="player-play", hint="step through the episode")
+            self.fps = gui.add_slider("steps per second", min=0.25, max=4.0, step=0.25, initial_value=1.0)
+            self.follow = gui.add_checkbox("follow the live run", initial_value=True, visible=False,
+                                           hint="jump to each new step as the running episode produces it")
+
+    def set_range(self, n_steps: int) -> None:
+        """Steps 0..n-1; a one-step episode keeps the slider at 0 (disabled)."""
+        n = max(int(n_steps), 1)
+        self.step.max = max(n - 1, 1)
+        self.step.disabled = n <= 1
+        self.step.marks = tuple((i, str(i)) for i in range(n)) if n <= 12 else None
+
+    def set_playing(self, playing: bool) -> None:
+        self.play.label = "pause" if playing else "play"
+        self.play.icon = "player-pause" if playing else "player-play"
+
+
+class LayersPanel:
+    """One checkbox per scene layer."""
+
+    def __init__(self, gui: Any, layers: SceneLayers, max_grasps: int) -> None:
+        self.boxes: dict[str, Any] = {}
+        for layer in LAYERS:
+            box = gui.add_checkbox(layer.label, initial_value=layer.default, hint=layer.hint)
+            box.on_update(_toggle(layers, layer.name, box))
+            self.boxes[layer.name] = box
+        self.n_grasps = gui.add_slider("grasps shown", min=1, max=200, step=1, initial_value=max_grasps,
+                                       hint="the best N predicted grasps are drawn")
+
+
+def _toggle(layers: SceneLayers, name: str, box: Any) -> Callable[[Any], None]:
+    def cb(_event: Any) -> None:
+        layers.set_visible(name, bool(box.value))
+
+    return cb
+
+
+def candidate_options(rec: StepRecord) -> list[str]:
+    """Dropdown entries for a step's candidates: ``"3 · 0.812 · chosen"``."""
+    opts = [NONE_OPTION]
+    for k, c in enumerate(rec.candidates):
+        tags = [f"{k}", f"{c.score:.3g}"]
+        if k == rec.chosen:
+            tags.append("chosen")
+        if not c.reachable:
+            tags.append("unreachable")
+        opts.append(" · ".join(tags))
+    return opts
+
+
+def option_index(option: str) -> int | None:
+    """Candidate index of a dropdown entry (None for "(none)")."""
+    if option == NONE_OPTION or not option:
+        return None
+    try:
+        return int(option.split(" · ", 1)[0])
+    except ValueError:
+        return None
+
+
+class ViewsPanel:
+    """The real depth of the step, and the imagined depth and quality map of one candidate."""
+
+    def __init__(self, gui: Any) -> None:
+        self.candidate = gui.add_dropdown("candidate", [NONE_OPTION], initial_value=NONE_OPTION,
+                                          hint="pick a candidate view (or click its frustum in the scene)")
+        self.caption = gui.add_markdown("")
+        blank = cm.placeholder(60, 80)
+        self.real = gui.add_image(cm.upscale(blank, IMAGE_HEIGHT), label="real depth (this step)", format="png")
+        self.imagined = gui.add_image(cm.upscale(blank, IMAGE_HEIGHT), label="imagined depth (candidate)", format="png")
+        self.quality = gui.add_image(cm.upscale(blank, IMAGE_HEIGHT), label="quality map (candidate)", format="png")
+        self.colorbar = gui.add_image(cm.colorbar_rgb("viridis", 256, 12), label="candidate score", format="png")
+        self.colorbar_text = gui.add_markdown("")
+        self.shown: dict[str, Any] = {}
+
+    def show(self, rec: StepRecord, selected: int | None) -> None:
+        """Fill the images for step ``rec`` and candidate ``selected`` (None: the chosen one)."""
+        obs = rec.observation
+        k = selected if selected is not None else rec.chosen
+        cand: CandidateView | None = rec.candidates[k] if k is not None and 0 <= k < len(rec.candidates) else None
+        imagined = cand.imagined_depth if cand is not None else None
+        near, far = cm.depth_range(obs.depth, imagined)
+        self.real.image = cm.depth_rgb(decimate(obs.depth, 2 * IMAGE_HEIGHT), near, far, IMAGE_HEIGHT)
+        self.shown = {"step": rec.step, "candidate": k, "real_shape": tuple(obs.depth.shape)}
+        lines = []
+        if cand is None:
+            self.imagined.image = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+            self.quality.image = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+            lines.append("no candidate views at this step (the loop stopped here)" if not rec.candidates
+                         else "pick a candidate view")
+        else:
+            if imagined is not None:
+                self.imagined.image = cm.depth_rgb(imagined, near, far, IMAGE_HEIGHT)
+            else:
+                self.imagined.image = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+            qmap = cand.quality_map
+            map_kind = "quality"
+            if qmap is None and isinstance(cand.extras.get("gain_image"), np.ndarray):
+                g = np.asarray(cand.extras["gain_image"], np.float32)
+                top = float(g.max()) if g.size and g.max() > 0 else 1.0
+                qmap, map_kind = np.where(g > 0, g / top, np.nan).astype(np.float32), "information gain per ray (scaled)"
+            self.quality.image = cm.quality_rgb(qmap, IMAGE_HEIGHT) if qmap is not None else \
+                cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+            tag = " (chosen)" if k == rec.chosen else ""
+            lines.append(f"**view {k}{tag}** · score **{cand.score:.4g}**"
+                         + ("" if cand.reachable else " · unreachable"))
+            if imagined is None:
+                lines.append("this policy imagines no depth for its candidates")
+            lines.append(f"map: {map_kind}" if qmap is not None else "no quality map for this policy")
+            self.shown.update(imagined=imagined is not None, quality_map=qmap is not None, score=cand.score)
+        lines.append(f"depth colours: {near:.2f} m (blue) .. {far:.2f} m (red)")
+        self.caption.content = "  \n".join(lines)
+        if rec.candidates:
+            s = np.array([c.score for c in rec.candidates])
+            r = np.array([c.reachable for c in rec.candidates])
+            lo, hi = cm.score_range(s, r)
+            self.colorbar_text.content = f"frustum colours: score {lo:.3g} (left) .. {hi:.3g} (right); " \
+                                         "magenta = chosen, grey = unreachable"
+        else:
+            self.colorbar_text.content = "no candidates at this step"
+
+
+class PlotPanel:
+    """Best grasp quality and the chosen view's score over the steps (uPlot)."""
+
+    def __init__(self, gui: Any) -> None:
+        import viser.uplot as up
+
+        self._up = up
+        x = np.array([0.0, 1.0])
+        self.plot = gui.add_uplot(
+            data=(x, np.zeros(2), np.zeros(2), np.zeros(2)),
+            series=(
+                up.Series(label="step"),
+                up.Series(label="best quality", stroke="#1f77b4", width=2, scale="q"),
+                up.Series(label="q_max", stroke="#999999", width=1, dash=(4.0, 4.0), scale="q"),
+                up.Series(label="chosen score", stroke="#d62728", width=2, scale="s"),
+            ),
+            scales={"x": up.Scale(time=False), "q": up.Scale(range=(0.0, 1.0)), "s": up.Scale(auto=True)},
+            axes=(up.Axis(label="step"), up.Axis(scale="q", label="quality"),
+                  up.Axis(scale="s", side=1, label="score", grid={"show": False})),
+            title="over the episode", aspect=1.4,
+        )
+        self.text = gui.add_markdown("")
+        self.data: tuple[NDArray[np.float64], ...] = ()
+
+    def show(self, ep: ViewerEpisode, current: int) -> None:
+        steps = ep.steps
+        if not steps:
+            return
+        x = np.arange(len(steps), dtype=np.float64)
+        q = np.array([s.best_quality for s in steps], np.float64)
+        qmax = float(ep.start.config.get("loop", {}).get("q_max", 0.95)) if ep.start is not None else 0.95
+        chosen = np.array([s.chosen_view.score if s.chosen_view is not None else np.nan for s in steps], np.float64)
+        if len(x) == 1:  # uPlot needs two points to draw a line
+            x, q, chosen = np.array([0.0, 1.0]), np.repeat(q, 2), np.repeat(chosen, 2)
+        self.data = (x, q, np.full_like(x, qmax), chosen)
+        self.plot.data = self.data
+        s = steps[min(current, len(steps) - 1)]
+        self.text.content = (f"step {s.step}: best quality **{s.best_quality:.3f}**, "
+                             f"stop: `{s.stop_reason.value}`"
+                             + (f", chosen score {s.chosen_view.score:.4g}" if s.chosen_view is not None else ""))
+
+
+class SummaryPanel:
+    """Policy, seed, outcome, views, times: one markdown block."""
+
+    def __init__(self, gui: Any) -> None:
+        self.md = gui.add_markdown("")
+
+    def show(self, ep: ViewerEpisode) -> None:
+        self.md.content = summary_markdown(ep)
+
+
+def summary_markdown(ep: ViewerEpisode) -> str:
+    """The episode summary shown in the Episode tab."""
+    rows: list[tuple[str, str]] = []
+    st, end = ep.start, ep.end
+    if st is not None:
+        rows += [("policy", f"`{st.policy}`"), ("seed", str(st.setup.seed)), ("source", st.source),
+                 ("episode", f"`{st.episode_id}`")]
+        if st.checkpoint_hash:
+            rows.append(("checkpoint", f"`{st.checkpoint_hash[:12]}`"))
+        if st.git_commit:
+            rows.append(("commit", f"`{st.git_commit[:10]}`"))
+        b = st.setup.target_bbox
+        rows.append(("target bbox", f"{np.round(b.lo, 3).tolist()} .. {np.round(b.hi, 3).tolist()} m"))
+        rows.append(("scene objects", str(len(st.setup.scene)) if st.setup.scene else "none recorded"))
+    if end is not None:
+        rows += [("outcome", f"**{end.outcome.value.replace('_', ' ')}**"), ("views", str(end.n_views)),
+                 ("stop reason", f"`{end.stop_reason.value}`"),
+                 ("best quality", f"{end.info.get('best_quality', 0.0):.3f}"),
+                 ("planning time", f"{end.planning_time:.2f} s"), ("episode time", f"{end.total_time:.2f} s")]
+    else:
+        rows.append(("outcome", "running ..." if ep.live else "not recorded (the run ended early)"))
+        rows.append(("views so far", str(ep.n_steps)))
+    if ep.steps:
+        t = np.array([s.timings.get("step", np.nan) for s in ep.steps], np.float64)
+        if np.isfinite(t).any():
+            rows.append(("step time", f"median {1e3 * float(np.nanmedian(t)):.0f} ms"))
+    if ep.path is not None:
+        rows.append(("file", f"`{ep.path}`"))
+    body = "\n".join(f"| {k} | {v} |" for k, v in rows)
+    warn = f"\n\n**warning:** {ep.problem}" if ep.problem else ""
+    return f"| | |\n|---|---|\n{body}{warn}"
