@@ -96,9 +96,9 @@ def test_unreachable_candidates_are_never_chosen():
 
 def test_sinks_receive_everything_in_order_and_do_not_change_results():
     a = ListSink()
-    res_logged = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97]), seed=1,
+    res_logged = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97], min_gain=-1.0), seed=1,
                              sinks=MultiSink([a]))
-    res_plain = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97]), seed=1)
+    res_plain = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97], min_gain=-1.0), seed=1)
     assert len(a.starts) == 1 and len(a.ends) == 1 and [s.step for s in a.steps] == [0, 1, 2]
     for x, y in zip(res_logged.steps, res_plain.steps):
         np.testing.assert_array_equal(x.tsdf.tsdf, y.tsdf.tsdf)
@@ -120,7 +120,7 @@ def test_a_slow_sink_does_not_stall_the_loop():
     gate = threading.Event()
     inner = BlockingSink(gate)
     sink = ThreadedSink(inner)
-    res = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97]), seed=0, sinks=sink)
+    res = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97], min_gain=-1.0), seed=0, sinks=sink)
     assert res.end.n_views == 3  # the loop finished while the sink was still blocked on step 0
     assert len(inner.steps) == 0
     gate.set()
