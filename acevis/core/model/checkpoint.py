@@ -1,0 +1,179 @@
+"""Saving and loading ACE-NBV checkpoints, with integrity checks and clear errors.
+
+A checkpoint is one ``torch.save`` file (loaded with ``weights_only=True``) holding::
+
+    {"format": "acevis-ace-nbv", "version": 1, "config": ModelConfig as dict,
+     "state_dict": {...}, "state_sha256": hash of the tensors, "meta": {...}}
+
+``meta`` carries what made it: data hash, training config, epoch, metrics, git commit. The shipped
+default lives at :data:`DEFAULT_CHECKPOINT` (package data) with a ``.sha256`` sidecar holding the
+file's SHA-256; :func:`load_model` verifies both hashes and names the file and what mismatched.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from acevis.core.model.config import ModelConfig
+from acevis.core.model.network import ACENBVModel
+
+FORMAT = "acevis-ace-nbv"
+VERSION = 1
+DEFAULT_CHECKPOINT = Path(__file__).with_name("weights") / "ace_nbv.pt"
+"""The checkpoint shipped with acevis (trained by ``acevis datagen`` + ``acevis train``, see CARD.md)."""
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file that is missing, corrupt, or does not match the model it claims to be."""
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def state_sha256(state_dict: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over the names, dtypes, shapes and bytes of a state dict (order independent)."""
+    h = hashlib.sha256()
+    for k in sorted(state_dict):
+        t = state_dict[k].detach().cpu().contiguous()
+        h.update(f"{k}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+def _plain(obj: Any) -> Any:
+    """JSON round trip: meta must hold only plain types to load with ``weights_only=True``."""
+
+    def default(o: Any) -> Any:
+        if hasattr(o, "tolist"):
+            return o.tolist()
+        return str(o)
+
+    return json.loads(json.dumps(obj, default=default))
+
+
+def save_checkpoint(path: str | Path, model: ACENBVModel, meta: dict[str, Any] | None = None,
+                    extra: dict[str, Any] | None = None, write_sidecar: bool = True) -> str:
+    """Write ``model`` (+ ``meta``, + ``extra`` e.g. optimizer state for resuming) atomically to
+    ``path``; also ``path.sha256`` when ``write_sidecar``. Returns the file's SHA-256."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sd = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    meta = _plain(meta or {})
+    obj: dict[str, Any] = {
+        "format": FORMAT, "version": VERSION, "config": model.cfg.to_dict(),
+        "state_dict": sd, "state_sha256": state_sha256(sd), "meta": meta,
+    }
+    if extra:
+        obj["extra"] = extra
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+    digest = hashlib.sha256(buf.getvalue()).hexdigest()
+    if write_sidecar:
+        path.with_name(path.name + ".sha256").write_text(f"{digest}  {path.name}\n")
+    return digest
+
+
+def load_checkpoint(path: str | Path | None = None, verify: bool = True) -> dict[str, Any]:
+    """Read and check a checkpoint dict (see module docstring); ``path=None`` = the shipped default.
+
+    Raises :class:`CheckpointError` naming the file for: missing file, unreadable/truncated file,
+    wrong format or version, file hash != ``.sha256`` sidecar (when one exists), tensor hash !=
+    ``state_sha256``.
+    """
+    path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        hint = " (the shipped checkpoint is missing: reinstall acevis or train one with `acevis train`)" \
+            if path == DEFAULT_CHECKPOINT else ""
+        raise CheckpointError(f"checkpoint {path}: no such file{hint}")
+    sidecar = path.with_name(path.name + ".sha256")
+    if verify and sidecar.is_file():
+        want = sidecar.read_text().split()[0].strip().lower()
+        got = _file_sha256(path)
+        if got != want:
+            raise CheckpointError(
+                f"checkpoint {path}: SHA-256 {got[:16]}... does not match {sidecar.name} ({want[:16]}...): "
+                "the file is corrupt or was replaced without updating its hash"
+            )
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a damaged zip/pickle
+        raise CheckpointError(f"checkpoint {path}: cannot be read ({type(e).__name__}: {e}); "
+                              "the file is truncated or not a torch checkpoint") from e
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        fmt = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
+        raise CheckpointError(f"checkpoint {path}: format {fmt!r} is not {FORMAT!r}")
+    if obj.get("version") != VERSION:
+        raise CheckpointError(f"checkpoint {path}: version {obj.get('version')!r}, this acevis reads {VERSION}")
+    for key in ("config", "state_dict", "state_sha256"):
+        if key not in obj:
+            raise CheckpointError(f"checkpoint {path}: field {key!r} is missing")
+    if verify:
+        got = state_sha256(obj["state_dict"])
+        if got != obj["state_sha256"]:
+            raise CheckpointError(f"checkpoint {path}: weights hash {got[:16]}... != stored state_sha256 "
+                                  f"{str(obj['state_sha256'])[:16]}...: the weights were altered or damaged")
+    return obj
+
+
+def model_from_checkpoint(obj: dict[str, Any], path: str | Path = "<memory>") -> ACENBVModel:
+    """Build the model a checkpoint dict describes; a config/weights mismatch names the tensors."""
+    try:
+        cfg = ModelConfig.from_dict(obj["config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: bad config: {e}") from e
+    model = ACENBVModel(cfg)
+    want = model.state_dict()
+    sd = obj["state_dict"]
+    missing = sorted(set(want) - set(sd))
+    unexpected = sorted(set(sd) - set(want))
+    shapes = [f"{k}: file {tuple(sd[k].shape)} vs model {tuple(want[k].shape)}"
+              for k in sorted(set(want) & set(sd)) if tuple(sd[k].shape) != tuple(want[k].shape)]
+    if missing or unexpected or shapes:
+        parts = []
+        if missing:
+            parts.append(f"missing {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+        if unexpected:
+            parts.append(f"unexpected {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}")
+        if shapes:
+            parts.append("shape mismatch " + "; ".join(shapes[:5]))
+        raise CheckpointError(f"checkpoint {path}: weights do not match its config ({', '.join(parts)})")
+    model.load_state_dict(sd)
+    return model
+
+
+def load_model(path: str | Path | None = None, device: str | torch.device = "cpu", verify: bool = True) -> ACENBVModel:
+    """The model in ``path`` (default: the shipped checkpoint), in eval mode on ``device``.
+
+    Attributes set on the model: ``checkpoint_path``, ``checkpoint_hash`` (file SHA-256) and
+    ``checkpoint_meta``.
+    """
+    path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+    obj = load_checkpoint(path, verify=verify)
+    model = model_from_checkpoint(obj, path)
+    model.checkpoint_path = str(path)  # type: ignore[attr-defined]
+    model.checkpoint_hash = _file_sha256(path)  # type: ignore[attr-defined]
+    model.checkpoint_meta = dict(obj.get("meta", {}))  # type: ignore[attr-defined]
+    return model.to(device).eval()
+
+
+def checkpoint_hash(path: str | Path | None = None) -> str:
+    """SHA-256 (hex) of a checkpoint file (default: the shipped one), for recordings' metadata."""
+    path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    return _file_sha256(path)

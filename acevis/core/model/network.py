@@ -1,0 +1,174 @@
+"""The ACE-NBV network: shared tri-plane encoder, view-aware grasp decoder, SDF decoder + NeuS depth.
+
+All coordinates inside the network are normalised task coordinates (the TSDF cube is
+[-0.5, 0.5]^3, see :mod:`acevis.core.model.encoder`); :mod:`acevis.core.imagine` converts world-frame
+queries. A step encodes its TSDF once (:meth:`ACENBVModel.encode`) and then queries grasps for any
+number of views x centres and depth for any rays from the same planes.
+"""
+
+from __future__ import annotations
+
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from acevis.core.model.config import ModelConfig
+from acevis.core.model.encoder import TriPlaneEncoder, sample_triplane_cf
+from acevis.core.model.grasp_decoder import GraspDecoder
+from acevis.core.model.render import SdfFn, ray_cube_intersect, render_depth
+
+
+class SDFDecoder(nn.Module):
+    """MLP(96 -> SDF) with ReLU activations, run channels-first
+    on ``(B, 96, N)`` features; the output bias starts slightly positive (empty space)."""
+
+    def __init__(self, in_dim: int, hidden: int = 64, layers: int = 2) -> None:
+        super().__init__()
+        dims = [in_dim] + [hidden] * layers
+        self.hidden = nn.ModuleList([nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:])])
+        self.out = nn.Linear(dims[-1], 1)
+        nn.init.constant_(self.out.bias, 0.05)
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        """``f (B, D, N)`` -> sdf ``(B, N)``."""
+        B = f.shape[0]
+        for lin in self.hidden:
+            f = F.relu(torch.baddbmm(lin.bias[None, :, None], lin.weight.expand(B, -1, -1), f))
+        return torch.baddbmm(self.out.bias[None, :, None], self.out.weight.expand(B, -1, -1), f)[:, 0]
+
+
+class ACENBVModel(nn.Module):
+    """Encoder -> tri-plane ``C (B, 3, 32, R, R)`` shared by the grasp decoder and the SDF decoder."""
+
+    def __init__(self, cfg: ModelConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg or ModelConfig()
+        c = self.cfg
+        self.encoder = TriPlaneEncoder(c.feat_dim, c.unet_depth, c.unet_base)
+        self.grasp_decoder = GraspDecoder(c)
+        if c.use_nvs:
+            self.sdf_decoder: SDFDecoder | None = SDFDecoder(c.point_dim, c.sdf_hidden, c.sdf_layers)
+            self.variance = nn.Parameter(torch.tensor(float(c.init_variance)))
+        else:
+            self.sdf_decoder = None
+            self.register_parameter("variance", None)
+
+    # -- encoding -------------------------------------------------------------------------------
+    def encode(self, grid: torch.Tensor) -> torch.Tensor:
+        """``grid (B, 1, R, R, R)`` (TSDFVolume.network_input() stacked) -> planes ``(B, 3, C, R, R)``."""
+        R = self.cfg.resolution
+        if tuple(grid.shape[-3:]) != (R, R, R):
+            raise ValueError(f"ACENBVModel.encode: grid {tuple(grid.shape)} does not match resolution {R}")
+        return self.encoder(grid)
+
+    # -- grasps ---------------------------------------------------------------------------------
+    def predict_grasps(self, planes: torch.Tensor, centres: torch.Tensor, views: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Grasp affordances at ``centres (B, M, 3)`` for grasp views ``views (B, M, 3)`` (unit approach
+        directions), both normalised task frame. Returns ``q_logit, quality (B, M)``, ``rot (B, M, 2)``
+        = (cos 2a, sin 2a), ``angle (B, M)`` in (-pi/2, pi/2], ``width (B, M)`` metres."""
+        out = self.grasp_decoder(planes, centres, views)
+        out["quality"] = torch.sigmoid(out["q_logit"])
+        out["angle"] = 0.5 * torch.atan2(out["rot"][..., 1], out["rot"][..., 0])
+        return out
+
+    # -- geometry -------------------------------------------------------------------------------
+    @property
+    def inv_s(self) -> torch.Tensor:
+        """NeuS's learnt sharpness ``exp(10 * variance)`` (clamped to [1, 1e5])."""
+        if self.variance is None:
+            raise RuntimeError("this model was built with use_nvs=False: it has no depth branch")
+        return torch.exp(self.variance * 10.0).clamp(1.0, 1e5)
+
+    def sdf(self, planes: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """SDF ``(B, N)`` (normalised units, positive outside) at ``points (B, N, 3)``."""
+        if self.sdf_decoder is None:
+            raise RuntimeError("this model was built with use_nvs=False: it has no geometry decoder")
+        B, N = points.shape[:2]
+        return self.sdf_decoder(sample_triplane_cf(planes, points).reshape(B, -1, N))
+
+    def sdf_grid(self, planes: torch.Tensor, resolution: int | None = None) -> torch.Tensor:
+        """SDF at the centres of a ``G^3`` grid over the cube: ``(B, 1, G, G, G)`` indexed ``[z, y, x]``
+        (grid_sample's (D, H, W) order, for fast approximate rendering with :func:`grid_sdf_fn`)."""
+        G = int(resolution or self.cfg.resolution)
+        r = (torch.arange(G, device=planes.device, dtype=planes.dtype) + 0.5) / G - 0.5
+        zz, yy, xx = torch.meshgrid(r, r, r, indexing="ij")
+        pts = torch.stack([xx, yy, zz], -1).reshape(1, -1, 3)
+        B = planes.shape[0]
+        out = self.sdf(planes, pts.expand(B, -1, -1).contiguous())
+        return out.reshape(B, 1, G, G, G)
+
+    def render(
+        self,
+        planes: torch.Tensor,
+        o: torch.Tensor,
+        d: torch.Tensor,
+        near: torch.Tensor | None = None,
+        far: torch.Tensor | None = None,
+        training: bool = True,
+        sdf_fn: SdfFn | None = None,
+        perturb: bool | None = None,
+        generator: torch.Generator | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """NeuS depth along rays ``o + t d`` (``(B, R, 3)``, normalised task frame; ``t`` = z-depth in
+        normalised units when ``d`` has camera z = 1). ``near``/``far`` ``(B, R)`` default to the
+        ray's entry/exit of the cube; rays that miss it get ``hit = False``, depth 0. ``training``
+        picks the training or inference sample counts of the config. ``sdf_fn`` replaces the
+        geometry decoder (e.g. a cached grid, or an analytic SDF in tests)."""
+        c = self.cfg
+        tn, tf, hit = ray_cube_intersect(o, d)
+        near = tn if near is None else near
+        far = tf if far is None else far
+        far = torch.where(hit, far, near + 1e-3)
+        fn = sdf_fn if sdf_fn is not None else (lambda p: self.sdf(planes, p))
+        n_u, n_i, n_s = ((c.n_uniform_train, c.n_importance_train, c.n_up_steps_train) if training
+                         else (c.n_uniform_infer, c.n_importance_infer, c.n_up_steps_infer))
+        out = render_depth(fn, o, d, near, far, self.inv_s, n_u, n_i, n_s, c.up_sample_inv_s,
+                           perturb=training if perturb is None else perturb, generator=generator)
+        out["hit"] = hit
+        out["depth"] = torch.where(hit, out["depth"], torch.zeros_like(out["depth"]))
+        return out
+
+    def count_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+def grid_sdf_fn(sdf_grid: torch.Tensor) -> SdfFn:
+    """An ``sdf_fn`` that trilinearly interpolates a cached ``(B, 1, G, G, G)`` SDF grid indexed
+    ``[z, y, x]`` (from :meth:`ACENBVModel.sdf_grid`); points outside the cube take the border value."""
+    B = sdf_grid.shape[0]
+
+    def fn(points: torch.Tensor) -> torch.Tensor:
+        g = (points * 2.0).reshape(B, 1, 1, -1, 3)  # grid_sample reads (x -> W, y -> H, z -> D)
+        return F.grid_sample(sdf_grid, g, mode="bilinear", padding_mode="border", align_corners=False).reshape(B, -1)
+
+    return fn
+
+
+def model_flops(cfg: ModelConfig, n_grasps: int, n_depth_points: int = 0, n_encode: int = 0) -> float:
+    """Multiply-adds x 2 of the dense layers for ``n_grasps`` grasp queries, ``n_depth_points`` SDF
+    evaluations and ``n_encode`` encodings (bilinear sampling counted as 4 x 2 flops per channel and
+    plane). An estimate for GFLOP/s reports, not a profiler."""
+    H = cfg.grasp_hidden
+    grasp_mac = cfg.grasp_in_dim * H + cfg.grasp_blocks * 2 * H * H + H * 4
+    n_pts = (cfg.n_ray + 9) if cfg.use_geo_ray else 1
+    samp = 2 * 4 * cfg.point_dim
+    grasp = n_grasps * (2 * grasp_mac + n_pts * samp)
+    dims = [cfg.point_dim] + [cfg.sdf_hidden] * cfg.sdf_layers + [1]
+    sdf_mac = sum(a * b for a, b in zip(dims[:-1], dims[1:]))
+    depth = n_depth_points * (2 * sdf_mac + samp)
+    R, C, b = cfg.resolution, cfg.feat_dim, cfg.unet_base
+    enc = 2 * 27 * C * R**3
+    hw, cin = R * R, C
+    widths = [b * 2**i for i in range(cfg.unet_depth)]
+    for i, w in enumerate(widths):
+        enc += 3 * 2 * 9 * (cin * w + w * w) * hw / 4**i
+        cin = w
+    for i, w in reversed(list(enumerate(widths[:-1]))):
+        enc += 3 * 2 * (4 * cin * w + 9 * (2 * w * w + w * w)) * hw / 4**i
+        cin = w
+    enc += 3 * 2 * cin * C * hw
+    return float(grasp + depth + n_encode * enc)
+
+
+__all__ = ["ACENBVModel", "SDFDecoder", "grid_sdf_fn", "model_flops"]

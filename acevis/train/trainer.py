@@ -1,0 +1,291 @@
+"""Training of the ACE-NBV model on ``acevis datagen`` shards (loss of Sec. 4.4, Adam 2e-4).
+
+One step: ``batch_samples`` samples (an input TSDF + a grasp view), each encoded *once*, with
+``grasps_per_sample`` class-balanced grasps and ``rays_per_sample`` depth rays of its grasp view
+(128 grasps and 1024 rays per step with the defaults). Validation on held-out scenes after every
+epoch; ``out/last.pt`` (with optimizer state, for ``--resume``), ``out/best.pt`` (best validation
+AUC) and ``out/metrics.jsonl`` are written as it goes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from acevis.core.model import ACENBVModel, ModelConfig, save_checkpoint
+from acevis.core.model.checkpoint import load_checkpoint, model_from_checkpoint
+from acevis.train.batch import Batch, BatchBuilder
+from acevis.train.dataset import PAIR_TYPES, GraspDataset, dataset_hash
+from acevis.train.losses import LossWeights, depth_loss, grasp_losses, total_loss
+from acevis.train.metrics import classification_metrics
+
+
+@dataclass
+class TrainConfig:
+    """Options of ``acevis train``."""
+
+    epochs: int = 20
+    """Passes over the training grasps."""
+    batch_samples: int = 8
+    """Samples (TSDF + grasp view) per step; each TSDF is encoded once per step."""
+    grasps_per_sample: int = 16
+    """Grasps per sample (balanced positives/negatives): batch of 128 grasps by default, as the paper."""
+    rays_per_sample: int = 128
+    """Depth rays per sample for the synthesis loss (paper: 128 rays per depth image)."""
+    lr: float = 2e-4
+    """Adam learning rate (paper: 2e-4)."""
+    weight_decay: float = 0.0
+    """Adam weight decay."""
+    pos_fraction: float = 0.5
+    """Fraction of positives among a sample's grasps (class balancing), when it has both."""
+    augment: bool = True
+    """Rotate samples by k x 90 deg about the vertical (exact on the voxel grid)."""
+    val_fraction: float = 0.1
+    """Share of scenes held out for validation."""
+    val_max_samples: int = 400
+    """Validation samples evaluated per epoch (all their grasps)."""
+    val_rays: int = 256
+    """Depth rays inside the target bbox per validation sample."""
+    depth_curriculum_steps: int = 2000
+    """Near/far start 0.1 (3 cm) around the true depth and widen to the whole cube over this many steps."""
+    w_quality: float = 1.0
+    """Loss weight of the quality BCE."""
+    w_rotation: float = 1.0
+    """Loss weight of the rotation term (positives)."""
+    w_width: float = 1.0
+    """Loss weight of the width term (positives)."""
+    w_depth: float = 1.0
+    """Loss weight of the depth L1 (normalised units)."""
+    max_steps_per_epoch: int = 0
+    """Cap on steps per epoch (0 = one pass over the training grasps)."""
+    max_steps: int = 0
+    """Stop after this many steps in total (0 = no limit)."""
+    time_budget_h: float = 0.0
+    """Stop (after validating and saving) when this many hours have passed (0 = no limit)."""
+    threads: int = 0
+    """torch CPU threads (0 = torch's default)."""
+    seed: int = 0
+    """Seed of sampling, augmentation and initialisation."""
+    device: str = "cpu"
+    """Torch device."""
+    use_geo_ray: bool = True
+    """Model ablation: C_ray and C_geo (False = centre feature only)."""
+    use_nvs: bool = True
+    """Model ablation: depth-synthesis branch and loss."""
+    grasp_hidden: int = 192
+    """Width of the grasp decoder MLP."""
+    log_every: int = 20
+    """Steps between progress-bar updates."""
+    max_shards: int = 0
+    """Use only the first N shards (0 = all)."""
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except Exception:
+        return ""
+
+
+class Trainer:
+    """Runs training; see the module docstring. ``run()`` returns the last validation metrics."""
+
+    def __init__(self, data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = False,
+                 show_progress: bool = True) -> None:
+        self.cfg = cfg
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.data_dir = Path(data)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.ds = GraspDataset.load(data, cfg.max_shards or None)
+        self.data_hash = dataset_hash(data)
+        self.train_idx, self.val_idx = self.ds.split_by_scene(cfg.val_fraction, cfg.seed)
+        if len(self.train_idx) == 0:
+            raise ValueError(f"train: no training samples in {data} (val_fraction={cfg.val_fraction} took them all)")
+        self.builder = BatchBuilder(self.ds, cfg.grasps_per_sample, cfg.rays_per_sample, cfg.pos_fraction,
+                                    cfg.augment, cfg.seed)
+        self.val_builder = BatchBuilder(self.ds, cfg.grasps_per_sample, cfg.rays_per_sample, cfg.pos_fraction,
+                                        False, cfg.seed + 1)
+        self.show_progress = show_progress
+        self.device = torch.device(cfg.device)
+        mcfg = ModelConfig(use_geo_ray=cfg.use_geo_ray, use_nvs=cfg.use_nvs, grasp_hidden=cfg.grasp_hidden,
+                           resolution=self.ds.resolution)
+        self.epoch = 0
+        self.step = 0
+        self.elapsed = 0.0
+        self.best_auc = -1.0
+        self.history: list[dict[str, Any]] = []
+        last = self.out / "last.pt"
+        if resume and last.is_file():
+            obj = load_checkpoint(last)
+            self.model = model_from_checkpoint(obj, last).to(self.device)
+            ex = obj.get("extra", {})
+            self.opt = self._make_opt()
+            if "optimizer" in ex:
+                self.opt.load_state_dict(ex["optimizer"])
+            self.epoch, self.step = int(ex.get("epoch", 0)), int(ex.get("step", 0))
+            self.elapsed, self.best_auc = float(ex.get("elapsed", 0.0)), float(ex.get("best_auc", -1.0))
+            if ex.get("builder_rng") is not None:
+                self.builder.rng = np.random.default_rng()
+                self.builder.rng.bit_generator.state = json.loads(ex["builder_rng"])
+            old = obj.get("meta", {}).get("data_hash")
+            if old and old != self.data_hash:
+                print(f"train: resuming on changed data (was {old[:12]}..., now {self.data_hash[:12]}...)")
+        else:
+            self.model = ACENBVModel(mcfg).to(self.device)
+            self.opt = self._make_opt()
+        self.weights = LossWeights(cfg.w_quality, cfg.w_rotation, cfg.w_width, cfg.w_depth)
+
+    def _make_opt(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
+
+    @property
+    def steps_per_epoch(self) -> int:
+        n_g = int(sum(self.ds.view_grasp_start[v + 1] - self.ds.view_grasp_start[v]
+                      for v in self.ds.sample_view[self.train_idx]))
+        steps = max(1, math.ceil(n_g / (self.cfg.batch_samples * self.cfg.grasps_per_sample)))
+        return min(steps, self.cfg.max_steps_per_epoch) if self.cfg.max_steps_per_epoch else steps
+
+    # -- one step -----------------------------------------------------------------------------------
+    def _depth_range(self, b: Batch, tn: torch.Tensor, tf: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        steps = max(self.cfg.depth_curriculum_steps, 1)
+        r = 0.1 + (2.0 - 0.1) * min(1.0, self.step / steps)
+        return torch.maximum(tn, b.r_depth - r), torch.minimum(tf, b.r_depth + r)
+
+    def losses(self, b: Batch, train: bool = True) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        from acevis.core.model.render import ray_cube_intersect
+
+        m = self.model
+        planes = m.encode(b.grids)
+        pred = m.predict_grasps(planes, b.g_centre, b.g_view)
+        terms = grasp_losses(pred, b.g_label, b.g_angle, b.g_width, b.g_mask, m.cfg.w_max)
+        outs = {"grasp": pred}
+        if m.cfg.use_nvs and bool(b.r_mask.any()):
+            tn, tf, hit = ray_cube_intersect(b.r_o, b.r_d)
+            near, far = self._depth_range(b, tn, tf) if train else (tn, tf)
+            r = m.render(planes, b.r_o, b.r_d, near, far, training=True, perturb=train)
+            terms["depth"] = depth_loss(r["depth"], b.r_depth, b.r_mask & hit)
+            outs["render"] = r
+        return terms, outs
+
+    def train_step(self, samples: np.ndarray) -> dict[str, float]:
+        self.model.train()
+        b = self.builder.build(samples, train=True).to(self.device)
+        terms, _ = self.losses(b, train=True)
+        loss = total_loss(terms, self.weights)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 10.0)
+        self.opt.step()
+        self.step += 1
+        return {"loss": loss.item(), **{k: v.item() for k, v in terms.items()}}
+
+    # -- validation ---------------------------------------------------------------------------------
+    @torch.no_grad()
+    def validate(self) -> dict[str, Any]:
+        self.model.eval()
+        idx = self.val_idx
+        if len(idx) == 0:
+            return {}
+        rng = np.random.default_rng(1234)
+        if len(idx) > self.cfg.val_max_samples:
+            idx = np.sort(rng.choice(idx, self.cfg.val_max_samples, replace=False))
+        self.val_builder.rng = np.random.default_rng(4321)
+        qs, ys, types = [], [], []
+        d_err = {"unseen": [], "seen": []}
+        for i in range(0, len(idx), self.cfg.batch_samples):
+            b = self.val_builder.build(idx[i : i + self.cfg.batch_samples], train=False, all_grasps=True,
+                                       rays="target", max_rays=self.cfg.val_rays).to(self.device)
+            planes = self.model.encode(b.grids)
+            pred = self.model.predict_grasps(planes, b.g_centre, b.g_view)
+            msk = b.g_mask
+            qs.append(pred["quality"][msk].cpu().numpy())
+            ys.append(b.g_label[msk].cpu().numpy())
+            types.append(b.ptype[:, None].expand_as(msk)[msk].cpu().numpy())
+            if self.model.cfg.use_nvs and bool(b.r_mask.any()):
+                r = self.model.render(planes, b.r_o, b.r_d, training=True, perturb=False)
+                err = ((r["depth"] - b.r_depth).abs() * self.ds.size)
+                ok = b.r_mask & r["hit"]
+                for bi in range(len(b.sample)):
+                    e = err[bi][ok[bi]].cpu().numpy()
+                    d_err["unseen" if bool(b.unseen[bi]) else "seen"].append(e)
+        q, y, t = np.concatenate(qs), np.concatenate(ys), np.concatenate(types)
+        out: dict[str, Any] = classification_metrics(q, y)
+        out["by_type"] = {PAIR_TYPES[k]: classification_metrics(q[t == k], y[t == k]) for k in range(3) if (t == k).any()}
+        for k, v in d_err.items():
+            e = np.concatenate(v) if v else np.zeros(0)
+            out[f"depth_l1_{k}_target_m"] = float(e.mean()) if len(e) else float("nan")
+            out[f"depth_rays_{k}"] = int(len(e))
+        out["val_samples"] = int(len(idx))
+        return out
+
+    # -- loop ---------------------------------------------------------------------------------------
+    def _meta(self, metrics: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "data_hash": self.data_hash, "data_dir": str(self.data_dir), "data_summary": self.ds.summary(),
+            "train_config": asdict(self.cfg), "epoch": self.epoch, "step": self.step,
+            "train_hours": self.elapsed / 3600.0, "metrics": metrics, "git_commit": _git_commit(),
+            "torch": torch.__version__, "threads": torch.get_num_threads(),
+            "datagen_meta": {k: v for k, v in self.ds.meta.items() if k != "intrinsics"},
+        }
+
+    def _save(self, metrics: dict[str, Any]) -> None:
+        extra = {"optimizer": self.opt.state_dict(), "epoch": self.epoch, "step": self.step, "elapsed": self.elapsed,
+                 "best_auc": self.best_auc, "builder_rng": json.dumps(self.builder.rng.bit_generator.state)}
+        save_checkpoint(self.out / "last.pt", self.model, self._meta(metrics), extra=extra)
+        auc = metrics.get("auc", float("nan"))
+        if not (isinstance(auc, float) and math.isnan(auc)) and auc > self.best_auc or not (self.out / "best.pt").exists():
+            self.best_auc = max(self.best_auc, auc if auc == auc else -1.0)
+            save_checkpoint(self.out / "best.pt", self.model, self._meta(metrics))
+
+    def run(self) -> dict[str, Any]:
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        (self.out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=2))
+        metrics: dict[str, Any] = {}
+        t_start = time.perf_counter() - self.elapsed
+        stop = False
+        while self.epoch < cfg.epochs and not stop:
+            spe = self.steps_per_epoch
+            order = self.builder.rng.permutation(np.resize(self.builder.rng.permutation(self.train_idx),
+                                                           spe * cfg.batch_samples))
+            bar = tqdm(range(spe), desc=f"epoch {self.epoch + 1}/{cfg.epochs}", disable=not self.show_progress,
+                       dynamic_ncols=True, mininterval=5.0)
+            run = {}
+            for s in bar:
+                logs = self.train_step(order[s * cfg.batch_samples : (s + 1) * cfg.batch_samples])
+                for k, v in logs.items():
+                    run[k] = 0.9 * run.get(k, v) + 0.1 * v
+                if s % cfg.log_every == 0:
+                    bar.set_postfix({k: f"{v:.3f}" for k, v in run.items()})
+                self.elapsed = time.perf_counter() - t_start
+                if (cfg.max_steps and self.step >= cfg.max_steps) or (
+                        cfg.time_budget_h and self.elapsed > cfg.time_budget_h * 3600):
+                    stop = True
+                    break
+            bar.close()
+            self.epoch += 1
+            metrics = self.validate()
+            metrics.update({"epoch": self.epoch, "step": self.step, "hours": self.elapsed / 3600,
+                            "train": {k: round(v, 5) for k, v in run.items()}})
+            self.history.append(metrics)
+            with open(self.out / "metrics.jsonl", "a") as f:
+                f.write(json.dumps(metrics) + "\n")
+            self._save(metrics)
+            if self.show_progress:
+                print(f"epoch {self.epoch}: " + ", ".join(
+                    f"{k}={metrics[k]:.3f}" for k in ("auc", "accuracy", "precision", "recall", "precision_at_0.9",
+                                                       "depth_l1_unseen_target_m") if isinstance(metrics.get(k), float)))
+        return metrics
