@@ -30,9 +30,18 @@ Pipeline per call:
 4. Closing sweep: lines across the finger pads (``pad_x`` x ``pad_z``) must meet nothing before
    the object's contacts on the central line; the pad lines near the centre that touch the
    object there form the contact patch; contact normals are averaged over the patch.
-5. Score = antipodality x patch x clearance x observed-ness, each in [0, 1] (see
-   :class:`GeometricDetectorConfig`); width = contact distance + ``width_margin``, clipped to
+5. Score = antipodality x patch x clearance x observed-ness, each in [0, 1]:
+   antipodality ``1 - (theta / cone)^4`` with theta the worse angle between a contact normal and
+   the closing axis (flat inside the cone, falling at its edge); patch = share of the pad lines
+   near the centre touching the object; clearance = min distance of the opened gripper to
+   anything not known free over ``clearance_scale``; observed-ness from the contacts' share of
+   observed voxels. Width = central contact distance + ``width_margin``, clipped to
    [0, ``max_width``].
+
+Known bias: a projective TSDF fused from views all around bleeds thin objects' faces outward by
+a few millimetres (voxels just outside a face are also seen *through* the object within the
+truncation band, and those negative observations pull the average down), so widths come out
+~2-5 mm per side wider than the object on a 7.5 mm grid.
 """
 
 from __future__ import annotations
@@ -187,7 +196,8 @@ class AntipodalDetector:
     """Geometric antipodal grasps on the TSDF; see the module docstring for the method.
 
     ``detect(volume, bbox, view_dir, generator) -> GraspSet`` (world frame, best first), with
-    extras ``contacts`` (N, 2, 3) world, ``antipodality``, ``patch``, ``clearance`` (metres),
+    extras ``contacts`` (N, 2, 3) world (where the closing line through the centre meets the
+    surface, -y side first; width = their distance + margin), ``antipodality``, ``patch``, ``clearance`` (metres),
     ``observed`` (N,) and ``approach_source`` (N,) int (0 top-down, 1 tilted, 2 view).
     """
 
@@ -394,14 +404,14 @@ class AntipodalDetector:
         f_obs = ((obs_c - c.min_observed) / max(1.0 - c.min_observed, 1e-6)).clamp(0.0, 1.0)
         quality = antipodality * patch * f_clear * f_obs
         ok &= quality > 0
-        width = (stop_r - stop_l + c.width_margin).clamp(0.0, min(W, W_MAX))
+        width = (2.0 * half_w + c.width_margin).clamp(0.0, min(W, W_MAX))
 
         i3 = torch.nonzero(ok).squeeze(1)
         order = i3[torch.argsort(-quality[i3], stable=True)]
         if c.max_grasps > 0:
             order = order[: c.max_grasps]
-        contacts = torch.stack([centres[order] + stop_l[order, None] * yax[order],
-                                centres[order] + stop_r[order, None] * yax[order]], 1)
+        contacts = torch.stack([centres[order] - half_w[order, None] * yax[order],
+                                centres[order] + half_w[order, None] * yax[order]], 1)
 
         def np_(t: torch.Tensor) -> NDArray:
             return t.detach().cpu().numpy().astype(np.float64)
