@@ -108,7 +108,7 @@ def make_episode(
             for i, Tv in enumerate(views):
                 im = render(small, Tv)
                 qm = rng.uniform(0, 1, (ih, iw)).astype(np.float32)
-                qm[im == 0] = np.nan
+                qm[(im == 0) | (rng.uniform(0, 1, (ih, iw)) < 0.2)] = np.nan  # no grasp candidate projects there
                 cands.append(CandidateView(Tv.copy(), float(rng.uniform(0, 1)), bool(i % 5 != 3), im, qm,
                                            {"gain": np.float32(rng.uniform()), "n_visible": int(i)}))
             reach = [i for i, c in enumerate(cands) if c.reachable]
@@ -134,3 +134,37 @@ def _translation(t) -> np.ndarray:
     T = np.eye(4)
     T[:3, 3] = t
     return T
+
+
+def assert_same(a, b, where: str = "record") -> None:
+    """Field-by-field equality of data-model objects: arrays bit-exact (dtype, shape, values; NaN
+    equal to NaN), floats exact, containers and dataclasses recursively. Names the first mismatch."""
+    import dataclasses
+    import enum
+    import math
+
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        assert type(a) is type(b), f"{where}: {type(a).__name__} != {type(b).__name__}"
+        for f in dataclasses.fields(a):
+            assert_same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
+    elif isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray), f"{where}: array vs {type(b).__name__}"
+        assert a.dtype == b.dtype, f"{where}: dtype {a.dtype} != {b.dtype}"
+        assert a.shape == b.shape, f"{where}: shape {a.shape} != {b.shape}"
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"), f"{where}: values differ"
+    elif isinstance(a, np.generic):
+        assert type(a) is type(b) and (a == b or (np.isnan(a) and np.isnan(b))), f"{where}: {a!r} != {b!r}"
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and list(a) == list(b), f"{where}: keys {list(a)} != {list(b) if isinstance(b, dict) else b}"
+        for k in a:
+            assert_same(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, list | tuple):
+        assert type(a) is type(b) and len(a) == len(b), f"{where}: {type(a).__name__}[{len(a)}] != {b!r:.80}"
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{i}]")
+    elif isinstance(a, enum.Enum):
+        assert a is b, f"{where}: {a} != {b}"
+    elif isinstance(a, float):
+        assert isinstance(b, float) and (a == b or (math.isnan(a) and math.isnan(b))), f"{where}: {a!r} != {b!r}"
+    else:
+        assert type(a) is type(b) and a == b, f"{where}: {a!r} != {b!r}"

@@ -160,6 +160,7 @@ def write_bag(
     outcome_info: dict[str, Any] | None = None,
     metadata: dict[str, str] | None = None,
     compression: str = "zstd",
+    chunk_size: int = 1 << 20,
 ) -> Path:
     """Write ``observations`` (world-frame camera poses) as a ROS 2 bag in MCAP; returns the .mcap path.
 
@@ -168,6 +169,7 @@ def write_bag(
     inv(T_world_base) @ T_world_cam``. Stamps: ``start_time_ns`` plus each observation's ``stamp``
     when the stamps increase strictly, else one frame every ``period_s``. ``target_bbox`` (world
     frame, converted to the base frame) is stored in the ``acevis`` metadata record.
+    ``compression``: zstd, lz4 or none; ``chunk_size``: target uncompressed chunk bytes.
     """
     from mcap.writer import CompressionType, Writer
     from mcap_ros2.writer import serialize_dynamic  # the CDR encoder mcap_ros2's own Writer uses
@@ -197,7 +199,7 @@ def write_bag(
     counts: dict[str, int] = {}
     types: dict[str, str] = {}
     with open(mcap_path, "wb") as f:
-        w = Writer(f, compression=comp)
+        w = Writer(f, compression=comp, chunk_size=chunk_size)
         w.start(profile="ros2", library="acevis write_bag")
         schema_ids: dict[str, int] = {}
         encoders: dict[str, Any] = {}

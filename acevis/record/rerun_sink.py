@@ -263,7 +263,8 @@ class RerunSink:
                 self._log_imagined(f"/imagined/{i}", c.imagined_depth, c.quality_map, pinhole=False)
         for i in range(len(cands), self._n_candidates):
             rec.log(f"/world/candidates/{i}", rr.Clear(recursive=True))
-            rec.log(f"/imagined/{i}", rr.Clear(recursive=True))
+            if self.candidate_images:
+                rec.log(f"/imagined/{i}", rr.Clear(recursive=True))
             rec.log(f"/metrics/scores/{i}", rr.Clear(recursive=False))
         self._n_candidates = len(cands)
         chosen = r.chosen_view

@@ -1,0 +1,149 @@
+"""RerunSink: what the .rrd holds (read back with rerun.chunk.RrdReader), rerun rrd verify, SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acevis.record.rerun_sink import RerunSink
+from acevis.record.rrd_reader import read_rrd, verify_rrd
+from record_fixtures import make_episode
+
+TESTS = Path(__file__).parent
+
+
+@pytest.fixture(scope="module", autouse=True)
+def strict_rerun():
+    import rerun as rr
+
+    rr.set_strict_mode(True)  # bad data raises instead of warning
+    yield
+    rr.set_strict_mode(False)
+
+
+@pytest.fixture(scope="module")
+def episode():
+    return make_episode(n_steps=3)
+
+
+def _write(path: Path, episode, **kw) -> RerunSink:
+    start, steps, end = episode
+    sink = RerunSink(path, **kw)
+    sink.start(start)
+    for r in steps:
+        sink.step(r)
+    sink.end(end)
+    sink.close()
+    return sink
+
+
+@pytest.fixture(scope="module")
+def rrd(episode, tmp_path_factory):
+    sink = _write(tmp_path_factory.mktemp("rrd") / "ep0", episode)
+    assert sink.path.name == "episode.rrd"
+    return sink.path
+
+
+def test_rrd_holds_the_layout(episode, rrd):
+    start, steps, end = episode
+    c = read_rrd(rrd)
+    assert c.recording_id == start.episode_id and c.application_id == "acevis" and c.has_blueprint
+    assert {"step", "sim_time"} <= c.timelines
+    assert c.steps() == [0, 1, 2]
+    expected = {
+        "/world", "/world/scene/target_sphere/mesh", "/world/scene/table/mesh", "/world/target_bbox", "/world/base",
+        "/world/tsdf/mesh", "/world/tsdf/bounds", "/world/camera", "/world/camera/depth", "/world/grasps",
+        "/world/grasps/best", "/world/chosen", "/world/chosen/imagined_depth", "/world/chosen/quality_map",
+        "/world/executed_grasp", "/metrics/best_quality", "/metrics/max_score", "/metrics/chosen_score",
+        "/metrics/scores/15", "/metrics/timings/plan", "/episode", "/episode/log",
+        *(f"/world/candidates/{i}" for i in range(16)), "/imagined/0/depth", "/imagined/15/quality",
+    }
+    assert expected <= c.entity_paths, sorted(expected - c.entity_paths)
+    cam = c.entities["/world/camera"]
+    assert {"Pinhole:image_from_camera", "Transform3D:translation"} <= cam.components
+    # candidate scores as values, one per step that had candidates
+    cand = c.entities["/world/candidates/3"]
+    scores = [v for _, v in cand.rows["score"]]
+    assert np.allclose(scores, [steps[0].candidates[3].score, steps[1].candidates[3].score])
+    assert [v for _, v in cand.rows["reachable"]] == [False, False]  # i % 5 == 3 is unreachable in the fixture
+    # the stopping step has no candidates: the old ones are cleared
+    assert any(s == 2 for s, _ in cand.rows.get("Clear:is_recursive", []))
+    # metrics equal what the records say
+    assert c.scalars("/metrics/best_quality") == {r.step: r.best_quality for r in steps}
+    assert c.properties("episode")["policy"] == "ace-nbv"
+    assert c.properties("outcome")["outcome"] == end.outcome.value
+
+
+def test_depth_images_sizes_and_values(episode, rrd):
+    _, steps, _ = episode
+    c = read_rrd(rrd)
+    assert c.depth_image_sizes() == {0: (640, 480), 1: (640, 480), 2: (640, 480)}
+    assert c.depth_image_sizes("/world/chosen/imagined_depth") == {0: (40, 30), 1: (40, 30)}
+    for k, d in c.depth_images().items():  # PNG of millimetres: 0.5 mm rounding
+        assert d.shape == (480, 640)
+        assert np.abs(d - steps[k].observation.depth).max() <= 0.0005 + 1e-6
+    assert "EncodedDepthImage:blob" in c.entities["/world/camera/depth"].components
+
+
+@pytest.mark.parametrize("fmt", ["u16", "f32"])
+def test_raw_depth_formats(episode, tmp_path, fmt):
+    _, steps, _ = episode
+    c = read_rrd(_write(tmp_path / f"{fmt}.rrd", episode, depth_format=fmt, candidate_images=False).path)
+    got = c.depth_images()
+    tol = 0.0005 + 1e-6 if fmt == "u16" else 0.0
+    for k, d in got.items():
+        assert np.abs(d - steps[k].observation.depth).max() <= tol
+    assert not any(p.startswith("/imagined") for p in c.entity_paths)
+
+
+def test_rerun_rrd_verify_accepts_the_file(rrd):
+    res = verify_rrd(rrd)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+_CHILD = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, {tests!r})
+    from record_fixtures import make_episode
+    from acevis.record.rerun_sink import RerunSink
+    start, steps, end = make_episode(n_steps=4, width=160, height=120)
+    sink = RerunSink({path!r})
+    sink.start(start)
+    for r in steps[:2]:
+        sink.step(r)
+    print("steps written", flush=True)
+    sys.stdin.read()
+""")
+
+
+def test_sigkill_leaves_a_readable_rrd(tmp_path):
+    path = tmp_path / "killed.rrd"
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD.format(tests=str(TESTS), path=str(path))],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "steps written"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    c = read_rrd(path)
+    assert c.steps() == [0, 1]
+    assert c.depth_image_sizes() == {0: (160, 120), 1: (160, 120)}
+    res = verify_rrd(path, check_footers=False)  # no footer: the process never closed the file
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_second_episode_needs_a_template(episode, tmp_path):
+    start = episode[0]
+    sink = RerunSink(tmp_path / "one.rrd")
+    sink.start(start)
+    with pytest.raises(RuntimeError, match="episode_id"):
+        sink.start(start)
+    sink.close()
+    sink.close()  # idempotent
