@@ -1,6 +1,6 @@
 <?xml version="1.0" ?>
 <!-- Franka Emika Panda (arm + hand) for acevis. Derived from pybullet_data/franka_panda/panda.urdf
-     (pybullet 3.2.7, Apache-2.0, see LICENSE.txt and ATTRIBUTION.md). Changes: mesh paths are
+     (pybullet 3.2.7, Apache-2.0, see LICENSE.txt and ATTRIBUTION.md). Changes: box inertias, mesh paths are
      relative, and the collision meshes are used as visuals too (the high-resolution visual meshes are
      not shipped). -->
 <robot name="panda" xmlns:xacro="http://www.ros.org/wiki/xacro">
@@ -8,7 +8,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 0 0.05"/>
        <mass value="2.9"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.0134" ixy="0" ixz="0" iyy="0.01704" iyz="0" izz="0.02096"/>
     </inertial>
     <visual>
       <geometry>
@@ -29,7 +29,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 -0.04 -0.05"/>
        <mass value="2.7"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.02139" ixy="0" ixz="0" iyy="0.01645" iyz="0" izz="0.01039"/>
     </inertial>
     <visual>
       <geometry>
@@ -56,7 +56,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 -0.04 0.06"/>
        <mass value="2.73"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.02188" ixy="0" ixz="0" iyy="0.01051" iyz="0" izz="0.01689"/>
     </inertial>
     <visual>
       <geometry>
@@ -83,7 +83,7 @@
 	  <inertial>
       <origin rpy="0 0 0" xyz="0.01 0.01 -0.05"/>
        <mass value="2.04"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.009968" ixy="0" ixz="0" iyy="0.01156" iyz="0" izz="0.01097"/>
     </inertial>
     <visual>
       <geometry>
@@ -111,7 +111,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="-0.03 0.03 0.02"/>
        <mass value="2.08"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.01035" ixy="0" ixz="0" iyy="0.01123" iyz="0" izz="0.012"/>
     </inertial>
     <visual>
       <geometry>
@@ -138,7 +138,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 0.04 -0.12"/>
        <mass value="3"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.03364" ixy="0" ixz="0" iyy="0.02811" iyz="0" izz="0.01159"/>
     </inertial>
     <visual>
       <geometry>
@@ -165,7 +165,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0.04 0 0"/>
        <mass value="1.3"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.003009" ixy="0" ixz="0" iyy="0.004616" iyz="0" izz="0.005431"/>
     </inertial>
     <visual>
       <geometry>
@@ -192,7 +192,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 0 0.08"/>
        <mass value=".2"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.0003115" ixy="0" ixz="0" iyy="0.000312" iyz="0" izz="0.0005232"/>
     </inertial>
     <visual>
       <geometry>
@@ -218,8 +218,8 @@
   <link name="panda_link8">
   	 <inertial>
       <origin rpy="0 0 0" xyz="0 0 0"/>
-       <mass value="0.0"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <mass value="0.001"/>
+       <inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/>
     </inertial>
   </link>
   <joint name="panda_joint8" type="fixed">
@@ -237,7 +237,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 0 0.04"/>
        <mass value=".81"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.00339" ixy="0" ixz="0" iyy="0.00084" iyz="0" izz="0.003091"/>
     </inertial>
     <visual>
       <geometry>
@@ -263,7 +263,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 0.01 0.02"/>
        <mass value="0.1"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="2.991e-05" ixy="0" ixz="0" iyy="2.771e-05" iyz="0" izz="9.534e-06"/>
     </inertial>
     <visual>
       <geometry>
@@ -290,7 +290,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 -0.01 0.02"/>
        <mass value="0.1"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="2.991e-05" ixy="0" ixz="0" iyy="2.771e-05" iyz="0" izz="9.534e-06"/>
     </inertial>
     <visual>
       <origin rpy="0 0 3.14159265359" xyz="0 0 0"/>
@@ -325,8 +325,8 @@
    <link name="panda_grasptarget">
  <inertial>
       <origin rpy="0 0 0" xyz="0 0 0"/>
-       <mass value="0.0"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <mass value="0.001"/>
+       <inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/>
     </inertial>
    </link>
    <joint name="panda_grasptarget_hand" type="fixed">

@@ -76,7 +76,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 0 0.04"/>
        <mass value=".81"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="0.00339" ixy="0" ixz="0" iyy="0.00084" iyz="0" izz="0.003091"/>
     </inertial>
     <visual>
       <geometry>
@@ -102,7 +102,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 0.01 0.02"/>
        <mass value="0.1"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="2.991e-05" ixy="0" ixz="0" iyy="2.771e-05" iyz="0" izz="9.534e-06"/>
     </inertial>
     <visual>
       <geometry>
@@ -129,7 +129,7 @@
   	<inertial>
       <origin rpy="0 0 0" xyz="0 -0.01 0.02"/>
        <mass value="0.1"/>
-       <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+       <inertia ixx="2.991e-05" ixy="0" ixz="0" iyy="2.771e-05" iyz="0" izz="9.534e-06"/>
     </inertial>
     <visual>
       <origin rpy="0 0 3.14159265359" xyz="0 0 0"/>

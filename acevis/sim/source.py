@@ -1,0 +1,171 @@
+"""SimSource: the SAPIEN scene as an acevis :class:`~acevis.core.protocols.Source`.
+
+Usage::
+
+    from acevis.sim import SimConfig, SimSource
+
+    src = SimSource(SimConfig(noise=True))
+    setup = src.reset(seed=0)            # EpisodeSetup: target_bbox, T_world_cam0, intrinsics, scene
+    obs = src.observe(setup.T_world_cam0)  # arm moves (IK), wrist camera renders noisy depth
+    views = src.resolve_views(candidates)  # (K, 4, 4) -> reachable poses (roll may change) + mask
+    result = src.execute(grasp)            # ExecutionResult(SUCCESS | FAILURE | NOT_EXECUTABLE, info)
+    src.close()
+
+``observe`` accepts any look-at pose: when the pose is not reachable with its own roll about the
+optical axis it tries others (like ``resolve_views``); the observation carries the pose the camera
+actually took (within 1 mm of the request). An unreachable pose raises
+:class:`~acevis.core.protocols.UnreachableViewError`.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from acevis.core.grasp import Grasp
+from acevis.core.protocols import ExecutionResult, ResolvedViews, UnreachableViewError
+from acevis.core.records import EpisodeSetup, GraspOutcome, Observation
+from acevis.sim.config import SimConfig
+from acevis.sim.targets import TargetChoice, initial_camera_pose, select_target
+
+
+def describe_pose(T: NDArray[np.floating]) -> str:
+    """Position and optical axis of a camera pose, for error messages."""
+    T = np.asarray(T, dtype=np.float64)
+    p, z = T[:3, 3], T[:3, 2]
+    return f"camera at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m looking along ({z[0]:.2f}, {z[1]:.2f}, {z[2]:.2f})"
+
+
+class SimSource:
+    """Episodes on the SAPIEN tabletop with the Panda's wrist camera (see the module docstring)."""
+
+    name = "sim"
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        from acevis.sim.execute import ArmGraspExecutor
+        from acevis.sim.world import SimWorld
+
+        self.config = config or SimConfig()
+        self.world = SimWorld(self.config)
+        self.executor = ArmGraspExecutor(self.world)
+        requested = initial_camera_pose(self.config)
+        sol = self.world.robot.solve_camera(requested, self.config.ik_rolls)
+        if not sol.ok[0]:
+            raise ValueError(f"SimConfig initial view unreachable: {describe_pose(requested)}; change "
+                             f"initial_view_distance/initial_view_polar_deg")
+        self.T_world_cam0 = sol.T_world_cam[0]
+        self.q_cam0 = sol.q[0]
+        self.target: TargetChoice | None = None
+        self.setup: EpisodeSetup | None = None
+        self._executed = False
+
+    # ------------------------------------------------------------------ episodes
+    def _choose_target(self) -> TargetChoice | None:
+        cfg = self.config
+        return select_target(self.world, self.T_world_cam0, cfg.min_target_pixels_scaled,
+                             cfg.max_target_visible_fraction)
+
+    def reset(self, seed: int) -> EpisodeSetup:
+        """A packed scene for ``seed`` with a partly occluded target (scenes are redrawn, up to
+        ``max_reset_tries``, until one has a target); the arm waits at home."""
+        t0 = time.perf_counter()
+        w, cfg = self.world, self.config
+        choice = None
+        attempt = 0
+        for attempt in range(cfg.max_reset_tries):
+            w.reset(seed, attempt)
+            if w.objects:
+                choice = self._choose_target()
+            if choice is not None:
+                break
+        if choice is None:
+            raise RuntimeError(f"SimSource.reset(seed={seed}): no scene with a partly visible, partly "
+                               f"occluded target in {cfg.max_reset_tries} tries (min_target_pixels="
+                               f"{cfg.min_target_pixels}, max_target_visible_fraction={cfg.max_target_visible_fraction})")
+        self.target = choice
+        self._executed = False
+        target = w.object(choice.name)
+        self.setup = EpisodeSetup(
+            target_bbox=target.bbox(),
+            T_world_cam0=self.T_world_cam0.copy(),
+            intrinsics=w.intrinsics,
+            seed=int(seed),
+            scene=w.scene_objects(target=choice.name),
+            T_world_base=w.robot.T_world_base,
+            info={
+                "source": "sim",
+                "n_objects": len(w.objects),
+                "objects": [o.name for o in w.objects],
+                "object_kinds": [o.shape.kind for o in w.objects],
+                "target": choice.name,
+                "target_visible_pixels": choice.visible,
+                "target_visible_fraction": choice.visible_fraction,
+                "visible_pixels": choice.counts,
+                "scene_attempt": attempt,
+                "renderer": w.renderer_name,
+                "reset_seconds": time.perf_counter() - t0,
+            },
+        )
+        return self.setup
+
+    # ------------------------------------------------------------------ views
+    def resolve_views(self, T_world_cam: NDArray[np.float64]) -> ResolvedViews:
+        """Reachability of camera poses (K, 4, 4): the pose the arm can take (roll about the optical
+        axis possibly changed) and whether it can at all. Nothing moves."""
+        T = np.asarray(T_world_cam, dtype=np.float64).reshape(-1, 4, 4)
+        sol = self.world.robot.solve_camera(T, self.config.ik_rolls)
+        return ResolvedViews(sol.T_world_cam, sol.ok)
+
+    def move_camera(self, T_world_cam: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Put the arm where the wrist camera is at ``T_world_cam`` (4, 4) (any roll); returns the
+        pose reached. Raises :class:`UnreachableViewError`."""
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"observe: T_world_cam must be a finite (4, 4) pose, got shape {T.shape}")
+        sol = self.world.robot.solve_camera(T, self.config.ik_rolls)
+        if not sol.ok[0]:
+            raise UnreachableViewError(f"the Panda cannot reach this view ({describe_pose(T)}) with any of "
+                                       f"{self.config.ik_rolls} rolls about the optical axis")
+        self.world.robot.set_qpos(sol.q[0])
+        return self.world.robot.fk_camera(sol.q[0])
+
+    def observe(self, T_world_cam: NDArray[np.float64]) -> Observation:
+        """Move the arm so the wrist camera is at ``T_world_cam`` and take a depth image (noisy
+        unless ``SimConfig.noise`` is off). ``Observation.T_world_cam`` is the pose reached."""
+        T_reached = self.move_camera(T_world_cam)
+        depth = self.world.render_depth(T_reached)
+        return Observation(depth, self.world.intrinsics, T_reached, stamp=self.world.sim_time)
+
+    def ground_truth_depth(self, T_world_cam: NDArray[np.float64]) -> NDArray[np.float32]:
+        """Noise-free depth (H, W) float32 metres from a free camera at ``T_world_cam`` (no IK)."""
+        return self.world.render_depth(T_world_cam, noise=False)
+
+    def recorded_views(self) -> NDArray[np.float64] | None:
+        return None
+
+    # ------------------------------------------------------------------ grasping
+    def execute(self, grasp: Grasp) -> ExecutionResult:
+        """Execute a world-frame grasp on the target with the arm (physics); once per episode."""
+        if self.target is None:
+            raise RuntimeError("SimSource.execute: call reset(seed) first")
+        if self._executed:
+            raise RuntimeError("SimSource.execute: a grasp was already executed this episode; reset first")
+        self._executed = True
+        result = self.executor.execute(grasp, self.target.name)
+        result.info.setdefault("outcome", result.outcome.value)
+        return result
+
+    def close(self) -> None:
+        self.world.close()
+
+    def __enter__(self) -> SimSource:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+__all__ = ["GraspOutcome", "SimSource", "describe_pose"]

@@ -1,0 +1,421 @@
+"""SimWorld: the tabletop scene of one process (table, Panda, packed clutter) and its depth camera.
+
+World frame: table top at z = 0, the Panda's base (``panda_link0``) at the origin facing +x, the
+square workspace (``SimConfig.workspace_center``/``workspace_size``) in front of it. Objects are
+named ``obj_<i>``; the segmentation labels are 0 = nothing, 1 = table, 2 + i = ``obj_<i>``.
+
+One SimWorld at a time per process: it adds its bodies to the process's one SAPIEN scene
+(:mod:`acevis.sim.engine`) and :meth:`SimWorld.close` removes them. :meth:`SimWorld.reset` swaps
+the clutter (remove old bodies, add new ones) without rebuilding anything else, so thousands of
+resets stay flat in memory and never recompile shaders.
+
+Usage::
+
+    world = SimWorld(SimConfig(width=160, height=120))
+    world.reset(seed=3)                       # sample, drop, settle; objects that leave go
+    frame = world.render(T_world_cam)         # DepthFrame: depth (H, W) float32 m, labels (H, W)
+    frame.visible_pixels()                    # {"obj_0": 812, ...}
+    depth = world.render_depth(T_world_cam, noise=False)
+    state = world.save_state(); ...; world.restore_state(state)
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+import weakref
+from collections.abc import Collection
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from acevis.core.geometry import Bbox, CameraIntrinsics, transform_points
+from acevis.core.records import SceneObject
+from acevis.sim.clutter import PlacedObject, sample_packed_layout
+from acevis.sim.config import SimConfig
+from acevis.sim.engine import RENDER_FIX_HINT, Engine, get_engine
+from acevis.sim.noise import DepthNoise
+from acevis.sim.poses import from_sapien, rpy_deg_pose, to_sapien
+from acevis.sim.render_raycast import MeshInstance, RaycastDepthRenderer
+from acevis.sim.robot import PandaArm
+from acevis.sim.shapes import ShapeSpec, box_mesh, vertex_normals
+
+log = logging.getLogger(__name__)
+
+TABLE_LABEL = 1
+OBJECT_LABEL0 = 2
+TABLE_HALF = (0.65, 0.6, 0.025)
+"""Table box half extents (m); its top is the plane z = 0."""
+TABLE_CENTER = (0.45, 0.0, -0.025)
+"""Table box centre: near edge at x = -0.2, so the robot base stands on the table by its edge."""
+
+
+@dataclass
+class SimObject:
+    """A clutter object in the scene: ``label`` in the segmentation, ``shape`` (mesh in the object
+    frame), and its SAPIEN ``entity`` / rigid ``body``."""
+
+    name: str
+    label: int
+    shape: ShapeSpec
+    entity: Any
+    body: Any
+    render_body: Any | None
+
+    @property
+    def T_world_obj(self) -> NDArray[np.float64]:
+        """Current pose (4, 4)."""
+        return from_sapien(self.entity.get_pose())
+
+    def world_vertices(self) -> NDArray[np.float64]:
+        """Mesh vertices (V, 3) in the world at the current pose."""
+        return transform_points(self.T_world_obj, self.shape.vertices)
+
+    def bbox(self) -> Bbox:
+        """Axis-aligned world bounding box of the mesh at the current pose."""
+        v = self.world_vertices()
+        return Bbox.from_arrays(v.min(0), v.max(0))
+
+
+@dataclass
+class DepthFrame:
+    """One rendered frame: ``depth`` (H, W) float32 metres (0 = no return), ``labels`` (H, W) int32
+    segmentation (0 nothing, 1 table, 2 + i object i), ``names`` label -> name, the camera."""
+
+    depth: NDArray[np.float32]
+    labels: NDArray[np.int32]
+    names: dict[int, str]
+    T_world_cam: NDArray[np.float64]
+    intrinsics: CameraIntrinsics
+    noisy: bool = False
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def visible_pixels(self) -> dict[str, int]:
+        """Visible pixel count of every object (0 for unseen ones), table excluded."""
+        counts = np.bincount(self.labels.ravel(), minlength=max(self.names, default=0) + 1)
+        return {n: int(counts[lab]) for lab, n in self.names.items() if lab >= OBJECT_LABEL0}
+
+
+_ACTIVE: weakref.ReferenceType[SimWorld] | None = None
+
+
+class SimWorld:
+    """The process's tabletop scene. See the module docstring."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        global _ACTIVE
+        self.config = config or SimConfig()
+        other = _ACTIVE() if _ACTIVE is not None else None
+        if other is not None and not other.closed:
+            raise RuntimeError("acevis.sim: one SimWorld per process (they share one SAPIEN scene); "
+                               "close() the existing one first")
+        self.engine: Engine = get_engine(self.config.timestep)
+        self.scene = self.engine.scene
+        self.closed = False
+        self.renderer_name = self._pick_renderer()
+        self._has_render = self.engine.can_render
+        import sapien
+
+        self._sapien = sapien
+        self._material = sapien.physx.PhysxMaterial(self.config.friction, self.config.friction, 0.0)
+        self._table_entity = self._build_table()
+        T_hand_cam = rpy_deg_pose(self.config.camera_mount_xyz, self.config.camera_mount_rpy)
+        self.robot = PandaArm(self.scene, T_hand_cam, visual=self.config.render_robot and self._has_render,
+                              friction=self.config.friction, min_link_height=self.config.min_link_height)
+        self.objects: list[SimObject] = []
+        self.seed: int | None = None
+        self.sim_steps = 0
+        self.noise = DepthNoise(self.config.noise_sigma, self.config.noise_sigma_z2, self.config.noise_dropout)
+        self.noise_rng = np.random.default_rng(0)
+        self._vulkan = None
+        self._raycast: RaycastDepthRenderer | None = None
+        if self.renderer_name == "vulkan":
+            from acevis.sim.render_vulkan import VulkanDepthRenderer
+
+            self._vulkan = VulkanDepthRenderer(self.scene)
+        else:
+            self._raycast = RaycastDepthRenderer()
+        self._entity_ids = np.zeros(0, dtype=np.int64)
+        self._entity_labels = np.zeros(0, dtype=np.int32)
+        _ACTIVE = weakref.ref(self)
+
+    # ------------------------------------------------------------------ construction
+    def _pick_renderer(self) -> str:
+        want = self.config.renderer
+        if want == "raycast":
+            return "raycast"
+        if self.engine.can_render:
+            return "vulkan"
+        if want == "vulkan":
+            raise RuntimeError(f"SimConfig.renderer='vulkan' but {self.engine.render_error}")
+        warnings.warn(f"acevis.sim: falling back to the open3d ray-casting depth renderer: "
+                      f"{self.engine.render_error}", RuntimeWarning, stacklevel=3)
+        return "raycast"
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The configured depth camera."""
+        return self.config.intrinsics
+
+    @property
+    def sim_time(self) -> float:
+        """Simulated seconds since the last reset."""
+        return self.sim_steps * self.config.timestep
+
+    def _render_body(self, vertices: NDArray, faces: NDArray, color: tuple[float, ...]) -> Any:
+        sapien = self._sapien
+        mat = sapien.render.RenderMaterial(base_color=[*color, 1.0])
+        shape = sapien.render.RenderShapeTriangleMesh(
+            np.asarray(vertices, dtype=np.float32), np.asarray(faces, dtype=np.uint32),
+            vertex_normals(vertices, faces), np.zeros((len(vertices), 2), dtype=np.float32), mat,
+        )
+        rb = sapien.render.RenderBodyComponent()
+        rb.attach(shape)
+        return rb
+
+    def _build_table(self) -> Any:
+        sapien = self._sapien
+        entity = sapien.Entity()
+        entity.set_name("table")
+        body = sapien.physx.PhysxRigidStaticComponent()
+        body.attach(sapien.physx.PhysxCollisionShapeBox(np.array(TABLE_HALF, dtype=np.float32), self._material))
+        entity.add_component(body)
+        self._table_mesh = box_mesh(np.array(TABLE_HALF))
+        if self.engine.can_render:
+            entity.add_component(self._render_body(*self._table_mesh, (0.6, 0.5, 0.4)))
+        entity.set_pose(sapien.Pose(list(TABLE_CENTER)))
+        self.scene.add_entity(entity)
+        return entity
+
+    def _spawn(self, placed: PlacedObject, label: int) -> SimObject:
+        sapien = self._sapien
+        entity = sapien.Entity()
+        entity.set_name(placed.name)
+        body = sapien.physx.PhysxRigidDynamicComponent()
+        shape = sapien.physx.PhysxCollisionShapeConvexMesh(
+            np.asarray(placed.shape.vertices, dtype=np.float32), np.ones(3, dtype=np.float32), self._material)
+        shape.set_density(self.config.object_density)
+        body.attach(shape)
+        entity.add_component(body)
+        rb = None
+        if self.engine.can_render:
+            hue = (label * 0.618) % 1.0
+            rb = self._render_body(placed.shape.vertices, placed.shape.faces, (0.3 + 0.6 * hue, 0.4, 0.9 - 0.6 * hue))
+            entity.add_component(rb)
+        entity.set_pose(to_sapien(placed.initial_pose()))
+        self.scene.add_entity(entity)
+        return SimObject(placed.name, label, placed.shape, entity, body, rb)
+
+    # ------------------------------------------------------------------ episodes
+    def clear(self) -> None:
+        """Remove every clutter object."""
+        for obj in self.objects:
+            self.scene.remove_entity(obj.entity)
+        self.objects = []
+        self._reindex()
+
+    def _reindex(self) -> None:
+        pairs = [(self._table_entity.per_scene_id, TABLE_LABEL)]
+        pairs += [(o.entity.per_scene_id, o.label) for o in self.objects]
+        pairs.sort()
+        self._entity_ids = np.array([p[0] for p in pairs], dtype=np.int64)
+        self._entity_labels = np.array([p[1] for p in pairs], dtype=np.int32)
+
+    def reset(self, seed: int, attempt: int = 0) -> list[SimObject]:
+        """A new packed scene for ``(seed, attempt)``: the robot goes home, 4-8 random objects
+        (``SimConfig.min_objects``/``max_objects``) are placed without overlap, dropped and settled;
+        objects that end outside the workspace are removed. Same arguments -> same scene."""
+        cfg = self.config
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(attempt), 0x5EED]))
+        self.noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(attempt), 0xD0D0]))
+        n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
+        layout = sample_packed_layout(rng, n, np.asarray(cfg.workspace_center), cfg.workspace_size)
+        self.load_layout(layout)
+        self.seed = int(seed)
+        return self.objects
+
+    def load_layout(self, layout: list[PlacedObject], settle: bool = True, drop_outside: bool = True) -> list[SimObject]:
+        """Replace the clutter by ``layout`` (e.g. one box for a test), robot at home; settle and
+        remove objects that end outside the workspace unless told not to."""
+        from acevis.sim.robot import HOME_QPOS
+
+        self.clear()
+        self.robot.set_base_pose(np.eye(4))
+        self.robot.set_qpos(HOME_QPOS, 0.08)
+        names = [p.name for p in layout]
+        if len(set(names)) != len(names):
+            raise ValueError(f"load_layout: object names must be unique, got {names}")
+        self.objects = [self._spawn(p, OBJECT_LABEL0 + i) for i, p in enumerate(layout)]
+        self.seed = None
+        self.sim_steps = 0
+        if settle:
+            self.settle()
+        if drop_outside:
+            self._drop_outside()
+        self._reindex()
+        return self.objects
+
+    def settle(self, max_steps: int | None = None, check_every: int = 12, min_steps: int = 24) -> int:
+        """Step physics until every object rests (|v| < 5 mm/s, |w| < 0.05 rad/s) or ``max_steps``
+        (default ``SimConfig.settle_max_steps``). Returns the steps taken."""
+        max_steps = self.config.settle_max_steps if max_steps is None else max_steps
+        steps = 0
+        while steps < max_steps:
+            self.step(check_every)
+            steps += check_every
+            if steps >= min_steps and self._at_rest():
+                break
+        return steps
+
+    def _at_rest(self) -> bool:
+        for o in self.objects:
+            if np.linalg.norm(o.body.get_linear_velocity()) > 0.005 or np.linalg.norm(o.body.get_angular_velocity()) > 0.05:
+                return False
+        return True
+
+    def _drop_outside(self) -> None:
+        lo = np.asarray(self.config.workspace_center) - self.config.workspace_size / 2
+        hi = lo + self.config.workspace_size
+        keep = []
+        for o in self.objects:
+            p = o.T_world_obj[:3, 3]
+            if np.all(p[:2] >= lo) and np.all(p[:2] <= hi) and p[2] > 0.0:
+                keep.append(o)
+            else:
+                log.debug("dropping %s: left the workspace (at %s)", o.name, np.round(p, 3))
+                self.scene.remove_entity(o.entity)
+        self.objects = keep
+
+    def step(self, n: int = 1, gravity_compensation: bool = True) -> None:
+        """Advance physics ``n`` steps (the arm's gravity is compensated before each)."""
+        for _ in range(n):
+            if gravity_compensation:
+                self.robot.compensate_gravity()
+            self.scene.step()
+        self.sim_steps += n
+
+    def object(self, name: str) -> SimObject:
+        """The object called ``name``."""
+        for o in self.objects:
+            if o.name == name:
+                return o
+        raise KeyError(f"no object {name!r} in the scene (have {[o.name for o in self.objects]})")
+
+    @property
+    def object_names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+    def object_poses(self) -> dict[str, NDArray[np.float64]]:
+        """``T_world_obj`` (4, 4) of every object."""
+        return {o.name: o.T_world_obj for o in self.objects}
+
+    def label_names(self) -> dict[int, str]:
+        return {TABLE_LABEL: "table", **{o.label: o.name for o in self.objects}}
+
+    def save_state(self) -> bytes:
+        """Physics state of every body and articulation (``physx_system.pack``); valid until the
+        set of bodies changes (the next reset)."""
+        return self.scene.physx_system.pack()
+
+    def restore_state(self, state: bytes) -> None:
+        """Restore a :meth:`save_state` snapshot (poses, velocities, joint positions)."""
+        self.scene.physx_system.unpack(state)
+
+    def scene_objects(self, target: str | None = None) -> list[SceneObject]:
+        """The table and the objects for display (meshes in their frames and current poses)."""
+        v, f = self._table_mesh
+        T_table = from_sapien(self._table_entity.get_pose())
+        out = [SceneObject("table", v.astype(np.float32), f.astype(np.int32), T_table)]
+        for o in self.objects:
+            out.append(SceneObject(o.name, o.shape.vertices.copy(), o.shape.faces.copy(), o.T_world_obj,
+                                   is_target=o.name == target))
+        return out
+
+    # ------------------------------------------------------------------ rendering
+    def _meshes(self, only: Collection[str] | None) -> list[MeshInstance]:
+        v, f = self._table_mesh
+        out = []
+        if only is None or "table" in only:
+            out.append(MeshInstance(TABLE_LABEL, v, f, from_sapien(self._table_entity.get_pose())))
+        for o in self.objects:
+            if only is None or o.name in only:
+                out.append(MeshInstance(o.label, o.shape.vertices, o.shape.faces, o.T_world_obj))
+        return out
+
+    def render(self, T_world_cam: NDArray[np.floating], intrinsics: CameraIntrinsics | None = None,
+               noise: bool | None = None, only: Collection[str] | None = None,
+               segmentation: bool = True) -> DepthFrame:
+        """Render from a free camera at ``T_world_cam`` (4, 4) (OpenCV axes; the robot is not moved).
+
+        intrinsics: default the configured camera (any resolution works); noise: add the depth
+        noise model (default ``SimConfig.noise``; seeded per reset); only: draw just these bodies
+        (object names and/or "table"); segmentation: False skips the labels (all 0), which saves
+        ~a third of a Vulkan render."""
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"render: T_world_cam must be a finite (4, 4) pose, got shape {T.shape}")
+        intr = intrinsics or self.intrinsics
+        cfg = self.config
+        if self._vulkan is not None:
+            hidden = []
+            if only is not None:
+                for o in self.objects:
+                    if o.name not in only and o.render_body is not None:
+                        o.render_body.visibility = 0.0
+                        hidden.append(o.render_body)
+                if "table" not in only:
+                    rb = self._table_entity.find_component_by_type(self._sapien.render.RenderBodyComponent)
+                    rb.visibility = 0.0
+                    hidden.append(rb)
+            try:
+                depth, ids = self._vulkan.render(T, intr, cfg.near, cfg.far, segmentation)
+            finally:
+                for rb in hidden:
+                    rb.visibility = 1.0
+            labels = self._ids_to_labels(ids) if ids is not None else np.zeros(depth.shape, np.int32)
+        else:
+            assert self._raycast is not None
+            depth, labels = self._raycast.render(T, intr, cfg.near, cfg.far, self._meshes(only))
+        use_noise = cfg.noise if noise is None else noise
+        if use_noise:
+            depth = self.noise.apply(depth, self.noise_rng)
+        return DepthFrame(depth, labels, self.label_names(), T, intr, noisy=bool(use_noise),
+                          info={"renderer": self.renderer_name})
+
+    def _ids_to_labels(self, ids: NDArray[np.int32]) -> NDArray[np.int32]:
+        flat = ids.ravel().astype(np.int64)
+        pos = np.clip(np.searchsorted(self._entity_ids, flat), 0, max(len(self._entity_ids) - 1, 0))
+        if not len(self._entity_ids):
+            return np.zeros_like(ids)
+        match = self._entity_ids[pos] == flat
+        return np.where(match, self._entity_labels[pos], 0).reshape(ids.shape).astype(np.int32)
+
+    def render_depth(self, T_world_cam: NDArray[np.floating], intrinsics: CameraIntrinsics | None = None,
+                     noise: bool | None = None) -> NDArray[np.float32]:
+        """Depth (H, W) float32 metres from a free camera at ``T_world_cam`` (see :meth:`render`)."""
+        return self.render(T_world_cam, intrinsics, noise, segmentation=False).depth
+
+    # ------------------------------------------------------------------ teardown
+    def close(self) -> None:
+        """Remove this world's bodies and cameras from the shared scene (idempotent)."""
+        if self.closed:
+            return
+        self.clear()
+        if self._vulkan is not None:
+            self._vulkan.close()
+        if self._raycast is not None:
+            self._raycast.close()
+        self.scene.remove_articulation(self.robot.articulation)
+        self.scene.remove_entity(self._table_entity)
+        self.closed = True
+
+    def __enter__(self) -> SimWorld:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = ["DepthFrame", "RENDER_FIX_HINT", "SimObject", "SimWorld", "OBJECT_LABEL0", "TABLE_LABEL"]
