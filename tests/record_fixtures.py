@@ -7,6 +7,7 @@ integrated from it, 16 candidate views with 40x30 imagined depth and quality map
 from __future__ import annotations
 
 import numpy as np
+from conftest import render_sphere_on_plane
 
 from acevis.core.geometry import Bbox, CameraIntrinsics, look_at, task_frame_for_bbox
 from acevis.core.grasp import GraspSet, rotation_from_view_angle
@@ -23,7 +24,6 @@ from acevis.core.records import (
 )
 from acevis.core.tsdf import TSDFVolume
 from acevis.core.views import breyer_candidate_views
-from conftest import render_sphere_on_plane
 
 CENTER = np.array([0.5, 0.0, 0.04])
 RADIUS = 0.04
@@ -160,7 +160,7 @@ def assert_same(a, b, where: str = "record") -> None:
             assert_same(a[k], b[k], f"{where}[{k!r}]")
     elif isinstance(a, list | tuple):
         assert type(a) is type(b) and len(a) == len(b), f"{where}: {type(a).__name__}[{len(a)}] != {b!r:.80}"
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             assert_same(x, y, f"{where}[{i}]")
     elif isinstance(a, enum.Enum):
         assert a is b, f"{where}: {a} != {b}"

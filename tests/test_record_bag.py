@@ -86,8 +86,8 @@ def test_bag_source_is_a_source_of_recorded_views_only(views, tmp_path):
 
 
 def _grasp(bbox):
-    from acevis.core.grasp import Grasp
     from acevis.core.geometry import translation_pose
+    from acevis.core.grasp import Grasp
 
     return Grasp(translation_pose(bbox.center), 0.04, 0.95)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from record_fixtures import assert_same, make_episode
 
 import acevis.record as record
 from acevis.record import layout as L
@@ -18,7 +19,6 @@ from acevis.record.mcap_reader import recover
 from acevis.record.mcap_sink import McapSink
 from acevis.record.rrd_reader import read_rrd, rerun_cli
 from acevis.record.serialize import RecordFormatError
-from record_fixtures import assert_same, make_episode
 
 TESTS = Path(__file__).parent
 
@@ -47,7 +47,7 @@ def test_round_trip_is_exact_field_by_field(episode, mcap_file):
     assert ep.complete and not ep.truncated and ep.problem == ""
     assert_same(start, ep.start, "start")
     assert len(ep.steps) == len(steps)
-    for a, b in zip(steps, ep.steps):
+    for a, b in zip(steps, ep.steps, strict=True):
         assert_same(a, b, f"step {a.step}")
     assert_same(end, ep.end, "end")
     # spot checks of what assert_same covers, so a broken comparer cannot hide a broken reader
@@ -87,7 +87,7 @@ def test_every_channel_decodes_with_mcap_protobuf(episode, mcap_file):
     with open(mcap_file, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         assert reader.get_summary().statistics.message_count > 0
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
+        for schema, channel, _message, decoded in reader.iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             schemas[channel.topic] = schema.name
             if channel.topic == L.TOPIC_DEPTH:
@@ -155,7 +155,7 @@ def test_sigkill_mid_episode_leaves_every_finished_step(tmp_path):
     assert ep.truncated and ep.end is None and not ep.complete
     assert [s.step for s in ep.steps] == [0, 1]
     _, steps, _ = make_episode(n_steps=4, width=160, height=120)
-    for a, b in zip(steps[:2], ep.steps):
+    for a, b in zip(steps[:2], ep.steps, strict=True):
         assert_same(a, b, f"step {a.step}")
     # recover() rewrites it with a summary, which indexed readers need
     from mcap.reader import make_reader
@@ -202,9 +202,9 @@ def test_readers_reject_what_is_not_an_episode(tmp_path):
     junk.write_bytes(b"not an mcap file at all")
     with pytest.raises(RecordFormatError, match="not an MCAP file"):
         record.open(junk)
-    from acevis.record.bag import write_bag
-    from acevis.core.records import Observation
     from acevis.core.geometry import CameraIntrinsics, look_at
+    from acevis.core.records import Observation
+    from acevis.record.bag import write_bag
 
     intr = CameraIntrinsics.from_fov(8, 6, 40.0)
     bag = write_bag(tmp_path / "bag.mcap", [Observation(np.ones((6, 8), np.float32), intr, look_at([0, 0, 1], [0, 0, 0]))])

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from record_fixtures import make_episode
 
 from acevis.record.rerun_sink import RerunSink
 from acevis.record.rrd_reader import read_rrd, verify_rrd
-from record_fixtures import make_episode
 
 TESTS = Path(__file__).parent
 

@@ -47,7 +47,10 @@ _LAZY = {
     "write_bag": "acevis.record.bag",
 }
 
-__all__ = ["open", *_LAZY]
+__all__ = [
+    "BagError", "BagSource", "BagTopics", "Episode", "McapSink", "RecordFormatError", "RerunSink", "RrdContents",
+    "make_sinks", "open", "read_episode", "read_rrd", "recover", "verify_rrd", "write_bag",
+]
 
 
 def open(path: str | Path) -> Episode:  # noqa: A001 - the documented name

@@ -226,7 +226,7 @@ def write_bag(
         put(tp.tf_static_topic, "tf2_msgs/msg/TFMessage",
             {"transforms": [_tf(hand_frame, tp.camera_frame, T_hc, t0)]}, t0)
         T_ch = invert(T_hc)
-        for obs, ns in zip(observations, times):
+        for obs, ns in zip(observations, times, strict=True):
             T_base_cam = T_bw @ np.asarray(obs.T_world_cam, np.float64)
             put(tp.tf_topic, "tf2_msgs/msg/TFMessage",
                 {"transforms": [_tf(tp.base_frame, hand_frame, T_base_cam @ T_ch, ns)]}, ns)

@@ -344,7 +344,13 @@ def _raw32(img: NDArray[np.float32], frame: str, stamp: float) -> Any:
 def _voxel_grid(tsdf: NDArray[np.float32], weight: NDArray[np.float32], voxel: float, stamp: float) -> Any:
     """VoxelGrid in the task frame: slices along z, rows along y, columns along x; each cell holds
     (tsdf, weight) float32. Our grids are [i, j, k] = (x, y, z), hence the transpose."""
-    from foxglove.messages import PackedElementField, PackedElementFieldNumericType, Pose, Quaternion, VoxelGrid
+    from foxglove.messages import (
+        PackedElementField,
+        PackedElementFieldNumericType,
+        Pose,
+        Quaternion,
+        VoxelGrid,
+    )
     from foxglove.messages import Vector3 as V3
 
     nx, ny, nz = tsdf.shape
@@ -361,7 +367,14 @@ def _voxel_grid(tsdf: NDArray[np.float32], weight: NDArray[np.float32], voxel: f
 
 
 def _point_cloud(points: NDArray[np.float32], stamp: float) -> Any:
-    from foxglove.messages import PackedElementField, PackedElementFieldNumericType, PointCloud, Pose, Quaternion, Vector3
+    from foxglove.messages import (
+        PackedElementField,
+        PackedElementFieldNumericType,
+        PointCloud,
+        Pose,
+        Quaternion,
+        Vector3,
+    )
 
     f32 = PackedElementFieldNumericType.Float32
     return PointCloud(
@@ -456,7 +469,7 @@ def _candidates_update(rec: StepRecord, intr: CameraIntrinsics) -> Any:
                                      orientation=Quaternion(w=1.0)),
                            billboard=True, font_size=12.0, scale_invariant=True,
                            color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=f"{i}: {s:.3g}")
-             for i, (p, s) in enumerate(zip(T[:, :3, 3].tolist(), scores.tolist()))]
+             for i, (p, s) in enumerate(zip(T[:, :3, 3].tolist(), scores.tolist(), strict=True))]
     ent = _lines_entity("candidates", seg.reshape(-1, 3), cols, 0.0015, texts=texts)
     if rec.chosen is not None:
         chosen = _lines_entity("chosen", frustum_segments(T[rec.chosen], intr, depth=0.06).reshape(-1, 3),

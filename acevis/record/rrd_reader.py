@@ -166,7 +166,7 @@ def read_rrd(path: str | Path) -> RrdContents:
                     continue
                 vals = batch.column(n).to_pylist()
                 rows = ent.rows.setdefault(n, [])
-                for s, v in zip(steps, vals):
+                for s, v in zip(steps, vals, strict=True):
                     if v is None:
                         continue
                     rows.append((s, v[0] if isinstance(v, list) and len(v) == 1 else v))
