@@ -1,0 +1,292 @@
+"""Running one (policy, seed) episode on a worker-local source: the unit of batch evaluation.
+
+A worker (a local process, a Ray actor, or the parent itself with ``--workers 0``) builds its
+source once from a picklable factory and keeps it, and its policies, for many episodes.
+:meth:`EpisodeWorker.run` runs an episode with :func:`acevis.core.loop.run_episode`, then the
+*budget trials* (the outcome the episode would have had with a smaller view budget, see
+:mod:`acevis.eval.metrics`), optionally records it, and returns one ``episodes.csv`` row.
+"""
+
+from __future__ import annotations
+
+import atexit
+import hashlib
+import os
+import shutil
+import socket
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from acevis.core.loop import EpisodeResult, LoopConfig
+from acevis.core.records import EpisodeSetup, GraspOutcome
+
+SourceFactory = Callable[[], Any]
+"""A picklable zero-argument callable returning a :class:`acevis.core.protocols.Source`."""
+PolicyFactory = Callable[[str, Any], Any]
+"""A picklable ``(policy name, config dataclass) -> Policy``."""
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One unit of work: ``policy`` on the scene of ``seed`` (episode index ``episode``)."""
+
+    policy: str
+    seed: int
+    episode: int
+
+
+@dataclass
+class SimSourceFactory:
+    """Builds the SAPIEN source from a :class:`acevis.sim.config.SimConfig` (picklable)."""
+
+    config: Any = None
+
+    def __call__(self) -> Any:
+        from acevis.sim import SimSource
+        from acevis.sim.config import SimConfig
+
+        return SimSource(self.config if self.config is not None else SimConfig())
+
+
+def default_policy_factory(name: str, config: Any) -> Any:
+    """The registry's policy ``name`` built from ``config`` (None = its defaults)."""
+    from acevis.core.policies import make_policy
+
+    return make_policy(name, config)
+
+
+@dataclass
+class WorkerSpec:
+    """Everything a worker needs (picklable; sent once per worker)."""
+
+    source_factory: SourceFactory
+    policy_configs: dict[str, Any]
+    loop: LoopConfig
+    out_dir: str
+    log: str = "none"
+    policy_factory: PolicyFactory = default_policy_factory
+    run_configs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Policy -> the resolved config that goes into each recording's EpisodeStart."""
+    torch_threads: int = 1
+    """Intra-op threads per worker (cores / workers: no oversubscription)."""
+
+
+def scene_hash(setup: EpisodeSetup) -> str:
+    """A short hash of the scene: the target bbox, the initial view and the objects' names/poses
+    (rounded to 0.1 mm / 1e-5), so the same seed can be checked to give the same scene."""
+    if "scene_hash" in setup.info:
+        return str(setup.info["scene_hash"])
+    h = hashlib.sha256()
+    h.update(np.round(np.asarray(setup.target_bbox.to_list()), 4).tobytes())
+    h.update(np.round(np.asarray(setup.T_world_cam0), 4).tobytes())
+    for obj in setup.scene:
+        h.update(obj.name.encode())
+        h.update(np.round(np.asarray(obj.T_world_obj), 4).tobytes())
+    return h.hexdigest()[:12]
+
+
+class EpisodeWorker:
+    """A source plus cached policies; runs tasks one after another (not thread-safe)."""
+
+    def __init__(self, spec: WorkerSpec) -> None:
+        self.spec = spec
+        self._source: Any = None
+        self._policies: dict[str, Any] = {}
+        self._provenance: dict[str, Any] | None = None
+        self.name = f"{socket.gethostname()}:{os.getpid()}"
+
+    @property
+    def source(self) -> Any:
+        if self._source is None:
+            self._source = self.spec.source_factory()
+        return self._source
+
+    def policy(self, name: str) -> Any:
+        if name not in self._policies:
+            self._policies[name] = self.spec.policy_factory(name, self.spec.policy_configs.get(name))
+        return self._policies[name]
+
+    def close(self) -> None:
+        if self._source is not None:
+            src, self._source = self._source, None
+            src.close()
+
+    def _make_sinks(self, folder: Path, threaded: bool) -> Any:
+        from acevis.eval.recording import make_episode_sinks
+
+        return make_episode_sinks(folder, threaded=threaded)
+
+    def run(self, task: EpisodeTask) -> dict[str, Any]:
+        """Run ``task`` and return its ``episodes.csv`` row (never raises for an episode's own
+        failure: the row then has outcome 'error' and the traceback's last line)."""
+        from acevis.core.loop import run_episode
+        from acevis.core.protocols import ListSink
+        from acevis.provenance import provenance
+
+        t0 = time.perf_counter()
+        if self._provenance is None:
+            self._provenance = provenance()
+        rec_dir = Path(self.spec.out_dir) / "episodes" / f"{task.policy}-seed{task.seed}"
+        sinks: Any = None
+        buffer: ListSink | None = None
+        if self.spec.log == "all":
+            if rec_dir.exists():  # a torn recording of an interrupted earlier try
+                shutil.rmtree(rec_dir)
+            sinks = self._make_sinks(rec_dir, threaded=True)
+        elif self.spec.log == "failures":
+            buffer = sinks = ListSink()
+        run_config = {**self.spec.run_configs.get(task.policy, {}), "seed": task.seed, "episode": task.episode}
+        result: EpisodeResult | None = None
+        error = ""
+        try:
+            policy = self.policy(task.policy)
+            result = run_episode(self.source, policy, task.seed, sinks, self.spec.loop, run_config, self._provenance)
+        except Exception as e:  # the episode's own failure: recorded, the evaluation goes on
+            error = "".join(traceback.format_exception_only(type(e), e)).strip().replace("\n", " ")[:500]
+        finally:
+            if self.spec.log == "all" and sinks is not None:
+                sinks.close()
+        success = result is not None and result.end.outcome is GraspOutcome.SUCCESS
+        recording = ""
+        if self.spec.log == "all":
+            recording = str(rec_dir)
+        elif buffer is not None and not success and buffer.starts:
+            recording = str(rec_dir)
+            self._replay(buffer, rec_dir)
+        budget = self._budget_outcomes(result, task.seed) if result is not None else []
+        row = self._row(task, result, budget, error, recording)
+        row["wall_time"] = time.perf_counter() - t0
+        return row
+
+    def _replay(self, buffer: Any, folder: Path) -> None:
+        if folder.exists():
+            shutil.rmtree(folder)
+        sinks = self._make_sinks(folder, threaded=False)
+        try:
+            for s in buffer.starts:
+                sinks.start(s)
+            for r in buffer.steps:
+                sinks.step(r)
+            for e in buffer.ends:
+                sinks.end(e)
+        finally:
+            sinks.close()
+
+    def _budget_outcomes(self, result: EpisodeResult, seed: int) -> list[str]:
+        """Outcome under a view budget T_max = k, k = 1..loop.t_max.
+
+        For k >= the views the episode took, it is the episode's own outcome (the loop had
+        stopped by then). For smaller k the loop would have stopped after view k and executed
+        that step's best grasp if its quality reached q_min (else aborted): everything up to view
+        k is identical, so that grasp is executed on a fresh reset of the same seed (the scene is
+        deterministic). Identical grasps are executed once.
+        """
+        cfg = self.spec.loop
+        n = len(result.steps)
+        final = result.end.outcome.value
+        executed = result.end.executed_grasp
+        done: dict[bytes, str] = {}
+        if executed is not None:
+            done[_grasp_key(executed)] = final
+        out: list[str] = []
+        for k in range(1, max(1, cfg.t_max) + 1):
+            if k >= n:
+                out.append(final)
+                continue
+            rec = result.steps[k - 1]
+            g = rec.grasps[rec.best_grasp] if rec.best_grasp is not None else None
+            if g is None or g.quality < cfg.q_min:
+                out.append(GraspOutcome.ABORTED.value)
+                continue
+            if not cfg.execute:
+                out.append(GraspOutcome.NOT_EXECUTABLE.value)
+                continue
+            key = _grasp_key(g)
+            if key not in done:
+                try:
+                    self.source.reset(seed)
+                    done[key] = self.source.execute(g).outcome.value
+                except Exception:
+                    done[key] = "error"
+            out.append(done[key])
+        return out
+
+    def _row(self, task: EpisodeTask, result: EpisodeResult | None, budget: list[str], error: str,
+             recording: str) -> dict[str, Any]:
+        base: dict[str, Any] = {
+            "policy": task.policy,
+            "seed": task.seed,
+            "episode": task.episode,
+            "worker": self.name,
+            "recording": recording,
+            "checkpoint_hash": getattr(self._policies.get(task.policy), "checkpoint_hash", ""),
+        }
+        if result is None:
+            return {**base, "outcome": "error", "success": 0, "n_views": 0, "error": error or "unknown error"}
+        end, steps = result.end, result.steps
+        chosen_scores = [
+            (s.candidates[s.chosen].score if s.chosen is not None else None) for s in steps
+        ]
+        return {
+            **base,
+            "outcome": end.outcome.value,
+            "success": end.outcome is GraspOutcome.SUCCESS,
+            "n_views": end.n_views,
+            "stop_reason": end.stop_reason.value,
+            "best_quality": float(end.info.get("best_quality", steps[-1].best_quality if steps else 0.0)),
+            "executed_quality": float(end.executed_grasp.quality) if end.executed_grasp is not None else None,
+            "planning_time": float(end.planning_time),
+            "episode_time": float(end.total_time),
+            "budget_outcomes": budget,
+            "step_best_quality": [float(s.best_quality) for s in steps],
+            "step_chosen_score": chosen_scores,
+            "step_n_reachable": [sum(1 for c in s.candidates if c.reachable) for s in steps],
+            "step_plan_time": [float(s.timings.get("detect", 0.0) + s.timings.get("plan", 0.0)) for s in steps],
+            "scene_hash": scene_hash(result.start.setup),
+            "target_bbox": [float(v) for v in result.start.setup.target_bbox.to_list()],
+            "error": error,
+        }
+
+
+def _grasp_key(g: Any) -> bytes:
+    return np.round(np.asarray(g.pose, dtype=np.float64), 9).tobytes() + np.float64([g.width, g.quality]).tobytes()
+
+
+# --- process-pool entry points (one worker per process) ------------------------------------
+
+_WORKER: EpisodeWorker | None = None
+
+
+def init_worker(spec: WorkerSpec) -> None:
+    """``ProcessPoolExecutor`` initializer: limit threads, ignore Ctrl-C (the parent handles it
+    and stops the workers), build this process's worker."""
+    global _WORKER
+    import signal
+
+    import torch
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    torch.set_num_threads(max(1, int(spec.torch_threads)))
+    _WORKER = EpisodeWorker(spec)
+    atexit.register(_close_worker)
+
+
+def _close_worker() -> None:
+    if _WORKER is not None:
+        try:
+            _WORKER.close()
+        except Exception:  # the process is exiting anyway; a failing close must not hide results
+            pass
+
+
+def run_task(task: EpisodeTask) -> dict[str, Any]:
+    """Run one task on this process's worker (see :func:`init_worker`)."""
+    if _WORKER is None:
+        raise RuntimeError("run_task called in a process without init_worker")
+    return _WORKER.run(task)
