@@ -1,0 +1,125 @@
+"""TSDF-side compute: integration (torch vs Open3D), the geometric grasp detector, ray casting and
+information gain, on an analytic box-on-a-table scene (no simulator needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from acevis.bench import BenchOptions, BenchResult, time_call
+from acevis.core.geometry import Bbox, CameraIntrinsics, invert, task_frame_for_bbox
+from acevis.core.views import breyer_candidate_views, sphere_views
+
+AREA = "tsdf"
+
+
+def _box_depth(intr: CameraIntrinsics, T_world_cam: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Exact z-depth (H, W) float32 of the box [lo, hi] standing on the table z = 0."""
+    d = intr.pixel_rays().reshape(-1, 3) @ T_world_cam[:3, :3].T
+    t = T_world_cam[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - t) / d, (hi - t) / d
+        s_plane = -t[2] / d[:, 2]
+    tn = np.nanmax(np.minimum(t0, t1), 1)
+    tf = np.nanmin(np.maximum(t0, t1), 1)
+    s = np.minimum(np.where((tn <= tf) & (tn > 0), tn, np.inf), np.where(s_plane > 0, s_plane, np.inf))
+    s[~np.isfinite(s)] = 0.0
+    return s.reshape(intr.height, intr.width).astype(np.float32)
+
+
+def _open3d_integrate(depths: np.ndarray, intr: CameraIntrinsics, poses: np.ndarray, T_world_task: np.ndarray):
+    import open3d as o3d
+
+    vol = o3d.pipelines.integration.UniformTSDFVolume(
+        length=0.3, resolution=40, sdf_trunc=4 * 0.3 / 40,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
+        origin=T_world_task[:3, 3].reshape(3, 1),
+    )
+    pinhole = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+    color = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))
+    for d, T in zip(depths, poses, strict=True):
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            color, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=3.0, convert_rgb_to_intensity=False)
+        vol.integrate(rgbd, pinhole, invert(T))
+    return vol
+
+
+def run(opts: BenchOptions) -> list[BenchResult]:
+    import torch
+
+    from acevis.core.antipodal import AntipodalDetector, GeometricDetectorConfig
+    from acevis.core.information_gain import information_gain
+    from acevis.core.raycast import raycast
+    from acevis.core.tsdf import TSDFVolume
+
+    repeat = 3 if opts.quick else 15
+    dev = opts.device
+    out: list[BenchResult] = []
+    lo, hi = np.array([0.475, -0.0175, 0.0]), np.array([0.525, 0.0175, 0.08])
+    bbox = Bbox.from_arrays(lo, hi)
+    T_world_task = task_frame_for_bbox(bbox)
+    cam = CameraIntrinsics.from_fov(640, 480, 42.5)
+    poses = sphere_views(bbox.center, 0.4, (35.0, 65.0), 4, 22.5)  # 8 views around the box
+    depths = np.stack([_box_depth(cam, T, lo, hi) for T in poses])
+    sync = (lambda: torch.cuda.synchronize()) if str(dev).startswith("cuda") else (lambda: None)
+    threads = f"torch threads {torch.get_num_threads()}, device {dev}"
+
+    # --- integration: one 640x480 frame, and 8 frames in one call -----------------------------
+    vol = TSDFVolume(T_world_task, device=dev)
+
+    def one() -> None:
+        vol.integrate(depths[0], cam, poses[0])
+        sync()
+
+    def batch8() -> None:
+        vol.integrate(depths, cam, poses)
+        sync()
+
+    t_one = time_call(one, repeat)
+    t_b8 = time_call(batch8, max(2, repeat // 3))
+    out.append(BenchResult(AREA, "integrate torch, 1 frame 640x480 (40^3 / 0.3 m)", t_one * 1e3, "ms", threads))
+    out.append(BenchResult(AREA, "integrate torch, 8 frames in one call, per frame", t_b8 / 8 * 1e3, "ms",
+                           f"{t_b8 * 1e3:.1f} ms per call"))
+    try:
+        t_o3d = time_call(lambda: _open3d_integrate(depths[:1], cam, poses[:1], T_world_task), repeat)
+        t_o3d8 = time_call(lambda: _open3d_integrate(depths, cam, poses, T_world_task), max(2, repeat // 3))
+        out.append(BenchResult(AREA, "integrate open3d UniformTSDFVolume, 1 frame", t_o3d * 1e3, "ms",
+                               f"torch / open3d = {t_one / t_o3d:.2f} (includes volume creation)"))
+        out.append(BenchResult(AREA, "integrate open3d, 8 frames sequentially, per frame", t_o3d8 / 8 * 1e3, "ms",
+                               f"torch batch / open3d = {t_b8 / t_o3d8:.2f}"))
+    except ImportError:
+        out.append(BenchResult(AREA, "integrate open3d", float("nan"), "ms", "open3d not installed"))
+
+    # the fused volume the rest works on: the 8 views at 640x480
+    vol = TSDFVolume(T_world_task, device=dev)
+    vol.integrate(depths, cam, poses)
+
+    # --- geometric antipodal detector ---------------------------------------------------------
+    for n in (GeometricDetectorConfig().num_candidates, 5000):
+        det = AntipodalDetector(GeometricDetectorConfig(num_candidates=n))
+        seeds = iter(range(1, 10**6))
+
+        def detect(det: AntipodalDetector = det, seeds=seeds) -> None:
+            det.detect(vol, bbox, poses[0][:3, 2], torch.Generator().manual_seed(next(seeds)))
+            sync()
+
+        t = time_call(detect, repeat)
+        n_kept = len(det.detect(vol, bbox, poses[0][:3, 2], torch.Generator().manual_seed(0)))
+        out.append(BenchResult(AREA, f"antipodal detector, {n} candidates", t * 1e3, "ms", f"{n_kept} grasps kept"))
+
+    # --- information gain over the Breyer candidate set, after the first view ------------------
+    cands = breyer_candidate_views(bbox)  # 16 views
+    small = cam.scaled(64, 48)  # one ray per 10 x 10 pixels, as active_grasp
+    vol1 = TSDFVolume(T_world_task, device=dev)
+    vol1.integrate(depths[0], cam, poses[0])
+    ig = information_gain(vol1, bbox, cands, small)
+    t = time_call(lambda: (information_gain(vol1, bbox, cands, small), sync()), repeat)
+    out.append(BenchResult(AREA, f"information gain, {len(cands)} views, {small.width}x{small.height} rays", t * 1e3,
+                           "ms", f"{int(ig.rays.sum())} rays reach the bbox; max gain {int(ig.gain.max())} voxels"))
+
+    # --- ray casting ----------------------------------------------------------------------------
+    for w, h, mode in ((40, 30, "trilinear"), (40, 30, "nearest"), (160, 120, "trilinear")):
+        intr = cam.scaled(w, h)
+        t = time_call(lambda intr=intr, mode=mode: (raycast(vol, cands, intr, mode=mode), sync()), repeat)
+        out.append(BenchResult(AREA, f"ray casting, {len(cands)} views {w}x{h}, {mode}", t * 1e3, "ms",
+                               f"{len(cands) * w * h / t / 1e6:.2f} M rays/s"))
+    return out
