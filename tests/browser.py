@@ -221,3 +221,19 @@ def pixels(png: bytes) -> np.ndarray:
     from PIL import Image
 
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.int16)
+
+
+def write_recording(path: Any, t_max: int = 3, seed: int = 0, intr: CameraIntrinsics | None = None) -> Any:
+    """Run the test episode into an MCAP file with the real McapSink; returns the path."""
+    from pathlib import Path
+
+    from acevis.record.mcap_sink import McapSink
+
+    p = Path(path)
+    sink = McapSink(p)
+    try:
+        run_episode(SceneSpheres(intr or CameraIntrinsics.from_fov(160, 120, 42.5)), ImaginingTestPolicy(), seed,
+                    sink, LoopConfig(t_max=t_max, q_max=1.01, q_min=0.0), run_config={"loop": {"q_max": 0.95}})
+    finally:
+        sink.close()
+    return p

@@ -27,6 +27,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="ACE-NBV checkpoint for 'imagine' (default: the shipped one)")
     p.add_argument("--device", default="cpu", help="torch device for the model (cpu or cuda)")
     p.add_argument("--no-model", action="store_true", help="do not load the model (information gain only)")
+    bag = p.add_argument_group("recorded sessions (a PATH that is a ROS 2 bag: the engine runs on its frames)")
+    bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres); "
+                     "default: the one stored in the bag")
+    bag.add_argument("--policy", default="breyer-ig", help="policy to run on the session (default breyer-ig)")
 
 
 def resolve_paths(paths: list[str]) -> tuple[list[Path], str]:
@@ -53,7 +57,7 @@ def _is_episode(path: Path, sniff) -> bool:  # type: ignore[no-untyped-def]
 def main(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from acevis.viewer.episodes import RecordingError, load_recording
+    from acevis.viewer.episodes import RecordingError, is_bag, open_path
 
     console = Console(stderr=True)
     paths, note = resolve_paths(list(args.paths))
@@ -62,11 +66,21 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if note:
         console.print(note)
+    bbox = None
+    if args.bbox:
+        from acevis.core.geometry import Bbox
+
+        try:
+            bbox = Bbox.parse(args.bbox)
+        except ValueError as e:
+            print(f"acevis view: {e}", file=sys.stderr)
+            return 2
     episodes, failed = [], []
     for p in paths:
         try:
-            with console.status(f"loading {p} ..."):
-                ep = load_recording(p)
+            what = f"running {args.policy} on the recorded session {p}" if is_bag(p) else f"loading {p}"
+            with console.status(f"{what} ..."):
+                ep = open_path(p, bbox, args.policy)
         except RecordingError as e:
             print(f"acevis view: {e}", file=sys.stderr)
             failed.append(p)

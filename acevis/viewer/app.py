@@ -63,6 +63,8 @@ class ViewerApp:
         self._drawing = False
         self._closed = False
         self.last_draw_seconds = 0.0
+        self.shown: tuple[Any, int, int | None] | None = None
+        """(episode key, step, selected candidate) of the last completed redraw."""
         if scorers is None:
             from acevis.viewer.scoring import default_scorers
 
@@ -234,6 +236,7 @@ class ViewerApp:
         warn = f"  \n**{ep.problem}**" if ep.problem else ""
         self.status.content = f"**{ep.label}**{warn}"
         self.last_draw_seconds = dt
+        self.shown = (ep.key, rec.step, sel)
 
     def _play_loop(self) -> None:
         while not self._stop.is_set():

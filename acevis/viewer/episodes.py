@@ -135,9 +135,9 @@ def load_recording(path: str | Path) -> ViewerEpisode:
         kind = sniff(p)
     if kind == "ros2-bag":
         raise RecordingError(
-            p, "it is a recorded session (ROS 2 bag), not an acevis episode: run the engine on it first, "
-            f"e.g. `acevis run --source bag:{p} --bbox x0,y0,z0,x1,y1,z1 --view`, then open the "
-            "episode.mcap it writes")
+            p, "it is a recorded session (ROS 2 bag), not an acevis episode: replay it with load_bag() "
+            "or open_path() (what `acevis view` does), or run "
+            f"`acevis run --source bag:{p} --bbox x0,y0,z0,x1,y1,z1` and open the episode.mcap it writes")
     try:
         ep = _reader()(p)
     except RecordingError:
@@ -154,6 +154,58 @@ def load_recording(path: str | Path) -> ViewerEpisode:
         problem = f"the recording is incomplete ({getattr(ep, 'problem', '') or 'no footer'}): showing its {len(steps)} steps"
     return ViewerEpisode(episode_label(ep.start, p), ep.start, steps, getattr(ep, "end", None), path=p,
                          problem=problem)
+
+
+def load_bag(path: str | Path, bbox: Any = None, policy: str = "breyer-ig", seed: int = 0,
+             on_step: Callable[[Any], None] | None = None) -> ViewerEpisode:
+    """Replay a recorded session (ROS 2 bag in MCAP, or a rosbag2 folder): run the closed loop on
+    its recorded frames with ``policy`` (the candidate views are the recorded views) and show the
+    episode that results. ``bbox`` is the target (:class:`~acevis.core.geometry.Bbox`, base
+    frame); None takes it from the bag's acevis metadata. No grasp is executed (the outcome is
+    unknown unless the bag records one).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(p, "no such file or folder")
+    from acevis.core.loop import LoopConfig, run_episode
+    from acevis.core.policies import make_policy
+    from acevis.core.protocols import ListSink
+
+    try:
+        from acevis.record.bag_source import BagSource
+
+        source = BagSource(p, bbox)
+    except Exception as e:
+        msg = str(e)
+        raise RecordingError(p, msg[len(f"{p}: "):] if msg.startswith(f"{p}: ") else f"{type(e).__name__}: {msg}") from e
+    sink = ListSink()
+    try:
+        run_episode(source, make_policy(policy), seed, sink, LoopConfig(execute=True),
+                    run_config={"command": "view --bag", "policy": policy, "source": f"bag:{p}"}, on_step=on_step)
+    except Exception as e:
+        raise RecordingError(p, f"the engine failed on this session ({type(e).__name__}: {e})") from e
+    finally:
+        source.close()
+    start = sink.starts[0]
+    return ViewerEpisode(f"{p.name} · {policy} on the recorded session", start, sink.steps,
+                         sink.ends[0] if sink.ends else None, path=p)
+
+
+def is_bag(path: str | Path) -> bool:
+    """Whether ``path`` is a recorded session: a ROS 2 bag in MCAP or a rosbag2 folder."""
+    p = Path(path)
+    if p.is_dir():
+        return (p / "metadata.yaml").is_file() and not (p / "episode.mcap").is_file()
+    try:
+        return sniff(p) == "ros2-bag"
+    except RecordingError:
+        return False
+
+
+def open_path(path: str | Path, bbox: Any = None, policy: str = "breyer-ig") -> ViewerEpisode:
+    """An episode recording (:func:`load_recording`) or a recorded session (:func:`load_bag`,
+    with ``bbox`` and ``policy``), whichever ``path`` is."""
+    return load_bag(path, bbox, policy) if is_bag(path) else load_recording(path)
 
 
 def sample_recordings(root: Path | None = None) -> list[Path]:
