@@ -370,24 +370,34 @@ class AntipodalDetector:
         # 3. closing sweep over the pad lines, the contact patch and its normals
         px, pz = torch.as_tensor(c.pad_x, **f32), torch.as_tensor(c.pad_z, **f32)
         lx, lz = (t.reshape(-1) for t in torch.meshgrid(px, pz, indexing="ij"))  # (L,)
-        n_w = int(math.ceil(0.5 * W / c.line_step))
-        ys2 = torch.linspace(-0.5 * W, 0.5 * W, 2 * n_w + 1, **f32)  # (M2,)
-        M2 = len(ys2)
         base = cg[:, None] + lx[None, :, None] * axes_g[:, None, 0] + lz[None, :, None] * axes_g[:, None, 2]  # (N, L, 3)
-        S2 = fields.s_at(base[:, :, None] + ys2[None, None, :, None] * axes_g[:, None, None, 1])  # (N, L, M2)
+        # only the outer windows matter, from just inside the central contacts out to the open
+        # fingers: there each line either touches the object at the contact, meets something
+        # further out (the finger would hit it first), or nothing (no support there)
+        M_w = max(4, int(math.ceil((0.5 * W - 0.5 * c.min_width + tol + c.line_step) / c.line_step / 2)) + 1)
+        w0 = (half_w - tol - c.line_step).clamp(min=0.0)  # (N,)
+        u = torch.linspace(0.0, 1.0, M_w, **f32)
+        yw = w0[:, None] + u[None] * (0.5 * W - w0)[:, None]  # (N, M_w) outward distances
+        sides = torch.tensor([1.0, -1.0], **f32)
+        yw_s = sides[None, :, None] * yw[:, None]  # (N, 2, M_w) signed offsets along y
+        S2 = fields.s_at(base[:, :, None, None] + yw_s[:, None, :, :, None] * axes_g[:, None, None, None, 1])  # (N, L, 2, M_w)
         occ2 = S2 < 0
-        mi2 = torch.arange(M2, device=dev)
-        hit_line = occ2.any(2)  # (N, L)
-        # outermost occupied sample from each end; the contact is the crossing to the free one outside
-        i_r = torch.where(occ2, mi2, torch.full_like(mi2, -1)).amax(2).clamp(min=0)
-        i_l = torch.where(occ2, mi2, torch.full_like(mi2, M2)).amin(2).clamp(max=M2 - 1)
-        y_r = torch.where(hit_line, _crossing(S2, ys2, (i_r + 1).clamp(max=M2 - 1), i_r), torch.full_like(S2[..., 0], -1.0))
-        y_l = torch.where(hit_line, _crossing(S2, ys2, (i_l - 1).clamp(min=0), i_l), torch.full_like(S2[..., 0], 1.0))
-        stop_r, stop_l = y_r.amax(1), y_l.amin(1)
-        ok = (stop_r <= half_w + tol) & (stop_l >= -half_w - tol)  # nothing in the sweep beyond the contacts
+        mi2 = torch.arange(M_w, device=dev)
+        hit_side = occ2.any(3)  # (N, L, 2)
+        i_o = torch.where(occ2, mi2, torch.full_like(mi2, -1)).amax(3).clamp(min=0)  # outermost occupied
+        i_f = (i_o + 1).clamp(max=M_w - 1)
+        so_ = S2.gather(3, i_o[..., None])[..., 0]
+        sf = S2.gather(3, i_f[..., None])[..., 0]
+        wgt = torch.where(i_f == i_o, torch.ones_like(sf), (sf / (sf - so_).clamp(min=1e-6)).clamp(0.0, 1.0))
+        y_f = yw.gather(1, i_f.flatten(1)).reshape(i_f.shape)
+        y_o = yw.gather(1, i_o.flatten(1)).reshape(i_o.shape)
+        y_out = torch.where(hit_side, y_f + wgt * (y_o - y_f), torch.zeros_like(sf))  # (N, L, 2) outward distance
+        hit_r, hit_l = hit_side[..., 0], hit_side[..., 1]
+        y_r, y_l = y_out[..., 0], -y_out[..., 1]
+        ok = (y_out.amax((1, 2)) <= half_w + tol)  # nothing in the sweep beyond the contacts
         patch_line = (lz >= -c.patch_depth - 1e-9)[None]
-        in_r = hit_line & patch_line & ((y_r - half_w[:, None]).abs() <= tol)
-        in_l = hit_line & patch_line & ((y_l + half_w[:, None]).abs() <= tol)
+        in_r = hit_r & patch_line & ((y_r - half_w[:, None]).abs() <= tol)
+        in_l = hit_l & patch_line & ((y_l + half_w[:, None]).abs() <= tol)
         patch = 0.5 * (in_r.sum(1) + in_l.sum(1)).to(torch.float32) / max(int(patch_line.sum()), 1)
         nrm = fields.normal_at(torch.stack([base + y_r[..., None] * axes_g[:, None, 1],
                                             base + y_l[..., None] * axes_g[:, None, 1]], 2))  # (N, L, 2, 3)
