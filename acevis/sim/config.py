@@ -81,9 +81,6 @@ class SimConfig:
     """Rolls about the optical axis tried when a camera pose is not reachable as requested."""
     min_link_height: float = 0.03
     """Reachability: every link origin beyond the shoulder must stay this high above the table (m)."""
-    render_robot: bool = False
-    """Draw the robot in depth images (the wrist camera then sees its fingers and the raycast
-    renderer, which never draws the robot, no longer matches)."""
     timestep: float = 1.0 / 240.0
     """Physics time step (s)."""
     settle_max_steps: int = 720

@@ -1,10 +1,18 @@
-"""The process's one SAPIEN scene (lavapipe compiles shaders again for every fresh scene and
-rebuilt scenes leak, so acevis keeps one per process and adds/removes bodies in it).
+"""SAPIEN scenes of one process.
 
-:func:`get_engine` creates it on first use: the ``minimal`` camera shader (fast depth), PhysX with
-enhanced determinism (same seed -> same settled scene, whatever was simulated before), and a render
-system when a Vulkan device exists. Without one, SAPIEN raises "failed to find a rendering
-device": the engine then runs physics only and :attr:`Engine.render_error` says how to fix it.
+Two kinds, for two reasons:
+
+* **one render scene per process** (:func:`get_engine`): lavapipe compiles shaders again for every
+  fresh render scene and rebuilt render scenes leak, so acevis keeps one alive and only adds and
+  removes render bodies and cameras in it. It holds no physics (its PhysX system stays empty).
+  Created with the ``minimal`` camera shader (fast depth). Without a Vulkan device SAPIEN raises
+  "failed to find a rendering device": the engine then has no render scene and
+  :attr:`Engine.render_error` says how to fix it.
+* **a fresh physics scene per episode** (:func:`new_physics_scene`): PhysX carries internal state
+  across removed bodies, so a reused physics scene settles the same layout up to ~0.2 mm
+  differently depending on history; a fresh PhysX scene (with enhanced determinism) is
+  bit-identical for the same seed in any process, whatever ran before. Physics-only scenes cost
+  ~10 ms to fill and do not leak.
 """
 
 from __future__ import annotations
@@ -25,31 +33,32 @@ RENDER_FIX_HINT = (
 
 @dataclass
 class Engine:
-    """``scene``: the shared ``sapien.Scene``; ``render_error``: why it has no renderer (None if it has)."""
+    """``render_scene``: the shared render-only ``sapien.Scene`` (None without a Vulkan device);
+    ``render_error``: why there is none."""
 
-    scene: Any
+    render_scene: Any | None
     render_error: str | None
-    owner: object | None = None
 
     @property
     def can_render(self) -> bool:
-        return self.render_error is None
+        return self.render_scene is not None
 
 
 _ENGINE: Engine | None = None
-TIMESTEP = 1.0 / 240.0
+_PHYSICS_CONFIGURED = False
 
 
 def _is_no_device(e: BaseException) -> bool:
-    return "rendering device" in str(e) or "vulkan" in str(e).lower()
+    text = str(e).lower()
+    return "rendering device" in text or "vulkan" in text
 
 
-def get_engine(timestep: float = TIMESTEP) -> Engine:
-    """The process-wide :class:`Engine` (created on first call)."""
-    global _ENGINE
-    if _ENGINE is not None:
-        _ENGINE.scene.set_timestep(timestep)
-        return _ENGINE
+def configure_physics() -> None:
+    """Process-wide PhysX settings (before any physics scene): enhanced determinism, single
+    thread, 4 mm contact offset, 20 position iterations."""
+    global _PHYSICS_CONFIGURED
+    if _PHYSICS_CONFIGURED:
+        return
     import sapien
 
     sapien.physx.set_scene_config(enable_enhanced_determinism=True, enable_pcm=True, enable_tgs=True,
@@ -57,15 +66,32 @@ def get_engine(timestep: float = TIMESTEP) -> Engine:
     sapien.physx.set_shape_config(contact_offset=0.004, rest_offset=0.0)
     sapien.physx.set_body_config(solver_position_iterations=20, solver_velocity_iterations=1,
                                  sleep_threshold=0.002)
-    render_error: str | None = None
+    _PHYSICS_CONFIGURED = True
+
+
+def get_engine() -> Engine:
+    """The process-wide :class:`Engine` (its render scene is created on the first call)."""
+    global _ENGINE
+    if _ENGINE is not None:
+        return _ENGINE
+    import sapien
+
+    configure_physics()
     try:
         sapien.render.set_camera_shader_dir("minimal")
-        scene = sapien.Scene()
+        _ENGINE = Engine(sapien.Scene(), None)
     except RuntimeError as e:
         if not _is_no_device(e):
             raise
-        render_error = f"{e}. {RENDER_FIX_HINT}"
-        scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
-    scene.set_timestep(timestep)
-    _ENGINE = Engine(scene, render_error)
+        _ENGINE = Engine(None, f"{e}. {RENDER_FIX_HINT}")
     return _ENGINE
+
+
+def new_physics_scene(timestep: float) -> Any:
+    """A fresh physics-only ``sapien.Scene`` (no render system) stepping at ``timestep`` seconds."""
+    import sapien
+
+    configure_physics()
+    scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+    scene.set_timestep(timestep)
+    return scene

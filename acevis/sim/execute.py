@@ -44,11 +44,14 @@ class ArmGraspExecutor:
     def __init__(self, world: Any) -> None:
         self.world = world
         self.T_grasp_hand = np.linalg.inv(SIM_GRIPPER.T_hand_grasp())
-        robot = world.robot
-        names = list(robot.links)
+
+    def _ids(self) -> tuple[set[int], set[int]]:
+        """Entity ids of the links checked for collisions at the pre-grasp, and of the fingers
+        (the robot is rebuilt at every reset)."""
+        robot = self.world.robot
         check = ["panda_link5", "panda_link6", "panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger"]
-        self._check_ids = {robot.links[n].entity.per_scene_id for n in check if n in names}
-        self._finger_ids = {f.entity.per_scene_id for f in robot.fingers}
+        return ({robot.links[n].entity.per_scene_id for n in check},
+                {f.entity.per_scene_id for f in robot.fingers})
 
     def _segment(self, T_from: NDArray[np.float64], T_to: NDArray[np.float64],
                  q_start: NDArray[np.float64]) -> list[NDArray[np.float64]] | None:
@@ -113,9 +116,10 @@ class ArmGraspExecutor:
             return ExecutionResult(GraspOutcome.NOT_EXECUTABLE, info)
         q_pre, approach, lift, flipped = plan
         info["flipped"] = flipped
+        check_ids, finger_ids = self._ids()
         w.robot.set_qpos(q_pre, W_MAX)
         w.step(1)
-        if touching_pairs(w.scene, self._check_ids):
+        if touching_pairs(w.scene, check_ids):
             info.update(reason="collision_pregrasp", seconds=time.perf_counter() - t0)
             return ExecutionResult(GraspOutcome.FAILURE, info)
         z0 = {o.name: o.T_world_obj[2, 3] for o in w.objects}
@@ -125,7 +129,7 @@ class ArmGraspExecutor:
         self._follow(lift, approach[-1], cfg.lift_height / LIFT_SPEED)
         w.step(int(round(HOLD_TIME / cfg.timestep)))
         width = w.robot.finger_width()
-        touching = {b for _, b in touching_pairs(w.scene, self._finger_ids)}
+        touching = {b for _, b in touching_pairs(w.scene, finger_ids)}
         rises = {o.name: o.T_world_obj[2, 3] - z0[o.name] for o in w.objects}
         up = [o.name for o in w.objects if rises[o.name] > 0.5 * cfg.lift_height and o.entity.per_scene_id in touching]
         hand_err = float(np.linalg.norm(w.robot.fk_hand(w.robot.qpos())[:3, 3]

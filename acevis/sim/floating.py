@@ -145,8 +145,17 @@ class FloatingHandTrials:
     def __init__(self, world: Any, timing: TrialTiming | None = None) -> None:
         self.world = world
         self.timing = timing or TrialTiming()
-        self.hand = FloatingHand(world.scene, world.config.friction)
         self.T_grasp_hand = np.linalg.inv(SIM_GRIPPER.T_hand_grasp())
+        self._hand: FloatingHand | None = None
+        self._generation = -1
+
+    @property
+    def hand(self) -> FloatingHand:
+        """The floating hand in the world's current physics scene (added after each reset, ~5 ms)."""
+        if self._hand is None or self._generation != self.world.generation:
+            self._hand = FloatingHand(self.world.scene, self.world.config.friction)
+            self._generation = self.world.generation
+        return self._hand
 
     def run(self, grasps: GraspSet, target_name: str | None = None, progress: bool = False) -> TrialResults:
         """Trial every grasp of ``grasps`` (world frame) on the current scene; see the module docstring."""
@@ -155,6 +164,7 @@ class FloatingHandTrials:
             w.object(target_name)  # raises KeyError naming the objects if absent
         t0 = time.perf_counter()
         n = len(grasps)
+        hand = self.hand
         state0 = w.save_state()
         try:
             w.robot.set_base_pose(ARM_PARK)
@@ -176,7 +186,7 @@ class FloatingHandTrials:
                 lifted.append(up)
         finally:
             w.restore_state(state0)
-            self.hand.park()
+            hand.park()
         outcomes = [GraspOutcome.SUCCESS if s else GraspOutcome.FAILURE for s in success]
         return TrialResults(success, outcomes, reasons, widths, lifted, time.perf_counter() - t0)
 

@@ -4,10 +4,13 @@ World frame: table top at z = 0, the Panda's base (``panda_link0``) at the origi
 square workspace (``SimConfig.workspace_center``/``workspace_size``) in front of it. Objects are
 named ``obj_<i>``; the segmentation labels are 0 = nothing, 1 = table, 2 + i = ``obj_<i>``.
 
-One SimWorld at a time per process: it adds its bodies to the process's one SAPIEN scene
-(:mod:`acevis.sim.engine`) and :meth:`SimWorld.close` removes them. :meth:`SimWorld.reset` swaps
-the clutter (remove old bodies, add new ones) without rebuilding anything else, so thousands of
-resets stay flat in memory and never recompile shaders.
+Physics and rendering live in separate SAPIEN scenes (:mod:`acevis.sim.engine`): every
+:meth:`SimWorld.reset` builds a fresh physics-only scene (table, robot, objects; ~10 ms, so the
+same seed settles bit-identically whatever ran before), while the render bodies sit in the
+process's one render scene and get the physics poses before each render. The robot is never
+drawn. One SimWorld at a time per process; :meth:`SimWorld.close` removes its render bodies.
+:attr:`SimWorld.scene` (the physics scene) and :attr:`SimWorld.robot` are replaced at every reset:
+look them up, don't keep them.
 
 Usage::
 
@@ -35,11 +38,11 @@ from acevis.core.geometry import Bbox, CameraIntrinsics, transform_points
 from acevis.core.records import SceneObject
 from acevis.sim.clutter import PlacedObject, sample_packed_layout
 from acevis.sim.config import SimConfig
-from acevis.sim.engine import RENDER_FIX_HINT, Engine, get_engine
+from acevis.sim.engine import RENDER_FIX_HINT, Engine, get_engine, new_physics_scene
 from acevis.sim.noise import DepthNoise
 from acevis.sim.poses import from_sapien, rpy_deg_pose, to_sapien
 from acevis.sim.render_raycast import MeshInstance, RaycastDepthRenderer
-from acevis.sim.robot import PandaArm
+from acevis.sim.robot import HOME_QPOS, PandaArm
 from acevis.sim.shapes import ShapeSpec, box_mesh, vertex_normals
 
 log = logging.getLogger(__name__)
@@ -50,19 +53,22 @@ TABLE_HALF = (0.65, 0.6, 0.025)
 """Table box half extents (m); its top is the plane z = 0."""
 TABLE_CENTER = (0.45, 0.0, -0.025)
 """Table box centre: near edge at x = -0.2, so the robot base stands on the table by its edge."""
+T_WORLD_TABLE = np.array([[1.0, 0, 0, TABLE_CENTER[0]], [0, 1.0, 0, TABLE_CENTER[1]],
+                          [0, 0, 1.0, TABLE_CENTER[2]], [0, 0, 0, 1.0]])
 
 
 @dataclass
 class SimObject:
-    """A clutter object in the scene: ``label`` in the segmentation, ``shape`` (mesh in the object
-    frame), and its SAPIEN ``entity`` / rigid ``body``."""
+    """A clutter object: ``label`` in the segmentation, ``shape`` (mesh in the object frame), its
+    physics ``entity``/``body`` and its ``render_entity`` in the render scene (None without one)."""
 
     name: str
     label: int
     shape: ShapeSpec
     entity: Any
     body: Any
-    render_body: Any | None
+    render_entity: Any | None = None
+    render_body: Any | None = None
 
     @property
     def T_world_obj(self) -> NDArray[np.float64]:
@@ -82,7 +88,8 @@ class SimObject:
 @dataclass
 class DepthFrame:
     """One rendered frame: ``depth`` (H, W) float32 metres (0 = no return), ``labels`` (H, W) int32
-    segmentation (0 nothing, 1 table, 2 + i object i), ``names`` label -> name, the camera."""
+    segmentation (0 nothing, 1 table, 2 + i object i; all 0 when rendered without segmentation),
+    ``names`` label -> name, and the camera."""
 
     depth: NDArray[np.float32]
     labels: NDArray[np.int32]
@@ -109,36 +116,38 @@ class SimWorld:
         self.config = config or SimConfig()
         other = _ACTIVE() if _ACTIVE is not None else None
         if other is not None and not other.closed:
-            raise RuntimeError("acevis.sim: one SimWorld per process (they share one SAPIEN scene); "
+            raise RuntimeError("acevis.sim: one SimWorld per process (they share one SAPIEN render scene); "
                                "close() the existing one first")
-        self.engine: Engine = get_engine(self.config.timestep)
-        self.scene = self.engine.scene
-        self.closed = False
-        self.renderer_name = self._pick_renderer()
-        self._has_render = self.engine.can_render
         import sapien
 
         self._sapien = sapien
-        self._material = sapien.physx.PhysxMaterial(self.config.friction, self.config.friction, 0.0)
-        self._table_entity = self._build_table()
-        T_hand_cam = rpy_deg_pose(self.config.camera_mount_xyz, self.config.camera_mount_rpy)
-        self.robot = PandaArm(self.scene, T_hand_cam, visual=self.config.render_robot and self._has_render,
-                              friction=self.config.friction, min_link_height=self.config.min_link_height)
+        self.engine: Engine = get_engine()
+        self.renderer_name = self._pick_renderer()
+        self.closed = False
+        self.T_hand_cam = rpy_deg_pose(self.config.camera_mount_xyz, self.config.camera_mount_rpy)
         self.objects: list[SimObject] = []
         self.seed: int | None = None
         self.sim_steps = 0
+        self.generation = 0
+        """Counts physics scenes: +1 at every reset (helpers that add bodies check it)."""
         self.noise = DepthNoise(self.config.noise_sigma, self.config.noise_sigma_z2, self.config.noise_dropout)
         self.noise_rng = np.random.default_rng(0)
+        self._table_mesh = box_mesh(np.array(TABLE_HALF))
+        self._render_scene = self.engine.render_scene
+        self._table_render = None
         self._vulkan = None
         self._raycast: RaycastDepthRenderer | None = None
         if self.renderer_name == "vulkan":
             from acevis.sim.render_vulkan import VulkanDepthRenderer
 
-            self._vulkan = VulkanDepthRenderer(self.scene)
+            self._vulkan = VulkanDepthRenderer(self._render_scene)
+            self._table_render = self._add_render_entity("table", *self._table_mesh, (0.6, 0.5, 0.4), T_WORLD_TABLE)
         else:
             self._raycast = RaycastDepthRenderer()
         self._entity_ids = np.zeros(0, dtype=np.int64)
         self._entity_labels = np.zeros(0, dtype=np.int32)
+        self._new_physics()
+        self._reindex()
         _ACTIVE = weakref.ref(self)
 
     # ------------------------------------------------------------------ construction
@@ -164,7 +173,8 @@ class SimWorld:
         """Simulated seconds since the last reset."""
         return self.sim_steps * self.config.timestep
 
-    def _render_body(self, vertices: NDArray, faces: NDArray, color: tuple[float, ...]) -> Any:
+    def _add_render_entity(self, name: str, vertices: NDArray, faces: NDArray, color: tuple[float, ...],
+                           T_world: NDArray[np.float64]) -> tuple[Any, Any]:
         sapien = self._sapien
         mat = sapien.render.RenderMaterial(base_color=[*color, 1.0])
         shape = sapien.render.RenderShapeTriangleMesh(
@@ -173,21 +183,29 @@ class SimWorld:
         )
         rb = sapien.render.RenderBodyComponent()
         rb.attach(shape)
-        return rb
+        entity = sapien.Entity()
+        entity.set_name(name)
+        entity.add_component(rb)
+        entity.set_pose(to_sapien(T_world))
+        self._render_scene.add_entity(entity)
+        return entity, rb
 
-    def _build_table(self) -> Any:
+    def _new_physics(self) -> None:
+        """A fresh physics scene with the table and the robot at home."""
         sapien = self._sapien
+        self.scene = new_physics_scene(self.config.timestep)
+        self._material = sapien.physx.PhysxMaterial(self.config.friction, self.config.friction, 0.0)
         entity = sapien.Entity()
         entity.set_name("table")
         body = sapien.physx.PhysxRigidStaticComponent()
         body.attach(sapien.physx.PhysxCollisionShapeBox(np.array(TABLE_HALF, dtype=np.float32), self._material))
         entity.add_component(body)
-        self._table_mesh = box_mesh(np.array(TABLE_HALF))
-        if self.engine.can_render:
-            entity.add_component(self._render_body(*self._table_mesh, (0.6, 0.5, 0.4)))
-        entity.set_pose(sapien.Pose(list(TABLE_CENTER)))
+        entity.set_pose(to_sapien(T_WORLD_TABLE))
         self.scene.add_entity(entity)
-        return entity
+        self.table_entity = entity
+        self.robot = PandaArm(self.scene, self.T_hand_cam, friction=self.config.friction,
+                              min_link_height=self.config.min_link_height)
+        self.generation += 1
 
     def _spawn(self, placed: PlacedObject, label: int) -> SimObject:
         sapien = self._sapien
@@ -199,54 +217,64 @@ class SimWorld:
         shape.set_density(self.config.object_density)
         body.attach(shape)
         entity.add_component(body)
-        rb = None
-        if self.engine.can_render:
-            hue = (label * 0.618) % 1.0
-            rb = self._render_body(placed.shape.vertices, placed.shape.faces, (0.3 + 0.6 * hue, 0.4, 0.9 - 0.6 * hue))
-            entity.add_component(rb)
-        entity.set_pose(to_sapien(placed.initial_pose()))
+        T0 = placed.initial_pose()
+        entity.set_pose(to_sapien(T0))
         self.scene.add_entity(entity)
-        return SimObject(placed.name, label, placed.shape, entity, body, rb)
+        obj = SimObject(placed.name, label, placed.shape, entity, body)
+        if self._vulkan is not None:
+            hue = (label * 0.618) % 1.0
+            obj.render_entity, obj.render_body = self._add_render_entity(
+                placed.name, placed.shape.vertices, placed.shape.faces, (0.3 + 0.6 * hue, 0.4, 0.9 - 0.6 * hue), T0)
+        return obj
+
+    def _remove(self, obj: SimObject) -> None:
+        if obj.render_entity is not None:
+            self._render_scene.remove_entity(obj.render_entity)
+            obj.render_entity = obj.render_body = None
 
     # ------------------------------------------------------------------ episodes
     def clear(self) -> None:
-        """Remove every clutter object."""
+        """Remove every clutter object (render bodies; the physics scene goes at the next reset)."""
         for obj in self.objects:
+            self._remove(obj)
             self.scene.remove_entity(obj.entity)
         self.objects = []
         self._reindex()
 
     def _reindex(self) -> None:
-        pairs = [(self._table_entity.per_scene_id, TABLE_LABEL)]
-        pairs += [(o.entity.per_scene_id, o.label) for o in self.objects]
+        pairs = []
+        if self._table_render is not None:
+            pairs.append((self._table_render[0].per_scene_id, TABLE_LABEL))
+        pairs += [(o.render_entity.per_scene_id, o.label) for o in self.objects if o.render_entity is not None]
         pairs.sort()
         self._entity_ids = np.array([p[0] for p in pairs], dtype=np.int64)
         self._entity_labels = np.array([p[1] for p in pairs], dtype=np.int32)
 
     def reset(self, seed: int, attempt: int = 0) -> list[SimObject]:
-        """A new packed scene for ``(seed, attempt)``: the robot goes home, 4-8 random objects
-        (``SimConfig.min_objects``/``max_objects``) are placed without overlap, dropped and settled;
-        objects that end outside the workspace are removed. Same arguments -> same scene."""
+        """A new packed scene for ``(seed, attempt)``: fresh physics, the robot at home, 4-8 random
+        objects (``SimConfig.min_objects``/``max_objects``) placed without overlap, dropped and
+        settled; objects that end outside the workspace are removed. Same arguments -> the same
+        scene, bit for bit, in any process."""
         cfg = self.config
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(attempt), 0x5EED]))
-        self.noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(attempt), 0xD0D0]))
         n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
         layout = sample_packed_layout(rng, n, np.asarray(cfg.workspace_center), cfg.workspace_size)
         self.load_layout(layout)
         self.seed = int(seed)
+        self.noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(attempt), 0xD0D0]))
         return self.objects
 
     def load_layout(self, layout: list[PlacedObject], settle: bool = True, drop_outside: bool = True) -> list[SimObject]:
-        """Replace the clutter by ``layout`` (e.g. one box for a test), robot at home; settle and
-        remove objects that end outside the workspace unless told not to."""
-        from acevis.sim.robot import HOME_QPOS
-
-        self.clear()
-        self.robot.set_base_pose(np.eye(4))
-        self.robot.set_qpos(HOME_QPOS, 0.08)
+        """Replace the clutter by ``layout`` (e.g. one box for a test) in a fresh physics scene,
+        robot at home; settle and remove objects that end outside the workspace unless told not to."""
         names = [p.name for p in layout]
-        if len(set(names)) != len(names):
-            raise ValueError(f"load_layout: object names must be unique, got {names}")
+        if len(set(names)) != len(names) or "table" in names:
+            raise ValueError(f"load_layout: object names must be unique and not 'table', got {names}")
+        for obj in self.objects:
+            self._remove(obj)
+        self.objects = []
+        self._new_physics()
+        self.robot.set_qpos(HOME_QPOS, 0.08)
         self.objects = [self._spawn(p, OBJECT_LABEL0 + i) for i, p in enumerate(layout)]
         self.seed = None
         self.sim_steps = 0
@@ -257,7 +285,7 @@ class SimWorld:
         self._reindex()
         return self.objects
 
-    def settle(self, max_steps: int | None = None, check_every: int = 12, min_steps: int = 24) -> int:
+    def settle(self, max_steps: int | None = None, check_every: int = 12, min_steps: int = 48) -> int:
         """Step physics until every object rests (|v| < 5 mm/s, |w| < 0.05 rad/s) or ``max_steps``
         (default ``SimConfig.settle_max_steps``). Returns the steps taken."""
         max_steps = self.config.settle_max_steps if max_steps is None else max_steps
@@ -285,6 +313,7 @@ class SimWorld:
                 keep.append(o)
             else:
                 log.debug("dropping %s: left the workspace (at %s)", o.name, np.round(p, 3))
+                self._remove(o)
                 self.scene.remove_entity(o.entity)
         self.objects = keep
 
@@ -326,8 +355,7 @@ class SimWorld:
     def scene_objects(self, target: str | None = None) -> list[SceneObject]:
         """The table and the objects for display (meshes in their frames and current poses)."""
         v, f = self._table_mesh
-        T_table = from_sapien(self._table_entity.get_pose())
-        out = [SceneObject("table", v.astype(np.float32), f.astype(np.int32), T_table)]
+        out = [SceneObject("table", v.astype(np.float32), f.astype(np.int32), T_WORLD_TABLE.copy())]
         for o in self.objects:
             out.append(SceneObject(o.name, o.shape.vertices.copy(), o.shape.faces.copy(), o.T_world_obj,
                                    is_target=o.name == target))
@@ -338,7 +366,7 @@ class SimWorld:
         v, f = self._table_mesh
         out = []
         if only is None or "table" in only:
-            out.append(MeshInstance(TABLE_LABEL, v, f, from_sapien(self._table_entity.get_pose())))
+            out.append(MeshInstance(TABLE_LABEL, v, f, T_WORLD_TABLE))
         for o in self.objects:
             if only is None or o.name in only:
                 out.append(MeshInstance(o.label, o.shape.vertices, o.shape.faces, o.T_world_obj))
@@ -352,7 +380,7 @@ class SimWorld:
         intrinsics: default the configured camera (any resolution works); noise: add the depth
         noise model (default ``SimConfig.noise``; seeded per reset); only: draw just these bodies
         (object names and/or "table"); segmentation: False skips the labels (all 0), which saves
-        ~a third of a Vulkan render."""
+        reading a second picture."""
         T = np.asarray(T_world_cam, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"render: T_world_cam must be a finite (4, 4) pose, got shape {T.shape}")
@@ -360,15 +388,14 @@ class SimWorld:
         cfg = self.config
         if self._vulkan is not None:
             hidden = []
-            if only is not None:
-                for o in self.objects:
-                    if o.name not in only and o.render_body is not None:
-                        o.render_body.visibility = 0.0
-                        hidden.append(o.render_body)
-                if "table" not in only:
-                    rb = self._table_entity.find_component_by_type(self._sapien.render.RenderBodyComponent)
-                    rb.visibility = 0.0
-                    hidden.append(rb)
+            for o in self.objects:
+                o.render_entity.set_pose(o.entity.get_pose())
+                if only is not None and o.name not in only:
+                    hidden.append(o.render_body)
+            if only is not None and "table" not in only and self._table_render is not None:
+                hidden.append(self._table_render[1])
+            for rb in hidden:
+                rb.visibility = 0.0
             try:
                 depth, ids = self._vulkan.render(T, intr, cfg.near, cfg.far, segmentation)
             finally:
@@ -378,6 +405,8 @@ class SimWorld:
         else:
             assert self._raycast is not None
             depth, labels = self._raycast.render(T, intr, cfg.near, cfg.far, self._meshes(only))
+            if not segmentation:
+                labels = np.zeros(depth.shape, np.int32)
         use_noise = cfg.noise if noise is None else noise
         if use_noise:
             depth = self.noise.apply(depth, self.noise_rng)
@@ -385,10 +414,10 @@ class SimWorld:
                           info={"renderer": self.renderer_name})
 
     def _ids_to_labels(self, ids: NDArray[np.int32]) -> NDArray[np.int32]:
-        flat = ids.ravel().astype(np.int64)
-        pos = np.clip(np.searchsorted(self._entity_ids, flat), 0, max(len(self._entity_ids) - 1, 0))
         if not len(self._entity_ids):
             return np.zeros_like(ids)
+        flat = ids.ravel().astype(np.int64)
+        pos = np.clip(np.searchsorted(self._entity_ids, flat), 0, len(self._entity_ids) - 1)
         match = self._entity_ids[pos] == flat
         return np.where(match, self._entity_labels[pos], 0).reshape(ids.shape).astype(np.int32)
 
@@ -399,16 +428,20 @@ class SimWorld:
 
     # ------------------------------------------------------------------ teardown
     def close(self) -> None:
-        """Remove this world's bodies and cameras from the shared scene (idempotent)."""
+        """Remove this world's render bodies and cameras from the shared render scene (idempotent)."""
         if self.closed:
             return
-        self.clear()
+        for obj in self.objects:
+            self._remove(obj)
+        self.objects = []
         if self._vulkan is not None:
             self._vulkan.close()
+        if self._table_render is not None:
+            self._render_scene.remove_entity(self._table_render[0])
+            self._table_render = None
         if self._raycast is not None:
             self._raycast.close()
-        self.scene.remove_articulation(self.robot.articulation)
-        self.scene.remove_entity(self._table_entity)
+        self.scene = None
         self.closed = True
 
     def __enter__(self) -> SimWorld:
