@@ -153,6 +153,7 @@ def main(args: argparse.Namespace) -> int:
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import UnknownPolicyError
     from acevis.eval.executors import WorkerCrashedError
+    from acevis.eval.worker import WorkerSetupError
     from acevis.eval.recording import RecordingUnavailableError
     from acevis.eval.runner import ResumeMismatchError, evaluate, resolve_policy_configs
     from acevis.eval.spec import EvalConfig
@@ -189,7 +190,7 @@ def main(args: argparse.Namespace) -> int:
                        max_new=args.max_new, command=command_line(args))
     except (ResumeMismatchError, RecordingUnavailableError) as e:
         return _err(str(e))
-    except WorkerCrashedError as e:
+    except (WorkerCrashedError, WorkerSetupError) as e:
         print(f"acevis eval: {e}", file=sys.stderr)
         return 1
     if res.report is not None:

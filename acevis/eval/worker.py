@@ -32,6 +32,10 @@ PolicyFactory = Callable[[str, Any], Any]
 """A picklable ``(policy name, config dataclass) -> Policy``."""
 
 
+class WorkerSetupError(RuntimeError):
+    """A worker could not build its source or a policy (the evaluation stops; nothing is recorded)."""
+
+
 @dataclass(frozen=True)
 class EpisodeTask:
     """One unit of work: ``policy`` on the scene of ``seed`` (episode index ``episode``)."""
@@ -142,11 +146,18 @@ class EpisodeWorker:
         elif self.spec.log == "failures":
             buffer = sinks = ListSink()
         run_config = {**self.spec.run_configs.get(task.policy, {}), "seed": task.seed, "episode": task.episode}
+        try:  # not an episode's failure: a broken set-up stops the evaluation
+            source = self.source
+            policy = self.policy(task.policy)
+        except Exception as e:
+            if sinks is not None:
+                sinks.close()
+            raise WorkerSetupError(f"worker {self.name}: cannot build the source or policy {task.policy!r}: "
+                                   f"{type(e).__name__}: {e}") from e
         result: EpisodeResult | None = None
         error = ""
         try:
-            policy = self.policy(task.policy)
-            result = run_episode(self.source, policy, task.seed, sinks, self.spec.loop, run_config, self._provenance)
+            result = run_episode(source, policy, task.seed, sinks, self.spec.loop, run_config, self._provenance)
         except Exception as e:  # the episode's own failure: recorded, the evaluation goes on
             error = "".join(traceback.format_exception_only(type(e), e)).strip().replace("\n", " ")[:500]
         finally:
@@ -185,7 +196,8 @@ class EpisodeWorker:
         stopped by then). For smaller k the loop would have stopped after view k and executed
         that step's best grasp if its quality reached q_min (else aborted): everything up to view
         k is identical, so that grasp is executed on a fresh reset of the same seed (the scene is
-        deterministic). Identical grasps are executed once.
+        deterministic) after moving the camera through views 1..k again. Identical grasps are
+        executed once.
         """
         cfg = self.spec.loop
         n = len(result.steps)
@@ -211,11 +223,20 @@ class EpisodeWorker:
             if key not in done:
                 try:
                     self.source.reset(seed)
+                    self._replay_views([s.observation.T_world_cam for s in result.steps[:k]])
                     done[key] = self.source.execute(g).outcome.value
                 except Exception:
                     done[key] = "error"
             out.append(done[key])
         return out
+
+    def _replay_views(self, poses: list[Any]) -> None:
+        """Put the camera (the arm) through the episode's first views again, so the grasp starts
+        from the state it would have started from (the arm's IK is seeded by its current joints).
+        Uses the source's ``move_camera`` (no rendering) when it has one, else ``observe``."""
+        move = getattr(self.source, "move_camera", None) or self.source.observe
+        for T in poses:
+            move(T)
 
     def _row(self, task: EpisodeTask, result: EpisodeResult | None, budget: list[str], error: str,
              recording: str) -> dict[str, Any]:

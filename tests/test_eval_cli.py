@@ -1,0 +1,56 @@
+"""`acevis eval` on the command line: errors a user makes, resume through the CLI, the command saved."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from acevis.cli import main
+
+SRC = "test_eval_fixtures:SeededSource"
+
+
+def test_unknown_policy_is_refused_with_suggestions(tmp_path, capsys):
+    rc = main(["eval", "--policies", "top-veiw,breyer-ig", "--episodes", "2", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "unknown policy 'top-veiw'" in err and "top-view" in err
+    assert not (tmp_path / "episodes.csv").exists()
+
+
+@pytest.mark.parametrize("value,msg", [("0", "expected a whole number >= 1, got 0"),
+                                       ("-3", "expected a whole number >= 1, got -3"),
+                                       ("many", "expected a whole number >= 1, got 'many'")])
+def test_bad_episode_count_is_refused(tmp_path, capsys, value, msg):
+    with pytest.raises(SystemExit) as e:
+        main(["eval", "--policies", "top-view", "--episodes", value, "--out", str(tmp_path)])
+    assert e.value.code == 2 and msg in capsys.readouterr().err
+
+
+def test_missing_policies_and_bad_policy_args(tmp_path, capsys):
+    assert main(["eval", "--out", str(tmp_path)]) == 2
+    assert "--policies is required" in capsys.readouterr().err
+    assert main(["eval", "--policies", "top-view", "--policy-arg", "heigth=0.4", "--out", str(tmp_path)]) == 2
+    assert "none of ['top-view'] has a parameter 'heigth'" in capsys.readouterr().err
+    assert main(["eval", "--policies", "top-view", "--policy-arg", "fixed-traj.n_views=3", "--out",
+                 str(tmp_path)]) == 2
+    assert "not among the evaluated policies" in capsys.readouterr().err
+    assert main(["eval", "--policies", "top-view", "--source", "nowhere:Thing", "--out", str(tmp_path)]) == 2
+    assert "cannot import" in capsys.readouterr().err
+
+
+def test_cli_resume_and_mismatch(tmp_path, capsys):
+    base = ["eval", "--policies", "initial-view", "--episodes", "2", "--out", str(tmp_path), "--workers", "0",
+            "--source", SRC, "--t-max", "2", "--no-progress"]
+    assert main(base) == 0
+    out = capsys.readouterr().out
+    assert "| initial-view | 2 |" in out and "done: 2 new episodes" in out
+    saved = json.loads((tmp_path / "config.json").read_text())
+    cmd = saved["runs"][0]["command"]
+    assert cmd.startswith("acevis eval --policies initial-view --episodes 2") and "--t-max 2" in cmd
+    assert main(base) == 0 and "done: 0 new episodes (2 already there" in capsys.readouterr().out
+    assert main(base[:-3] + ["--t-max", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "different configuration" in err and "loop.t_max: 2 (existing) vs 3 (now)" in err
+    assert main(base[:4] + ["3"] + base[5:] + ["--max-new", "0"]) == 0  # extend, but run nothing yet
+    assert "1 still missing" in capsys.readouterr().out
