@@ -147,3 +147,39 @@ def test_second_episode_needs_a_template(episode, tmp_path):
         sink.start(start)
     sink.close()
     sink.close()  # idempotent
+
+
+@pytest.mark.slow
+def test_default_blueprint_in_a_headless_viewer(rrd):
+    """The Rerun viewer (headless, lavapipe) opens the file with our blueprint: every view there,
+    none reporting a visualisation problem, and the real-depth view actually shows an image."""
+    import io
+    import socket
+    import time
+
+    from PIL import Image
+    from rerun.experimental import ViewerClient
+
+    from acevis.record.rrd_reader import rerun_cli
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    viewer = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True, executable_path=rerun_cli())
+    try:
+        viewer.open(str(rrd))
+        deadline = time.time() + 60
+        while time.time() < deadline and not viewer.get_state().views:
+            time.sleep(0.5)
+        viewer.set_time("step", sequence=1, play_state="paused")
+        time.sleep(2)
+        state = viewer.get_state()
+        views = {v.name: v for v in state.views}
+        assert set(views) == {"scene", "real depth", "imagined depth (chosen view)", "quality map (chosen view)",
+                              "best quality and scores", "candidate scores", "stage timings (s)"}
+        assert all(not v.reports for v in state.views), {v.name: v.reports for v in state.views if v.reports}
+        png = viewer.take_screenshot(views["real depth"].view_id, max_size=400)
+        img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.float64)
+        assert img.std() > 10  # a depth image, not an empty panel
+    finally:
+        viewer.quit()
