@@ -1,0 +1,39 @@
+"""Generate ground-truth grasp data in SAPIEN for training the ACE-NBV model.
+
+Scenes are seeded packed clutter; per target object, views around it give noise-free depth (the
+synthesis targets), noisy depth fused into TSDFs (inputs) and grasp labels from floating-hand
+trials (after label-preserving geometric rejection). Output: a few large shards
+``OUT/shard_*.npz`` + ``OUT/manifest.json``; rerunning skips finished shards (resumable).
+
+example:
+  nice -n 10 acevis datagen --scenes 800 --out data/ace --workers 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from acevis.config import add_config_arguments
+    from acevis.train.datagen import DatagenConfig
+
+    p.add_argument("--out", required=True, help="output directory (shards + manifest.json)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes, one SAPIEN world each (default 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_config_arguments(p, DatagenConfig, title="data generation")
+
+
+def main(args: argparse.Namespace) -> int:
+    from acevis.config import config_from_args
+    from acevis.train.datagen import DatagenConfig, run_datagen
+
+    cfg = config_from_args(DatagenConfig, args)
+    tot = run_datagen(cfg, args.out, workers=args.workers, show_progress=not args.quiet)
+    print(json.dumps(tot, indent=1))
+    print(f"datagen: {tot['labels']} labels ({tot['positives']} positive, {tot['physics_trials']} physics trials) "
+          f"in {tot['seconds']:.0f} s = {tot['labels_per_s']:.1f} labels/s, "
+          f"{tot['physics_trials_per_s']:.1f} trials/s; {tot['shards_written']} shards written, "
+          f"{tot['shards_skipped']} already there")
+    return 0
