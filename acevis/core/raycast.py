@@ -11,8 +11,9 @@ Sampling is either ``"trilinear"`` (grid_sample over the observed voxels only: t
 ones, whose tsdf holds the initial 1, are left out of the average so they make no spurious
 crossings) or ``"nearest"`` (the voxel containing the sample).
 
-This module also holds the small sampling helpers the geometric grasp detector and the
-information gain share: :class:`GridTensors`, :func:`sample_trilinear` and :func:`march`.
+This module also holds the pieces the information gain and the grasp detector share:
+:class:`GridTensors` (a volume or snapshot as tensors), :func:`camera_rays`, :func:`ray_box`,
+:func:`march` and :func:`first_crossing`.
 """
 
 from __future__ import annotations
@@ -81,24 +82,6 @@ class GridTensors:
 
     def T_task_world(self) -> NDArray[np.float64]:
         return invert(self.T_world_task)
-
-
-def sample_trilinear(channels: torch.Tensor, points_vox: torch.Tensor, padding: str = "border") -> torch.Tensor:
-    """Trilinear samples ``(N, C)`` of ``channels`` ``(C, R, R, R)`` at continuous voxel
-    coordinates ``points_vox`` ``(N, 3)`` (voxel centres at integers, order i, j, k).
-
-    ``padding`` as in :func:`torch.nn.functional.grid_sample` ("border" repeats the edge voxels,
-    "zeros" reads 0 outside).
-    """
-    C, R = channels.shape[0], channels.shape[1]
-    n = points_vox.shape[0]
-    if n == 0:
-        return channels.new_zeros((0, C))
-    # grid_sample reads (x, y, z) = (W, H, D) = (k, j, i); align_corners maps -1/+1 to the end centres
-    g = points_vox.flip(-1) * (2.0 / (R - 1)) - 1.0
-    out = F.grid_sample(channels[None], g.reshape(1, n, 1, 1, 3), mode="bilinear", padding_mode=padding,
-                        align_corners=True)
-    return out.reshape(C, n).T
 
 
 def camera_rays(
