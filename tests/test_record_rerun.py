@@ -176,7 +176,7 @@ def test_default_blueprint_in_a_headless_viewer(rrd):
         state = viewer.get_state()
         views = {v.name: v for v in state.views}
         assert set(views) == {"scene", "real depth", "imagined depth (chosen view)", "quality map (chosen view)",
-                              "best quality and scores", "candidate scores", "stage timings (s)"}
+                              "best grasp quality", "view scores (max, chosen, every candidate)", "stage timings (s)"}
         assert all(not v.reports for v in state.views), {v.name: v.reports for v in state.views if v.reports}
         png = viewer.take_screenshot(views["real depth"].view_id, max_size=400)
         img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.float64)

@@ -53,7 +53,8 @@ def encode_depth_png(depth: NDArray[np.floating]) -> bytes:
 
 
 def default_blueprint() -> Any:
-    """3D scene | (real depth, imagined depth, quality map of the chosen view) over time series."""
+    """3D scene | (real depth, imagined depth, quality map of the chosen view) over time series of
+    the best grasp quality, the view scores and the stage timings."""
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
@@ -67,9 +68,9 @@ def default_blueprint() -> Any:
                     rrb.Spatial2DView(origin="/world/chosen", contents="$origin/quality_map",
                                       name="quality map (chosen view)"),
                 ),
-                rrb.TimeSeriesView(origin="/metrics", name="best quality and scores",
-                                   contents=["/metrics/best_quality", "/metrics/max_score", "/metrics/chosen_score"]),
-                rrb.TimeSeriesView(origin="/metrics/scores", name="candidate scores"),
+                rrb.TimeSeriesView(origin="/metrics", name="best grasp quality", contents=["/metrics/best_quality"]),
+                rrb.TimeSeriesView(origin="/metrics", name="view scores (max, chosen, every candidate)",
+                                   contents=["/metrics/max_score", "/metrics/chosen_score", "/metrics/scores/**"]),
                 rrb.TimeSeriesView(origin="/metrics/timings", name="stage timings (s)"),
                 row_shares=[2, 1, 1, 1],
             ),
