@@ -214,3 +214,24 @@ def test_readers_reject_what_is_not_an_episode(tmp_path):
         record.open(tmp_path / "episode.rrd")
     with pytest.raises(FileNotFoundError):
         record.open(tmp_path / "missing.mcap")
+
+
+def test_free_form_values_round_trip():
+    import json
+
+    import torch
+
+    from acevis.core.records import StopReason
+    from acevis.record.serialize import pack_value, unpack_value
+
+    value = {"f": 0.1, "nan": float("nan"), "i": 3, "b": True, "none": None, "s": "x", "t": (1, (2.5, "y")),
+             "l": [1, [2, {"k": np.int64(7)}]], "keys": {1: "one", (2, 3): "pair"}, "a": np.eye(2, dtype=np.float16),
+             "e": StopReason.MAX_VIEWS, "torch": torch.arange(3, dtype=torch.int32), "__nd__": "marker key",
+             "obj": object()}
+    arrays: list = []
+    back = unpack_value(json.loads(json.dumps(pack_value(value, arrays))), arrays)
+    assert back["f"] == 0.1 and np.isnan(back["nan"]) and back["t"] == (1, (2.5, "y"))
+    assert type(back["l"][1][1]["k"]) is np.int64 and back["keys"] == {1: "one", (2, 3): "pair"}
+    assert back["a"].dtype == np.float16 and np.array_equal(back["a"], np.eye(2))
+    assert back["e"] == "max_views" and back["torch"].dtype == np.int32 and back["__nd__"] == "marker key"
+    assert back["obj"].startswith("<object object")

@@ -8,8 +8,8 @@ bit for bit. The MCAP writer stores ``doc`` as a JSON string and each array as a
 protobuf message (:mod:`acevis.record.proto`); the reader inverts it here.
 
 Free-form values (``info``, ``extras``, ``config``) round-trip as: JSON types as themselves,
-numpy arrays and numpy scalars exactly (dtype kept), tuples as tuples, str-valued enums as their
-value, anything else as its ``repr`` string (logged once as a warning).
+numpy arrays and numpy scalars exactly (dtype kept), torch tensors as numpy arrays, tuples as
+tuples, enums as their value, anything else as its ``repr`` string (logged once as a warning).
 
 The big per-step arrays (the full-resolution depth image and the TSDF grid and weights) are not in
 ``doc``: the MCAP file carries them once, in its standard RawImage and VoxelGrid messages, and the
@@ -71,6 +71,8 @@ def pack_value(value: Any, arrays: list[NDArray[Any]], where: str = "value") -> 
             return _fallback(value, where)
         arrays.append(np.ascontiguousarray(value))
         return {_ND: len(arrays) - 1}
+    if type(value).__module__ == "torch" and hasattr(value, "detach"):  # a torch.Tensor: as its numpy array
+        return pack_value(value.detach().cpu().numpy(), arrays, where)
     if isinstance(value, tuple):
         return {_TUPLE: [pack_value(v, arrays, f"{where}[{i}]") for i, v in enumerate(value)]}
     if isinstance(value, list):
