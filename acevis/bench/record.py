@@ -137,11 +137,13 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                 s.start(start)
             size0 = sum(f.stat().st_size for f in d.glob("episode.*"))
             times = []
+            cpu0 = time.process_time()
             for r in records:
                 t = time.perf_counter()
                 for s in sinks:
                     s.step(r)
                 times.append(time.perf_counter() - t)
+            cpu_ms = 1e3 * (time.process_time() - cpu0) / len(records)
             size1 = sum(f.stat().st_size for f in d.glob("episode.*"))
             t = time.perf_counter()
             for s in sinks:
@@ -151,7 +153,9 @@ def run(opts: BenchOptions) -> list[BenchResult]:
             ms = _median_ms(times)
             per_step = (size1 - size0) / len(records)
             out.append(BenchResult(AREA, f"{label}: step() on the loop thread", ms, "ms",
-                                   f"{100 * ms / typical_ms:.1f} % of a typical step"))
+                                   f"{100 * ms / typical_ms:.1f} % of a typical step (wall, median)"))
+            out.append(BenchResult(AREA, f"{label}: CPU time per step", cpu_ms, "ms",
+                                   "all threads of the process (robust to a busy machine)"))
             if label != "both":
                 out.append(BenchResult(AREA, f"{label}: bytes per step", per_step / 1e6, "MB",
                                        f"file {sum(f.stat().st_size for f in d.glob('episode.*')) / 1e6:.2f} MB for "
