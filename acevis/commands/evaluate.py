@@ -58,6 +58,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="worker processes (default min(2, cores)); 0 runs in this process; with --ray: actors")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster: 'auto', 'host:port', 'ray://host:port', or 'local' to start one")
+    p.add_argument("--torch-threads", type=_positive_int, default=1, metavar="N",
+                   help="torch threads per worker process (default 1)")
     p.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE, metavar="S",
                    help=f"seed of episode 0 (default {DEFAULT_SEED_BASE}, clear of training scenes)")
     p.add_argument("--log", choices=("none", "failures", "all"), default="none",
@@ -182,7 +184,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         cfg = EvalConfig(policies=names, episodes=args.episodes, seed_base=args.seed_base, workers=args.workers,
                          ray=args.ray, log=args.log, loop=loop, source=args.source, source_config=sim,
-                         policy_configs=policy_configs, retry_errors=args.retry_errors)
+                         policy_configs=policy_configs, retry_errors=args.retry_errors,
+                         torch_threads=args.torch_threads)
     except ValueError as e:
         return _err(str(e))
     try:

@@ -282,7 +282,6 @@ def evaluate(
     save_config()
 
     # --- run ------------------------------------------------------------------------------
-    n_workers = cfg.workers if cfg.workers > 0 else 1
     spec = WorkerSpec(
         source_factory=source_factory,
         policy_configs=dict(cfg.policy_configs),
@@ -296,7 +295,7 @@ def evaluate(
                 "sim": cfg.source_config, "eval_dir": str(out)}
             for p in cfg.policies
         },
-        torch_threads=max(1, (os.cpu_count() or 1) // max(1, n_workers)) if not cfg.ray else 1,
+        torch_threads=cfg.torch_threads,
     )
     result = EvalResult(out, [], len(rows), len(missing), skipped=missing[len(todo):])
     bar = _Progress(len(todo), rows, merged["policies"], progress)

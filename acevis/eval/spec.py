@@ -52,6 +52,9 @@ class EvalConfig:
     """Policy name -> checkpoint hash of its model ('' for model-free policies)."""
     retry_errors: bool = False
     """Rerun episodes recorded with outcome 'error' (otherwise they count as done)."""
+    torch_threads: int = 1
+    """Torch intra-op threads per worker process (1: on a shared CPU more threads per worker are
+    several times slower for these small tensors; workers give the parallelism)."""
 
     def __post_init__(self) -> None:
         if not self.policies:
@@ -63,6 +66,8 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.episodes must be >= 1, got {self.episodes}")
         if int(self.workers) < 0:
             raise ValueError(f"EvalConfig.workers must be >= 0, got {self.workers}")
+        if int(self.torch_threads) < 1:
+            raise ValueError(f"EvalConfig.torch_threads must be >= 1, got {self.torch_threads}")
         if self.log not in ("none", "failures", "all"):
             raise ValueError(f"EvalConfig.log must be none, failures or all, got {self.log!r}")
 
@@ -116,6 +121,7 @@ class EvalConfig:
             "workers": self.workers,
             "ray": self.ray,
             "log": self.log,
+            "torch_threads": self.torch_threads,
             "t_max": self.loop.t_max,
             "identity": self.identity(),
         }
