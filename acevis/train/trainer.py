@@ -23,7 +23,7 @@ import torch
 from acevis.core.model import ACENBVModel, ModelConfig, save_checkpoint
 from acevis.core.model.checkpoint import load_checkpoint, model_from_checkpoint
 from acevis.train.batch import Batch, BatchBuilder
-from acevis.train.dataset import PAIR_TYPES, GraspDataset, dataset_hash
+from acevis.train.dataset import PAIR_TYPES, GraspDataset, dataset_hash, shard_paths
 from acevis.train.losses import LossWeights, depth_loss, grasp_losses, total_loss
 from acevis.train.metrics import classification_metrics
 
@@ -34,10 +34,10 @@ class TrainConfig:
 
     epochs: int = 20
     """Passes over the training grasps."""
-    batch_samples: int = 8
-    """Samples (TSDF + grasp view) per step; each TSDF is encoded once per step."""
+    batch_size: int = 128
+    """Grasps per step (paper: 128): batch_size / grasps_per_sample samples, each TSDF encoded once."""
     grasps_per_sample: int = 16
-    """Grasps per sample (balanced positives/negatives): batch of 128 grasps by default, as the paper."""
+    """Grasps per sample (class balanced: positives and negatives)."""
     rays_per_sample: int = 128
     """Depth rays per sample for the synthesis loss (paper: 128 rays per depth image)."""
     lr: float = 2e-4
@@ -86,6 +86,12 @@ class TrainConfig:
     """Steps between progress-bar updates."""
     max_shards: int = 0
     """Use only the first N shards (0 = all)."""
+    reload_data: bool = False
+    """Reload the data directory before every epoch (train while ``acevis datagen`` still writes shards)."""
+
+    @property
+    def batch_samples(self) -> int:
+        return max(1, self.batch_size // self.grasps_per_sample)
 
 
 def _git_commit() -> str:
@@ -108,15 +114,7 @@ class Trainer:
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
-        self.ds = GraspDataset.load(data, cfg.max_shards or None)
-        self.data_hash = dataset_hash(data)
-        self.train_idx, self.val_idx = self.ds.split_by_scene(cfg.val_fraction, cfg.seed)
-        if len(self.train_idx) == 0:
-            raise ValueError(f"train: no training samples in {data} (val_fraction={cfg.val_fraction} took them all)")
-        self.builder = BatchBuilder(self.ds, cfg.grasps_per_sample, cfg.rays_per_sample, cfg.pos_fraction,
-                                    cfg.augment, cfg.seed)
-        self.val_builder = BatchBuilder(self.ds, cfg.grasps_per_sample, cfg.rays_per_sample, cfg.pos_fraction,
-                                        False, cfg.seed + 1)
+        self._load_data()
         self.show_progress = show_progress
         self.device = torch.device(cfg.device)
         mcfg = ModelConfig(use_geo_ray=cfg.use_geo_ray, use_nvs=cfg.use_nvs, grasp_hidden=cfg.grasp_hidden,
@@ -146,6 +144,22 @@ class Trainer:
             self.model = ACENBVModel(mcfg).to(self.device)
             self.opt = self._make_opt()
         self.weights = LossWeights(cfg.w_quality, cfg.w_rotation, cfg.w_width, cfg.w_depth)
+
+    def _load_data(self) -> None:
+        cfg = self.cfg
+        rng_state = getattr(getattr(self, "builder", None), "rng", None)
+        self.ds = GraspDataset.load(self.data_dir, cfg.max_shards or None)
+        self._shards = [p.name for p in shard_paths(self.data_dir)][: cfg.max_shards or None]
+        self.data_hash = dataset_hash(self.data_dir)
+        self.train_idx, self.val_idx = self.ds.split_by_scene(cfg.val_fraction, cfg.seed)
+        if len(self.train_idx) == 0:
+            raise ValueError(f"train: no training samples in {self.data_dir} (val_fraction={cfg.val_fraction} took them all)")
+        self.builder = BatchBuilder(self.ds, cfg.grasps_per_sample, cfg.rays_per_sample, cfg.pos_fraction,
+                                    cfg.augment, cfg.seed)
+        if rng_state is not None:
+            self.builder.rng = rng_state
+        self.val_builder = BatchBuilder(self.ds, cfg.grasps_per_sample, cfg.rays_per_sample, cfg.pos_fraction,
+                                        False, cfg.seed + 1)
 
     def _make_opt(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
@@ -258,6 +272,10 @@ class Trainer:
         t_start = time.perf_counter() - self.elapsed
         stop = False
         while self.epoch < cfg.epochs and not stop:
+            if cfg.reload_data and [p.name for p in shard_paths(self.data_dir)][: cfg.max_shards or None] != self._shards:
+                self._load_data()
+                if self.show_progress:
+                    print(f"train: reloaded {self.data_dir}: {self.ds.summary()}")
             spe = self.steps_per_epoch
             order = self.builder.rng.permutation(np.resize(self.builder.rng.permutation(self.train_idx),
                                                            spe * cfg.batch_samples))

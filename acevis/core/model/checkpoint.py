@@ -150,7 +150,7 @@ def model_from_checkpoint(obj: dict[str, Any], path: str | Path = "<memory>") ->
         if unexpected:
             parts.append(f"unexpected {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}")
         if shapes:
-            parts.append("shape mismatch " + "; ".join(shapes[:5]))
+            parts.append(f"{len(shapes)} shape mismatch(es): " + "; ".join(shapes[:5]) + ("; ..." if len(shapes) > 5 else ""))
         raise CheckpointError(f"checkpoint {path}: weights do not match its config ({', '.join(parts)})")
     model.load_state_dict(sd)
     return model

@@ -1,0 +1,53 @@
+"""Train the ACE-NBV model on shards written by ``acevis datagen``.
+
+Loss of the paper (Sec. 4.4): BCE on grasp quality, half-turn-symmetric rotation and width on
+positives, L1 on NeuS-rendered depth; Adam 2e-4, 128 grasps per step. Writes OUT/last.pt (resume
+with --resume), OUT/best.pt (best validation AUC), OUT/metrics.jsonl; --export copies best.pt (and
+its .sha256) where acevis loads the default model from.
+
+examples:
+  acevis train --data data/ace --out runs/ace --epochs 20
+  acevis train --data data/ace --out runs/ace --resume --export acevis/core/model/weights/ace_nbv.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from acevis.config import add_config_arguments
+    from acevis.train.trainer import TrainConfig
+
+    p.add_argument("--data", required=True, help="dataset directory (acevis datagen --out)")
+    p.add_argument("--out", required=True, help="run directory (checkpoints, metrics.jsonl)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if it exists")
+    p.add_argument("--export", default="", help="after training copy OUT/best.pt (+ .sha256) to this path")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_config_arguments(p, TrainConfig, title="training")
+
+
+def main(args: argparse.Namespace) -> int:
+    from acevis.config import config_from_args
+    from acevis.train.trainer import TrainConfig, Trainer
+
+    cfg = config_from_args(TrainConfig, args)
+    tr = Trainer(args.data, args.out, cfg, resume=args.resume, show_progress=not args.quiet)
+    print(f"train: {tr.ds.summary()} | {len(tr.train_idx)} train / {len(tr.val_idx)} val samples, "
+          f"{tr.steps_per_epoch} steps per epoch, model {tr.model.count_parameters()} parameters")
+    metrics = tr.run()
+    print(json.dumps({k: v for k, v in metrics.items() if k != "by_type"}, indent=1))
+    if args.export:
+        src = Path(args.out) / "best.pt"
+        dst = Path(args.export)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
+        shutil.copyfile(src.with_name(src.name + ".sha256"), dst.with_name(dst.name + ".sha256"))
+        sidecar = dst.with_name(dst.name + ".sha256")
+        digest = sidecar.read_text().split()[0]
+        sidecar.write_text(f"{digest}  {dst.name}\n")
+        print(f"train: exported {src} -> {dst}")
+    return 0

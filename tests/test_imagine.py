@@ -1,0 +1,101 @@
+"""imagine(): one batched call for K views x N centres gives per-view grasps, quality maps aligned with
+the imagined depth and scores; ModelGraspDetector is the loop's detector and encodes once per step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from acevis.core.geometry import Bbox, CameraIntrinsics, invert, look_at, task_frame_for_bbox, transform_points
+from acevis.core.imagine import ModelGraspDetector, encode_volume, imagine, quality_maps
+from acevis.core.model import ACENBVModel
+from acevis.core.records import CandidateView
+from acevis.core.tsdf import TSDFVolume
+from acevis.core.views import breyer_candidate_views
+
+
+@pytest.fixture(scope="module")
+def setup(request):
+    torch.manual_seed(0)
+    model = ACENBVModel().eval()
+    centre = np.array([0.5, 0.0, 0.04])
+    bbox = Bbox.from_arrays(centre - 0.04, centre + 0.04)
+    from tests.conftest import render_sphere_on_plane
+
+    intr = CameraIntrinsics.from_fov(160, 120, 42.5)
+    vol = TSDFVolume(task_frame_for_bbox(bbox))
+    T0 = look_at([0.2, 0.0, 0.35], centre)
+    vol.integrate(render_sphere_on_plane(intr, T0, centre, 0.04), intr, T0)
+    return model, bbox, vol, intr, T0
+
+
+def test_imagine_shapes_and_consistency(setup):
+    model, bbox, vol, intr, _ = setup
+    views = breyer_candidate_views(bbox)
+    K, N = len(views), 128
+    im = imagine(model, vol, bbox, views, intr, n_centres=N, depth_hw=(30, 40), generator=torch.Generator().manual_seed(1))
+    assert im.centres.shape == (N, 3) and bbox.contains(im.centres).all()
+    assert im.qualities.shape == im.angles.shape == im.widths.shape == (K, N)
+    assert im.rotations.shape == (K, N, 3, 3)
+    assert im.quality_maps.shape == (K, 30, 40) and im.depth.shape == (K, 30, 40)
+    assert im.quality_maps.dtype == np.float32 and im.depth.dtype == np.float32
+    np.testing.assert_allclose(im.scores, im.qualities.max(1))
+    # grasp view of view k = its optical axis
+    np.testing.assert_allclose(im.rotations[:, :, :, 2], np.broadcast_to(views[:, None, :3, 2], (K, N, 3)), atol=1e-9)
+    # each map holds the max quality of the centres projecting into a pixel, NaN elsewhere
+    for k in (0, 7):
+        qm = im.quality_maps[k]
+        assert np.isfinite(qm).any() and np.isnan(qm).any()
+        assert np.nanmax(qm) == pytest.approx(im.scores[k], abs=1e-6)
+    g = im.grasps(3)
+    assert len(g) == N and np.allclose(g.qualities, im.qualities[3])
+    cands = im.candidate_views(np.arange(K) % 2 == 0)
+    assert isinstance(cands[0], CandidateView)
+    np.testing.assert_array_equal(cands[0].quality_map, im.quality_maps[0])
+    np.testing.assert_array_equal(cands[2].imagined_depth, im.depth[2])
+    assert cands[4].score == im.scores[4]
+    assert [c.reachable for c in cands[:3]] == [True, False, True]
+    # the same call one view at a time gives the same numbers
+    one = imagine(model, encode_volume(model, vol), bbox, views[5:6], intr, depth_hw=(30, 40), centres=im.centres)
+    np.testing.assert_allclose(one.qualities[0], im.qualities[5], atol=1e-5)
+    np.testing.assert_allclose(one.depth[0], im.depth[5], atol=1e-4)
+    nodepth = imagine(model, vol, bbox, views, intr, depth_hw=None, centres=im.centres)
+    assert nodepth.depth is None and nodepth.quality_maps.shape == (K, 30, 40)
+
+
+def test_quality_map_projection_by_hand():
+    intr = CameraIntrinsics(4, 3, 2.0, 2.0, 1.5, 1.0)
+    T = np.eye(4)  # camera at the origin looking along +z
+    centres = np.array([[0.0, 0.0, 1.0], [0.001, 0.0, 1.0], [0.5, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    q = np.array([[0.2, 0.7, 0.4, 0.9]])
+    m = quality_maps(centres, q, T[None], intr)[0]
+    # (0,0,1) and (0.001,0,1) -> u = round(1.5) = 2, v = 1: max 0.7; (0.5,0,1) -> u = round(2.5) = 2?
+    u = np.round(2.0 * centres[:3, 0] / centres[:3, 2] + 1.5).astype(int)
+    assert u.tolist() == [2, 2, 2]
+    assert m[1, 2] == pytest.approx(0.7)  # the point behind the camera is ignored
+    assert np.isnan(m).sum() == 11
+
+
+def test_model_grasp_detector_world_frame_and_caching(setup):
+    model, bbox, vol, intr, T0 = setup
+    det = ModelGraspDetector(model=model, n_centres=64)
+    calls = []
+    orig = model.encode
+    model.encode = lambda g: (calls.append(1), orig(g))[1]
+    try:
+        view_dir = T0[:3, 2]
+        gs = det.detect(vol, bbox, view_dir, torch.Generator().manual_seed(0))
+        f = det.encode(vol)
+        im = imagine(model, f, bbox, breyer_candidate_views(bbox), intr, n_centres=32, depth_hw=None)
+        assert len(calls) == 1, "detector and planner must share one encoding per step"
+        vol.integrate(np.zeros((120, 160), np.float32) + 0.5, intr, T0)  # the TSDF changes -> re-encode
+        det.detect(vol, bbox, view_dir, torch.Generator().manual_seed(0))
+        assert len(calls) == 2
+    finally:
+        model.encode = orig
+    assert len(gs) == 64 and bbox.contains(gs.centers).all()
+    assert np.all(np.diff(gs.qualities) <= 0), "sorted by decreasing quality"
+    np.testing.assert_allclose(gs.rotations[:, :, 2], np.broadcast_to(view_dir / np.linalg.norm(view_dir), (64, 3)), atol=1e-9)
+    assert np.all((gs.widths >= 0) & (gs.widths <= 0.08))
+    assert im.scores.shape == (16,)

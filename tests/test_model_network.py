@@ -1,0 +1,146 @@
+"""The ACE-NBV network: shapes of batched views x centres, the decoder's geometry, the ablation
+switches and that the loss reaches every branch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from acevis.core.grasp import reference_axes, rotation_from_view_angle
+from acevis.core.model import ACENBVModel, ModelConfig
+from acevis.core.model.grasp_decoder import grasp_query_points, reference_axes_torch
+from acevis.core.model.render import camera_rays_task
+from acevis.train.losses import depth_loss, grasp_losses, total_loss, LossWeights
+
+
+@pytest.fixture(scope="module")
+def model() -> ACENBVModel:
+    torch.manual_seed(0)
+    return ACENBVModel().eval()
+
+
+def _grid(seed: int = 0, B: int = 1) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(B, 1, 40, 40, 40, generator=g)
+    return torch.where(x > 0.8, x, torch.zeros_like(x))
+
+
+def test_decoder_input_is_963_and_ablation_99():
+    assert ModelConfig().grasp_in_dim == 963
+    assert ModelConfig().n_ray == 8
+    assert ModelConfig(use_geo_ray=False).grasp_in_dim == 99
+    m = ACENBVModel(ModelConfig(use_geo_ray=False))
+    assert m.grasp_decoder.fc_in.in_features == 99
+
+
+def test_output_shapes_for_views_x_centres(model):
+    planes = model.encode(_grid(B=2))
+    assert planes.shape == (2, 3, 32, 40, 40)
+    K, N = 5, 37
+    c = torch.rand(2, N, 3) - 0.5
+    v = torch.nn.functional.normalize(torch.randn(2, K, 3), dim=-1)
+    cc = c[:, None].expand(2, K, N, 3).reshape(2, K * N, 3)
+    vv = v[:, :, None].expand(2, K, N, 3).reshape(2, K * N, 3)
+    with torch.no_grad():
+        out = model.predict_grasps(planes, cc, vv)
+    assert out["quality"].shape == (2, K * N)
+    assert out["rot"].shape == (2, K * N, 2)
+    assert out["width"].shape == (2, K * N)
+    assert torch.all((out["quality"] >= 0) & (out["quality"] <= 1))
+    assert torch.all((out["width"] >= 0) & (out["width"] <= 0.08))
+    np.testing.assert_allclose(out["rot"].norm(dim=-1).numpy(), 1.0, atol=1e-5)
+    assert torch.all(out["angle"].abs() <= np.pi / 2 + 1e-6)
+
+
+def test_batched_views_equal_one_at_a_time(model):
+    planes = model.encode(_grid(1))
+    N = 64
+    c = torch.rand(1, N, 3) - 0.5
+    views = torch.nn.functional.normalize(torch.tensor([[0.0, 0.0, -1.0], [0.5, 0.1, -0.8], [-0.3, 0.6, -0.7]]), dim=-1)
+    with torch.no_grad():
+        batched = model.predict_grasps(planes, c.expand(3, N, 3).reshape(1, -1, 3),
+                                       views[:, None].expand(3, N, 3).reshape(1, -1, 3))
+        for k in range(3):
+            one = model.predict_grasps(planes, c, views[k].expand(1, N, 3))
+            np.testing.assert_allclose(batched["q_logit"][0, k * N : (k + 1) * N].numpy(), one["q_logit"][0].numpy(), atol=1e-4)
+            np.testing.assert_allclose(batched["rot"][0, k * N : (k + 1) * N].numpy(), one["rot"][0].numpy(), atol=1e-4)
+
+
+def test_reference_axes_match_core_grasp():
+    v = np.random.default_rng(0).normal(size=(200, 3))
+    v[:5] = [[1, 0, 0], [0, 0, -1], [0.95, 0.1, -0.2], [0, 1, 0], [-1, 0, 0]]
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    x0, y0 = reference_axes(v)
+    x0t, y0t = reference_axes_torch(torch.as_tensor(v))
+    np.testing.assert_allclose(x0t.numpy(), x0, atol=1e-9)
+    np.testing.assert_allclose(y0t.numpy(), y0, atol=1e-9)
+
+
+def test_query_points_ray_step_and_view_aligned_cuboid():
+    cfg = ModelConfig()
+    c = torch.tensor([[[0.05, -0.1, 0.0]]])
+    v = torch.nn.functional.normalize(torch.tensor([[[0.3, -0.2, -0.9]]]), dim=-1)
+    pts = grasp_query_points(c, v, cfg)[0, :, 0]  # (P, 3)
+    assert pts.shape == (cfg.n_ray + 9, 3)
+    ray = pts[: cfg.n_ray]
+    steps = ray[1:] - ray[:-1]
+    np.testing.assert_allclose(steps.norm(dim=-1).numpy(), 0.1, atol=1e-6)
+    np.testing.assert_allclose(torch.nn.functional.normalize(steps, dim=-1).numpy(), v[0].expand(cfg.n_ray - 1, 3).numpy(), atol=1e-6)
+    assert torch.allclose(pts[-1], c[0, 0])
+    verts = pts[cfg.n_ray : cfg.n_ray + 8] - c[0, 0]
+    # a cube of side 0.25 whose axes are (x0, y0, v): coordinates +-0.125 in that frame
+    x0, y0 = reference_axes_torch(v[0, 0])
+    frame = torch.stack([x0, y0, v[0, 0]], 1)
+    local = verts @ frame
+    np.testing.assert_allclose(local.abs().numpy(), 0.125, atol=1e-6)
+
+
+def test_grasp_rotation_from_prediction_has_view_as_approach(model):
+    from acevis.core.imagine import encode_volume, predict_grasps_world
+    from acevis.core.tsdf import TSDFVolume
+
+    vol = TSDFVolume(np.eye(4))
+    feats = encode_volume(model, vol)
+    v = np.array([[0.2, 0.1, -0.97], [0, 0, -1.0]])
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    g = predict_grasps_world(model, feats, np.full((10, 3), 0.15), v)
+    R = g["rotations"]
+    assert R.shape == (2, 10, 3, 3)
+    np.testing.assert_allclose(R[..., :, 2], np.broadcast_to(v[:, None], (2, 10, 3)), atol=1e-9)
+    np.testing.assert_allclose(R, rotation_from_view_angle(np.broadcast_to(v[:, None], (2, 10, 3)), g["angle"]), atol=1e-9)
+
+
+def test_gradients_reach_every_branch():
+    torch.manual_seed(1)
+    m = ACENBVModel(ModelConfig(n_uniform_train=16, n_importance_train=8, n_up_steps_train=1)).train()
+    planes = m.encode(_grid(2, B=2))
+    G = 8
+    c = torch.rand(2, G, 3) * 0.4 - 0.2
+    v = torch.nn.functional.normalize(torch.randn(2, G, 3), dim=-1)
+    pred = m.predict_grasps(planes, c, v)
+    lab = torch.tensor([[1, 0] * 4] * 2, dtype=torch.float32)
+    terms = grasp_losses(pred, lab, torch.rand(2, G), torch.rand(2, G) * 0.08, torch.ones(2, G, dtype=torch.bool))
+    T = np.eye(4)
+    T[:3, 3] = [0.15, 0.15, 0.6]
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking down
+    from acevis.core.geometry import CameraIntrinsics
+
+    o, d = camera_rays_task(np.stack([T, T]), CameraIntrinsics.from_fov(8, 6, 40.0), 0.30)
+    r = m.render(planes, o, d, training=True)
+    terms["depth"] = depth_loss(r["depth"], torch.full_like(r["depth"], 1.5), torch.ones_like(r["depth"], dtype=torch.bool))
+    total_loss(terms, LossWeights()).backward()
+    branches = {
+        "encoder.conv_in": m.encoder.conv_in.weight, "encoder.unet": m.encoder.unet.down[0].c1.weight,
+        "grasp_decoder.fc_in": m.grasp_decoder.fc_in.weight, "grasp_decoder.fc_out": m.grasp_decoder.fc_out.weight,
+        "sdf_decoder": m.sdf_decoder.hidden[0].weight, "variance": m.variance,
+    }
+    for name, p in branches.items():
+        assert p.grad is not None and float(p.grad.abs().sum()) > 0, f"no gradient reaches {name}"
+
+
+def test_use_nvs_false_has_no_depth_branch():
+    m = ACENBVModel(ModelConfig(use_nvs=False))
+    assert m.sdf_decoder is None and m.variance is None
+    with pytest.raises(RuntimeError, match="use_nvs=False"):
+        m.sdf(torch.zeros(1, 3, 32, 40, 40), torch.zeros(1, 4, 3))

@@ -1,0 +1,118 @@
+"""NeuS depth rendering: known analytic SDFs (sphere, plane) substituted for the geometry decoder
+render the right depth within a voxel, in the network's frame and through imagine_depth()."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from acevis.core.geometry import CameraIntrinsics, look_at, task_frame_for_bbox, Bbox, invert
+from acevis.core.model import ACENBVModel, ModelConfig
+from acevis.core.model.network import grid_sdf_fn
+from acevis.core.model.render import camera_rays_task, ray_cube_intersect, render_depth
+from tests.conftest import render_sphere_on_plane
+
+SIZE = 0.30
+VOXEL = SIZE / 40
+
+
+def sphere_sdf(centre_n: torch.Tensor, radius_n: float):
+    def fn(p: torch.Tensor) -> torch.Tensor:
+        return (p - centre_n).norm(dim=-1) - radius_n
+    return fn
+
+
+def plane_sdf(z_n: float):
+    def fn(p: torch.Tensor) -> torch.Tensor:
+        return p[..., 2] - z_n
+    return fn
+
+
+def union(*fns):
+    def fn(p):
+        return torch.stack([f(p) for f in fns], 0).amin(0)
+    return fn
+
+
+def test_ray_cube_intersect_axis_ray():
+    o = torch.tensor([[[0.0, 0.0, 2.0]]])
+    d = torch.tensor([[[0.0, 0.0, -1.0]]])
+    tn, tf, hit = ray_cube_intersect(o, d)
+    assert bool(hit) and abs(float(tn) - 1.5) < 1e-6 and abs(float(tf) - 2.5) < 1e-6
+    tn, tf, hit = ray_cube_intersect(torch.tensor([[[2.0, 2.0, 2.0]]]), d)
+    assert not bool(hit)
+
+
+@pytest.mark.parametrize("counts", [(64, 32, 4), (32, 16, 2)], ids=["train-counts", "inference-counts"])
+def test_sphere_on_plane_depth_within_a_voxel(counts):
+    """Camera 0.45 m from a 4 cm sphere on the table; exact ray casting vs NeuS with the true SDF."""
+    centre_w = np.array([0.5, 0.0, 0.04])
+    r = 0.04
+    bbox = Bbox.from_arrays(centre_w - r, centre_w + r)
+    T_world_task = task_frame_for_bbox(bbox)
+    intr = CameraIntrinsics.from_fov(40, 30, 42.5)
+    T_wc = look_at([0.25, -0.1, 0.40], centre_w)
+    truth = render_sphere_on_plane(intr, T_wc, centre_w, r)
+    c_n = torch.tensor((centre_w - T_world_task[:3, 3]) / SIZE - 0.5, dtype=torch.float32)
+    z_table_n = float((0.0 - T_world_task[2, 3]) / SIZE - 0.5)
+    fn = union(sphere_sdf(c_n, r / SIZE), plane_sdf(z_table_n))
+    o, d = camera_rays_task(invert(T_world_task) @ T_wc, intr, SIZE)
+    tn, tf, hit = ray_cube_intersect(o, d)
+    n_u, n_i, n_s = counts
+    out = render_depth(fn, o, d, tn, torch.where(hit, tf, tn + 1e-3), inv_s=2000.0, n_uniform=n_u, n_importance=n_i,
+                       n_up_steps=n_s)
+    depth = (out["depth"] * SIZE).reshape(intr.height, intr.width).numpy()
+    # rays whose true hit lies inside the cube
+    pts = truth.reshape(-1, 1) * (intr.pixel_rays().reshape(-1, 3) @ T_wc[:3, :3].T) + T_wc[:3, 3]
+    pts_t = pts - T_world_task[:3, 3]
+    inside = np.all((pts_t > 0.002) & (pts_t < SIZE - 0.002), 1) & (truth.reshape(-1) > 0) & hit.reshape(-1).numpy()
+    assert inside.sum() > 400
+    err = np.abs(depth.reshape(-1) - truth.reshape(-1))[inside]
+    assert np.percentile(err, 95) < VOXEL, np.percentile(err, 95)
+    assert np.median(err) < 0.3 * VOXEL
+
+
+def test_model_render_and_imagine_depth_with_substituted_sdf():
+    """The model's render() and imagine_depth() (world frame, metres) with an analytic SDF module
+    in place of the geometry decoder; 'grid' mode (cached 40^3 SDF) stays within a voxel of 'exact'."""
+    from acevis.core.imagine import SceneFeatures, imagine_depth
+
+    centre_w = np.array([0.45, 0.05, 0.035])
+    r = 0.035
+    bbox = Bbox.from_arrays(centre_w - r, centre_w + r)
+    T_world_task = task_frame_for_bbox(bbox)
+    c_n = torch.tensor((centre_w - T_world_task[:3, 3]) / SIZE - 0.5, dtype=torch.float32)
+    z_table_n = float((0.0 - T_world_task[2, 3]) / SIZE - 0.5)
+    fn = union(sphere_sdf(c_n, r / SIZE), plane_sdf(z_table_n))
+
+    model = ACENBVModel(ModelConfig(init_variance=0.7)).eval()  # inv_s = e^7 ~ 1100
+    model.sdf = lambda planes, pts: fn(pts)  # the analytic SDF module replaces the decoder
+    feats = SceneFeatures(torch.zeros(1, 3, 32, 40, 40), T_world_task, SIZE)
+    intr = CameraIntrinsics.from_fov(640, 480, 42.5).scaled(40, 30)
+    views = np.stack([look_at([0.30, 0.05, 0.38], centre_w), look_at([0.55, -0.2, 0.35], centre_w)])
+    exact = imagine_depth(model, feats, views, intr, mode="exact")
+    grid = imagine_depth(model, feats, views, intr, mode="grid")
+    assert exact.shape == grid.shape == (2, 30, 40)
+    for k in range(2):
+        truth = render_sphere_on_plane(intr, views[k], centre_w, r)
+        pts = truth.reshape(-1, 1) * (intr.pixel_rays().reshape(-1, 3) @ views[k][:3, :3].T) + views[k][:3, 3]
+        pts_t = pts - T_world_task[:3, 3]
+        inside = np.all((pts_t > 0.003) & (pts_t < SIZE - 0.003), 1) & (truth.reshape(-1) > 0)
+        e = np.abs(exact[k].reshape(-1) - truth.reshape(-1))[inside]
+        assert np.percentile(e, 95) < VOXEL, np.percentile(e, 95)
+        g = np.abs(grid[k].reshape(-1) - truth.reshape(-1))[inside]
+        assert np.percentile(g, 90) < VOXEL, np.percentile(g, 90)
+        # rays that leave the cube without meeting a surface read 0 (no return)
+        assert (exact[k].reshape(-1)[~inside & (truth.reshape(-1) == 0)] == 0).all()
+
+
+def test_grid_sdf_fn_interpolates_linear_field():
+    G = 40
+    r = (torch.arange(G) + 0.5) / G - 0.5
+    zz, yy, xx = torch.meshgrid(r, r, r, indexing="ij")
+    field = (0.3 * xx - 0.2 * yy + 0.5 * zz)[None, None]
+    p = (torch.rand(1, 500, 3) - 0.5) * 0.9
+    got = grid_sdf_fn(field)(p)
+    want = 0.3 * p[..., 0] - 0.2 * p[..., 1] + 0.5 * p[..., 2]
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
