@@ -12,7 +12,7 @@ from acevis.config import add_config_arguments, config_from_args
 from acevis.sim.assets import PANDA_DIR, PANDA_HAND_URDF, PANDA_URDF, urdf_without_visuals
 from acevis.sim.clutter import PLACEMENT_GAP, polygons_overlap, sample_packed_layout
 from acevis.sim.config import SimConfig
-from acevis.sim.hand import FINGER_JOINT_Z, PALM_BOTTOM_Z, PAD_Z_RANGE, SIM_GRIPPER
+from acevis.sim.hand import FINGER_JOINT_Z, PAD_Z_RANGE, PALM_BOTTOM_Z, SIM_GRIPPER
 from acevis.sim.noise import DepthNoise
 from acevis.sim.robot import roll_sequence
 from acevis.sim.shapes import make_box, make_cylinder, min_polygon_width, sample_shape
@@ -59,8 +59,8 @@ def test_packed_layout_is_seeded_inside_and_without_overlap():
     b = sample_packed_layout(np.random.default_rng(3), 8, center, size)
     c = sample_packed_layout(np.random.default_rng(4), 8, center, size)
     assert [p.name for p in a] == [p.name for p in b]
-    assert all(np.array_equal(p.xy, q.xy) and p.yaw == q.yaw for p, q in zip(a, b))
-    assert not all(np.array_equal(p.xy, q.xy) for p, q in zip(a, c))
+    assert all(np.array_equal(p.xy, q.xy) and p.yaw == q.yaw for p, q in zip(a, b, strict=True))
+    assert not all(np.array_equal(p.xy, q.xy) for p, q in zip(a, c, strict=False))
     assert len(a) >= 5
     for i, p in enumerate(a):
         fp = p.world_footprint()

@@ -120,7 +120,7 @@ def test_raycast_renderer_agrees_with_vulkan(world):
     cfg = world.config
     for T in (initial_camera_pose(cfg), look_at([0.55, -0.2, 0.35], [0.4, 0.0, 0.03])):
         frame = world.render(T, noise=False)
-        d2, l2 = rc.render(T, world.intrinsics, cfg.near, cfg.far, world._meshes(None))
+        d2, l2 = rc.render(T, world.intrinsics, cfg.near, cfg.far, world.mesh_instances(None))
         valid = (frame.depth > 0) & (d2 > 0)
         assert valid.mean() > 0.9
         assert np.median(np.abs(frame.depth - d2)[valid]) < 2e-3

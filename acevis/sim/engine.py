@@ -79,11 +79,15 @@ def get_engine() -> Engine:
     configure_physics()
     try:
         sapien.render.set_camera_shader_dir("minimal")
-        _ENGINE = Engine(sapien.Scene(), None)
+        # Probe the device with the render system alone: a sapien.Scene() whose constructor raises
+        # is half-built, and its __del__ then segfaults now and then.
+        render_system = sapien.render.RenderSystem()
     except RuntimeError as e:
         if not _is_no_device(e):
             raise
         _ENGINE = Engine(None, f"{e}. {RENDER_FIX_HINT}")
+        return _ENGINE
+    _ENGINE = Engine(sapien.Scene([sapien.physx.PhysxCpuSystem(), render_system]), None)
     return _ENGINE
 
 

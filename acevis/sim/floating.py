@@ -6,7 +6,7 @@ API (for data generation)::
 
     world = SimWorld(SimConfig(width=160, height=120))
     world.reset(seed)                               # settled packed scene, objects obj_0..obj_k
-    trials = FloatingHandTrials(world)              # adds the floating hand once; reuse it
+    trials = FloatingHandTrials(world)              # make once, reuse across resets
     res = trials.run(grasps, target_name="obj_2")   # grasps: GraspSet in the WORLD frame
     res.success        # (N,) bool    the grasp lifted the target (any object if target_name=None)
     res.outcomes       # (N,) list of GraspOutcome.SUCCESS / FAILURE
@@ -17,8 +17,13 @@ API (for data generation)::
     res.seconds        # wall time of the whole batch
 
 Every trial starts from the same physics state (``physx_system.pack``/``unpack``), so trials are
-independent and the scene is left exactly as it was (also if a trial raises). While trials run
-the arm is moved far away; afterwards it is back where it was.
+independent (outcomes do not depend on the order; final widths may differ by ~1 mm) and the
+scene is left exactly as it was, also if a trial raises. While trials run the arm is moved far
+away; afterwards it is back where it was. The hand joins each new physics scene (every reset
+builds one) on the first ``run`` after the reset (~5 ms) and waits 10 m above the table.
+Typical cost: 20-40 ms per trial on this 2-core CPU; ``progress=True`` shows a tqdm bar.
+Grasps can come from anywhere (e.g. sampled around the target, in the world frame); the grasp
+``widths`` are not used (the hand always opens fully, as VGN).
 
 One trial (grasp frame: +z approach, +y closing axis, origin between the finger pads; the hand
 is placed with :data:`acevis.sim.hand.SIM_GRIPPER`): the hand appears at the pre-grasp pose
@@ -125,7 +130,7 @@ class FloatingHand:
         self.set_width_target(width)
 
     def set_targets(self, q6: NDArray[np.floating]) -> None:
-        for j, v in zip(self.joints[:6], q6):
+        for j, v in zip(self.joints[:6], q6, strict=True):
             j.set_drive_target(float(v))
 
     def set_width_target(self, width: float) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,7 +39,7 @@ class RaycastDepthRenderer:
 
         self._o3d = o3d
         self._key: bytes | None = None
-        self._scene = None
+        self._scene: Any = None
         self._labels = np.zeros(0, dtype=np.int32)
         self._rays: dict[tuple, NDArray[np.float32]] = {}
 
@@ -81,7 +82,7 @@ class RaycastDepthRenderer:
         rays[:, :3] = T[:3, 3]
         # world direction = R @ (x, y, 1), written out (a BLAS matmul spins threads on a busy CPU)
         rays[:, 3:] = cam[:, 0:1] * R[:, 0] + cam[:, 1:2] * R[:, 1] + R[:, 2]
-        out = self._scene.cast_rays(self._o3d.core.Tensor(rays))  # type: ignore[union-attr]
+        out = self._scene.cast_rays(self._o3d.core.Tensor(rays))
         t = out["t_hit"].numpy().reshape(H, W)
         gid = out["geometry_ids"].numpy().reshape(H, W).astype(np.int64)
         hit = np.isfinite(t) & (t >= near) & (t <= far)

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from acevis.sim.assets import PANDA_URDF, robot_urdf
-from acevis.sim.poses import from_sapien, pose_error, rot_z, rpy_deg_pose, to_sapien
+from acevis.sim.poses import from_sapien, pose_error, rot_z, to_sapien
 
 HOME_QPOS = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 """Franka's "ready" pose: hand ~0.59 m above the table at x ~0.31, pointing down."""
@@ -145,7 +145,7 @@ class PandaArm:
 
     def set_targets(self, q: NDArray[np.floating], width: float | None = None) -> None:
         """Drive targets: arm joints ``q`` (7,), fingers to opening ``width`` (m)."""
-        for j, v in zip(self.joints[:7], q):
+        for j, v in zip(self.joints[:7], q, strict=True):
             j.set_drive_target(float(v))
         if width is not None:
             for j in self.joints[7:]:

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from acevis.core.grasp import Grasp
 from acevis.core.protocols import ExecutionResult, ResolvedViews, UnreachableViewError
 from acevis.core.records import EpisodeSetup, GraspOutcome, Observation
+from acevis.sim.clutter import PlacedObject
 from acevis.sim.config import SimConfig
 from acevis.sim.targets import TargetChoice, initial_camera_pose, select_target
 
@@ -85,6 +86,23 @@ class SimSource:
             raise RuntimeError(f"SimSource.reset(seed={seed}): no scene with a partly visible, partly "
                                f"occluded target in {cfg.max_reset_tries} tries (min_target_pixels="
                                f"{cfg.min_target_pixels}, max_target_visible_fraction={cfg.max_target_visible_fraction})")
+        return self._start(choice, int(seed), attempt, t0)
+
+    def reset_layout(self, layout: list[PlacedObject], target: str, seed: int = 0) -> EpisodeSetup:
+        """An episode on a given layout (tests, demos): ``layout`` is placed, settled (nothing is
+        dropped) and ``target`` (one of its names) is the target, occluded or not."""
+        t0 = time.perf_counter()
+        w = self.world
+        w.load_layout(layout, drop_outside=False)
+        w.object(target)  # KeyError naming the objects if absent
+        frame = w.render(self.T_world_cam0, noise=False)
+        counts = frame.visible_pixels()
+        alone = w.render(self.T_world_cam0, noise=False, only=[target]).visible_pixels()[target]
+        w.noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0, 0xD0D0]))
+        return self._start(TargetChoice(target, counts[target], counts[target] / max(alone, 1), counts), int(seed), 0, t0)
+
+    def _start(self, choice: TargetChoice, seed: int, attempt: int, t0: float) -> EpisodeSetup:
+        w = self.world
         self.target = choice
         self._executed = False
         target = w.object(choice.name)
@@ -92,7 +110,7 @@ class SimSource:
             target_bbox=target.bbox(),
             T_world_cam0=self.T_world_cam0.copy(),
             intrinsics=w.intrinsics,
-            seed=int(seed),
+            seed=seed,
             scene=w.scene_objects(target=choice.name),
             T_world_base=w.robot.T_world_base,
             info={

@@ -67,8 +67,8 @@ class SimObject:
     shape: ShapeSpec
     entity: Any
     body: Any
-    render_entity: Any | None = None
-    render_body: Any | None = None
+    render_entity: Any = None
+    render_body: Any = None
 
     @property
     def T_world_obj(self) -> NDArray[np.float64]:
@@ -123,7 +123,7 @@ class SimWorld:
         self._sapien = sapien
         self.engine: Engine = get_engine()
         self.renderer_name = self._pick_renderer()
-        self.closed = False
+        self.closed: bool = False
         self.T_hand_cam = rpy_deg_pose(self.config.camera_mount_xyz, self.config.camera_mount_rpy)
         self.objects: list[SimObject] = []
         self.seed: int | None = None
@@ -133,7 +133,7 @@ class SimWorld:
         self.noise = DepthNoise(self.config.noise_sigma, self.config.noise_sigma_z2, self.config.noise_dropout)
         self.noise_rng = np.random.default_rng(0)
         self._table_mesh = box_mesh(np.array(TABLE_HALF))
-        self._render_scene = self.engine.render_scene
+        self._render_scene: Any = self.engine.render_scene
         self._table_render = None
         self._vulkan = None
         self._raycast: RaycastDepthRenderer | None = None
@@ -362,7 +362,9 @@ class SimWorld:
         return out
 
     # ------------------------------------------------------------------ rendering
-    def _meshes(self, only: Collection[str] | None) -> list[MeshInstance]:
+    def mesh_instances(self, only: Collection[str] | None = None) -> list[MeshInstance]:
+        """The table and objects (or just those named in ``only``) as meshes at their current poses,
+        for :class:`~acevis.sim.render_raycast.RaycastDepthRenderer` or any other consumer."""
         v, f = self._table_mesh
         out = []
         if only is None or "table" in only:
@@ -404,7 +406,7 @@ class SimWorld:
             labels = self._ids_to_labels(ids) if ids is not None else np.zeros(depth.shape, np.int32)
         else:
             assert self._raycast is not None
-            depth, labels = self._raycast.render(T, intr, cfg.near, cfg.far, self._meshes(only))
+            depth, labels = self._raycast.render(T, intr, cfg.near, cfg.far, self.mesh_instances(only))
             if not segmentation:
                 labels = np.zeros(depth.shape, np.int32)
         use_noise = cfg.noise if noise is None else noise
@@ -447,7 +449,7 @@ class SimWorld:
     def __enter__(self) -> SimWorld:
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, *exc: Any) -> None:
         self.close()
 
 
