@@ -10,13 +10,7 @@ ray-traced "imagined" depth and a quality map, so every field a StepRecord holds
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
 import socket
-import tempfile
-import time
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -30,13 +24,13 @@ from acevis.core.policies.base import PolicyBase
 from acevis.core.protocols import ListSink
 from acevis.core.records import CandidateView, EpisodeSetup, SceneObject
 from acevis.core.views import breyer_candidate_views
-
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_FLAGS = [
-    "--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-]
-
+from acevis.viewer.headless import (  # noqa: F401 - re-exported for the tests
+    BrowserUnavailable,
+    check_browser,
+    chromium_page,
+    dismiss_notifications,
+    wait_until,
+)
 
 # ------------------------------------------------------------------------------------------------
 # episodes
@@ -163,44 +157,11 @@ def free_port() -> int:
 
 
 def chromium_available() -> bool:
-    if not os.path.exists(CHROMIUM):
-        return False
     try:
-        import playwright  # noqa: F401
-    except ImportError:
+        check_browser()
+    except BrowserUnavailable:
         return False
     return True
-
-
-@contextlib.contextmanager
-def chromium_page(url: str | None = None, width: int = 1280, height: int = 800) -> Iterator[Any]:
-    """A Playwright page in headless Debian Chromium (fresh profile), closed on exit."""
-    from playwright.sync_api import sync_playwright
-
-    profile = tempfile.mkdtemp(prefix="acevis-chromium-")
-    try:
-        with sync_playwright() as pw:
-            ctx = pw.chromium.launch_persistent_context(
-                profile, executable_path=CHROMIUM, args=CHROMIUM_FLAGS, headless=True,
-                viewport={"width": width, "height": height})
-            try:
-                page = ctx.pages[0] if ctx.pages else ctx.new_page()
-                if url is not None:
-                    page.goto(url)
-                yield page
-            finally:
-                ctx.close()
-    finally:
-        shutil.rmtree(profile, ignore_errors=True)
-
-
-def wait_until(pred: Any, timeout: float = 20.0, interval: float = 0.05) -> bool:
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(interval)
-    return bool(pred())
 
 
 def image_stats(png: bytes, background: tuple[int, int, int] = (255, 255, 255)) -> dict[str, float]:

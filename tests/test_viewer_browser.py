@@ -19,6 +19,7 @@ import pytest
 from browser import (
     chromium_available,
     chromium_page,
+    dismiss_notifications,
     free_port,
     image_stats,
     pixels,
@@ -37,15 +38,6 @@ pytestmark = [
 
 SCENE_CLIP = {"x": 0, "y": 0, "width": 900, "height": 800}
 """The 3D view left of the control panel in a 1280x800 page."""
-
-
-def dismiss_notifications(page) -> None:
-    """Close viser's "software WebGL" notice so it does not cover the scene."""
-    for b in page.locator(".mantine-Notification-closeButton").all():
-        try:
-            b.click(timeout=1000)
-        except Exception:
-            pass
 
 
 def scene_shot(page) -> bytes:

@@ -51,14 +51,20 @@ def apply(values: NDArray[np.floating], vmin: float, vmax: float, name: str = "v
 
 
 def depth_range(*depths: NDArray[np.floating] | None) -> tuple[float, float]:
-    """A shared (near, far) for colouring depth images: 2nd/98th percentile of valid pixels."""
-    vals = [np.asarray(d)[np.isfinite(d) & (np.asarray(d) > 0)] for d in depths if d is not None]
-    vals = [v for v in vals if v.size]
-    if not vals:
+    """A shared (near, far) for colouring depth images side by side: the smallest 2nd and the
+    largest 98th percentile of each image's valid pixels (so a small image keeps its contrast)."""
+    lo, hi = np.inf, -np.inf
+    for d in depths:
+        if d is None:
+            continue
+        a = np.asarray(d)
+        v = a[np.isfinite(a) & (a > 0)]
+        if v.size:
+            p2, p98 = np.percentile(v, [2, 98])
+            lo, hi = min(lo, float(p2)), max(hi, float(p98))
+    if not np.isfinite(lo):
         return 0.0, 1.0
-    allv = np.concatenate(vals)
-    lo, hi = np.percentile(allv, [2, 98])
-    return float(lo), float(max(hi, lo + 1e-3))
+    return lo, max(hi, lo + 1e-3)
 
 
 def depth_rgb(depth: NDArray[np.floating], near: float | None = None, far: float | None = None,

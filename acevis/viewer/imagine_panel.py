@@ -113,7 +113,7 @@ class ImaginePanel:
         if ctx is not None and self.frustum is None:
             fov, aspect = frustum_params(ctx.record.observation.intrinsics)
             self.frustum = self.scene.add_camera_frustum(
-                "/query/gizmo/frustum", fov=fov, aspect=aspect, scale=0.06, color=cm.QUERY_RGB,
+                "/query/gizmo/frustum", fov=fov, aspect=aspect, scale=0.04, color=cm.QUERY_RGB,
                 thickness=0.003, variant="filled", cast_shadow=False, receive_shadow=False)
 
     def reset_query(self) -> None:

@@ -27,6 +27,18 @@ def decimate(img: NDArray, max_rows: int) -> NDArray:
     return img[::f, ::f]
 
 
+def tsdf_depth(rec: StepRecord, T_world_cam: NDArray[np.float64], width: int = 80) -> NDArray[np.float32] | None:
+    """Depth ``(h, w)`` float32 metres of the step's fused TSDF seen from ``T_world_cam`` (ray-cast,
+    the camera's intrinsics scaled to ``width``), or None when ray casting is unavailable."""
+    try:
+        from acevis.core.raycast import raycast
+    except ImportError:
+        return None
+    intr = rec.observation.intrinsics
+    small = intr.scaled(width, max(1, round(width * intr.height / intr.width)))
+    return raycast(rec.tsdf, T_world_cam, small).depth_numpy()[0]
+
+
 class PlaybackPanel:
     """Recording picker, step slider, play/pause and speed."""
 
@@ -121,6 +133,9 @@ class ViewsPanel:
         k = selected if selected is not None else rec.chosen
         cand: CandidateView | None = rec.candidates[k] if k is not None and 0 <= k < len(rec.candidates) else None
         imagined = cand.imagined_depth if cand is not None else None
+        raycast = False
+        if cand is not None and imagined is None:
+            imagined, raycast = tsdf_depth(rec, cand.T_world_cam), True
         near, far = cm.depth_range(obs.depth, imagined)
         self.real.image = cm.depth_rgb(decimate(obs.depth, 2 * IMAGE_HEIGHT), near, far, IMAGE_HEIGHT)
         self.shown = {"step": rec.step, "candidate": k, "real_shape": tuple(obs.depth.shape)}
@@ -146,10 +161,11 @@ class ViewsPanel:
             tag = " (chosen)" if k == rec.chosen else ""
             lines.append(f"**view {k}{tag}** · score **{cand.score:.4g}**"
                          + ("" if cand.reachable else " · unreachable"))
-            if imagined is None:
-                lines.append("this policy imagines no depth for its candidates")
+            if raycast:
+                lines.append("this policy imagines no depth: shown is the fused TSDF ray-cast from the view")
             lines.append(f"map: {map_kind}" if qmap is not None else "no quality map for this policy")
-            self.shown.update(imagined=imagined is not None, quality_map=qmap is not None, score=cand.score)
+            self.shown.update(imagined=imagined is not None and not raycast, raycast=raycast,
+                              quality_map=qmap is not None, score=cand.score)
         lines.append(f"depth colours: {near:.2f} m (blue) .. {far:.2f} m (red)")
         self.caption.content = "  \n".join(lines)
         if rec.candidates:

@@ -1,0 +1,96 @@
+"""Headless Chromium for screenshots and end-to-end tests: Debian's ``/usr/bin/chromium`` driven
+by Playwright (never a downloaded browser: ``playwright install`` is not used anywhere).
+
+WebGL runs on SwiftShader (CPU); viser then shows a "software WebGL" notice, which
+:func:`dismiss_notifications` closes before a screenshot.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+CHROMIUM = os.environ.get("ACEVIS_CHROMIUM", "/usr/bin/chromium")
+"""The browser binary (Debian package ``chromium``); override with ``ACEVIS_CHROMIUM``."""
+CHROMIUM_FLAGS = [
+    "--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
+]
+"""Flags under which WebGL2 renders the viser scene on a machine without a GPU."""
+
+
+class BrowserUnavailable(RuntimeError):
+    """No usable Chromium or Playwright; the message says how to get them."""
+
+
+def check_browser() -> None:
+    """Raise :class:`BrowserUnavailable` unless Chromium and Python playwright are installed."""
+    if not os.path.exists(CHROMIUM):
+        raise BrowserUnavailable(f"{CHROMIUM} not found: install it with `apt-get install -y chromium` "
+                                 "(or `make setup-browser`), or point ACEVIS_CHROMIUM at a Chromium binary")
+    try:
+        import playwright  # noqa: F401
+    except ImportError as e:
+        raise BrowserUnavailable("Python playwright is not installed: `pip install playwright` "
+                                 "(the browser itself comes from apt, never `playwright install`)") from e
+
+
+@contextlib.contextmanager
+def chromium_page(url: str | None = None, width: int = 1280, height: int = 800) -> Iterator[Any]:
+    """A Playwright page in headless Chromium with a fresh profile, closed (with its profile) on exit."""
+    check_browser()
+    from playwright.sync_api import sync_playwright
+
+    profile = tempfile.mkdtemp(prefix="acevis-chromium-")
+    try:
+        with sync_playwright() as pw:
+            ctx = pw.chromium.launch_persistent_context(
+                profile, executable_path=CHROMIUM, args=CHROMIUM_FLAGS, headless=True,
+                viewport={"width": width, "height": height})
+            try:
+                page = ctx.pages[0] if ctx.pages else ctx.new_page()
+                if url is not None:
+                    page.goto(url)
+                yield page
+            finally:
+                ctx.close()
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def dismiss_notifications(page: Any) -> None:
+    """Hide viser's notifications (the "software WebGL" notice a CPU-rendered page always shows)
+    so they do not cover the scene in screenshots."""
+    page.add_style_tag(content=".mantine-Notifications-root { display: none !important; }")
+
+
+def click(locator: Any, timeout: float = 60.0) -> None:
+    """Click like a user, without Playwright's wait for the element to be "stable": under
+    SwiftShader a heavy 3D scene makes animation frames slow, and that wait can take minutes."""
+    locator.click(force=True, timeout=timeout * 1000)
+
+
+def non_background_share(png: bytes, background: tuple[int, int, int] = (255, 255, 255), tol: int = 30) -> float:
+    """Share of pixels of a PNG that differ from ``background`` by more than ``tol`` (sum over RGB)."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.int32)
+    return float((np.abs(a - np.array(background)).sum(-1) > tol).mean())
+
+
+def wait_until(pred: Callable[[], bool], timeout: float = 20.0, interval: float = 0.05) -> bool:
+    """Poll ``pred`` until it is true (True) or ``timeout`` seconds pass (False)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(interval)
+    return bool(pred())

@@ -1,0 +1,137 @@
+"""Screenshots of the viewer for the README, taken in headless Chromium like the end-to-end tests.
+
+    python -m acevis.viewer.screenshots [PATH ...] [--out docs/images] [--step N]
+
+PATH defaults to the bundled sample recording. Writes ``viewer_replay.png`` (a step with its
+candidate views, the selected view's depth/imagined depth/quality map), ``viewer_imagine.png``
+(the query camera and what the scorer imagines from it, plus the candidates re-scored) and
+``viewer_episode.png`` (the last step with the executed grasp, the plot over steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _settle(page: Any, timeout: float = 15.0) -> bytes:
+    """A screenshot once two in a row agree (WebGL has finished drawing), notices closed."""
+    import io
+
+    from PIL import Image
+
+
+    def arr(png: bytes) -> np.ndarray:
+        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.int16)
+
+    prev = page.screenshot()
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        time.sleep(0.6)
+        cur = page.screenshot()
+        if (np.abs(arr(cur) - arr(prev)).sum(-1) > 30).mean() < 1e-4:
+            return cur
+        prev = cur
+    return prev
+
+
+def _look(app: Any, eye: np.ndarray, target: np.ndarray) -> None:
+    for client in app.server.get_clients().values():
+        client.camera.position = tuple(float(v) for v in eye)
+        client.camera.look_at = tuple(float(v) for v in target)
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+
+
+def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height: int = 1100) -> list[Path]:
+    """Drive ``app`` (a :class:`~acevis.viewer.app.ViewerApp` with an episode) through the three
+    README views and write them under ``out``; returns the files written."""
+    from acevis.viewer.headless import chromium_page, click, dismiss_notifications, wait_until
+
+    ep = app.episode
+    if ep is None or not ep.steps:
+        raise SystemExit("screenshots: the app has no episode to show")
+    planned = [s.step for s in ep.steps if s.candidates]
+    i = step if step is not None else (planned[0] if planned else 0)
+    out.mkdir(parents=True, exist_ok=True)
+    c = ep.start.setup.target_bbox.center if ep.start is not None else np.zeros(3)
+    written = []
+    with chromium_page(app.url, width, height) as page:
+        if not app.wait_for_client(60):
+            raise SystemExit("screenshots: the browser did not connect")
+        page.get_by_text(ep.label).first.wait_for(timeout=30000)
+        dismiss_notifications(page)
+        _look(app, c + np.array([0.08, -0.62, 0.48]), c + np.array([-0.06, 0.0, 0.03]))
+
+        app.set_step(i)
+        rec = app.record
+        if rec.chosen is not None:
+            app.select_candidate(rec.chosen)
+        click(page.get_by_role("tab", name="Views"))
+        written.append(out / "viewer_replay.png")
+        written[-1].write_bytes(_settle(page))
+
+        click(page.get_by_role("tab", name="Imagine"))
+        if rec.candidates:
+            # query a view the policy did not choose, to show that any view can be asked about
+            k = int(np.argsort([cv.score for cv in rec.candidates])[len(rec.candidates) // 2])
+            app.imagine.set_query(rec.candidates[k].T_world_cam)
+        app.imagine.last_query = None
+        click(page.get_by_role("button", name="imagine", exact=True))
+        wait_until(lambda: app.imagine.last_query is not None, 30)
+        click(page.get_by_role("button", name="score all candidates"))
+        wait_until(lambda: app.imagine.last_rescore is not None, 60)
+        time.sleep(0.5)
+        written.append(out / "viewer_imagine.png")
+        written[-1].write_bytes(_settle(page))
+
+        app.set_step(ep.n_steps - 1)
+        click(page.get_by_role("tab", name="Plot"))
+        written.append(out / "viewer_episode.png")
+        written[-1].write_bytes(_settle(page))
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m acevis.viewer.screenshots", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("paths", nargs="*", help="recordings (default: the bundled sample)")
+    p.add_argument("--out", default="docs/images", help="folder for the PNGs (default docs/images)")
+    p.add_argument("--step", type=int, default=None, help="step for the replay shot (default: the first that plans)")
+    p.add_argument("--width", type=int, default=1600)
+    p.add_argument("--height", type=int, default=1100)
+    args = p.parse_args(argv)
+
+    from acevis.commands.view import resolve_paths
+    from acevis.viewer.app import ViewerApp
+    from acevis.viewer.episodes import RecordingError, open_path
+    from acevis.viewer.scoring import default_scorers
+
+    paths, note = resolve_paths(args.paths)
+    if not paths:
+        print(f"screenshots: {note}", file=sys.stderr)
+        return 2
+    try:
+        episodes = [open_path(x) for x in paths]
+    except RecordingError as e:
+        print(f"screenshots: {e}", file=sys.stderr)
+        return 2
+    scorers, notes = default_scorers()
+    for n in notes:
+        print(f"note: {n}", file=sys.stderr)
+    app = ViewerApp(episodes, port=0, scorers=scorers, notes=notes)
+    try:
+        files = take(app, Path(args.out), args.step, args.width, args.height)
+    finally:
+        app.close()
+    for f in files:
+        print(f)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
