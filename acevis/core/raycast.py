@@ -118,8 +118,8 @@ class MarchSamples:
     """Samples along N rays, S steps each (padded).
 
     t (N, S) ray parameter; value (N, S) tsdf at the sample; observed (N, S) bool; index (N, S)
-    long flat voxel index ``(i * R + j) * R + k`` of the voxel containing the sample, -1 outside
-    the cube or beyond the ray's end; valid (N, S) bool (inside the ray's [t0, t1]).
+    long flat voxel index ``(i * R + j) * R + k`` of the voxel containing the sample, -1 beyond
+    the ray's end; valid (N, S) bool (inside the ray's [t0, t1]).
     """
 
     t: torch.Tensor
@@ -141,7 +141,8 @@ def march(
     with_index: bool = True,
 ) -> MarchSamples:
     """Sample N rays ``origins + t dirs`` (task frame, ``(N, 3)`` each) from ``t0`` to ``t1`` ``(N,)``
-    every ``step`` metres of arc length.
+    every ``step`` metres of arc length. ``[t0, t1]`` must lie inside the cube (clip with
+    :func:`ray_box`): samples are assigned to the nearest voxel within it.
 
     ``channels`` is the ``(2, R, R, R)`` stack from :func:`observed_channels` (computed when not
     given; pass it to reuse across calls). ``with_index=False`` skips the voxel indices (trilinear
@@ -162,16 +163,18 @@ def march(
     b = dirs / v
     need_index = with_index or mode == "nearest"
     flat = torch.empty((0,), dtype=torch.long, device=dev)
-    inside = valid
     if need_index:
-        ijk = torch.floor(a[:, None] + t[..., None] * b[:, None]).long()  # (N, S, 3)
-        inside = valid & ((ijk >= 0) & (ijk < R)).all(-1)
-        flat = (ijk[..., 0] * R + ijk[..., 1]) * R + ijk[..., 2]
-        flat = torch.where(inside, flat, torch.full_like(flat, -1))
+        # callers clip rays to the cube, so samples are inside it up to rounding: clamp to the
+        # border voxels instead of testing every sample
+        f = torch.floor(a[:, None] + t[..., None] * b[:, None]).clamp_(0, R - 1)  # (N, S, 3)
+        flat_f = (f[..., 0] * R + f[..., 1]) * R + f[..., 2]  # exact in float32 up to R = 256
+        flat = torch.where(valid, flat_f, torch.full_like(flat_f, -1.0)).long()
     if mode == "nearest":
-        safe = flat.clamp(min=0)
-        value = grid.tsdf.reshape(-1)[safe]
-        observed = inside & (grid.weight.reshape(-1)[safe] > 0)
+        # one gather: tsdf where observed, NaN where not
+        vals = torch.where(grid.weight > 0, grid.tsdf, torch.full_like(grid.tsdf, float("nan"))).reshape(-1)
+        value = vals.index_select(0, flat.clamp(min=0).reshape(-1)).reshape(flat.shape)
+        observed = valid & ~torch.isnan(value)
+        value = torch.nan_to_num(value, nan=1.0)
     elif mode == "trilinear":
         ch = observed_channels(grid) if channels is None else channels
         # grid_sample coordinates: order (k, j, i), centres at -1 ... +1 (align_corners)
