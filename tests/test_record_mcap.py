@@ -131,7 +131,10 @@ _CHILD = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     from record_fixtures import make_episode
     from acevis.record.mcap_sink import McapSink
+    import pickle
     start, steps, end = make_episode(n_steps=4, width=160, height=120)
+    with open({path!r} + ".expected.pkl", "wb") as f:  # what was logged (torch's TSDF can differ in the
+        pickle.dump(steps[:2], f)                      # last bits between processes with other thread counts)
     sink = McapSink({path!r})
     sink.start(start)
     for r in steps[:2]:
@@ -154,8 +157,11 @@ def test_sigkill_mid_episode_leaves_every_finished_step(tmp_path):
     ep = record.open(path)
     assert ep.truncated and ep.end is None and not ep.complete
     assert [s.step for s in ep.steps] == [0, 1]
-    _, steps, _ = make_episode(n_steps=4, width=160, height=120)
-    for a, b in zip(steps[:2], ep.steps, strict=True):
+    import pickle
+
+    with open(str(path) + ".expected.pkl", "rb") as f:
+        expected = pickle.load(f)
+    for a, b in zip(expected, ep.steps, strict=True):
         assert_same(a, b, f"step {a.step}")
     # recover() rewrites it with a summary, which indexed readers need
     from mcap.reader import make_reader
