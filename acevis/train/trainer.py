@@ -2,7 +2,7 @@
 
 One step: ``batch_samples`` samples (an input TSDF + a grasp view), each encoded *once*, with
 ``grasps_per_sample`` class-balanced grasps and ``rays_per_sample`` depth rays of its grasp view
-(128 grasps and 1024 rays per step with the defaults). Validation on held-out scenes after every
+(128 grasps and 256 rays per step with the defaults). Validation on held-out scenes after every
 epoch; ``out/last.pt`` (with optimizer state, for ``--resume``), ``out/best.pt`` (best validation
 AUC) and ``out/metrics.jsonl`` are written as it goes.
 """
@@ -23,9 +23,9 @@ import torch
 from acevis.core.model import ACENBVModel, ModelConfig, save_checkpoint
 from acevis.core.model.checkpoint import load_checkpoint, model_from_checkpoint
 from acevis.train.batch import Batch, BatchBuilder
-from acevis.train.dataset import PAIR_TYPES, GraspDataset, dataset_hash, shard_paths
+from acevis.train.dataset import GraspDataset, dataset_hash, shard_paths
 from acevis.train.losses import LossWeights, depth_loss, grasp_losses, total_loss
-from acevis.train.metrics import classification_metrics
+from acevis.train.evaluate import evaluate
 
 
 @dataclass
@@ -38,8 +38,9 @@ class TrainConfig:
     """Grasps per step (paper: 128): batch_size / grasps_per_sample samples, each TSDF encoded once."""
     grasps_per_sample: int = 16
     """Grasps per sample (class balanced: positives and negatives)."""
-    rays_per_sample: int = 128
-    """Depth rays per sample for the synthesis loss (paper: 128 rays per depth image)."""
+    rays_per_sample: int = 32
+    """Depth rays per sample for the synthesis loss (256 per step by default; the paper samples 128
+    rays of a depth image per batch). Each ray costs 64 + 4 x 32 SDF evaluations."""
     lr: float = 2e-4
     """Adam learning rate (paper: 2e-4)."""
     weight_decay: float = 0.0
@@ -50,11 +51,11 @@ class TrainConfig:
     """Rotate samples by k x 90 deg about the vertical (exact on the voxel grid)."""
     val_fraction: float = 0.1
     """Share of scenes held out for validation."""
-    val_max_samples: int = 400
+    val_max_samples: int = 200
     """Validation samples evaluated per epoch (all their grasps)."""
-    val_rays: int = 256
+    val_rays: int = 64
     """Depth rays inside the target bbox per validation sample."""
-    depth_curriculum_steps: int = 2000
+    depth_curriculum_steps: int = 1500
     """Near/far start 0.1 (3 cm) around the true depth and widen to the whole cube over this many steps."""
     w_quality: float = 1.0
     """Loss weight of the quality BCE."""
@@ -208,41 +209,12 @@ class Trainer:
     # -- validation ---------------------------------------------------------------------------------
     @torch.no_grad()
     def validate(self) -> dict[str, Any]:
-        self.model.eval()
         idx = self.val_idx
         if len(idx) == 0:
             return {}
-        rng = np.random.default_rng(1234)
         if len(idx) > self.cfg.val_max_samples:
-            idx = np.sort(rng.choice(idx, self.cfg.val_max_samples, replace=False))
-        self.val_builder.rng = np.random.default_rng(4321)
-        qs, ys, types = [], [], []
-        d_err = {"unseen": [], "seen": []}
-        for i in range(0, len(idx), self.cfg.batch_samples):
-            b = self.val_builder.build(idx[i : i + self.cfg.batch_samples], train=False, all_grasps=True,
-                                       rays="target", max_rays=self.cfg.val_rays).to(self.device)
-            planes = self.model.encode(b.grids)
-            pred = self.model.predict_grasps(planes, b.g_centre, b.g_view)
-            msk = b.g_mask
-            qs.append(pred["quality"][msk].cpu().numpy())
-            ys.append(b.g_label[msk].cpu().numpy())
-            types.append(b.ptype[:, None].expand_as(msk)[msk].cpu().numpy())
-            if self.model.cfg.use_nvs and bool(b.r_mask.any()):
-                r = self.model.render(planes, b.r_o, b.r_d, training=True, perturb=False)
-                err = ((r["depth"] - b.r_depth).abs() * self.ds.size)
-                ok = b.r_mask & r["hit"]
-                for bi in range(len(b.sample)):
-                    e = err[bi][ok[bi]].cpu().numpy()
-                    d_err["unseen" if bool(b.unseen[bi]) else "seen"].append(e)
-        q, y, t = np.concatenate(qs), np.concatenate(ys), np.concatenate(types)
-        out: dict[str, Any] = classification_metrics(q, y)
-        out["by_type"] = {PAIR_TYPES[k]: classification_metrics(q[t == k], y[t == k]) for k in range(3) if (t == k).any()}
-        for k, v in d_err.items():
-            e = np.concatenate(v) if v else np.zeros(0)
-            out[f"depth_l1_{k}_target_m"] = float(e.mean()) if len(e) else float("nan")
-            out[f"depth_rays_{k}"] = int(len(e))
-        out["val_samples"] = int(len(idx))
-        return out
+            idx = np.sort(np.random.default_rng(1234).choice(idx, self.cfg.val_max_samples, replace=False))
+        return evaluate(self.model, self.ds, idx, self.cfg.batch_samples, self.cfg.val_rays, self.device)
 
     # -- loop ---------------------------------------------------------------------------------------
     def _meta(self, metrics: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,109 @@
+"""Benchmark of the ACE-NBV model's imagination (``acevis bench --only model``).
+
+The NBV step of the paper: 16 candidate views x 512 grasp centres from one encoded TSDF, batched
+(one call for all views) vs one view at a time, without depth maps and with 40x30 imagined depth
+maps per view; the encoder once per step; the achieved GFLOP/s of the batched call (dense-layer
+multiply-adds x 2 plus bilinear sampling, :func:`acevis.core.model.model_flops`) next to torch's
+fp32 matmul GFLOP/s measured in the same run, at 1 thread and at torch's default thread count.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from acevis.bench import BenchOptions, BenchResult, time_call
+
+
+def _scene():
+    from acevis.core.geometry import Bbox, CameraIntrinsics, look_at, task_frame_for_bbox
+    from acevis.core.tsdf import TSDFVolume
+
+    rng = np.random.default_rng(0)
+    centres = np.c_[0.45 + rng.uniform(-0.08, 0.08, (5, 2)), np.zeros(5)]
+    radii = rng.uniform(0.02, 0.04, 5)
+    centres[:, 2] = radii
+    bbox = Bbox.from_arrays(centres[0] - radii[0], centres[0] + radii[0])
+    intr = CameraIntrinsics.from_fov(640, 480, 42.5)
+    from acevis.train.synthetic import render_spheres
+
+    vol = TSDFVolume(task_frame_for_bbox(bbox))
+    small = intr.scaled(160, 120)
+    for eye in ([0.2, 0.0, 0.4], [0.45, 0.3, 0.4]):
+        T = look_at(eye, centres[0])
+        vol.integrate(render_spheres(small, T, centres, radii), small, T)
+    return bbox, intr, vol
+
+
+def _matmul_gflops(repeat: int) -> float:
+    n = 1024
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    dt = time_call(lambda: a @ b, repeat=repeat, warmup=2)
+    return 2 * n**3 / dt / 1e9
+
+
+def run(opts: BenchOptions) -> list[BenchResult]:
+    from acevis.core.imagine import encode_volume, imagine
+    from acevis.core.model import ACENBVModel, load_model, model_flops
+    from acevis.core.model.checkpoint import CheckpointError
+    from acevis.core.views import breyer_candidate_views
+
+    try:
+        model = load_model(device=opts.device)
+        which = "shipped checkpoint"
+    except CheckpointError:
+        torch.manual_seed(0)
+        model = ACENBVModel().to(opts.device).eval()
+        which = "random weights (no checkpoint)"
+    cfg = model.cfg
+    bbox, intr, vol = _scene()
+    views = breyer_candidate_views(bbox)  # 16
+    K, N = len(views), 512
+    centres = bbox.lo + np.random.default_rng(1).uniform(0, 1, (N, 3)) * bbox.size
+    rep = 3 if opts.quick else 15
+    out: list[BenchResult] = []
+    default_threads = torch.get_num_threads()
+    for threads in sorted({1, default_threads}):
+        torch.set_num_threads(threads)
+        tag = f"{threads} thread{'s' if threads > 1 else ''}"
+        with torch.no_grad():
+            feats = encode_volume(model, vol)
+            t_enc = time_call(lambda: encode_volume(model, vol), repeat=rep)
+
+            def batched(depth):
+                feats.sdf_grid = None  # the depth grid is decoded anew every step, count it
+                return imagine(model, feats, bbox, views, intr, depth_hw=(30, 40) if depth else None, centres=centres)
+
+            def per_view(depth):
+                feats.sdf_grid = None
+                for k in range(K):
+                    if depth:
+                        feats.sdf_grid = None
+                    imagine(model, feats, bbox, views[k : k + 1], intr, depth_hw=(30, 40) if depth else None,
+                            centres=centres)
+
+            t_b0 = time_call(lambda: batched(False), repeat=rep)
+            t_b1 = time_call(lambda: batched(True), repeat=rep)
+            t_v0 = time_call(lambda: per_view(False), repeat=max(2, rep // 3))
+            t_v1 = time_call(lambda: per_view(True), repeat=max(2, rep // 3))
+        mm = _matmul_gflops(rep * 2)
+        n_rays = K * 30 * 40
+        samples = cfg.n_uniform_infer + cfg.n_up_steps_infer * cfg.n_importance_infer
+        fl0 = model_flops(cfg, K * N)
+        G = cfg.resolution
+        fl1 = fl0 + model_flops(cfg, 0, n_depth_points=G**3) + n_rays * samples * 16.0  # grid decode + trilinear
+        g0, g1 = fl0 / t_b0 / 1e9, fl1 / t_b1 / 1e9
+        note = f"{which}, {tag}"
+        out += [
+            BenchResult("model", f"encode TSDF once per step ({tag})", t_enc * 1e3, "ms", note),
+            BenchResult("model", f"imagine 16 views x 512 centres, batched, no depth ({tag})", t_b0 * 1e3, "ms", "target <= 100 ms"),
+            BenchResult("model", f"same, one view at a time ({tag})", t_v0 * 1e3, "ms", f"batched is {t_v0 / t_b0:.1f}x faster"),
+            BenchResult("model", f"imagine + 40x30 depth per view, batched ({tag})", t_b1 * 1e3, "ms", "target <= 250 ms"),
+            BenchResult("model", f"same, one view at a time ({tag}) ", t_v1 * 1e3, "ms", f"batched is {t_v1 / t_b1:.1f}x faster"),
+            BenchResult("model", f"GFLOP per batched call, no depth / with depth", fl0 / 1e9, "GFLOP", f"with depth {fl1 / 1e9:.2f}"),
+            BenchResult("model", f"achieved GFLOP/s, batched no depth ({tag})", g0, "GFLOP/s", f"{100 * g0 / mm:.0f} % of matmul (target >= 40 %)"),
+            BenchResult("model", f"achieved GFLOP/s, batched with depth ({tag})", g1, "GFLOP/s", f"{100 * g1 / mm:.0f} % of matmul"),
+            BenchResult("model", f"torch fp32 matmul 1024^2 ({tag})", mm, "GFLOP/s", "same run"),
+        ]
+    torch.set_num_threads(default_threads)
+    return out

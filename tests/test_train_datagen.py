@@ -1,0 +1,123 @@
+"""acevis datagen on a tiny scene (SAPIEN physics, open3d depth), its label-preserving geometric
+rejection, and a 2-step training smoke test on the data it wrote."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acevis.train.datagen import widest_run_order
+
+
+def test_widest_run_order():
+    f = np.array([True, True, False, True, True, True])  # runs (circular): [3, 4, 5, 0, 1]
+    assert widest_run_order(f, 2) == [5]
+    f = np.array([True, False, True, True, False, False])
+    assert widest_run_order(f, 2) == [3, 0]
+    assert widest_run_order(np.zeros(6, bool), 2) == []
+    assert widest_run_order(np.ones(6, bool), 2) == [0, 3]
+
+
+def _hull(path: Path):
+    from scipy.spatial import ConvexHull
+
+    v = np.array([[float(x) for x in line.split()[1:4]] for line in path.read_text().splitlines() if line.startswith("v ")])
+    return ConvexHull(v)
+
+
+@pytest.mark.sim
+def test_rejection_boxes_lie_inside_the_panda_collision_hulls():
+    """The shrunk test boxes must sit inside the hand's and fingers' convex collision shapes, or a
+    'certain collision' could be a miss."""
+    from acevis.sim.hand import FINGER_JOINT_Z, SIM_GRIPPER
+    from acevis.train.geometric import RejectionBoxes
+
+    meshes = Path(__import__("acevis.sim", fromlist=["x"]).__file__).parent / "assets" / "panda" / "meshes"
+    boxes = RejectionBoxes.for_gripper(SIM_GRIPPER, pregrasp=0.0)
+    hg = SIM_GRIPPER.hand_to_grasp
+
+    def corners(lo, hi):
+        return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+    hand = _hull(meshes / "hand.obj")
+    c = corners(*boxes.palm) + [0, 0, hg]  # grasp frame -> panda_hand frame
+    assert np.all(hand.equations[:, :3] @ c.T + hand.equations[:, 3:4] <= 0), "palm box leaves hand.obj's hull"
+    finger = _hull(meshes / "finger.obj")
+    lo, hi = boxes.fingers[0]  # left finger, open to 8 cm: its link sits at y = +0.04, z = FINGER_JOINT_Z
+    c = corners(lo, hi) + [0, -SIM_GRIPPER.max_width / 2, hg - FINGER_JOINT_Z]
+    assert np.all(finger.equations[:, :3] @ c.T + finger.equations[:, 3:4] <= 0), "finger box leaves finger.obj's hull"
+
+
+def tiny_config(**kw):
+    from acevis.train.datagen import DatagenConfig
+
+    base = dict(scenes=1, seed=7, scenes_per_shard=1, targets_per_scene=1, views_per_target=2, centres_per_view=12,
+                multi_tsdfs=1, renderer="raycast", width=80, height=60)
+    base.update(kw)
+    return DatagenConfig(**base)
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_datagen_then_train_two_steps(tmp_path):
+    from acevis.core.model import load_model
+    from acevis.train.datagen import run_datagen
+    from acevis.train.dataset import GraspDataset
+    from acevis.train.trainer import TrainConfig, Trainer
+
+    out = tmp_path / "data"
+    tot = run_datagen(tiny_config(), out, workers=1, show_progress=False)
+    assert tot["labels"] == 24 and tot["shards_written"] == 1
+    assert tot["labels_per_s"] > 0
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["shards"][0]["file"] == "shard_00000.npz" and len(man["shards"][0]["sha256"]) == 64
+    ds = GraspDataset.load(out)
+    s = ds.summary()
+    assert s["views"] == 2 and s["tsdfs"] == 3 and s["samples"] == 2 + 2 + 2
+    assert ds.view_depth.shape == (2, 60, 80) and (ds.view_depth > 0).mean() > 0.9
+    # physics-labelled grasps carry source 0; every positive came from a trial
+    assert set(np.unique(ds.grasp_source)) <= {0, 1}
+    assert np.all(ds.grasp_source[ds.grasp_label > 0] == 0)
+    # resumable: a second run finds the shard and writes nothing
+    again = run_datagen(tiny_config(), out, workers=1, show_progress=False)
+    assert again["shards_written"] == 0 and again["shards_skipped"] == 1
+    with pytest.raises(ValueError, match="other settings"):
+        run_datagen(tiny_config(centres_per_view=5), out, workers=1, show_progress=False)
+
+    cfg = TrainConfig(epochs=1, max_steps_per_epoch=2, batch_size=32, grasps_per_sample=8, rays_per_sample=32,
+                      val_fraction=0.0, threads=1)
+    tr = Trainer(out, tmp_path / "run", cfg, show_progress=False)
+    m0 = {k: v.detach().clone() for k, v in tr.model.state_dict().items()}
+    tr.run()
+    assert tr.step == 2
+    m = load_model(tmp_path / "run" / "last.pt")
+    changed = [k for k, v in m.state_dict().items() if not np.allclose(v.numpy(), m0[k].numpy())]
+    assert any(k.startswith("encoder") for k in changed) and any(k.startswith("grasp_decoder") for k in changed)
+    assert m.checkpoint_meta["data_hash"] == tr.data_hash
+
+
+def test_train_smoke_on_synthetic_data(tmp_path):
+    """Training, validation metrics, checkpoints and resume on the analytic stand-in data (no simulator)."""
+    from acevis.train.dataset import write_shard
+    from acevis.train.synthetic import synthetic_shard
+    from acevis.train.trainer import TrainConfig, Trainer
+
+    a, meta = synthetic_shard(list(range(6)))
+    write_shard(tmp_path / "d" / "shard_00000.npz", a, meta)
+    cfg = TrainConfig(epochs=1, max_steps_per_epoch=2, batch_size=32, grasps_per_sample=8, rays_per_sample=32,
+                      val_fraction=0.34, val_rays=32, threads=1)
+    tr = Trainer(tmp_path / "d", tmp_path / "r", cfg, show_progress=False)
+    assert len(tr.val_idx) > 0
+    met = tr.run()
+    for k in ("auc", "accuracy", "precision_at_0.9", "depth_l1_unseen_target_m", "by_type"):
+        assert k in met
+    assert np.isfinite(met["depth_l1_unseen_target_m"]) and met["depth_l1_unseen_target_m"] > 0
+    lines = (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["step"] == 2
+    tr2 = Trainer(tmp_path / "d", tmp_path / "r", TrainConfig(**{**cfg.__dict__, "epochs": 2}), resume=True, show_progress=False)
+    assert (tr2.epoch, tr2.step) == (1, 2)
+    tr2.run()
+    assert tr2.step == 4 and len((tmp_path / "r" / "metrics.jsonl").read_text().splitlines()) == 2
