@@ -93,8 +93,11 @@ def test_resolve_views_reports_reachability_without_moving(source):
             assert np.allclose(T_req[:3, 3], T_got[:3, 3], atol=1e-3)
             assert T_req[:3, 2] @ T_got[:3, 2] > np.cos(np.deg2rad(0.5))
     k = int(np.argmax(res.reachable))
+    first = source.observe(setup.T_world_cam0)
     obs = source.observe(res.T_world_cam[k])
     assert pose_error(obs.T_world_cam, res.T_world_cam[k])[0] < 1e-3
+    travel = np.linalg.norm(obs.T_world_cam[:3, 3] - first.T_world_cam[:3, 3])
+    assert obs.stamp - first.stamp == pytest.approx(0.1 + travel / 0.25, abs=1e-6)
     with pytest.raises(UnreachableViewError, match=r"camera at \(1\.600, 0\.000, 0\.400\)"):
         source.observe(far[0])
 

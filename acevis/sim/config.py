@@ -91,6 +91,11 @@ class SimConfig:
     """Grasp execution: lift the grasped object this high (m) along world +z."""
 
     def __post_init__(self) -> None:
+        for name in ("workspace_center", "camera_mount_xyz", "camera_mount_rpy"):  # lists from JSON
+            v = getattr(self, name)
+            if isinstance(v, list | tuple):
+                object.__setattr__(self, name, tuple(float(x) for x in v))
+
         def bad(name: str, why: str) -> ValueError:
             return ValueError(f"SimConfig.{name}: {why}, got {getattr(self, name)!r}")
 

@@ -11,6 +11,9 @@ Usage::
     result = src.execute(grasp)            # ExecutionResult(SUCCESS | FAILURE | NOT_EXECUTABLE, info)
     src.close()
 
+``Observation.stamp`` is the episode clock (:attr:`SimSource.clock`): the settle time, plus for
+each view a nominal arm motion (travel / 0.25 m/s + 0.1 s), plus the grasp's simulated time.
+
 ``observe`` accepts any look-at pose: when the pose is not reachable with its own roll about the
 optical axis it tries others (like ``resolve_views``); the observation carries the pose the camera
 actually took (within 1 mm of the request). An unreachable pose raises
@@ -31,6 +34,12 @@ from acevis.core.records import EpisodeSetup, GraspOutcome, Observation
 from acevis.sim.clutter import PlacedObject
 from acevis.sim.config import SimConfig
 from acevis.sim.targets import TargetChoice, initial_camera_pose, select_target
+
+
+CAMERA_SPEED = 0.25
+"""Nominal camera speed (m/s) between views: the arm is teleported, the clock advances as if it moved."""
+CAMERA_SETTLE_TIME = 0.1
+"""Nominal time (s) per view to stop and take the picture."""
 
 
 def describe_pose(T: NDArray[np.floating]) -> str:
@@ -62,6 +71,9 @@ class SimSource:
         self.target: TargetChoice | None = None
         self.setup: EpisodeSetup | None = None
         self._executed = False
+        self.clock = 0.0
+        """Episode time (s): settling, then a nominal arm motion per view, then the grasp's physics."""
+        self._last_cam = self.T_world_cam0
 
     # ------------------------------------------------------------------ episodes
     def _choose_target(self) -> TargetChoice | None:
@@ -105,6 +117,8 @@ class SimSource:
         w = self.world
         self.target = choice
         self._executed = False
+        self.clock = w.sim_time
+        self._last_cam = w.robot.fk_camera(w.robot.qpos())
         target = w.object(choice.name)
         self.setup = EpisodeSetup(
             target_bbox=target.bbox(),
@@ -155,7 +169,10 @@ class SimSource:
         unless ``SimConfig.noise`` is off). ``Observation.T_world_cam`` is the pose reached."""
         T_reached = self.move_camera(T_world_cam)
         depth = self.world.render_depth(T_reached)
-        return Observation(depth, self.world.intrinsics, T_reached, stamp=self.world.sim_time)
+        travel = float(np.linalg.norm(T_reached[:3, 3] - self._last_cam[:3, 3]))
+        self.clock += CAMERA_SETTLE_TIME + travel / CAMERA_SPEED
+        self._last_cam = T_reached
+        return Observation(depth, self.world.intrinsics, T_reached, stamp=self.clock)
 
     def ground_truth_depth(self, T_world_cam: NDArray[np.float64]) -> NDArray[np.float32]:
         """Noise-free depth (H, W) float32 metres from a free camera at ``T_world_cam`` (no IK)."""
@@ -172,7 +189,10 @@ class SimSource:
         if self._executed:
             raise RuntimeError("SimSource.execute: a grasp was already executed this episode; reset first")
         self._executed = True
+        steps0 = self.world.sim_steps
         result = self.executor.execute(grasp, self.target.name)
+        self.clock += (self.world.sim_steps - steps0) * self.config.timestep
+        result.info["stamp"] = self.clock
         result.info.setdefault("outcome", result.outcome.value)
         return result
 
