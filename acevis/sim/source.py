@@ -35,7 +35,6 @@ from acevis.sim.clutter import PlacedObject
 from acevis.sim.config import SimConfig
 from acevis.sim.targets import TargetChoice, initial_camera_pose, select_target
 
-
 CAMERA_SPEED = 0.25
 """Nominal camera speed (m/s) between views: the arm is teleported, the clock advances as if it moved."""
 CAMERA_SETTLE_TIME = 0.1
