@@ -3,6 +3,8 @@ information gain, on an analytic box-on-a-table scene (no simulator needed)."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from acevis.bench import BenchOptions, BenchResult, time_call
@@ -61,7 +63,9 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     poses = sphere_views(bbox.center, 0.4, (35.0, 65.0), 4, 22.5)  # 8 views around the box
     depths = np.stack([_box_depth(cam, T, lo, hi) for T in poses])
     sync = (lambda: torch.cuda.synchronize()) if str(dev).startswith("cuda") else (lambda: None)
-    threads = f"torch threads {torch.get_num_threads()}, device {dev}"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    # shared machines: torch's intra-op threads suffer most when other processes compete
+    threads = f"torch threads {torch.get_num_threads()}, device {dev}, load avg {load:.1f} on {os.cpu_count()} cores"
 
     # --- integration: one 640x480 frame, and 8 frames in one call -----------------------------
     vol = TSDFVolume(T_world_task, device=dev)
