@@ -127,7 +127,8 @@ def test_empty_bbox_and_unobserved_volume_give_no_grasps(scene, full_volume, det
     assert empty.centers.shape == (0, 3) and empty.rotations.shape == (0, 3, 3)
 
 
-def test_deterministic_for_a_seed(scene, full_volume, detector):
+def test_deterministic_for_a_seed(scene, full_volume):
+    detector = AntipodalDetector(GeometricDetectorConfig(num_candidates=1024))
     a = detector.detect(full_volume, scene.bbox, None, torch.Generator().manual_seed(7))
     b = detector.detect(full_volume, scene.bbox, None, torch.Generator().manual_seed(7))
     c = detector.detect(full_volume, scene.bbox, None, torch.Generator().manual_seed(8))
