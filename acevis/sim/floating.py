@@ -90,11 +90,11 @@ class TrialResults:
 class FloatingHand:
     """The Panda hand on six virtual joints (x, y, z, then rx, ry, rz moving axes), no gravity."""
 
-    def __init__(self, scene: Any, friction: float = 0.8, visual: bool = False) -> None:
+    def __init__(self, scene: Any, friction: float = 0.8) -> None:
         loader = scene.create_urdf_loader()
         loader.fix_root_link = True
         loader.set_material(friction, friction, 0.0)
-        self.articulation = loader.load(str(robot_urdf(PANDA_HAND_URDF, visual)))
+        self.articulation = loader.load(str(robot_urdf(PANDA_HAND_URDF, visuals=False)))
         self.articulation.set_name("floating_hand")
         disable_self_collisions(self.articulation, group_id=2)
         for link in self.articulation.links:

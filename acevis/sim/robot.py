@@ -77,19 +77,15 @@ class CameraSolution:
 
 
 class PandaArm:
-    """The Panda (7 arm joints + 2 finger joints) with a wrist camera at ``T_hand_cam``.
+    """The Panda (7 arm joints + 2 finger joints) with a wrist camera at ``T_hand_cam``, in a
+    physics-only ``scene`` (no render bodies: cameras never see the robot)."""
 
-    ``visual``: give the links render bodies (else the cameras never see the robot).
-    """
-
-    def __init__(self, scene: Any, T_hand_cam: NDArray[np.float64], *, visual: bool = False,
-                 friction: float = 0.8, min_link_height: float = 0.03, group_id: int = 1) -> None:
-        import sapien
-
+    def __init__(self, scene: Any, T_hand_cam: NDArray[np.float64], *, friction: float = 0.8,
+                 min_link_height: float = 0.03, group_id: int = 1) -> None:
         loader = scene.create_urdf_loader()
         loader.fix_root_link = True
         loader.set_material(friction, friction, 0.0)
-        self.articulation = loader.load(str(robot_urdf(PANDA_URDF, visual)))
+        self.articulation = loader.load(str(robot_urdf(PANDA_URDF, visuals=False)))
         self.articulation.set_name("panda")
         self.links = {link.name: link for link in self.articulation.links}
         names = [link.name for link in self.articulation.links]
@@ -112,7 +108,6 @@ class PandaArm:
         self.T_hand_cam = np.asarray(T_hand_cam, dtype=np.float64)
         self.T_cam_hand = np.linalg.inv(self.T_hand_cam)
         self.min_link_height = float(min_link_height)
-        self._sapien = sapien
         self.set_qpos(HOME_QPOS, 0.08)
 
     # ------------------------------------------------------------------ state
