@@ -62,8 +62,8 @@ def test_rrd_holds_the_layout(episode, rrd):
         "/world/tsdf/mesh", "/world/tsdf/bounds", "/world/camera", "/world/camera/depth", "/world/grasps",
         "/world/grasps/best", "/world/chosen", "/world/chosen/imagined_depth", "/world/chosen/quality_map",
         "/world/executed_grasp", "/metrics/best_quality", "/metrics/max_score", "/metrics/chosen_score",
-        "/metrics/scores/15", "/metrics/timings/plan", "/episode", "/episode/log",
-        *(f"/world/candidates/{i}" for i in range(16)), "/imagined/0/depth", "/imagined/15/quality",
+        "/metrics/scores", "/metrics/timings/plan", "/episode", "/episode/log",
+        *(f"/world/candidates/{i}" for i in range(16)),
     }
     assert expected <= c.entity_paths, sorted(expected - c.entity_paths)
     cam = c.entities["/world/camera"]
@@ -77,6 +77,8 @@ def test_rrd_holds_the_layout(episode, rrd):
     assert any(s == 2 for s, _ in cand.rows.get("Clear:is_recursive", []))
     # metrics equal what the records say
     assert c.scalars("/metrics/best_quality") == {r.step: r.best_quality for r in steps}
+    assert c.scalars("/metrics/scores") == {r.step: [cv.score for cv in r.candidates] for r in steps[:2]}
+    assert not any(p.startswith("/imagined") for p in c.entity_paths)  # candidate_images is off by default
     assert c.properties("episode")["policy"] == "ace-nbv"
     assert c.properties("outcome")["outcome"] == end.outcome.value
 
@@ -95,12 +97,13 @@ def test_depth_images_sizes_and_values(episode, rrd):
 @pytest.mark.parametrize("fmt", ["u16", "f32"])
 def test_raw_depth_formats(episode, tmp_path, fmt):
     _, steps, _ = episode
-    c = read_rrd(_write(tmp_path / f"{fmt}.rrd", episode, depth_format=fmt, candidate_images=False).path)
+    c = read_rrd(_write(tmp_path / f"{fmt}.rrd", episode, depth_format=fmt, candidate_images=True).path)
     got = c.depth_images()
     tol = 0.0005 + 1e-6 if fmt == "u16" else 0.0
     for k, d in got.items():
         assert np.abs(d - steps[k].observation.depth).max() <= tol
-    assert not any(p.startswith("/imagined") for p in c.entity_paths)
+    assert {"/imagined/0/depth", "/imagined/15/quality"} <= c.entity_paths
+    assert c.depth_image_sizes("/imagined/3/depth") == {0: (40, 30), 1: (40, 30)}
 
 
 def test_rerun_rrd_verify_accepts_the_file(rrd):

@@ -36,14 +36,14 @@ Rerun (``episode.rrd``), timelines ``step`` (sequence) and ``sim_time`` (duratio
     /world/camera                Transform3D + Pinhole of the observation
     /world/camera/depth          depth image (PNG uint16 mm by default)
     /world/candidates/<i>        Transform3D + Pinhole coloured by score; AnyValues score, reachable
-    /world/candidates/<i>/imagined_depth, /quality_map   the candidate's imagined images
+    /imagined/<i>/depth, /imagined/<i>/quality   every candidate's imagined images (candidate_images=True)
     /world/chosen                the chosen candidate (highlighted frustum)
     /world/chosen/imagined_depth, /world/chosen/quality_map
     /world/grasps                LineStrips3D grippers coloured by quality; AnyValues quality, width
     /world/grasps/best           the best grasp, highlighted
     /world/executed_grasp        the executed grasp (at the end)
     /metrics/best_quality, /metrics/max_score, /metrics/chosen_score, /metrics/n_grasps,
-    /metrics/scores/<i>, /metrics/timings/<stage>     Scalars
+    /metrics/scores (one series per candidate), /metrics/timings/<stage>     Scalars
     /episode                     TextDocument (config, provenance), /episode/log TextLog per step
 """
 

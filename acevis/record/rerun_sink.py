@@ -70,7 +70,7 @@ def default_blueprint() -> Any:
                 ),
                 rrb.TimeSeriesView(origin="/metrics", name="best grasp quality", contents=["/metrics/best_quality"]),
                 rrb.TimeSeriesView(origin="/metrics", name="view scores (max, chosen, every candidate)",
-                                   contents=["/metrics/max_score", "/metrics/chosen_score", "/metrics/scores/**"]),
+                                   contents=["/metrics/max_score", "/metrics/chosen_score", "/metrics/scores"]),
                 rrb.TimeSeriesView(origin="/metrics/timings", name="stage timings (s)"),
                 row_shares=[2, 1, 1, 1],
             ),
@@ -87,8 +87,9 @@ class RerunSink:
     depth_format: "png" (uint16 mm in a 16-bit PNG as ``EncodedDepthImage``, default, ~1 mm
     resolution), "u16" (raw uint16 mm ``DepthImage``) or "f32" (raw float32 metres: exact, large).
     tsdf_mesh: log the TSDF zero level set as a mesh every step; tsdf_points: also the near-surface
-    voxel centres. candidate_images: log every candidate's imagined depth and quality map under
-    ``/imagined/<i>`` (the chosen one is always logged under ``/world/chosen``).
+    voxel centres. candidate_images: also log every candidate's imagined depth and quality map under
+    ``/imagined/<i>`` (off by default: 32 more images per step; the chosen one is always logged under
+    ``/world/chosen``, and the .mcap holds every candidate's maps exactly).
     """
 
     def __init__(
@@ -98,7 +99,7 @@ class RerunSink:
         depth_format: str = "png",
         tsdf_mesh: bool = True,
         tsdf_points: bool = False,
-        candidate_images: bool = True,
+        candidate_images: bool = False,
         blueprint: bool = True,
         application_id: str = "acevis",
     ) -> None:
@@ -266,7 +267,6 @@ class RerunSink:
             rec.log(f"/world/candidates/{i}", rr.Clear(recursive=True))
             if self.candidate_images:
                 rec.log(f"/imagined/{i}", rr.Clear(recursive=True))
-            rec.log(f"/metrics/scores/{i}", rr.Clear(recursive=False))
         self._n_candidates = len(cands)
         chosen = r.chosen_view
         if chosen is not None:
@@ -284,8 +284,8 @@ class RerunSink:
             rec.log("/metrics/max_score", rr.Scalars(float(np.nanmax(scores))))
         if chosen is not None:
             rec.log("/metrics/chosen_score", rr.Scalars(float(chosen.score)))
-        for i, s in enumerate(scores.tolist()):
-            rec.log(f"/metrics/scores/{i}", rr.Scalars(s))
+        if cands:  # one entity, one series per candidate index
+            rec.log("/metrics/scores", rr.Scalars(scores), rr.SeriesLines(names=[f"candidate {i}" for i in range(len(cands))]))
         for k, v in r.timings.items():
             rec.log(f"/metrics/timings/{_safe(k)}", rr.Scalars(float(v)))
         rec.log("/episode/log", rr.TextLog(

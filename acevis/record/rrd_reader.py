@@ -89,11 +89,14 @@ class RrdContents:
             out[step] = (a.astype(np.float64) / meters.get(step, 1.0)).astype(np.float32)
         return out
 
-    def scalars(self, entity: str) -> dict[int, float]:
-        """``{step: value}`` of a ``Scalars`` series."""
+    def scalars(self, entity: str) -> dict[int, float | list[float]]:
+        """``{step: value}`` of a ``Scalars`` series (a list per step where several series share the entity)."""
         e = self.entities[entity]
-        return {s: float(v[0] if isinstance(v, list | tuple) else v) for s, v in e.rows.get("Scalars:scalars", [])
-                if s is not None}
+        out: dict[int, float | list[float]] = {}
+        for s, v in e.rows.get("Scalars:scalars", []):
+            if s is not None:
+                out[s] = [float(x) for x in v] if isinstance(v, list | tuple) else float(v)
+        return out
 
     def properties(self, name: str) -> dict[str, Any]:
         """A recording property sent with ``send_property(name, AnyValues(...))``."""
