@@ -61,7 +61,7 @@ def add_config_arguments(parser: argparse.ArgumentParser | Any, cls: type, prefi
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
         )
         opt = "--" + prefix + f.name.replace("_", "-")
-        help_ = docs.get(f.name, "")
+        help_ = docs.get(f.name, "").replace("%", "%%")  # argparse formats help strings
         dest = prefix.replace("-", "_") + f.name
         origin = typing.get_origin(typ)
         if typ is bool:

@@ -19,18 +19,19 @@ class GripperGeometry:
 
     max_width: float = 0.08
     """Largest opening between the finger pads."""
-    finger_length: float = 0.045
-    """Along z, from the finger root (palm) to the tip."""
-    tip_offset: float = 0.01
+    finger_length: float = 0.0462
+    """Along z, from the finger root (palm bottom) to the tip."""
+    tip_offset: float = 0.0088
     """Fingertips sit at z = +tip_offset (the grasp centre is this far behind the tips)."""
-    finger_thickness: float = 0.012
-    """Along y, each finger."""
-    finger_width: float = 0.02
-    """Along x, each finger."""
-    palm_size: tuple[float, float, float] = (0.06, 0.21, 0.065)
+    finger_thickness: float = 0.014
+    """Along y, each finger (at the pad)."""
+    finger_width: float = 0.0175
+    """Along x, each finger (at the pad)."""
+    palm_size: tuple[float, float, float] = (0.063, 0.204, 0.092)
     """Hand body (x, y, z); it lies behind the finger roots."""
-    hand_to_grasp: float = 0.0934
-    """Distance along z from the Panda hand frame (``panda_hand``) to the grasp centre."""
+    hand_to_grasp: float = 0.1034
+    """Distance along z from the Panda hand frame (``panda_hand``) to the grasp centre (Franka's TCP,
+    the centre of the finger pads). All values measured from the vendored meshes (acevis/sim/assets)."""
 
     @property
     def finger_root_z(self) -> float:
