@@ -56,8 +56,9 @@ class ModelConfig:
     """Uniform samples per ray at inference (imagined depth maps)."""
     n_importance_infer: int = 16
     """Importance samples per step at inference."""
-    n_up_steps_infer: int = 2
-    """Importance steps at inference."""
+    n_up_steps_infer: int = 1
+    """Importance steps at inference (48 samples per ray in all; within 1 mm of 64 + 4 x 32 at the
+    95th percentile on analytic scenes, see tests/test_model_render.py)."""
     up_sample_inv_s: float = 64.0
     """NeuS: fixed inv_s of the first up-sampling step (doubled at every further step)."""
 

@@ -107,8 +107,11 @@ class GraspDecoder(nn.Module):
         c_geo = f[:, :, :, cfg.n_ray :].reshape(B, -1, M)
         return [vt, c_ray, c_geo]
 
-    def head(self, parts: list[torch.Tensor]) -> dict[str, torch.Tensor]:
+    def _trunk(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """The residual MLP on channels-first inputs -> raw outputs ``(B, 4, M)``. Without autograd the
+        activations are updated in place (fewer passes over memory)."""
         W, b = self.fc_in.weight, self.fc_in.bias
+        inplace = not torch.is_grad_enabled()
         h = None
         start = 0
         for x in parts:  # fc_in applied block-wise: no concatenated input is ever built
@@ -118,16 +121,35 @@ class GraspDecoder(nn.Module):
             start += d
         assert h is not None and start == W.shape[1]
         for l0, l1 in zip(self.blocks0, self.blocks1):
-            h = h + self._lin(l1, F.relu(self._lin(l0, F.relu(h))))
-        out = self._lin(self.fc_out, F.relu(h))  # (B, 4, M)
+            if inplace:
+                t = self._lin(l0, F.relu(h))
+                h.add_(self._lin(l1, t.relu_()))
+            else:
+                h = h + self._lin(l1, F.relu(self._lin(l0, F.relu(h))))
+        return self._lin(self.fc_out, h.relu_() if inplace else F.relu(h))
+
+    def _outputs(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
         return {
             "q_logit": out[:, 0],
             "rot": F.normalize(out[:, 1:3].transpose(1, 2), dim=-1, eps=1e-6),
             "width": torch.sigmoid(out[:, 3]) * self.cfg.w_max,
         }
 
-    def forward(self, planes: torch.Tensor, centres: torch.Tensor, views: torch.Tensor) -> dict[str, torch.Tensor]:
-        return self.head(self.features(planes, centres, views))
+    def head(self, parts: list[torch.Tensor]) -> dict[str, torch.Tensor]:
+        return self._outputs(self._trunk(parts))
+
+    def forward(self, planes: torch.Tensor, centres: torch.Tensor, views: torch.Tensor,
+                chunk: int | None = None) -> dict[str, torch.Tensor]:
+        """Decode all ``M`` queries; ``chunk`` (default: 2048 without autograd, else all at once)
+        processes them in slices so the activations stay in cache."""
+        M = centres.shape[1]
+        if chunk is None:
+            chunk = M if torch.is_grad_enabled() else 2048
+        if M <= chunk:
+            return self._outputs(self._trunk(self.features(planes, centres, views)))
+        outs = [self._trunk(self.features(planes, centres[:, i : i + chunk], views[:, i : i + chunk]))
+                for i in range(0, M, chunk)]
+        return self._outputs(torch.cat(outs, 2))
 
 
 def angle_from_rot(rot: torch.Tensor) -> torch.Tensor:

@@ -95,7 +95,9 @@ class ACENBVModel(nn.Module):
         zz, yy, xx = torch.meshgrid(r, r, r, indexing="ij")
         pts = torch.stack([xx, yy, zz], -1).reshape(1, -1, 3)
         B = planes.shape[0]
-        out = self.sdf(planes, pts.expand(B, -1, -1).contiguous())
+        pts = pts.expand(B, -1, -1)
+        step = 8192 if not torch.is_grad_enabled() else pts.shape[1]  # slices stay in cache
+        out = torch.cat([self.sdf(planes, pts[:, i : i + step].contiguous()) for i in range(0, pts.shape[1], step)], 1)
         return out.reshape(B, 1, G, G, G)
 
     def render(
@@ -123,8 +125,13 @@ class ACENBVModel(nn.Module):
         fn = sdf_fn if sdf_fn is not None else (lambda p: self.sdf(planes, p))
         n_u, n_i, n_s = ((c.n_uniform_train, c.n_importance_train, c.n_up_steps_train) if training
                          else (c.n_uniform_infer, c.n_importance_infer, c.n_up_steps_infer))
-        out = render_depth(fn, o, d, near, far, self.inv_s, n_u, n_i, n_s, c.up_sample_inv_s,
-                           perturb=training if perturb is None else perturb, generator=generator)
+        perturb = training if perturb is None else perturb
+        R = o.shape[1]
+        step = R if torch.is_grad_enabled() else 2048  # inference: ray slices that stay in cache
+        parts = [render_depth(fn, o[:, i : i + step], d[:, i : i + step], near[:, i : i + step], far[:, i : i + step],
+                              self.inv_s, n_u, n_i, n_s, c.up_sample_inv_s, perturb=perturb, generator=generator)
+                 for i in range(0, R, step)]
+        out = parts[0] if len(parts) == 1 else {k: torch.cat([p[k] for p in parts], 1) for k in parts[0]}
         out["hit"] = hit
         out["depth"] = torch.where(hit, out["depth"], torch.zeros_like(out["depth"]))
         return out
