@@ -139,8 +139,10 @@ def _read_url(proc: subprocess.Popen, timeout: float) -> tuple[str | None, list[
 
 
 def test_the_sample_recording_opens_with_no_path_given(tmp_path):
+    from acevis.viewer.episodes import is_bag, sample_recordings
+
     repo = Path(__file__).resolve().parents[1]
-    bundled = sorted((repo / "recordings").glob("*.mcap"))
+    bundled = [p for p in sample_recordings(repo / "recordings") if not is_bag(p)]
     cwd = repo
     if not bundled:  # until the project ships one, give the command a recordings/ folder to find
         (tmp_path / "recordings").mkdir()

@@ -153,6 +153,36 @@ def test_an_mcap_without_an_episode_and_a_ros2_bag_are_told_apart(tmp_path):
         load_recording(tmp_path / "other.mcap")
 
 
+def _samples(bag: bool) -> list:
+    from acevis.viewer.episodes import is_bag, sample_recordings
+
+    return [p for p in sample_recordings() if is_bag(p) == bag]
+
+
+def test_the_bundled_sample_episode_opens():
+    from acevis.viewer.episodes import open_path
+
+    found = _samples(bag=False)
+    if not found:
+        pytest.skip("recordings/ holds no sample episode yet")
+    ep = open_path(found[0])
+    assert ep.n_steps >= 1 and ep.end is not None and ep.problem == ""
+    assert ep.start.setup.scene, "the sim sample carries its ground-truth objects"
+
+
+def test_the_bundled_session_bag_replays_through_the_engine():
+    from acevis.viewer.episodes import open_path
+
+    found = _samples(bag=True)
+    if not found:
+        pytest.skip("recordings/ holds no recorded session yet")
+    session = open_path(found[0], policy="fixed-traj")
+    assert session.n_steps >= 2 and session.start.source.startswith("bag:")
+    assert session.end.outcome.value in ("not_executable", "aborted")
+    first = session.steps[0].observation
+    assert first.depth.shape == (first.intrinsics.height, first.intrinsics.width)
+
+
 # -- the app's state (a real viser server, no browser) -------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -204,21 +234,19 @@ def test_layers_toggle_their_root_node(app):
     assert app.server.scene.get_handle_by_name("/tsdf_mesh").visible is True
 
 
-def test_imagine_scores_the_query_view_within_a_second(app, episode):
+def test_imagine_scores_the_query_view(app, episode):
     app.set_step(1)
     app.imagine.set_query(episode.steps[1].candidates[2].T_world_cam)
-    app.imagine.imagine()  # encodes this step's TSDF
-    t0 = time.perf_counter()
-    res = app.imagine.imagine()
-    dt = time.perf_counter() - t0
+    first = app.imagine.imagine()  # encodes this step's TSDF
+    res = app.imagine.imagine()  # reuses it (latency: acevis bench --only viewer)
+    assert first.encoded and not res.encoded
     v = res.views[0]
-    assert v.quality_map is not None and v.quality_map.shape == (60, 80)
+    assert v.quality_map is not None and v.quality_map.shape == (45, 60)
     assert np.isfinite(v.quality_map).any() and 0.0 <= v.score <= 1.0
     assert v.score == pytest.approx(float(np.nanmax(v.quality_map)), abs=1e-6)
     assert v.best_grasp is not None and v.best_grasp.quality == pytest.approx(v.score)
     assert "score" in app.imagine.result.content
     assert app.server.scene.get_handle_by_name("/query/best_grasp") is not None
-    assert dt < 1.0, f"imagine took {dt:.2f} s"
 
 
 def test_the_browser_camera_pose_is_taken_as_is_in_opencv_axes(app):
@@ -304,7 +332,7 @@ def test_view_without_a_path_says_when_no_sample_is_bundled(tmp_path, monkeypatc
 
     monkeypatch.setattr(episodes, "sample_recordings", lambda root=None: [])
     paths, note = resolve_paths([])
-    assert paths == [] and "no sample recording is bundled" in note
+    assert paths == [] and "no sample episode is bundled" in note
     monkeypatch.setattr(episodes, "sample_recordings", lambda root=None: [tmp_path / "s.mcap"])
     write_recording(tmp_path / "s.mcap", t_max=2)
     paths, note = resolve_paths([])

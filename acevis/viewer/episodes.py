@@ -209,13 +209,14 @@ def open_path(path: str | Path, bbox: Any = None, policy: str = "breyer-ig") -> 
 
 
 def sample_recordings(root: Path | None = None) -> list[Path]:
-    """The sample recordings that ship with acevis (``recordings/*.mcap`` next to the package,
-    or under the current directory), sorted by name."""
+    """The sample recordings that ship with acevis: ``recordings/*/episode.mcap`` and
+    ``recordings/*.mcap`` next to the package (or under the current directory), episodes first,
+    each group sorted by name. Recorded sessions (ROS 2 bags) are included; see :func:`is_bag`."""
     here = Path(__file__).resolve().parents[2]
     roots = [root] if root is not None else [here / "recordings", Path.cwd() / "recordings"]
     seen: dict[Path, None] = {}
     for r in roots:
         if r.is_dir():
-            for f in sorted(r.glob("*.mcap")):
+            for f in [*sorted(r.glob("*/episode.mcap")), *sorted(r.glob("*.mcap"))]:
                 seen.setdefault(f.resolve(), None)
     return list(seen)

@@ -27,7 +27,7 @@ def decimate(img: NDArray, max_rows: int) -> NDArray:
     return img[::f, ::f]
 
 
-def tsdf_depth(rec: StepRecord, T_world_cam: NDArray[np.float64], width: int = 80) -> NDArray[np.float32] | None:
+def tsdf_depth(rec: StepRecord, T_world_cam: NDArray[np.float64], width: int = 64) -> NDArray[np.float32] | None:
     """Depth ``(h, w)`` float32 metres of the step's fused TSDF seen from ``T_world_cam`` (ray-cast,
     the camera's intrinsics scaled to ``width``), or None when ray casting is unavailable."""
     try:
@@ -126,6 +126,8 @@ class ViewsPanel:
         self.colorbar = gui.add_image(cm.colorbar_rgb("viridis", 256, 12), label="candidate score", format="png")
         self.colorbar_text = gui.add_markdown("")
         self.shown: dict[str, Any] = {}
+        self._raycasts: dict[tuple[int, int | None], NDArray[np.float32] | None] = {}
+        """TSDF ray-casts of candidates without imagined depth, by (id of the step record, candidate)."""
 
     def show(self, rec: StepRecord, selected: int | None) -> None:
         """Fill the images for step ``rec`` and candidate ``selected`` (None: the chosen one)."""
@@ -135,7 +137,12 @@ class ViewsPanel:
         imagined = cand.imagined_depth if cand is not None else None
         raycast = False
         if cand is not None and imagined is None:
-            imagined, raycast = tsdf_depth(rec, cand.T_world_cam), True
+            key = (id(rec), k)
+            if key not in self._raycasts:
+                self._raycasts[key] = tsdf_depth(rec, cand.T_world_cam)
+                while len(self._raycasts) > 64:
+                    self._raycasts.pop(next(iter(self._raycasts)))
+            imagined, raycast = self._raycasts[key], True
         near, far = cm.depth_range(obs.depth, imagined)
         self.real.image = cm.depth_rgb(decimate(obs.depth, 2 * IMAGE_HEIGHT), near, far, IMAGE_HEIGHT)
         self.shown = {"step": rec.step, "candidate": k, "real_shape": tuple(obs.depth.shape)}

@@ -108,7 +108,7 @@ class ModelScorer:
     unit = "max imagined quality"
 
     def __init__(self, model: Any | None = None, checkpoint: str | Path | None = None, device: str = "cpu",
-                 n_centres: int = 1024, map_hw: tuple[int, int] = (60, 80), seed: int = 0,
+                 n_centres: int = 512, map_hw: tuple[int, int] = (45, 60), seed: int = 0,
                  label: str | None = None) -> None:
         if model is None:
             model = load_default_model(checkpoint, device)

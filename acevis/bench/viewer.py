@@ -1,0 +1,153 @@
+"""Viewer latency: "imagine" click to result in headless Chromium, and loading a 10-step recording.
+
+The recording is a 10-view SAPIEN episode (breyer-ig with the stop rule off, 640x480 depth)
+written with the real McapSink into a temporary folder, or ``opts.extra["recording"]`` when
+given. The model is the shipped checkpoint when it loads, else the same network with random
+weights (same cost; the note says which).
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from acevis.bench import BenchOptions, BenchResult
+
+AREA = "viewer"
+
+
+def _recording(tmp: Path, n_steps: int) -> Path:
+    from acevis.core.loop import LoopConfig, run_episode
+    from acevis.core.policies import make_policy
+    from acevis.record.mcap_sink import McapSink
+    from acevis.sim import SimSource
+    from acevis.sim.config import SimConfig
+
+    path = tmp / "episode.mcap"
+    source = SimSource(SimConfig())
+    sink = McapSink(path)
+    try:
+        run_episode(source, make_policy("breyer-ig", min_gain=0.0), 0, sink,
+                    LoopConfig(t_max=n_steps, q_max=1.01, execute=False))
+    finally:
+        sink.close()
+        source.close()
+    return path
+
+
+def _scorer() -> tuple[Any, str]:
+    from acevis.viewer.scoring import ModelScorer, ScorerUnavailable
+
+    try:
+        return ModelScorer(), "shipped checkpoint"
+    except ScorerUnavailable:
+        import torch
+
+        from acevis.core.model.config import ModelConfig
+        from acevis.core.model.network import ACENBVModel
+
+        torch.manual_seed(0)
+        return ModelScorer(model=ACENBVModel(ModelConfig()).eval()), "no checkpoint: random weights, same cost"
+
+
+def run(opts: BenchOptions) -> list[BenchResult]:
+    import os
+
+    from acevis.viewer.app import ViewerApp
+    from acevis.viewer.episodes import load_recording
+
+    out: list[BenchResult] = [BenchResult(AREA, "machine load average at start (1 min)", os.getloadavg()[0], "",
+                                          f"{os.cpu_count()} cores: numbers scale with contention")]
+    n_steps = 10
+    with tempfile.TemporaryDirectory(prefix="acevis-bench-viewer-") as tmp:
+        given = opts.extra.get("recording")
+        t0 = time.perf_counter()
+        path = Path(given) if given else _recording(Path(tmp), n_steps)
+        if not given:
+            out.append(BenchResult(AREA, f"write a {n_steps}-step sim recording (setup)", time.perf_counter() - t0, "s"))
+        reps = 1 if opts.quick else 3
+        loads = []
+        for _ in range(reps):
+            t = time.perf_counter()
+            ep = load_recording(path)
+            loads.append(time.perf_counter() - t)
+        size = path.stat().st_size / 2**20
+        out.append(BenchResult(AREA, f"load a {ep.n_steps}-step recording (decode)", statistics.median(loads), "s",
+                               f"{size:.1f} MiB MCAP"))
+        scorer, which = _scorer()
+        t = time.perf_counter()
+        app = ViewerApp([ep], port=0, scorers=[scorer], warm_up=False)
+        out.append(BenchResult(AREA, "open the app on it (server + first step drawn)", time.perf_counter() - t, "s"))
+        try:
+            cold, warm = [], []
+            for i in range(ep.n_steps):
+                t = time.perf_counter()
+                app.set_step(i)
+                cold.append(time.perf_counter() - t)
+            for i in range(ep.n_steps):
+                t = time.perf_counter()
+                app.set_step(i)
+                warm.append(time.perf_counter() - t)
+            out.append(BenchResult(AREA, "step change, first visit (mesh, cloud computed)", 1e3 * float(np.median(cold)),
+                                   "ms", "median over steps"))
+            out.append(BenchResult(AREA, "step change, revisit (cached)", 1e3 * float(np.median(warm)), "ms"))
+            out.extend(_imagine_server(app, ep, which, reps))
+            out.extend(_imagine_browser(app, which, 2 if opts.quick else 5))
+        finally:
+            app.close()
+    return out
+
+
+def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResult]:
+    i = ep.n_steps // 2
+    app.set_step(i)
+    rec = ep.steps[i]
+    first, again = [], []
+    for r in range(reps):
+        key = ("bench", i, r)  # a fresh cache key: the TSDF is encoded again
+        t = time.perf_counter()
+        app.imagine.scorers[0].score(key, rec, ep.start.setup.target_bbox, rec.observation.T_world_cam[None])
+        first.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        app.imagine.scorers[0].score(key, rec, ep.start.setup.target_bbox, rec.observation.T_world_cam[None])
+        again.append(time.perf_counter() - t)
+    poses = np.stack([c.T_world_cam for c in rec.candidates]) if rec.candidates else rec.observation.T_world_cam[None]
+    t = time.perf_counter()
+    app.imagine.scorers[0].score(("bench", i, "all"), rec, ep.start.setup.target_bbox, poses)
+    all_views = time.perf_counter() - t
+    return [
+        BenchResult(AREA, "imagine one view, new step (encode + decode)", 1e3 * statistics.median(first), "ms", which),
+        BenchResult(AREA, "imagine one view, same step (decode only)", 1e3 * statistics.median(again), "ms", which),
+        BenchResult(AREA, f"score all {len(poses)} candidates (model, one batch)", 1e3 * all_views, "ms", which),
+    ]
+
+
+def _imagine_browser(app: Any, which: str, reps: int) -> list[BenchResult]:
+    from acevis.viewer.headless import BrowserUnavailable, check_browser, chromium_page, click
+
+    try:
+        check_browser()
+    except BrowserUnavailable as e:
+        return [BenchResult(AREA, "imagine click to result in the browser", float("nan"), "ms", f"skipped: {e}")]
+    times = []
+    with chromium_page(app.url) as page:
+        app.wait_for_client(60)
+        click(page.get_by_role("tab", name="Imagine"))
+        button = page.get_by_role("button", name="imagine", exact=True)
+        button.wait_for(timeout=60000)
+        result = page.get_by_text("(max imagined quality)").first
+        for r in range(reps):
+            app.set_step(r % max(app.episode.n_steps, 1))  # a new step each time: encode included
+            app.imagine.result.content = ""
+            page.wait_for_timeout(300)
+            t = time.perf_counter()
+            click(button)
+            result.wait_for(timeout=60000)
+            times.append(time.perf_counter() - t)
+    return [BenchResult(AREA, "imagine click to result shown in the browser", 1e3 * statistics.median(times), "ms",
+                        f"median of {reps}, new step each (encode included); {which}")]
