@@ -1,14 +1,16 @@
 """Open episode recordings in the Viser web app: scrub through the steps, toggle layers, and ask the
 model what it imagines from any view (drag the camera gizmo or use your browser's camera).
 
-With no PATH the bundled sample recording (recordings/*.mcap) opens. The app binds 127.0.0.1
-unless --host says otherwise, and prints its URL. Several PATHs open together (a dropdown picks
-one); a file that cannot be read is named with the reason.
+With no PATH the bundled sample episode (recordings/sim-episode/episode.mcap) opens. A PATH that is
+a recorded session (a ROS 2 bag in MCAP) is replayed through the engine first (--policy, --bbox).
+The app binds 127.0.0.1 unless --host says otherwise, and prints its URL. Several PATHs open
+together (a dropdown picks one); a file that cannot be read is named with the reason.
 
 examples:
   acevis view out/ep0/episode.mcap                 one run (the file, or its folder)
   acevis view out/a/episode.mcap out/b/episode.mcap   compare two runs
   acevis view                                      the bundled sample episode
+  acevis view recordings/session.mcap --policy fixed-traj   a recorded session (bbox from the bag)
   acevis view out/ep0 --port 8090 --host 0.0.0.0   serve to the local network
 """
 

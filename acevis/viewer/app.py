@@ -8,8 +8,11 @@ panels never disagree. All GUI state is shared by every connected browser.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +30,16 @@ from acevis.viewer.panels import (
     option_index,
 )
 from acevis.viewer.scoring import ViewScorer
+
+
+@contextlib.contextmanager
+def _quiet(on: bool) -> Iterator[None]:
+    """Swallow what is printed to stdout meanwhile (viser's banner and goodbye), when ``on``."""
+    if not on:
+        yield
+        return
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
 
 
 @dataclass
@@ -70,7 +83,9 @@ class ViewerApp:
 
             scorers, found_notes = default_scorers()
             notes = list(notes or []) + found_notes
-        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=verbose)
+        with _quiet(not verbose):  # viser prints a banner to stdout unconditionally
+            self.server = viser.ViserServer(host=host, port=port, label=title, verbose=verbose)
+        self._verbose = verbose
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         gui = self.server.gui
         self.status = gui.add_markdown("")
@@ -328,7 +343,8 @@ class ViewerApp:
         self._player.join(timeout=2.0)
         if self._warm_thread is not None:
             self._warm_thread.join(timeout=10.0)
-        self.server.stop()
+        with _quiet(not self._verbose):  # "(viser) Server stopped"
+            self.server.stop()
 
     def __enter__(self) -> ViewerApp:
         return self
