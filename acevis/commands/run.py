@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     p.add_argument("--port", type=int, default=8080, help="viewer port with --view (default 8080)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     bag = p.add_argument_group("recorded session (--source bag:PATH)")
-    bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres)")
+    bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres); default: the one stored in the bag")
     bag.add_argument("--depth-topic", default=None, help="sensor_msgs/Image depth topic")
     bag.add_argument("--info-topic", default=None, help="sensor_msgs/CameraInfo topic")
     bag.add_argument("--camera-frame", default=None, help="optical frame of the depth camera")
@@ -85,14 +85,15 @@ def build_source(args: argparse.Namespace) -> Any:
         path = Path(args.source[4:])
         if not path.exists():
             raise SystemExit(f"acevis run: bag file not found: {path}")
-        if not args.bbox:
-            raise SystemExit("acevis run: --source bag:... needs --bbox x0,y0,z0,x1,y1,z1 (the target, base frame)")
         topics = BagTopics()
         over = {k: getattr(args, k) for k in ("depth_topic", "info_topic", "camera_frame", "base_frame") if getattr(args, k)}
         import dataclasses
 
         topics = dataclasses.replace(topics, **over)
-        return BagSource(path, Bbox.parse(args.bbox), topics)
+        try:
+            return BagSource(path, Bbox.parse(args.bbox) if args.bbox else None, topics)
+        except ValueError as e:
+            raise SystemExit(f"acevis run: {e}") from e
     raise SystemExit(f"acevis run: --source must be 'sim' or 'bag:PATH', got {args.source!r}")
 
 
