@@ -52,7 +52,7 @@ class BreyerIG(PolicyBase):
             return Plan([CandidateView(p, 0.0, False) for p in poses], None, StopReason.NO_CANDIDATES)
         intr = ctx.observation.intrinsics
         small = intr.scaled(max(1, intr.width // self.cfg.downsample), max(1, intr.height // self.cfg.downsample))
-        ig = information_gain(ctx.volume, ctx.setup.target_bbox, poses, small)
+        ig = information_gain(ctx.volume, ctx.setup.target_bbox, poses, small, render_depth=True)
         gains = np.asarray(ig.gain, dtype=np.float64)
         here = ctx.observation.T_world_cam[:3, 3]
         costs = np.linalg.norm(poses[:, :3, 3] - here, axis=1)
