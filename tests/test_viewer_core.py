@@ -88,6 +88,8 @@ def test_colour_maps_mark_missing_values_and_unreachable_views():
     s = cm.score_colors(np.array([1.0, 2.0, 50.0]), np.array([True, True, False]))
     np.testing.assert_array_equal(s[2], cm.UNREACHABLE_RGB)
     np.testing.assert_array_equal(s[1], cm.lut("viridis")[255])  # range from reachable views only
+    g = cm.quality_colors(np.array([0.0, 0.5, 1.0])).astype(int)
+    assert g[0, 0] > 200 > g[0, 1] and g[1, 0] > 200 and g[1, 1] > 200 and g[2, 1] > 200 > g[2, 0]  # red, yellow, green
     lo, hi = cm.score_range(np.array([0.4, 0.4]), np.array([True, True]))
     assert lo < 0.4 < hi  # equal scores still get a usable range
 

@@ -97,8 +97,17 @@ def placeholder(text_rows: int = 60, width: int = 80) -> NDArray[np.uint8]:
 
 
 def quality_colors(q: NDArray[np.floating]) -> NDArray[np.uint8]:
-    """Grasp colours ``(N, 3)`` for qualities ``(N,)`` in [0, 1]: red (0) -> yellow -> green (1)."""
-    return apply(np.asarray(q, dtype=np.float64), 0.0, 1.0, "RdYlGn")
+    """Grasp colours ``(N, 3)`` for qualities ``(N,)`` in [0, 1]: saturated red (0) -> yellow -> green
+    (1), a hue ramp (a diverging map's pale middle would read as white grippers)."""
+    h = np.clip(np.nan_to_num(np.asarray(q, dtype=np.float64), nan=0.0), 0.0, 1.0) / 3.0  # hue 0 .. 1/3
+    s, v = 0.85, 0.9
+    i = np.floor(h * 6.0)
+    f = h * 6.0 - i
+    p_, q_, t_ = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    rgb = np.where((i == 0)[..., None], np.stack([np.full_like(h, v), t_, np.full_like(h, p_)], -1),
+                   np.stack([q_, np.full_like(h, v), np.full_like(h, p_)], -1))  # sectors 0 and 1 (hue < 120 deg)
+    rgb = np.where((h >= 1.0 / 3.0)[..., None], np.array([p_, v, p_]), rgb)
+    return (rgb * 255.0 + 0.5).astype(np.uint8)
 
 
 def score_range(scores: NDArray[np.floating], reachable: NDArray[np.bool_] | None = None) -> tuple[float, float]:

@@ -50,7 +50,7 @@ LAYERS: tuple[Layer, ...] = (
     Layer("cloud", "fused point cloud", False, "depth images of all views so far, back-projected"),
     Layer("cameras", "cameras", True, "the camera at each step; the current one shows its depth image"),
     Layer("candidates", "candidate views", True, "views the policy scored, coloured by score; magenta = chosen"),
-    Layer("grasps", "predicted grasps", True, "grasps on the current TSDF, coloured by quality (red 0 .. green 1)"),
+    Layer("grasps", "predicted grasps", True, "grasps on the current TSDF, coloured by quality (red 0 .. yellow .. green 1)"),
     Layer("best_grasp", "best grasp", True, "the step's best grasp (cyan)"),
     Layer("executed", "executed grasp", True, "the grasp executed at the end, green = success, red = failure"),
 )
@@ -208,7 +208,7 @@ class SceneLayers:
         if len(pts):
             cols = _tab10(src)
             self._keep("cloud", self.scene.add_point_cloud(
-                "/cloud/points", pts, cols, point_size=0.0025, point_shape="circle", precision="float32"))
+                "/cloud/points", pts, cols, point_size=0.0018, point_shape="circle", precision="float32"))
         self.drawn["cloud"] = {"points": int(len(pts)), "views": int(i + 1)}
 
     def _draw_cameras(self, ep: ViewerEpisode, i: int) -> None:
