@@ -134,7 +134,7 @@ def _imagine_browser(app: Any, which: str, reps: int) -> list[BenchResult]:
         check_browser()
     except BrowserUnavailable as e:
         return [BenchResult(AREA, "imagine click to result in the browser", float("nan"), "ms", f"skipped: {e}")]
-    times = []
+    to_server, server, total = [], [], []
     with chromium_page(app.url) as page:
         app.wait_for_client(60)
         click(page.get_by_role("tab", name="Imagine"))
@@ -144,10 +144,19 @@ def _imagine_browser(app: Any, which: str, reps: int) -> list[BenchResult]:
         for r in range(reps):
             app.set_step(r % max(app.episode.n_steps, 1))  # a new step each time: encode included
             app.imagine.result.content = ""
-            page.wait_for_timeout(300)
+            page.wait_for_timeout(1500)  # let the browser finish drawing the new step
             t = time.perf_counter()
             click(button)
             result.wait_for(timeout=60000)
-            times.append(time.perf_counter() - t)
-    return [BenchResult(AREA, "imagine click to result shown in the browser", 1e3 * statistics.median(times), "ms",
-                        f"median of {reps}, new step each (encode included); {which}")]
+            total.append(time.perf_counter() - t)
+            stamps = app.imagine.last_timing
+            to_server.append(stamps["received"] - t)
+            server.append(stamps["shown"] - stamps["received"])
+    note = f"median of {reps}, a new step each (TSDF encoded); {which}"
+    return [
+        BenchResult(AREA, "imagine: click -> server callback (browser, websocket)", 1e3 * statistics.median(to_server),
+                    "ms", "headless Chromium, software WebGL"),
+        BenchResult(AREA, "imagine: server callback -> results sent (model + images)", 1e3 * statistics.median(server),
+                    "ms", note),
+        BenchResult(AREA, "imagine: click -> result text shown in the page", 1e3 * statistics.median(total), "ms", note),
+    ]

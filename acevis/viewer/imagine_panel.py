@@ -10,6 +10,7 @@ the browser camera's ``(wxyz, position)`` is ``T_world_cam`` as it is.
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -63,6 +64,9 @@ class ImaginePanel:
         self.last_rescore: list[RescoreRow] | None = None
         self.query_T: NDArray[np.float64] | None = None
         self.busy = False
+        self.last_timing: dict[str, float] = {}
+        """perf_counter() stamps of the last run: "received" (callback entered), "shown" (results
+        handed to viser)."""
 
         names = [s.label for s in self.scorers] or ["(no scorer available)"]
         gui.add_markdown("Drag the yellow camera, or use your browser's view, then **imagine**: the model "
@@ -156,7 +160,9 @@ class ImaginePanel:
             return  # one query at a time; a click while busy is dropped
         try:
             self.busy = True
+            t0 = time.perf_counter()
             fn()
+            self.last_timing = {"received": t0, "shown": time.perf_counter()}
         except Exception as e:  # show the problem in the panel rather than in a server log
             self.result.content = f"**failed:** {type(e).__name__}: {e}"
         finally:
@@ -182,23 +188,25 @@ class ImaginePanel:
 
     def _show_query(self, res: ScoreResult, scorer: ViewScorer, ctx: StepContext) -> None:
         v: ViewResult = res.views[0]
-        near, far = cm.depth_range(v.imagined_depth, ctx.record.observation.depth)
-        self.depth_img.image = (cm.depth_rgb(v.imagined_depth, near, far, IMAGE_HEIGHT) if v.imagined_depth is not None
-                                else cm.upscale(cm.placeholder(), IMAGE_HEIGHT))
-        self.quality_img.image = (cm.quality_rgb(v.quality_map, IMAGE_HEIGHT) if v.quality_map is not None
-                                  else cm.upscale(cm.placeholder(), IMAGE_HEIGHT))
         lines = [f"**score {v.score:.4g}** ({scorer.unit}) · {scorer.label} · step {ctx.record.step}",
                  f"{1e3 * res.seconds:.0f} ms" + (" (TSDF encoded)" if res.encoded else ""),
                  f"map: {v.map_kind}"]
         if v.best_grasp is not None:
             g = v.best_grasp
             lines.insert(1, f"best grasp: quality **{g.quality:.3f}**, width {100 * g.width:.1f} cm")
+        self.result.content = "  \n".join(lines)  # text first: it is what the eye looks for
+        near, far = cm.depth_range(v.imagined_depth, ctx.record.observation.depth)
+        self.depth_img.image = (cm.depth_rgb(v.imagined_depth, near, far, IMAGE_HEIGHT) if v.imagined_depth is not None
+                                else cm.upscale(cm.placeholder(), IMAGE_HEIGHT))
+        self.quality_img.image = (cm.quality_rgb(v.quality_map, IMAGE_HEIGHT) if v.quality_map is not None
+                                  else cm.upscale(cm.placeholder(), IMAGE_HEIGHT))
+        if v.best_grasp is not None:
+            g = v.best_grasp
             verts, faces = gripper_mesh(g.pose, g.width)
             self.scene.add_mesh_simple("/query/best_grasp", verts, faces, color=cm.quality_colors([g.quality])[0],
                                        cast_shadow=False, receive_shadow=False)
         else:
             self._remove("/query/best_grasp")
-        self.result.content = "  \n".join(lines)
 
     def _remove(self, name: str) -> None:
         h = self.scene.get_handle_by_name(name)

@@ -98,6 +98,8 @@ class SceneLayers:
         self.episode_key: str | None = None
         self.step_index: int | None = None
         self.scene.set_up_direction("+z")
+        # no shadows: they cost a second render pass, which a software-rendered page (no GPU) feels
+        self.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.scene.add_grid("/ground", width=1.0, height=1.0, cell_size=0.05, section_size=0.25,
                             plane="xy", position=(0.45, 0.0, 0.0), shadow_opacity=0.0)
 
@@ -181,7 +183,8 @@ class SceneLayers:
         self._clear("tsdf_mesh")
         if len(faces):
             self._keep("tsdf_mesh", self.scene.add_mesh_simple(
-                "/tsdf_mesh/surface", verts, faces, color=(120, 180, 230), side="double", flat_shading=False))
+                "/tsdf_mesh/surface", verts, faces, color=(120, 180, 230), side="double", flat_shading=False,
+                cast_shadow=False, receive_shadow=False))
         self.drawn["tsdf_mesh"] = {"vertices": int(len(verts)), "faces": int(len(faces))}
         self._keep("tsdf_mesh", self.scene.add_line_segments(
             "/tsdf_mesh/cube", cube_segments(snap.T_world_task, snap.size), (160, 160, 160), thickness=0.0008))
