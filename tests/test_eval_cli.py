@@ -54,3 +54,11 @@ def test_cli_resume_and_mismatch(tmp_path, capsys):
     assert "different configuration" in err and "loop.t_max: 2 (existing) vs 3 (now)" in err
     assert main(base[:4] + ["3"] + base[5:] + ["--max-new", "0"]) == 0  # extend, but run nothing yet
     assert "1 still missing" in capsys.readouterr().out
+
+
+def test_a_policy_without_its_checkpoint_is_refused_before_anything_runs(tmp_path, capsys):
+    rc = main(["eval", "--policies", "top-view,ace-nbv-no-nvs", "--episodes", "2", "--out", str(tmp_path),
+               "--source", SRC, "--workers", "0"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "policy 'ace-nbv-no-nvs' cannot be built" in err and "ace_nbv_no_nvs.pt" in err
+    assert not (tmp_path / "episodes.csv").exists()

@@ -5,12 +5,12 @@ actors can unpickle them."""
 from __future__ import annotations
 
 import numpy as np
+from analytic_source import AnalyticSource
 
 from acevis.core.grasp import GraspSet
 from acevis.core.policies import make_policy
 from acevis.core.protocols import ExecutionResult
 from acevis.core.records import GraspOutcome
-from analytic_source import AnalyticSource
 
 
 class SeededSource(AnalyticSource):

@@ -6,11 +6,11 @@ import os
 from pathlib import Path
 
 import pytest
+from test_eval_fixtures import SeededSource, policy_factory
 
 from acevis.core.loop import LoopConfig
 from acevis.eval import EvalConfig, evaluate
 from acevis.eval.store import read_rows
-from test_eval_fixtures import SeededSource, policy_factory
 
 TESTS = Path(__file__).parent
 

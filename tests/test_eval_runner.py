@@ -13,11 +13,11 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from test_eval_fixtures import BarrierSource, SeededSource, low_quality_policy_factory, policy_factory
 
 from acevis.core.loop import LoopConfig, run_episode
 from acevis.eval import EvalConfig, ResumeMismatchError, evaluate
 from acevis.eval.store import read_rows
-from test_eval_fixtures import BarrierSource, SeededSource, low_quality_policy_factory, policy_factory
 
 TESTS = Path(__file__).parent
 
@@ -39,7 +39,7 @@ def test_every_policy_sees_the_same_seeded_scenes(tmp_path):
     res = run(cfg(episodes=3), tmp_path, report=True)
     rows = read_rows(tmp_path / "episodes.csv")
     assert len(rows) == 6 and len(res.new_rows) == 6
-    assert sorted({int(r["seed"]) for r in rows}) == [100000, 100001, 100002]
+    assert sorted({int(r["seed"]) for r in rows}) == [1000000, 1000001, 1000002]
     by_seed: dict[int, set[str]] = {}
     for r in rows:
         by_seed.setdefault(int(r["seed"]), set()).add(r["scene_hash"])

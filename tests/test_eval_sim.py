@@ -11,10 +11,11 @@ from acevis.eval import EvalConfig, evaluate
 from acevis.eval.store import read_rows
 
 
-def sim_cfg(policies, episodes, log):  # type: ignore[no-untyped-def]
+def sim_cfg(policies, episodes, log, log_format="mcap"):  # type: ignore[no-untyped-def]
     from acevis.sim.config import SimConfig
 
-    return EvalConfig(policies=list(policies), episodes=episodes, workers=0, log=log, loop=LoopConfig(),
+    return EvalConfig(policies=list(policies), episodes=episodes, workers=0, log=log, log_format=log_format,
+                      loop=LoopConfig(),
                       source="sim", source_config=config_to_dict(SimConfig(width=160, height=120)))
 
 
@@ -23,7 +24,7 @@ def sim_cfg(policies, episodes, log):  # type: ignore[no-untyped-def]
 def test_sim_evaluation_with_every_episode_recorded(tmp_path):
     import acevis.record as rec
 
-    res = evaluate(sim_cfg(["initial-view", "top-view"], 2, "all"), tmp_path, progress=False)
+    res = evaluate(sim_cfg(["initial-view", "top-view"], 2, "all", "both"), tmp_path, progress=False)
     rows = read_rows(tmp_path / "episodes.csv")
     assert len(rows) == 4 and len(res.new_rows) == 4 and all(r["outcome"] != "error" for r in rows)
     hashes = {}
@@ -46,7 +47,7 @@ def test_sim_evaluation_with_every_episode_recorded(tmp_path):
 def test_sim_evaluation_records_only_failures(tmp_path):
     import acevis.record as rec
 
-    evaluate(sim_cfg(["top-view"], 3, "failures"), tmp_path, progress=False, report=False)
+    evaluate(sim_cfg(["top-view"], 3, "failures", "mcap"), tmp_path, progress=False, report=False)
     rows = read_rows(tmp_path / "episodes.csv")
     assert len(rows) == 3
     for r in rows:
@@ -55,3 +56,4 @@ def test_sim_evaluation_records_only_failures(tmp_path):
             assert not folder.exists() and r["recording"] == ""
         else:
             assert len(rec.open(folder / "episode.mcap").steps) == int(r["n_views"])
+            assert not (folder / "episode.rrd").exists()  # --log-format mcap

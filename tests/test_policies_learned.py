@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from analytic_source import AnalyticSource
 
 from acevis.core.grasp import GraspSet, rotation_from_view_angle
 from acevis.core.loop import LoopConfig, run_episode
@@ -19,7 +20,6 @@ from acevis.core.policies.learned import (
     near_visited,
 )
 from acevis.core.views import view_direction
-from analytic_source import AnalyticSource
 
 
 def model(**flags):  # type: ignore[no-untyped-def]

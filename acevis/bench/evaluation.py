@@ -3,7 +3,9 @@ scene, their ratio (target >= 1.8x on 2 cores), and the cost of ``--log all`` vs
 
 Throughput is reported two ways: *wall* (episodes / wall time of the whole ``evaluate`` call,
 worker start-up included) and *steady* (each worker's first episode dropped, the rest divided by
-the time the worker spent on them, summed over workers: what a long evaluation sustains).
+the time the worker spent on them, summed over workers: what a long evaluation sustains). The
+logging overhead is also given in worker CPU seconds per episode (recording threads included),
+which other processes on the machine disturb less than wall time.
 Options (``BenchOptions.extra``): ``policies`` (default ``top-view,breyer-ig``), ``episodes`` per
 policy and configuration (default 6, quick 2).
 """
@@ -31,14 +33,35 @@ def _steady_eph(rows: list[dict[str, Any]]) -> float:
     return 3600.0 * rate
 
 
+def _autogroup() -> bool:
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+    except OSError:
+        return False
+
+
+def _others() -> float:
+    return os.getloadavg()[0]
+
+
+def _steady_cpu(rows: list[dict[str, Any]]) -> float:
+    """Mean worker CPU seconds per episode, each worker's first episode dropped."""
+    by: dict[str, list[float]] = {}
+    for r in rows:
+        by.setdefault(str(r["worker"]), []).append(float(r["cpu_time"]))
+    rest = [c for times in by.values() for c in times[1:]]
+    return sum(rest) / len(rest) if rest else float("nan")
+
+
 def _run(policies: list[str], episodes: int, workers: int, log: str, seed_base: int, out: Path,
-         device: str) -> tuple[float, float, list[dict[str, Any]]]:
+         device: str, log_format: str = "both") -> tuple[float, float, list[dict[str, Any]]]:
     from acevis.config import config_to_dict
     from acevis.core.loop import LoopConfig
     from acevis.eval import EvalConfig, evaluate
     from acevis.sim.config import SimConfig
 
-    cfg = EvalConfig(policies=policies, episodes=episodes, workers=workers, log=log, seed_base=seed_base,
+    cfg = EvalConfig(policies=policies, episodes=episodes, workers=workers, log=log, log_format=log_format,
+                     seed_base=seed_base,
                      loop=LoopConfig(device=device), source="sim", source_config=config_to_dict(SimConfig()))
     t0 = time.perf_counter()
     res = evaluate(cfg, out, progress=False, report=False)
@@ -48,14 +71,14 @@ def _run(policies: list[str], episodes: int, workers: int, log: str, seed_base: 
 
 
 def run(opts: BenchOptions) -> list[BenchResult]:
-    policies = opts.extra.get("policies", "top-view,breyer-ig").split(",")
-    episodes = int(opts.extra.get("episodes", 2 if opts.quick else 6))
+    policies = opts.extra.get("policies", "fixed-traj,breyer-ig").split(",")
+    episodes = int(opts.extra.get("episodes", 2 if opts.quick else 8))
     note = f"{','.join(policies)}, {episodes} ep/policy, 640x480, load {os.getloadavg()[0]:.1f}"
     out: list[BenchResult] = []
     with tempfile.TemporaryDirectory(prefix="acevis-bench-eval-") as tmp:
         root = Path(tmp)
-        w1, s1, _ = _run(policies, episodes, 1, "none", 200_000, root / "w1", opts.device)
-        w2, s2, _ = _run(policies, episodes, 2, "none", 200_000, root / "w2", opts.device)
+        w1, s1, rows_one = _run(policies, episodes, 1, "none", 200_000, root / "w1", opts.device)
+        w2, s2, rows_none = _run(policies, episodes, 2, "none", 200_000, root / "w2", opts.device)
         out += [
             BenchResult("eval", "episodes/hour, 1 worker (wall)", w1, "ep/h", note),
             BenchResult("eval", "episodes/hour, 2 workers (wall)", w2, "ep/h", note),
@@ -64,14 +87,32 @@ def run(opts: BenchOptions) -> list[BenchResult]:
             BenchResult("eval", "episodes/hour, 2 workers (steady)", s2, "ep/h", "first episode per worker dropped"),
             BenchResult("eval", "2 vs 1 workers (steady)", s2 / s1 if s1 else float("nan"), "x", "target >= 1.8"),
         ]
-        # logging: the same episodes with and without recordings, 2 workers as an evaluation runs
-        wa, sa, rows = _run(policies, episodes, 2, "all", 200_000, root / "all", opts.device)
-        size = sum(f.stat().st_size for f in (root / "all" / "episodes").rglob("*") if f.is_file())
+        c1, c2 = _steady_cpu(rows_one), _steady_cpu(rows_none)
         out += [
-            BenchResult("eval", "episodes/hour, 2 workers, --log all (wall)", wa, "ep/h", note),
-            BenchResult("eval", "--log all slowdown vs none (wall)", 100.0 * (w2 / wa - 1.0), "%", "target <= 10 %"),
-            BenchResult("eval", "--log all slowdown vs none (steady)", 100.0 * (s2 / sa - 1.0) if sa else float("nan"),
-                        "%", "target <= 10 %"),
-            BenchResult("eval", "recording size per episode", size / max(1, len(rows)) / 1e6, "MB", ".rrd + .mcap"),
+            BenchResult("eval", "worker CPU per episode, 1 worker", c1, "s", "steady"),
+            BenchResult("eval", "worker CPU per episode, 2 workers", c2, "s", "steady"),
+            BenchResult("eval", "2 vs 1 workers if CPU-bound on free cores (2 c1/c2)", 2 * c1 / c2, "x",
+                        "wall ratios need the cores free: with sched autogroup another busy session caps "
+                        "this one's share whatever its worker count"),
+            BenchResult("eval", "sched autogroup", float(_autogroup()), "on", f"other runnable load {_others():.1f}"),
         ]
+        # logging: the same episodes with and without recordings, 2 workers as an evaluation runs
+        cpu_none = _steady_cpu(rows_none)
+        for fmt in ("both", "mcap"):
+            wa, sa, rows = _run(policies, episodes, 2, "all", 200_000, root / f"all-{fmt}", opts.device, fmt)
+            files = [f for f in (root / f"all-{fmt}" / "episodes").rglob("*") if f.is_file()]
+            cpu_all = _steady_cpu(rows)
+            tag = f"--log all --log-format {fmt}"
+            out += [
+                BenchResult("eval", f"episodes/hour, 2 workers, {tag} (wall)", wa, "ep/h", note),
+                BenchResult("eval", f"{tag}: slowdown vs none (wall)", 100.0 * (w2 / wa - 1.0), "%", "target <= 10 %"),
+                BenchResult("eval", f"{tag}: slowdown vs none (steady)",
+                            100.0 * (s2 / sa - 1.0) if sa else float("nan"), "%", "target <= 10 %"),
+                BenchResult("eval", f"{tag}: worker CPU per episode", cpu_all, "s",
+                            f"--log none: {cpu_none:.3f} s (steady, all threads)"),
+                BenchResult("eval", f"{tag}: CPU overhead vs none", 100.0 * (cpu_all / cpu_none - 1.0), "%",
+                            "target <= 10 %; less disturbed by other load"),
+                BenchResult("eval", f"{tag}: recording size per episode",
+                            sum(f.stat().st_size for f in files) / max(1, len(rows)) / 1e6, "MB", ""),
+            ]
     return out

@@ -63,7 +63,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE, metavar="S",
                    help=f"seed of episode 0 (default {DEFAULT_SEED_BASE}, clear of training scenes)")
     p.add_argument("--log", choices=("none", "failures", "all"), default="none",
-                   help="record episodes as .rrd/.mcap under OUT/episodes/<policy>-seed<k>/ (default none)")
+                   help="record episodes under OUT/episodes/<policy>-seed<k>/ (default none; failures: "
+                        "buffered in memory, written only for episodes that did not succeed)")
+    p.add_argument("--log-format", choices=("mcap", "both", "rrd"), default="mcap",
+                   help="recorded episodes as .mcap (default: ~5 %% more CPU per episode; `acevis view` and "
+                        "Rerun open it), both .mcap and .rrd (~40 %% more on cheap episodes), or .rrd")
     p.add_argument("--policy-arg", action="append", default=[], metavar="[POLICY.]KEY=VALUE",
                    help="set a policy parameter, for one policy (ace-nbv.q_max=0.9) or every listed policy "
                         "that has it (detector=model); repeatable")
@@ -155,10 +159,10 @@ def main(args: argparse.Namespace) -> int:
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import UnknownPolicyError
     from acevis.eval.executors import WorkerCrashedError
-    from acevis.eval.worker import WorkerSetupError
     from acevis.eval.recording import RecordingUnavailableError
-    from acevis.eval.runner import ResumeMismatchError, evaluate, resolve_policy_configs
+    from acevis.eval.runner import PolicySetupError, ResumeMismatchError, evaluate, resolve_policy_configs
     from acevis.eval.spec import EvalConfig
+    from acevis.eval.worker import WorkerSetupError
 
     names = [n.strip() for n in args.policies.split(",") if n.strip()]
     try:
@@ -183,7 +187,7 @@ def main(args: argparse.Namespace) -> int:
             return _err(str(e))
     try:
         cfg = EvalConfig(policies=names, episodes=args.episodes, seed_base=args.seed_base, workers=args.workers,
-                         ray=args.ray, log=args.log, loop=loop, source=args.source, source_config=sim,
+                         ray=args.ray, log=args.log, log_format=args.log_format, loop=loop, source=args.source, source_config=sim,
                          policy_configs=policy_configs, retry_errors=args.retry_errors,
                          torch_threads=args.torch_threads)
     except ValueError as e:
@@ -191,7 +195,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         res = evaluate(cfg, args.out, source_factory=source_factory, progress=not (args.no_progress or args.quiet),
                        max_new=args.max_new, command=command_line(args))
-    except (ResumeMismatchError, RecordingUnavailableError) as e:
+    except (ResumeMismatchError, RecordingUnavailableError, PolicySetupError) as e:
         return _err(str(e))
     except (WorkerCrashedError, WorkerSetupError) as e:
         print(f"acevis eval: {e}", file=sys.stderr)

@@ -147,7 +147,7 @@ def summarize_policy(policy: str, rows: Iterable[dict[str, Any]], t_max: int,
         budgets.append(b[:t_max])
     k_sr = [wilson(sum(1 for b in budgets if b[k - 1] == "success"), n) for k in range(1, t_max + 1)]
     within = [
-        wilson(sum(1 for o, v in zip(outcomes, views) if o == "success" and v <= k), n) for k in range(1, t_max + 1)
+        wilson(sum(1 for o, v in zip(outcomes, views, strict=True) if o == "success" and v <= k), n) for k in range(1, t_max + 1)
     ]
     stops = [r.get("stop_reason", "") for r in ok]
     single = (n > 0 and all(v == 1 for v in views) and "policy_done" in stops) if single_view is None \

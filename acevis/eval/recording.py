@@ -32,16 +32,28 @@ def check_recording_available() -> str:
     return "rrd"
 
 
-def make_episode_sinks(folder: str | Path, threaded: bool = True) -> Any:
-    """A sink writing ``folder/episode.rrd`` and ``folder/episode.mcap`` (close it when done)."""
+def make_episode_sinks(folder: str | Path, threaded: bool = True, fmt: str = "both") -> Any:
+    """A sink writing ``folder/episode.rrd`` and/or ``folder/episode.mcap`` (``fmt``: both, rrd,
+    mcap); close it when done."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     import acevis.record as rec
 
     if hasattr(rec, "make_sinks"):
-        return rec.make_sinks(folder, rrd=True, mcap=True, threaded=threaded)
+        return rec.make_sinks(folder, rrd=fmt in ("both", "rrd"), mcap=fmt in ("both", "mcap"), threaded=threaded)
     from acevis.core.protocols import ThreadedSink
     from acevis.record.rerun_sink import RerunSink
 
     sink: Any = RerunSink(folder / "episode.rrd")
     return ThreadedSink(sink) if threaded else sink
+
+
+def warm_up_recording() -> None:
+    """Import the recording backends now (Rerun's and the MCAP writer's imports take seconds)."""
+    import importlib
+
+    for mod in ("acevis.record.sinks", "acevis.record.rerun_sink", "acevis.record.mcap_sink"):
+        try:
+            importlib.import_module(mod)
+        except ImportError:
+            pass

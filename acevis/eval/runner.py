@@ -40,6 +40,10 @@ class ResumeMismatchError(RuntimeError):
     """The output folder holds episodes of a different configuration."""
 
 
+class PolicySetupError(RuntimeError):
+    """A policy cannot be built (missing checkpoint, bad parameter): nothing was run."""
+
+
 @dataclass
 class EvalResult:
     """What :func:`evaluate` did."""
@@ -201,7 +205,10 @@ def evaluate(
             cfg.policy_configs.update(resolve_policy_configs([name]))
     single_view: list[str] = []
     for name in cfg.policies:  # build each policy once here: early errors, checkpoint hashes
-        pol = policy_factory(name, cfg.policy_configs[name])
+        try:
+            pol = policy_factory(name, cfg.policy_configs[name])
+        except Exception as e:
+            raise PolicySetupError(f"policy {name!r} cannot be built: {type(e).__name__}: {e}") from e
         cfg.checkpoints.setdefault(name, str(getattr(pol, "checkpoint_hash", "") or ""))
         if bool(getattr(pol, "single_view", name in SINGLE_VIEW_POLICIES)):
             single_view.append(name)
@@ -269,6 +276,7 @@ def evaluate(
         "workers": cfg.workers,
         "ray": cfg.ray,
         "log": cfg.log,
+        "log_format": cfg.log_format,
         "missing_at_start": len(missing),
         **provenance(),
     }
@@ -288,6 +296,7 @@ def evaluate(
         loop=cfg.loop,
         out_dir=str(out),
         log=cfg.log,
+        log_format=cfg.log_format,
         policy_factory=policy_factory,
         run_configs={
             p: {"command": "eval", "policy": p, "loop": config_to_dict(cfg.loop),

@@ -18,10 +18,11 @@ from typing import Any, Literal
 from acevis.core.loop import LoopConfig
 
 LogMode = Literal["none", "failures", "all"]
+LogFormat = Literal["both", "mcap", "rrd"]
 
-DEFAULT_SEED_BASE = 100_000
-"""Evaluation seeds start here, away from the low seeds that data generation uses for training
-scenes."""
+DEFAULT_SEED_BASE = 1_000_000
+"""Evaluation seeds start here, clear of the seeds training scenes are generated from
+(``acevis datagen`` uses seed .. seed + scenes - 1; the shipped data: 100000 .. 102999)."""
 
 
 @dataclass
@@ -40,6 +41,10 @@ class EvalConfig:
     """Ray cluster address ('auto', 'ray://host:port', 'host:port' or 'local'); None = local processes."""
     log: LogMode = "none"
     """Which episodes to record as .rrd/.mcap under DIR/episodes/<policy>-seed<k>/."""
+    log_format: LogFormat = "mcap"
+    """What a recorded episode is written as: 'mcap' (the viewer replays it alone and Rerun opens
+    it; about 5 % more worker CPU per episode), 'both' (.mcap and .rrd: about 40 % more on cheap
+    model-free episodes) or 'rrd'."""
     loop: LoopConfig = field(default_factory=LoopConfig)
     """The closed loop's stopping rule and budget."""
     source: str = "sim"
@@ -68,6 +73,8 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.workers must be >= 0, got {self.workers}")
         if int(self.torch_threads) < 1:
             raise ValueError(f"EvalConfig.torch_threads must be >= 1, got {self.torch_threads}")
+        if self.log_format not in ("both", "mcap", "rrd"):
+            raise ValueError(f"EvalConfig.log_format must be both, mcap or rrd, got {self.log_format!r}")
         if self.log not in ("none", "failures", "all"):
             raise ValueError(f"EvalConfig.log must be none, failures or all, got {self.log!r}")
 
@@ -121,6 +128,7 @@ class EvalConfig:
             "workers": self.workers,
             "ray": self.ray,
             "log": self.log,
+            "log_format": self.log_format,
             "torch_threads": self.torch_threads,
             "t_max": self.loop.t_max,
             "identity": self.identity(),

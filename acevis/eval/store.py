@@ -30,6 +30,7 @@ COLUMNS: tuple[str, ...] = (
     "planning_time",
     "episode_time",
     "wall_time",
+    "cpu_time",
     "budget_outcomes",
     "step_best_quality",
     "step_chosen_score",
@@ -52,6 +53,8 @@ no_candidates); best_quality: best current grasp quality after the last view; ex
 quality of the executed grasp ('' if none); planning_time: seconds in grasp detection + view
 planning; episode_time: seconds of the whole episode (reset, observations, execution);
 wall_time: seconds the worker spent on the task (episode + budget trials + logging);
+cpu_time: CPU seconds of the worker process for the task (all its threads: the recording
+writers included);
 budget_outcomes: the outcome the episode would have had with a view budget T_max = k, for
 k = 1..T_max (see :mod:`acevis.eval.metrics`); step_best_quality: best current quality per
 step; step_chosen_score: score of the chosen next view per step ('' where the loop stopped);

@@ -32,6 +32,10 @@ PolicyFactory = Callable[[str, Any], Any]
 """A picklable ``(policy name, config dataclass) -> Policy``."""
 
 
+WARM_UP_SEED = 0
+"""Scene used to warm a worker's source up (not an evaluation scene)."""
+
+
 class WorkerSetupError(RuntimeError):
     """A worker could not build its source or a policy (the evaluation stops; nothing is recorded)."""
 
@@ -74,6 +78,7 @@ class WorkerSpec:
     loop: LoopConfig
     out_dir: str
     log: str = "none"
+    log_format: str = "both"
     policy_factory: PolicyFactory = default_policy_factory
     run_configs: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Policy -> the resolved config that goes into each recording's EpisodeStart."""
@@ -109,7 +114,22 @@ class EpisodeWorker:
     def source(self) -> Any:
         if self._source is None:
             self._source = self.spec.source_factory()
+            self._warm_up(self._source)
+            if self.spec.log != "none":  # the recording backends' imports (seconds) as well
+                from acevis.eval.recording import warm_up_recording
+
+                warm_up_recording()
         return self._source
+
+    @staticmethod
+    def _warm_up(source: Any) -> None:
+        """One reset and observation before the first episode, so one-off costs (a renderer's
+        shader compilation: seconds) do not land in the first episode's time. Best effort."""
+        try:
+            setup = source.reset(WARM_UP_SEED)
+            source.observe(setup.T_world_cam0)
+        except Exception:  # a warm-up failure only costs time in the first episode
+            pass
 
     def policy(self, name: str) -> Any:
         if name not in self._policies:
@@ -124,7 +144,7 @@ class EpisodeWorker:
     def _make_sinks(self, folder: Path, threaded: bool) -> Any:
         from acevis.eval.recording import make_episode_sinks
 
-        return make_episode_sinks(folder, threaded=threaded)
+        return make_episode_sinks(folder, threaded=threaded, fmt=self.spec.log_format)
 
     def run(self, task: EpisodeTask) -> dict[str, Any]:
         """Run ``task`` and return its ``episodes.csv`` row (never raises for an episode's own
@@ -133,7 +153,7 @@ class EpisodeWorker:
         from acevis.core.protocols import ListSink
         from acevis.provenance import provenance
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if self._provenance is None:
             self._provenance = provenance()
         rec_dir = Path(self.spec.out_dir) / "episodes" / f"{task.policy}-seed{task.seed}"
@@ -173,6 +193,7 @@ class EpisodeWorker:
         budget = self._budget_outcomes(result, task.seed) if result is not None else []
         row = self._row(task, result, budget, error, recording)
         row["wall_time"] = time.perf_counter() - t0
+        row["cpu_time"] = time.process_time() - c0
         return row
 
     def _replay(self, buffer: Any, folder: Path) -> None:

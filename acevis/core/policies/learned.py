@@ -219,7 +219,7 @@ class AceNBV(_LearnedBase):
         cfg = self.cfg
         poses, reachable = candidate_poses(ctx, cfg)
         if len(poses) == 0 or not reachable.any():
-            return Plan([CandidateView(p, 0.0, bool(r)) for p, r in zip(poses, reachable)], None,
+            return Plan([CandidateView(p, 0.0, bool(r)) for p, r in zip(poses, reachable, strict=True)], None,
                         StopReason.NO_CANDIDATES)
         visited = near_visited(poses, ctx.visited, cfg.visited_angle_deg, cfg.visited_distance)
         allowed = reachable & ~visited
@@ -309,7 +309,7 @@ class GigaNBV(_LearnedBase):
         poses, reachable = candidate_poses(ctx, cfg)
         best = self.best_grasp(ctx)
         if best is None:
-            return Plan([CandidateView(p, 0.0, bool(r)) for p, r in zip(poses, reachable)], None,
+            return Plan([CandidateView(p, 0.0, bool(r)) for p, r in zip(poses, reachable, strict=True)], None,
                         StopReason.NO_CANDIDATES, {"reason": "no grasp predicted"})
         centre, approach, quality = best
         radius = 0.5 * float(ctx.setup.target_bbox.size[2]) + cfg.distance
