@@ -62,3 +62,27 @@ def test_a_policy_without_its_checkpoint_is_refused_before_anything_runs(tmp_pat
     err = capsys.readouterr().err
     assert rc == 2 and "policy 'ace-nbv-no-nvs' cannot be built" in err and "ace_nbv_no_nvs.pt" in err
     assert not (tmp_path / "episodes.csv").exists()
+
+
+@pytest.mark.slow
+def test_learned_policy_from_a_checkpoint_and_resume_refuses_another_checkpoint(tmp_path, capsys):
+    import torch
+
+    from acevis.core.model import ACENBVModel, ModelConfig, save_checkpoint
+    from acevis.eval.store import read_rows
+
+    ckpt = tmp_path / "random.pt"
+    torch.manual_seed(0)
+    digest = save_checkpoint(ckpt, ACENBVModel(ModelConfig()), meta={"note": "untrained, for tests"})
+    out = tmp_path / "out"
+    cmd = ["eval", "--policies", "ace-nbv", "--episodes", "1", "--out", str(out), "--workers", "0",
+           "--source", SRC, "--t-max", "2", "--q-min", "0", "--no-progress",
+           "--policy-arg", f"checkpoint={ckpt}", "--policy-arg", "n_centres=64", "--policy-arg", "imagine_depth=false"]
+    assert main(cmd) == 0
+    (row,) = read_rows(out / "episodes.csv")
+    assert row["checkpoint_hash"] == digest and row["outcome"] != "error" and int(row["n_views"]) >= 1
+    capsys.readouterr()
+    torch.manual_seed(1)  # the same path, other weights: the folder's episodes no longer apply
+    save_checkpoint(ckpt, ACENBVModel(ModelConfig()))
+    assert main(cmd) == 2
+    assert "policies.ace-nbv.checkpoint_hash" in capsys.readouterr().err

@@ -82,7 +82,8 @@ def default_checkpoint(variant: str) -> Path:
 
 
 @functools.lru_cache(maxsize=4)
-def _cached_model(path: str, device: str) -> Any:
+def _cached_model(path: str, device: str, mtime_ns: int, size: int) -> Any:
+    """One model per file version and device in a process (a rewritten file is loaded again)."""
     from acevis.core.model.checkpoint import load_model
 
     return load_model(path, device=device)
@@ -99,7 +100,8 @@ def load_variant_model(variant: str, checkpoint: str = "", device: str = "cpu") 
             f"{VARIANT_FLAGS[variant]}, then pass --checkpoint PATH or put it at {path})"
         )
         raise CheckpointError(f"{variant}: checkpoint {path}: no such file{hint}")
-    model = _cached_model(str(path.resolve()), str(device))
+    st = path.stat()
+    model = _cached_model(str(path.resolve()), str(device), st.st_mtime_ns, st.st_size)
     check_variant(variant, model.cfg, path)
     return model
 
