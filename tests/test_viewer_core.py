@@ -309,6 +309,7 @@ def test_live_viewer_streams_a_running_episode(model_scorer):
         assert ep is not None and ep.n_steps == 3 and ep.end is not None and not ep.live
         assert ep.end.outcome == res.end.outcome
         assert live.app.state.step == 2  # followed the run to its last step
+        assert live.app.playback.follow.visible
         assert live.app.layers.drawn["cameras"]["count"] == 3
         assert max(times) < 0.05  # queued, never drawn on the loop's thread
     finally:

@@ -1,8 +1,8 @@
 """Viewer latency: "imagine" click to result in headless Chromium, and loading a 10-step recording.
 
 The recording is a 10-view SAPIEN episode (breyer-ig with the stop rule off, 640x480 depth)
-written with the real McapSink into a temporary folder, or ``opts.extra["recording"]`` when
-given. The model is the shipped checkpoint when it loads, else the same network with random
+written with the real McapSink into a temporary folder, or ``opts.extra["recording"]`` (or the
+environment variable ``ACEVIS_BENCH_VIEWER_RECORDING``) when given. The model is the shipped checkpoint when it loads, else the same network with random
 weights (same cost; the note says which).
 """
 
@@ -65,7 +65,7 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                                           f"{os.cpu_count()} cores: numbers scale with contention")]
     n_steps = 10
     with tempfile.TemporaryDirectory(prefix="acevis-bench-viewer-") as tmp:
-        given = opts.extra.get("recording")
+        given = opts.extra.get("recording") or os.environ.get("ACEVIS_BENCH_VIEWER_RECORDING")
         t0 = time.perf_counter()
         path = Path(given) if given else _recording(Path(tmp), n_steps)
         if not given:
@@ -104,26 +104,37 @@ def run(opts: BenchOptions) -> list[BenchResult]:
 
 
 def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResult]:
-    i = ep.n_steps // 2
-    app.set_step(i)
-    rec = ep.steps[i]
-    first, again = [], []
-    for r in range(reps):
-        key = ("bench", i, r)  # a fresh cache key: the TSDF is encoded again
+    """What the "imagine" callback costs on the server: the panel's own code path, timed over
+    several steps; a fresh cache key each time makes it encode the TSDF like a first click."""
+    panel = app.imagine
+    scorer = panel.scorers[0]
+    new, again = [], []
+    for r in range(3 * reps):
+        i = r % ep.n_steps
+        app.set_step(i)
+        rec = ep.steps[i]
+        scorer._features.clear()  # forget encoded steps: the click pays the encoder
         t = time.perf_counter()
-        app.imagine.scorers[0].score(key, rec, ep.start.setup.target_bbox, rec.observation.T_world_cam[None])
-        first.append(time.perf_counter() - t)
+        panel.imagine()
+        new.append(time.perf_counter() - t)
         t = time.perf_counter()
-        app.imagine.scorers[0].score(key, rec, ep.start.setup.target_bbox, rec.observation.T_world_cam[None])
+        panel.imagine()
         again.append(time.perf_counter() - t)
+    rec = ep.steps[ep.n_steps // 2]
     poses = np.stack([c.T_world_cam for c in rec.candidates]) if rec.candidates else rec.observation.T_world_cam[None]
     t = time.perf_counter()
-    app.imagine.scorers[0].score(("bench", i, "all"), rec, ep.start.setup.target_bbox, poses)
+    scorer.score(("bench", "all"), rec, ep.start.setup.target_bbox, poses)
     all_views = time.perf_counter() - t
+
+    def stats(x: list[float]) -> str:
+        return f"p90 {1e3 * float(np.percentile(x, 90)):.0f} ms over {len(x)}; {which}"
+
     return [
-        BenchResult(AREA, "imagine one view, new step (encode + decode)", 1e3 * statistics.median(first), "ms", which),
-        BenchResult(AREA, "imagine one view, same step (decode only)", 1e3 * statistics.median(again), "ms", which),
-        BenchResult(AREA, f"score all {len(poses)} candidates (model, one batch)", 1e3 * all_views, "ms", which),
+        BenchResult(AREA, "imagine one view, first on a step (encode + decode + images)",
+                    1e3 * statistics.median(new), "ms", stats(new)),
+        BenchResult(AREA, "imagine one view, again on that step (decode + images)",
+                    1e3 * statistics.median(again), "ms", stats(again)),
+        BenchResult(AREA, f"score all {len(poses)} candidates of a step (one batch)", 1e3 * all_views, "ms", which),
     ]
 
 

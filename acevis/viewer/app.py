@@ -287,6 +287,8 @@ class ViewerApp:
         """Add an episode (e.g. a new live run); returns its index."""
         with self._lock:
             self.episodes.append(ep)
+            if ep.live:
+                self.playback.follow.visible = True
             labels = [e.label for e in self.episodes]
             self.playback.recording.options = labels
             self.playback.recording.visible = len(labels) > 1
