@@ -91,8 +91,9 @@ def main(args: argparse.Namespace) -> int:
         return 2
 
     from acevis.viewer.app import ViewerApp
-    from acevis.viewer.scoring import InformationGainScorer, default_scorers
+    from acevis.viewer.scoring import InformationGainScorer, ViewScorer, default_scorers
 
+    scorers: list[ViewScorer]
     if args.no_model:
         scorers, notes = [InformationGainScorer()], ["ace-nbv: not loaded (--no-model)"]
     else:

@@ -92,15 +92,15 @@ class ViewerApp:
         self.layers = SceneLayers(self.server, on_candidate_click=self.select_candidate, max_grasps=max_grasps)
         self.playback = PlaybackPanel(gui, [e.label for e in self.episodes])
         tabs = gui.add_tab_group()
-        with tabs.add_tab("Views", icon="camera"):
+        with tabs.add_tab("Views", icon=viser.Icon.CAMERA):
             self.views = ViewsPanel(gui)
-        with tabs.add_tab("Imagine", icon="sparkles"):
+        with tabs.add_tab("Imagine", icon=viser.Icon.SPARKLES):
             self.imagine = ImaginePanel(self.server, gui, scorers, list(notes or []), self._step_context)
-        with tabs.add_tab("Plot", icon="chart-line"):
+        with tabs.add_tab("Plot", icon=viser.Icon.CHART_LINE):
             self.plot = PlotPanel(gui)
-        with tabs.add_tab("Episode", icon="info-circle"):
+        with tabs.add_tab("Episode", icon=viser.Icon.INFO_CIRCLE):
             self.summary = SummaryPanel(gui)
-        with tabs.add_tab("Layers", icon="stack-2"):
+        with tabs.add_tab("Layers", icon=viser.Icon.STACK_2):
             self.layer_panel = LayersPanel(gui, self.layers, max_grasps)
         self.tabs = tabs
         self._wire()

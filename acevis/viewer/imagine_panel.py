@@ -203,7 +203,7 @@ class ImaginePanel:
         if v.best_grasp is not None:
             g = v.best_grasp
             verts, faces = gripper_mesh(g.pose, g.width)
-            self.scene.add_mesh_simple("/query/best_grasp", verts, faces, color=cm.quality_colors([g.quality])[0],
+            self.scene.add_mesh_simple("/query/best_grasp", verts, faces, color=tuple(int(c) for c in cm.quality_colors(np.array([g.quality]))[0]),
                                        cast_shadow=False, receive_shadow=False)
         else:
             self._remove("/query/best_grasp")

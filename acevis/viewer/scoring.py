@@ -87,8 +87,8 @@ class ViewScorer(Protocol):
         ...
 
 
-def _poses(T: NDArray[np.floating]) -> NDArray[np.float64]:
-    T = np.asarray(T, dtype=np.float64)
+def _poses(T_in: NDArray[np.floating]) -> NDArray[np.float64]:
+    T: NDArray[np.float64] = np.asarray(T_in, dtype=np.float64)
     T = T[None] if T.shape == (4, 4) else T
     if T.ndim != 3 or T.shape[1:] != (4, 4):
         raise ValueError(f"views must be (K, 4, 4) or (4, 4) poses, got shape {T.shape}")

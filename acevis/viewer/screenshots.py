@@ -102,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("paths", nargs="*", help="recordings (default: the bundled sample)")
     p.add_argument("--out", default="docs/images", help="folder for the PNGs (default docs/images)")
     p.add_argument("--step", type=int, default=None, help="step for the replay shot (default: the first that plans)")
+    p.add_argument("--checkpoint", default=None, help="ACE-NBV checkpoint for the imagine shot (default: the shipped one)")
     p.add_argument("--width", type=int, default=1600)
     p.add_argument("--height", type=int, default=1100)
     args = p.parse_args(argv)
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     except RecordingError as e:
         print(f"screenshots: {e}", file=sys.stderr)
         return 2
-    scorers, notes = default_scorers()
+    scorers, notes = default_scorers(args.checkpoint)
     for n in notes:
         print(f"note: {n}", file=sys.stderr)
     app = ViewerApp(episodes, port=0, scorers=scorers, notes=notes)

@@ -58,7 +58,7 @@ def wxyz_to_matrix(wxyz: NDArray[np.floating]) -> NDArray[np.float64]:
 def pose_to_viser(T: NDArray[np.floating]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``(wxyz (..., 4), position (..., 3))`` of poses ``(..., 4, 4)``."""
     T = np.asarray(T, dtype=np.float64)
-    return matrix_to_wxyz(T[..., :3, :3]), T[..., :3, 3].copy()
+    return matrix_to_wxyz(T[..., :3, :3]), np.array(T[..., :3, 3], dtype=np.float64)
 
 
 def viser_to_pose(wxyz: NDArray[np.floating], position: NDArray[np.floating]) -> NDArray[np.float64]:
