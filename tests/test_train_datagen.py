@@ -99,6 +99,25 @@ def test_datagen_then_train_two_steps(tmp_path):
     assert m.checkpoint_meta["data_hash"] == tr.data_hash
 
 
+@pytest.mark.sim
+@pytest.mark.slow
+def test_datagen_and_train_commands(tmp_path, capsys):
+    """``acevis datagen`` then ``acevis train --export`` end to end through the CLI."""
+    from acevis.cli import main
+    from acevis.core.model import load_model
+
+    data, run, exp = tmp_path / "d", tmp_path / "r", tmp_path / "w" / "m.pt"
+    rc = main(["datagen", "--out", str(data), "--scenes", "1", "--seed", "11", "--scenes-per-shard", "1",
+               "--targets-per-scene", "1", "--views-per-target", "2", "--centres-per-view", "6", "--multi-tsdfs", "1",
+               "--renderer", "raycast", "--width", "64", "--height", "48", "--quiet"])
+    assert rc == 0 and "labels/s" in capsys.readouterr().out
+    rc = main(["train", "--data", str(data), "--out", str(run), "--epochs", "1", "--max-steps-per-epoch", "2",
+               "--batch-size", "16", "--grasps-per-sample", "8", "--rays-per-sample", "16", "--val-fraction", "0",
+               "--threads", "1", "--quiet", "--export", str(exp)])
+    assert rc == 0
+    assert load_model(exp).checkpoint_meta["step"] == 2
+
+
 def test_train_smoke_on_synthetic_data(tmp_path):
     """Training, validation metrics, checkpoints and resume on the analytic stand-in data (no simulator)."""
     from acevis.train.dataset import write_shard

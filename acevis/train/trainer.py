@@ -81,7 +81,7 @@ class TrainConfig:
     """Model ablation: C_ray and C_geo (False = centre feature only)."""
     use_nvs: bool = True
     """Model ablation: depth-synthesis branch and loss."""
-    grasp_hidden: int = 192
+    grasp_hidden: int = 128
     """Width of the grasp decoder MLP."""
     log_every: int = 20
     """Steps between progress-bar updates."""

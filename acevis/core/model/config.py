@@ -22,7 +22,7 @@ class ModelConfig:
     """Levels of the 2D U-Net shared by the three planes (channels 32, 64, 128)."""
     unet_base: int = 32
     """Channels of the U-Net's first level (doubling per level)."""
-    grasp_hidden: int = 192
+    grasp_hidden: int = 128
     """Width of the grasp decoder's residual MLP."""
     grasp_blocks: int = 5
     """Residual blocks (two linear layers each) of the grasp decoder."""
