@@ -134,13 +134,16 @@ def main(args: argparse.Namespace) -> int:
     from acevis.record import make_sinks
 
     sinks = make_sinks(out, rrd=args.rrd, mcap=args.mcap, threaded=True)
+    from acevis.core.protocols import MultiSink
+
     live = None
+    files_sinks = sinks
     if args.view:
         from acevis.viewer.live import LiveViewer
 
         live = LiveViewer(port=args.port)
         console.print(f"live viewer at {live.url}")
-        sinks.sinks.append(live) if hasattr(sinks, "sinks") else None
+        sinks = MultiSink([files_sinks, live])
 
     status = console.status(f"{args.policy} seed {args.seed}: resetting the scene ...")
     status.start()
@@ -159,14 +162,19 @@ def main(args: argparse.Namespace) -> int:
         return 1
     finally:
         status.stop()
-        sinks.close()
+        files_sinks.close()  # the recordings are complete here, on every exit path
         source.close()
+        if live is not None and sys.exc_info()[0] is not None:
+            live.close()
     end = result.end
     files = [str(out / n) for n, on in (("episode.rrd", args.rrd), ("episode.mcap", args.mcap)) if on]
     print(
         f"{end.outcome.value} | {args.policy} seed {args.seed} | views {end.n_views} | "
         f"stop {end.stop_reason.value} | best q {end.info.get('best_quality', 0.0):.2f} | "
         f"planning {end.planning_time:.2f} s | episode {end.total_time:.1f} s | wall {time.perf_counter() - t0:.1f} s | "
-        + " ".join(files)
+        + " ".join(files),
+        flush=True,
     )
+    if live is not None:
+        live.close()  # keeps the page up until Ctrl-C when run from a terminal
     return 0
