@@ -146,7 +146,7 @@ def plot_k_views(summaries: Sequence[PolicySummary], path: Path) -> None:
         lo = np.array([iv.lo for iv in s.k_views_sr]) * 100
         hi = np.array([iv.hi for iv in s.k_views_sr]) * 100
         (line,) = ax.plot(ks, v, marker="o", label=s.policy)
-        ax.fill_between(ks, lo, hi, color=line.get_color(), alpha=0.12)
+        ax.fill_between(ks, lo, hi, color=line.get_color(), alpha=0.08, lw=0)
         wk = np.array([iv.value for iv in s.within_k]) * 100
         ax.plot(ks, wk, ls=":", color=line.get_color(), alpha=0.8)
     ax.set_xlabel("view budget k (views allowed, initial view included)")
