@@ -101,8 +101,9 @@ def plot_rates(summaries: Sequence[PolicySummary], path: Path) -> None:
         ax.bar(x + (j - 1) * 0.27, v, 0.27, yerr=np.clip(np.nan_to_num(err), 0, None), capsize=3, label=label, color=color)
     ax.set_xticks(x, names, rotation=20, ha="right")
     ax.set_ylabel("% of episodes (95 % Wilson CI)")
-    ax.set_ylim(0, 100)
-    ax.legend(ncols=3, loc="upper left")
+    ax.set_ylim(0, 114)  # room for the legend above the 100 % line
+    ax.set_yticks(range(0, 101, 20))
+    ax.legend(ncols=3, loc="upper center", frameon=False)
     ax.set_title("Success / failure / abort rate per policy")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
