@@ -42,25 +42,30 @@ def reference_axes_torch(view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
     return x0, y0
 
 
-def grasp_query_points(centres: torch.Tensor, views: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
-    """Where the decoder reads features: ``(B, P, M, 3)`` with ``P = n_ray + 9`` (point-major).
-
-    centres, views: ``(B, M, 3)`` (views unit, task frame). Order along P: the ray samples (towards
-    the hand first), the 8 cuboid vertices (signs ``(sx, sy, sz)`` in x0, y0, v, x fastest last),
-    the centre.
-    """
+def ray_and_cuboid_points(centres: torch.Tensor, views: torch.Tensor, cfg: ModelConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(ray (B, n_ray, M, 3), geo (B, 9, M, 3))``: the approach-ray samples (towards the hand first)
+    and the 8 cuboid vertices (signs ``(sx, sy, sz)`` in x0, y0, v, sz fastest) followed by the centre."""
     v = F.normalize(views, dim=-1)
     t = cfg.ray_t_min + cfg.ray_step * torch.arange(cfg.n_ray, dtype=centres.dtype, device=centres.device)
     ray = centres[:, None] + t[None, :, None, None] * v[:, None]  # (B, n_ray, M, 3)
     x0, y0 = reference_axes_torch(v)
     h = 0.5 * cfg.cuboid_side
     signs = torch.tensor(
-        [[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)],
+        [[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)] + [[0.0, 0.0, 0.0]],
         dtype=centres.dtype, device=centres.device,
-    ) * h  # (8, 3)
-    verts = (centres[:, None] + signs[None, :, None, 0:1] * x0[:, None] + signs[None, :, None, 1:2] * y0[:, None]
-             + signs[None, :, None, 2:3] * v[:, None])  # (B, 8, M, 3)
-    return torch.cat([ray, verts, centres[:, None]], 1)
+    ) * h  # (9, 3): the 8 vertices, then the centre
+    geo = (centres[:, None] + signs[None, :, None, 0:1] * x0[:, None] + signs[None, :, None, 1:2] * y0[:, None]
+           + signs[None, :, None, 2:3] * v[:, None])  # (B, 9, M, 3)
+    return ray, geo
+
+
+def grasp_query_points(centres: torch.Tensor, views: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
+    """Where the decoder reads features: ``(B, P, M, 3)`` with ``P = n_ray + 9`` (point-major).
+
+    centres, views: ``(B, M, 3)`` (views unit, task frame). Order along P: the ray samples (towards
+    the hand first), the 8 cuboid vertices, the centre.
+    """
+    return torch.cat(ray_and_cuboid_points(centres, views, cfg), 1)
 
 
 class GraspDecoder(nn.Module):
@@ -100,11 +105,11 @@ class GraspDecoder(nn.Module):
         vt = v.transpose(1, 2)
         if not cfg.use_geo_ray:
             return [vt, sample_triplane_cf(planes, centres).reshape(B, -1, M)]
-        pts = grasp_query_points(centres, v, cfg)  # (B, P, M, 3)
-        P = pts.shape[1]
-        f = sample_triplane_cf(planes, pts.reshape(B, P * M, 3)).reshape(B, 3, -1, P, M)  # (B, 3, C, P, M)
-        c_ray = f[:, :, :, : cfg.n_ray].amax(3).reshape(B, -1, M)
-        c_geo = f[:, :, :, cfg.n_ray :].reshape(B, -1, M)
+        ray, geo = ray_and_cuboid_points(centres, v, cfg)  # (B, n_ray, M, 3), (B, 9, M, 3)
+        # two samplings so both outputs are contiguous (B, 3, C, P, M) blocks: no copies below
+        f_ray = sample_triplane_cf(planes, ray.reshape(B, -1, 3)).reshape(B, 3, -1, cfg.n_ray, M)
+        c_ray = f_ray.amax(3).reshape(B, -1, M)
+        c_geo = sample_triplane_cf(planes, geo.reshape(B, -1, 3)).reshape(B, -1, M)
         return [vt, c_ray, c_geo]
 
     def _trunk(self, parts: list[torch.Tensor]) -> torch.Tensor:
