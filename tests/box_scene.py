@@ -15,30 +15,44 @@ def render_box_on_plane(
 ) -> np.ndarray:
     """Exact z-depth (H, W) float32 metres of the box [lo, hi] (world, axis-aligned) above the
     plane z = plane_z (no plane when None); 0 where a ray hits nothing."""
+    return render_boxes_on_plane(intr, T_world_cam, [(lo, hi)], plane_z)
+
+
+def render_boxes_on_plane(
+    intr: CameraIntrinsics, T_world_cam: np.ndarray, boxes: list[tuple[np.ndarray, np.ndarray]],
+    plane_z: float | None = 0.0,
+) -> np.ndarray:
+    """Exact z-depth (H, W) float32 metres of axis-aligned boxes ``[(lo (3,), hi (3,)), ...]`` (world)
+    above the plane z = plane_z (no plane when None); 0 where a ray hits nothing."""
     rays = intr.pixel_rays().reshape(-1, 3)
     R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
     d = rays @ R.T  # world directions with camera z = 1, so the ray parameter is the z-depth
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d
-        t0 = (np.asarray(lo) - t) * inv
-        t1 = (np.asarray(hi) - t) * inv
-    tn = np.nanmax(np.minimum(t0, t1), axis=1)
-    tf = np.nanmin(np.maximum(t0, t1), axis=1)
-    s_box = np.where((tn <= tf) & (tn > 0), tn, np.inf)
-    s_plane = np.full(len(d), np.inf)
+    s = np.full(len(d), np.inf)
+    for lo, hi in boxes:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            t0 = (np.asarray(lo) - t) * inv
+            t1 = (np.asarray(hi) - t) * inv
+        tn = np.nanmax(np.minimum(t0, t1), axis=1)
+        tf = np.nanmin(np.maximum(t0, t1), axis=1)
+        s = np.minimum(s, np.where((tn <= tf) & (tn > 0), tn, np.inf))
     if plane_z is not None:
         with np.errstate(divide="ignore", invalid="ignore"):
             s_plane = (plane_z - t[2]) / d[:, 2]
-        s_plane = np.where(s_plane > 0, s_plane, np.inf)
-    s = np.minimum(s_box, s_plane)
+        s = np.minimum(s, np.where(s_plane > 0, s_plane, np.inf))
     s[~np.isfinite(s)] = 0.0
     return s.reshape(intr.height, intr.width).astype(np.float32)
 
 
 class BoxScene:
-    """A ``size`` box (x, y, z metres) standing on z = 0 at ``xy``; its bbox and task frame."""
+    """A ``size`` box (x, y, z metres) standing on z = 0 at ``xy``; its bbox and task frame.
 
-    def __init__(self, size=(0.05, 0.035, 0.08), xy=(0.5, 0.0), intr: CameraIntrinsics | None = None):
+    ``neighbours``: more boxes ``[(size (3,), xy (2,)), ...]`` standing on the table (rendered, not
+    the target); ``boxes`` lists all of them as (lo, hi), the target first.
+    """
+
+    def __init__(self, size=(0.05, 0.035, 0.08), xy=(0.5, 0.0), intr: CameraIntrinsics | None = None,
+                 neighbours: list[tuple[tuple[float, float, float], tuple[float, float]]] = ()):
         self.size = np.asarray(size, dtype=np.float64)
         self.lo = np.array([xy[0] - size[0] / 2, xy[1] - size[1] / 2, 0.0])
         self.hi = np.array([xy[0] + size[0] / 2, xy[1] + size[1] / 2, size[2]])
@@ -46,9 +60,14 @@ class BoxScene:
         self.center = self.bbox.center
         self.T_world_task = task_frame_for_bbox(self.bbox)
         self.intr = intr or CameraIntrinsics.from_fov(160, 120, 42.5)
+        self.boxes = [(self.lo, self.hi)]
+        for n_size, n_xy in neighbours:
+            n_size = np.asarray(n_size, dtype=np.float64)
+            lo = np.array([n_xy[0] - n_size[0] / 2, n_xy[1] - n_size[1] / 2, 0.0])
+            self.boxes.append((lo, lo + n_size))
 
     def render(self, T_world_cam: np.ndarray, intr: CameraIntrinsics | None = None) -> np.ndarray:
-        return render_box_on_plane(intr or self.intr, T_world_cam, self.lo, self.hi)
+        return render_boxes_on_plane(intr or self.intr, T_world_cam, self.boxes)
 
     def all_round_views(self, radius: float = 0.4) -> np.ndarray:
         """Top view plus two rings (polar 35 and 65 deg, 8 azimuths each): (17, 4, 4)."""

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -84,8 +85,27 @@ class GeometricDetectorConfig:
     """Half-angle of the friction cone: both contact normals must lie within it around the closing axis (degrees)."""
     line_step: float = 0.002
     """Spacing of the samples along closing lines (metres)."""
+    unobserved: Literal["penalize", "occupied"] = "penalize"
+    """How unobserved (weight-0) voxels count. 'occupied': as obstacles everywhere (the conservative
+    rule: from one view the thin shadows beside an object, where a finger goes, reject nearly every
+    grasp). 'penalize': only *deep* unobserved space (farther than ``deep_unobserved`` from any
+    observed free voxel: inside objects, behind them, outside the camera's view) is an obstacle;
+    shallow unobserved space counts as free for the collision and closing tests, and the share of
+    the gripper's volume in it lowers the score (``unobserved_penalty``)."""
+    deep_unobserved: float = 0.015
+    """Unobserved voxels farther than this from every observed free voxel are *deep* (metres;
+    'penalize' mode); nearer ones are shadows (free, penalized)."""
+    hidden_distance: float = 0.03
+    """Deep unobserved voxels within this of an observed occupied voxel are obstacles (inside an
+    object or right behind a seen surface); deep ones farther from every seen surface (outside the
+    views) count like shadows (metres; 'penalize' mode)."""
+    unobserved_penalty: float = 1.0
+    """Score factor ``(1 - u) ** unobserved_penalty``, u = share of the fingers' volume and their
+    closing path (from the contacts out to the opened fingers) that is unobserved ('penalize' mode;
+    0: no penalty)."""
     min_clearance: float = 0.001
-    """Fingers (opened to max width) and palm must stay this far from anything occupied or unobserved (metres)."""
+    """Fingers (opened to max width) and palm must stay this far from any obstacle: observed
+    occupied space and unobserved space as ``unobserved`` says (metres)."""
     clearance_scale: float = 0.005
     """Clearance at which the clearance factor of the score reaches 1 (metres)."""
     contact_tolerance: float = 0.004
@@ -99,10 +119,31 @@ class GeometricDetectorConfig:
     """Sweep lines at z >= -patch_depth form the contact patch (the score's patch factor is the share in contact)."""
     min_observed: float = 0.5
     """Share of observed voxels a contact needs (below: rejected); the observed-ness factor rises from here to 1."""
+    bbox_margin: float = 0.015
+    """Both contacts must lie in the target bbox grown by this (metres): a grasp that closes across the
+    target and a neighbour is not a grasp on the target."""
     min_width: float = 0.004
     """Thinnest object part to grasp (contact distance, metres)."""
     width_margin: float = 0.01
     """Added to the contact distance for the reported opening width (metres)."""
+    antipodality_weight: float = 0.5
+    """Score factor ``1 - w (1 - antipodality)``, antipodality = ``1 - (theta / cone)^4`` (theta: the worse
+    angle between a contact normal and the closing axis). 1: the factor falls to 0 at the cone's edge;
+    on SAPIEN (friction 0.8) grasps at the edge of the 20 deg cone still succeed ~80-90 %."""
+    patch_weight: float = 0.1
+    """Score factor ``1 - w (1 - patch)``, patch = share of the pad lines near the centre touching observed
+    surface at the contact (1: proportional to the patch)."""
+    clearance_weight: float = 0.2
+    """Score factor ``1 - w (1 - min(1, clearance / clearance_scale))``."""
+    observed_weight: float = 0.2
+    """Score factor ``1 - w (1 - observed)``, observed = how far the contacts' share of observed voxels
+    is above ``min_observed`` (0 there, 1 fully observed)."""
+    side_approach_from_deg: float = 60.0
+    """Approaches tilted more than this from straight down (degrees) ramp the side-approach factor down."""
+    side_approach_weight: float = 0.5
+    """Score factor ``1 - w * clip((tilt - from) / (90 - from), 0, 1)``: near-horizontal approaches often
+    fail on SAPIEN before the gripper arrives (the arm behind the hand meets the table or a
+    neighbour, which this gripper-only model does not see)."""
     max_grasps: int = 0
     """Return at most this many grasps, best first (0: all that pass)."""
 
@@ -153,9 +194,65 @@ class _Fields:
         return torch.nn.functional.normalize(grad, dim=-1, eps=1e-9)
 
 
-def _fields(grid: GridTensors) -> _Fields:
-    obs = (grid.weight > 0).to(torch.float32)
-    S = torch.where(obs > 0, grid.tsdf, -torch.ones_like(grid.tsdf))
+SHALLOW_UNOBSERVED_TSDF = 0.25
+"""Value of S at shallow unobserved voxels ('penalize' mode): free, about one voxel (on the default
+grid) from a surface, so that trilinear samples between them and an observed surface stay small."""
+
+
+def _ball_dilate(mask: torch.Tensor, radius_voxels: float) -> torch.Tensor:
+    """Voxels (R, R, R) bool within ``radius_voxels`` (Euclidean, centre to centre) of a True voxel
+    of ``mask``: an exact squared distance transform truncated at the radius, separable over the
+    three axes (3 (2n + 1) shifted minima, n = floor(radius))."""
+    n = int(math.floor(radius_voxels))
+    if n < 1:
+        return mask.clone()
+    big = float(3 * (n + 1) ** 2)
+    d2 = torch.where(mask, 0.0, big).to(torch.float32)
+    R = mask.shape
+    for axis in range(3):
+        pad = [0, 0, 0, 0, 0, 0]
+        pad[2 * (2 - axis)] = pad[2 * (2 - axis) + 1] = n  # F.pad lists the last axis first
+        padded = torch.nn.functional.pad(d2[None, None], pad, value=big)[0, 0]
+        out = d2
+        for k in range(-n, n + 1):
+            if k == 0:
+                continue
+            out = torch.minimum(out, padded.narrow(axis, n + k, R[axis]) + float(k * k))
+        d2 = out
+    return d2 <= radius_voxels**2 + 1e-6
+
+
+def unobserved_classes(grid: GridTensors, deep_distance: float, hidden_distance: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Split the grid's unobserved voxels (weight 0) into obstacles and the rest.
+
+    Returns ``(observed, hidden)``, both (R, R, R) bool on the grid's device. An unobserved voxel
+    with an observed free voxel (weight > 0, tsdf >= 0) within ``deep_distance`` metres is a
+    *shadow* (the thin unobserved wedges beside objects). The others are *deep*: ``hidden`` (an
+    obstacle) when an observed occupied voxel (tsdf < 0) lies within ``hidden_distance`` (inside
+    an object or right behind a seen surface) or anywhere above it in its column (under a seen
+    surface: the inside of an object standing on the table, however far from its seen faces,
+    and the table itself). What is left is *remote*: deep unknown space with no seen surface
+    near it or above it, i.e. outside the cameras' fields of view (above the scene at the edge of
+    a close-up top view) or far inside a large shadow. Shadow and remote are not obstacles.
+    Distances are Euclidean between voxel centres; columns run along the task frame's z (world up).
+    """
+    observed = grid.weight > 0
+    occupied = observed & (grid.tsdf < 0)
+    deep = ~observed & ~_ball_dilate(observed & (grid.tsdf >= 0), deep_distance / grid.voxel_size)
+    under = torch.flip(torch.cummax(torch.flip(occupied.to(torch.int8), [2]), dim=2).values, [2]) > 0
+    return observed, deep & (under | _ball_dilate(occupied, hidden_distance / grid.voxel_size))
+
+
+def _fields(grid: GridTensors, config: GeometricDetectorConfig) -> _Fields:
+    observed, deep = unobserved_classes(grid, config.deep_unobserved, config.hidden_distance)
+    obs = observed.to(torch.float32)
+    if config.unobserved == "occupied":
+        S = torch.where(observed, grid.tsdf, -torch.ones_like(grid.tsdf))
+    elif config.unobserved == "penalize":
+        unobs = torch.where(deep, -torch.ones_like(grid.tsdf), torch.full_like(grid.tsdf, SHALLOW_UNOBSERVED_TSDF))
+        S = torch.where(observed, grid.tsdf, unobs)
+    else:
+        raise ValueError(f"GeometricDetectorConfig.unobserved must be 'penalize' or 'occupied', got {config.unobserved!r}")
     gx, gy, gz = torch.gradient(S, spacing=grid.voxel_size)
     T_tw = grid.T_task_world()
     R = grid.resolution
@@ -212,7 +309,13 @@ class AntipodalDetector:
         if c.line_step <= 0:
             raise ValueError(f"GeometricDetectorConfig.line_step must be > 0, got {c.line_step}")
         self._dirs = approach_directions(c.tilt_deg, c.n_azimuth)
+        if c.unobserved not in ("penalize", "occupied"):
+            raise ValueError(f"GeometricDetectorConfig.unobserved must be 'penalize' or 'occupied', got {c.unobserved!r}")
+        if c.unobserved_penalty < 0:
+            raise ValueError(f"GeometricDetectorConfig.unobserved_penalty must be >= 0, got {c.unobserved_penalty}")
         self._finger_points, self._palm_points = self._collision_points()
+        self.last_stats: dict[str, int] = {}
+        """Candidates left after each stage of the latest :meth:`detect` call (why no grasp passed)."""
 
     # -- geometry ------------------------------------------------------------------------------
     def _collision_points(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -312,12 +415,37 @@ class AntipodalDetector:
         ``view_dir`` (3,) is the world optical axis of the latest view (adds approaches along it);
         ``generator`` seeds the candidate sampling (same seed, same grasps).
         """
-        c, g = self.config, self.gripper
         grid = GridTensors.of(volume)
-        fields = _fields(grid)
-        gen = _as_generator(generator)
-        dev = grid.device
-        centres, rot, src = self._sample(grid, fields, bbox, view_dir, gen)
+        fields = _fields(grid, self.config)
+        centres, rot, src = self._sample(grid, fields, bbox, view_dir, _as_generator(generator))
+        return self._evaluate(fields, centres, rot, src, bbox)
+
+    @torch.no_grad()
+    def score(
+        self, volume: TSDFVolume | TSDFSnapshot, T_world_grasp: NDArray[np.floating], bbox: Bbox | None = None
+    ) -> GraspSet:
+        """Check and score given grasps: ``T_world_grasp`` (N, 4, 4) or (4, 4), world frame.
+
+        Runs the same tests as :meth:`detect` on exactly these poses (no sampling; the contacts
+        must lie in ``bbox`` grown by ``bbox_margin`` only when a bbox is given): the returned
+        grasps are those that pass, re-centred between their contacts along the closing axis,
+        best first; ``extras["index"]`` (K,) is each one's row in the input.
+        """
+        grid = GridTensors.of(volume)
+        fields = _fields(grid, self.config)
+        T = torch.as_tensor(np.asarray(T_world_grasp, dtype=np.float64).reshape(-1, 4, 4), dtype=torch.float32,
+                            device=grid.device)
+        src = torch.full((len(T),), -1, dtype=torch.long, device=grid.device)
+        return self._evaluate(fields, T[:, :3, 3].contiguous(), T[:, :3, :3].contiguous(), src, bbox)
+
+    def _evaluate(
+        self, fields: _Fields, centres: torch.Tensor, rot: torch.Tensor, src: torch.Tensor, bbox: Bbox | None
+    ) -> GraspSet:
+        """Tests and score of candidates: centres (N, 3) world, rotations (N, 3, 3) world, approach
+        source (N,); see the module docstring. Returns the passing grasps, best first."""
+        c, g = self.config, self.gripper
+        dev = centres.device
+        index = torch.arange(len(centres), device=dev)
         W = g.max_width
         tol = c.contact_tolerance
         f32 = dict(dtype=torch.float32, device=dev)
@@ -341,31 +469,40 @@ class AntipodalDetector:
         yr = _crossing(S, ys, ir, ir - 1)
         width_c = yr - yl
         keep &= (width_c >= c.min_width) & (width_c <= W - 2 * c.min_clearance)
+        if bbox is not None:  # both contacts on the target, not one on a neighbour
+            lo = torch.as_tensor(np.asarray(bbox.lo) - c.bbox_margin, **f32)
+            hi = torch.as_tensor(np.asarray(bbox.hi) + c.bbox_margin, **f32)
+            for y_c in (yl, yr):
+                p_c = centres + y_c[:, None] * rot[:, :, 1]
+                keep &= ((p_c >= lo) & (p_c <= hi)).all(1)
         # observed-ness at the contacts (only for the survivors)
         k1 = torch.nonzero(keep).squeeze(1)
         o = fields.o_at(torch.stack([cg[k1] + yl[k1, None] * yg[k1], cg[k1] + yr[k1, None] * yg[k1]], 1))
         obs_c = o.amin(1) if len(k1) else o.new_zeros(0)
+        n_line = len(k1)
         k1 = k1[obs_c >= c.min_observed]
         obs_c = obs_c[obs_c >= c.min_observed]
         shift = 0.5 * (yl + yr)[k1]
         half_w = 0.5 * width_c[k1]
         centres = centres[k1] + shift[:, None] * rot[k1, :, 1]
-        rot, src = rot[k1], src[k1]
+        rot, src, index = rot[k1], src[k1], index[k1]
 
         # 2. collision of the opened gripper at the re-centred pose: fingers, then the palm
         cg = fields.to_grid(centres)
         axes_g = fields.dir_to_grid(rot.transpose(1, 2))  # (N, 3 axes, 3) grid displacement per metre
         clearance = torch.full((len(centres),), float("inf"), **f32)
+        unobs = torch.zeros((2, len(centres)), **f32)  # unobserved share of the finger / palm points
         alive = torch.arange(len(centres), device=dev)
-        for P in (self._finger_points, self._palm_points):
+        for part, P in enumerate((self._finger_points, self._palm_points)):
             Pt = torch.as_tensor(P, **f32)
             pts = cg[alive, None] + torch.einsum("pa,nag->npg", Pt, axes_g[alive])
             smin = fields.s_at(pts).amin(1) * fields.trunc if len(alive) else clearance[:0]
             clearance[alive] = torch.minimum(clearance[alive], smin)
+            unobs[part, alive] = 1.0 - fields.o_at(pts).mean(1) if len(alive) else clearance[:0]
             alive = alive[smin >= c.min_clearance]
-        centres, rot, src, half_w, obs_c, shift, cg, axes_g, clearance = (
+        centres, rot, src, half_w, obs_c, shift, cg, axes_g, clearance, unobs, index = (
             centres[alive], rot[alive], src[alive], half_w[alive], obs_c[alive], shift[alive], cg[alive],
-            axes_g[alive], clearance[alive])
+            axes_g[alive], clearance[alive], unobs[:, alive], index[alive])
 
         # 3. closing sweep over the pad lines, the contact patch and its normals
         px, pz = torch.as_tensor(c.pad_x, **f32), torch.as_tensor(c.pad_z, **f32)
@@ -382,6 +519,9 @@ class AntipodalDetector:
         yw_s = sides[None, :, None] * yw[:, None]  # (N, 2, M_w) signed offsets along y
         S2 = fields.s_at(base[:, :, None, None] + yw_s[:, None, :, :, None] * axes_g[:, None, None, None, 1])  # (N, L, 2, M_w)
         occ2 = S2 < 0
+        # unobserved share of the closing path (each line from just inside its contact out to the open finger)
+        O2 = fields.o_at(base[:, :, None, None] + yw_s[:, None, :, :, None] * axes_g[:, None, None, None, 1])
+        u_sweep = 1.0 - O2.mean((1, 2, 3))
         mi2 = torch.arange(M_w, device=dev)
         hit_side = occ2.any(3)  # (N, L, 2)
         i_o = torch.where(occ2, mi2, torch.full_like(mi2, -1)).amax(3).clamp(min=0)  # outermost occupied
@@ -407,16 +547,34 @@ class AntipodalDetector:
         yax = rot[:, :, 1]
         cos_min = torch.minimum((n_r * yax).sum(1), -(n_l * yax).sum(1))
         theta = torch.arccos(cos_min.clamp(-1.0, 1.0))
+        # the faces' tilt across the pad from where the pad lines meet them (robust where the
+        # TSDF's gradient rounds a box's corner: a closing axis 30 deg off a face can show
+        # averaged normals within the cone there, but not contact offsets that are level)
+        theta = torch.maximum(theta, torch.maximum(_tilt(lx, y_r, in_r), _tilt(lx, -y_l, in_l)))
         fc = math.radians(c.friction_cone_deg)
         ok &= (theta <= fc) & in_r.any(1) & in_l.any(1)
+        # the measures, each in [0, 1] (1 = best), then the score: a product of factors
+        # 1 - weight * (1 - measure) (weights calibrated on SAPIEN, see the config)
         antipodality = (1.0 - (theta / fc) ** 4).clamp(0.0, 1.0)
-        f_clear = (clearance / c.clearance_scale).clamp(0.0, 1.0)
+        m_clear = (clearance / c.clearance_scale).clamp(0.0, 1.0)
         f_obs = ((obs_c - c.min_observed) / max(1.0 - c.min_observed, 1e-6)).clamp(0.0, 1.0)
-        quality = antipodality * patch * f_clear * f_obs
-        ok &= quality > 0
+        u_finger = 0.5 * (unobs[0] + u_sweep)
+        tilt = torch.rad2deg(torch.arccos((-rot[:, 2, 2]).clamp(-1.0, 1.0)))
+        side = ((tilt - c.side_approach_from_deg) / max(90.0 - c.side_approach_from_deg, 1e-6)).clamp(0.0, 1.0)
+        ok &= (antipodality * patch * f_obs) > 0
+        quality = ((1.0 - c.antipodality_weight * (1.0 - antipodality))
+                   * (1.0 - c.patch_weight * (1.0 - patch))
+                   * (1.0 - c.clearance_weight * (1.0 - m_clear))
+                   * (1.0 - c.observed_weight * (1.0 - f_obs))
+                   * (1.0 - c.side_approach_weight * side))
+        if c.unobserved == "penalize":
+            quality = quality * (1.0 - u_finger).clamp(0.0, 1.0) ** c.unobserved_penalty
+        quality = quality.clamp(0.0, 1.0)
         width = (2.0 * half_w + c.width_margin).clamp(0.0, min(W, W_MAX))
 
         i3 = torch.nonzero(ok).squeeze(1)
+        self.last_stats = {"candidates": len(keep), "closing_line": n_line, "observed_contacts": len(k1),
+                           "collision_free": len(alive), "passed": len(i3)}
         order = i3[torch.argsort(-quality[i3], stable=True)]
         if c.max_grasps > 0:
             order = order[: c.max_grasps]
@@ -434,10 +592,30 @@ class AntipodalDetector:
                 "patch": np_(patch[order]),
                 "clearance": np_(clearance[order]),
                 "observed": np_(f_obs[order]),
+                "unobserved": np_(u_finger[order]),
+                "unobserved_fingers": np_(unobs[0, order]),
+                "unobserved_palm": np_(unobs[1, order]),
+                "unobserved_sweep": np_(u_sweep[order]),
                 "approach_source": src[order].cpu().numpy().astype(np.int64),
                 "shift": np_(shift[order]),
+                "index": index[order].cpu().numpy().astype(np.int64),
             },
         )
+
+
+def _tilt(x: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Angle (N,) radians of the least-squares line through the points ``(x (L,), y (N, L))`` weighted by
+    ``w`` (N, L) bool: the slope of the contact offsets across the pad (0 where the weighted
+    points do not span two x positions)."""
+    wf = w.to(y.dtype)
+    n = wf.sum(1).clamp(min=1.0)
+    xm = (wf * x[None]).sum(1) / n
+    ym = (wf * y).sum(1) / n
+    dx = x[None] - xm[:, None]
+    sxx = (wf * dx * dx).sum(1)
+    sxy = (wf * dx * (y - ym[:, None])).sum(1)
+    slope = torch.where(sxx > 1e-12, sxy / sxx.clamp(min=1e-12), torch.zeros_like(sxx))
+    return torch.atan(slope.abs())
 
 
 def _crossing(S: torch.Tensor, ys: torch.Tensor, i_free: torch.Tensor, i_occ: torch.Tensor) -> torch.Tensor:
