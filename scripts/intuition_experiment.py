@@ -109,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
             fig.colorbar(sc, ax=axes[r].tolist(), fraction=0.02)
         fig.savefig(out / "intuition_cases.png", dpi=110)
         print(f"wrote {out / 'intuition_cases.png'}")
+    # what the depth branch imagines for held-out grasp views never fused into the input
+    from acevis.train.plots import plot_imagined_depth
+
+    unseen = [s for s in idx if ds.sample_type[s] == 1][:3]
+    if unseen:
+        print(f"wrote {plot_imagined_depth(model, ds, unseen, out / 'imagined_depth.png')}")
     return 0
 
 

@@ -71,8 +71,10 @@ class BatchBuilder:
     """Builds :class:`Batch` es from a dataset (see module docstring)."""
 
     def __init__(self, ds: GraspDataset, grasps_per_sample: int = 16, rays_per_sample: int = 128,
-                 pos_fraction: float = 0.5, augment: bool = True, seed: int = 0) -> None:
+                 pos_fraction: float = 0.5, augment: bool = True, seed: int = 0,
+                 target_ray_fraction: float = 0.5) -> None:
         self.ds = ds
+        self.target_ray_fraction = float(target_ray_fraction)
         self.G = int(grasps_per_sample)
         self.N = int(rays_per_sample)
         self.pos_fraction = float(pos_fraction)
@@ -103,8 +105,9 @@ class BatchBuilder:
     def build(self, samples: NDArray[np.integer], train: bool = True, all_grasps: bool = False,
               rays: str = "random", max_rays: int | None = None) -> Batch:
         """A batch for dataset ``samples``. ``train``: balanced grasps + augmentation; ``all_grasps``:
-        every grasp of the view (padded, no balancing); ``rays``: "random" (N valid rays) or "target"
-        (up to ``max_rays`` rays whose true point lies in the target bbox)."""
+        every grasp of the view (padded, no balancing); ``rays``: "random" (N valid rays, a
+        ``target_ray_fraction`` of them from the target bbox when it is visible) or "target" (up to
+        ``max_rays`` rays whose true point lies in the target bbox)."""
         ds, size, R = self.ds, self.ds.size, self.ds.resolution
         samples = np.asarray(samples, dtype=np.int64)
         B = len(samples)
@@ -146,9 +149,14 @@ class BatchBuilder:
                 cand = np.flatnonzero(in_t)
                 nmax = max_rays or len(cand)
                 ri = cand if len(cand) <= nmax else self.rng.choice(cand, nmax, replace=False)
-            else:
+            else:  # a share from the target bbox (what grasping needs to imagine), the rest anywhere
                 cand = np.flatnonzero(valid)
-                ri = self.rng.choice(cand, size=min(self.N, len(cand)), replace=False) if len(cand) else cand
+                tgt = np.flatnonzero(in_t)
+                n_t = min(len(tgt), int(round(self.N * self.target_ray_fraction)))
+                ri_t = self.rng.choice(tgt, size=n_t, replace=False) if n_t else tgt[:0]
+                rest = np.setdiff1d(cand, ri_t, assume_unique=True)
+                n_r = min(self.N - n_t, len(rest))
+                ri = np.concatenate([ri_t, self.rng.choice(rest, size=n_r, replace=False) if n_r else rest[:0]])
             per.append(dict(grid=grid, cen=cen, view=view, ang=ang, wid=wid, lab=lab, G=G_s, T_cam=T_cam,
                             d=dirs_task[ri], t=depth[ri] / size, in_t=in_t[ri]))
         G = max([p["G"] for p in per] + [1])

@@ -40,3 +40,57 @@ def plot_history(metrics_jsonl: str | Path, out_png: str | Path, title: str = "A
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_imagined_depth(model, ds, samples, out_png: str | Path, hw: tuple[int, int] = (60, 80)) -> Path:
+    """For dataset ``samples`` (TSDF + grasp view): the true depth of the grasp view, the depth the
+    model imagines there (``imagine_depth``, 'grid' and 'exact'), their difference inside the cube,
+    and the imagined grasp-quality map of the view's centres."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import torch
+
+    from acevis.core.imagine import SceneFeatures, imagine_depth, predict_grasps_world, quality_maps
+
+    intr = ds.intrinsics.scaled(hw[1], hw[0])
+    fig, axes = plt.subplots(len(samples), 5, figsize=(15, 2.9 * len(samples)), squeeze=False)
+    for r, s in enumerate(samples):
+        t, v = int(ds.sample_tsdf[s]), int(ds.sample_view[s])
+        sc = int(ds.tsdf_scene[t])
+        T_wt = ds.scene_T_world_task[sc]
+        with torch.no_grad():
+            planes = model.encode(torch.as_tensor(ds.tsdf_grid[t].astype(np.float32))[None, None])
+        feats = SceneFeatures(planes, T_wt, ds.size)
+        T_wc = T_wt @ ds.view_T_task_cam[v].astype(np.float64)
+        grid = imagine_depth(model, feats, T_wc[None], intr, mode="grid")[0]
+        exact = imagine_depth(model, feats, T_wc[None], intr, mode="exact")[0]
+        true = ds.view_depth[v].astype(np.float32)
+        ys = (np.arange(hw[0]) * true.shape[0] / hw[0]).astype(int)
+        xs = (np.arange(hw[1]) * true.shape[1] / hw[1]).astype(int)
+        true = true[np.ix_(ys, xs)]
+        sl = ds.view_grasp_slice(v)
+        c_world = ds.grasp_centre[sl].astype(np.float64) + T_wt[:3, 3]
+        g = predict_grasps_world(model, feats, c_world, T_wc[None, :3, 2])
+        qm = quality_maps(c_world, g["quality"], T_wc[None], intr)[0]
+        lo, hi = np.nanpercentile(np.where(true > 0, true, np.nan), [1, 99])
+        seen = "seen" if v in set(ds.tsdf_views[t].tolist()) else "unseen"
+        for j, (img, title, kw) in enumerate((
+            (true, f"true depth ({seen} view)", dict(vmin=lo, vmax=hi, cmap="viridis")),
+            (np.where(grid > 0, grid, np.nan), "imagined depth (grid)", dict(vmin=lo, vmax=hi, cmap="viridis")),
+            (np.where(exact > 0, exact, np.nan), "imagined depth (exact)", dict(vmin=lo, vmax=hi, cmap="viridis")),
+            (np.where((exact > 0) & (true > 0), 100 * np.abs(exact - true), np.nan), "|error| (cm)", dict(vmin=0, vmax=3, cmap="magma")),
+            (qm, "imagined quality map", dict(vmin=0, vmax=1, cmap="coolwarm")),
+        )):
+            im = axes[r, j].imshow(img, **kw)
+            axes[r, j].set_title(title, fontsize=9)
+            axes[r, j].axis("off")
+            fig.colorbar(im, ax=axes[r, j], fraction=0.04)
+    fig.tight_layout()
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

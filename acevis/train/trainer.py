@@ -65,6 +65,11 @@ class TrainConfig:
     """Loss weight of the width term (positives)."""
     w_depth: float = 1.0
     """Loss weight of the depth L1 (normalised units)."""
+    target_ray_fraction: float = 0.5
+    """Share of each sample's depth rays drawn from pixels that see the target bbox."""
+    variance_lr_scale: float = 10.0
+    """Learning-rate multiplier of NeuS's variance (inv_s = exp(10 variance)) so the surface can
+    sharpen within a CPU-sized number of steps."""
     max_steps_per_epoch: int = 0
     """Cap on steps per epoch (0 = one pass over the training grasps)."""
     max_steps: int = 0
@@ -132,7 +137,10 @@ class Trainer:
             ex = obj.get("extra", {})
             self.opt = self._make_opt()
             if "optimizer" in ex:
-                self.opt.load_state_dict(ex["optimizer"])
+                try:
+                    self.opt.load_state_dict(ex["optimizer"])
+                except ValueError as e:  # parameter groups changed (e.g. a new per-group lr)
+                    print(f"train: optimizer state of {last} not reused ({e}); Adam moments start afresh")
             self.epoch, self.step = int(ex.get("epoch", 0)), int(ex.get("step", 0))
             self.elapsed, self.best_auc = float(ex.get("elapsed", 0.0)), float(ex.get("best_auc", -1.0))
             if ex.get("builder_rng") is not None:
@@ -156,14 +164,19 @@ class Trainer:
         if len(self.train_idx) == 0:
             raise ValueError(f"train: no training samples in {self.data_dir} (val_fraction={cfg.val_fraction} took them all)")
         self.builder = BatchBuilder(self.ds, cfg.grasps_per_sample, cfg.rays_per_sample, cfg.pos_fraction,
-                                    cfg.augment, cfg.seed)
+                                    cfg.augment, cfg.seed, cfg.target_ray_fraction)
         if rng_state is not None:
             self.builder.rng = rng_state
         self.val_builder = BatchBuilder(self.ds, cfg.grasps_per_sample, cfg.rays_per_sample, cfg.pos_fraction,
                                         False, cfg.seed + 1)
 
     def _make_opt(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
+        var = [p for n, p in self.model.named_parameters() if n == "variance"]
+        rest = [p for n, p in self.model.named_parameters() if n != "variance"]
+        groups = [{"params": rest}]
+        if var:
+            groups.append({"params": var, "lr": self.cfg.lr * self.cfg.variance_lr_scale, "weight_decay": 0.0})
+        return torch.optim.Adam(groups, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
 
     @property
     def steps_per_epoch(self) -> int:
