@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-from acevis.core.geometry import Bbox, CameraIntrinsics, invert, look_at, task_frame_for_bbox, transform_points
+from acevis.core.geometry import (
+    Bbox,
+    CameraIntrinsics,
+    look_at,
+    task_frame_for_bbox,
+)
 from acevis.core.imagine import ModelGraspDetector, encode_volume, imagine, quality_maps
 from acevis.core.model import ACENBVModel
 from acevis.core.records import CandidateView

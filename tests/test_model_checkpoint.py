@@ -7,7 +7,14 @@ import io
 import pytest
 import torch
 
-from acevis.core.model import ACENBVModel, CheckpointError, ModelConfig, checkpoint_hash, load_model, save_checkpoint
+from acevis.core.model import (
+    ACENBVModel,
+    CheckpointError,
+    ModelConfig,
+    checkpoint_hash,
+    load_model,
+    save_checkpoint,
+)
 from acevis.core.model.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
 
 

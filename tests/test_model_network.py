@@ -11,7 +11,7 @@ from acevis.core.grasp import reference_axes, rotation_from_view_angle
 from acevis.core.model import ACENBVModel, ModelConfig
 from acevis.core.model.grasp_decoder import grasp_query_points, reference_axes_torch
 from acevis.core.model.render import camera_rays_task
-from acevis.train.losses import depth_loss, grasp_losses, total_loss, LossWeights
+from acevis.train.losses import LossWeights, depth_loss, grasp_losses, total_loss
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from acevis.core.geometry import CameraIntrinsics, look_at, task_frame_for_bbox, Bbox, invert
+from acevis.core.geometry import Bbox, CameraIntrinsics, invert, look_at, task_frame_for_bbox
 from acevis.core.model import ACENBVModel, ModelConfig
 from acevis.core.model.network import grid_sdf_fn
 from acevis.core.model.render import camera_rays_task, ray_cube_intersect, render_depth

@@ -86,11 +86,11 @@ def run(opts: BenchOptions) -> list[BenchResult]:
             feats = encode_volume(model, vol)
             t_enc, b_enc = _times(lambda: encode_volume(model, vol), repeat=rep)
 
-            def batched(depth):
+            def batched(depth, feats=feats):
                 feats.sdf_grid = None  # the depth grid is decoded anew every step, count it
                 return imagine(model, feats, bbox, views, intr, depth_hw=(30, 40) if depth else None, centres=centres)
 
-            def per_view(depth):
+            def per_view(depth, feats=feats):
                 feats.sdf_grid = None
                 for k in range(K):
                     if depth:

@@ -108,7 +108,7 @@ class BatchBuilder:
         every grasp of the view (padded, no balancing); ``rays``: "random" (N valid rays, a
         ``target_ray_fraction`` of them from the target bbox when it is visible) or "target" (up to
         ``max_rays`` rays whose true point lies in the target bbox)."""
-        ds, size, R = self.ds, self.ds.size, self.ds.resolution
+        ds, size = self.ds, self.ds.size
         samples = np.asarray(samples, dtype=np.int64)
         B = len(samples)
         per = []
@@ -136,7 +136,7 @@ class BatchBuilder:
                 if len(gi):
                     Rg = Tr[:3, :3] @ rotation_from_view_angle(view, ang)
                     view, ang = view_angle_from_rotation(Rg)
-                corners = np.array([[bb[i], bb[j], bb[l]] for i in (0, 3) for j in (1, 4) for l in (2, 5)])
+                corners = np.array([[bb[i], bb[j], bb[k]] for i in (0, 3) for j in (1, 4) for k in (2, 5)])
                 corners = corners @ Tr[:3, :3].T + Tr[:3, 3]
                 bb = np.concatenate([corners.min(0), corners.max(0)])
             # rays: pixels whose true surface point lies in the cube (or in the target bbox)

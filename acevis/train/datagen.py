@@ -118,7 +118,7 @@ def sample_views(rng: np.random.Generator, centre: NDArray, n: int, cfg: Datagen
     dist = rng.uniform(cfg.distance_min, cfg.distance_max, n)
     eye = centre + dist[:, None] * np.stack([np.sin(pol) * np.cos(az), np.sin(pol) * np.sin(az), np.cos(pol)], 1)
     aim = centre + rng.normal(0, 0.01, (n, 3))
-    return np.stack([look_at(e, a) for e, a in zip(eye, aim)])
+    return np.stack([look_at(e, a) for e, a in zip(eye, aim, strict=True)])
 
 
 # ---------------------------------------------------------------------------------------------- generator
@@ -253,8 +253,8 @@ class SceneLabeller:
             k = int(rng.integers(2, min(4, nv) + 1))
             views = sorted(int(x) for x in rng.choice(nv, size=k, replace=False))
             vol = TSDFVolume(T_world_task)
-            wsum = sum(singles[j][1] for j in views)
-            tsum = sum(singles[j][0] * singles[j][1] for j in views)
+            wsum = torch.stack([singles[j][1] for j in views]).sum(0)
+            tsum = torch.stack([singles[j][0] * singles[j][1] for j in views]).sum(0)
             vol.weight = wsum
             vol.tsdf = torch.where(wsum > 0, tsum / wsum.clamp(min=1.0), torch.ones_like(wsum))
             ti = len(rec.tsdf_grids)
@@ -404,7 +404,7 @@ def run_datagen(cfg: DatagenConfig, out: str | Path, workers: int = 1, show_prog
     bar.close()
     wall = time.perf_counter() - t0
     new = [stats[i] for i in todo if i in stats]
-    tot = {k: sum(int(s.get(k, 0)) for s in new) for k in ("labels", "positives", "physics_trials", "scenes")}
+    tot: dict[str, Any] = {k: sum(int(s.get(k, 0)) for s in new) for k in ("labels", "positives", "physics_trials", "scenes")}
     tot.update(seconds=wall, labels_per_s=tot["labels"] / wall if wall else 0.0,
                physics_trials_per_s=tot["physics_trials"] / wall if wall else 0.0, shards_written=len(new),
                shards_skipped=len(done & set(range(n_shards))))

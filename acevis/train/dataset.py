@@ -77,14 +77,14 @@ def pack_scenes(scenes: list[SceneRecord]) -> dict[str, NDArray]:
         out["scene_seed"].append(sc.seed)
         out["scene_T_world_task"].append(np.asarray(sc.T_world_task, np.float64))
         out["scene_target_bbox"].append(np.asarray(sc.target_bbox, np.float32).reshape(6))
-        for g, views in zip(sc.tsdf_grids, sc.tsdf_views):
+        for g, views in zip(sc.tsdf_grids, sc.tsdf_views, strict=True):
             out["tsdf_grid"].append(np.asarray(g, np.float16))
             out["tsdf_scene"].append(si)
             row = np.full(MAX_FUSED, -1, np.int16)
             vv = [nv + v for v in views][:MAX_FUSED]
             row[: len(vv)] = vv
             out["tsdf_views"].append(row)
-        for T, d, gr in zip(sc.view_T_task_cam, sc.view_depth, sc.view_grasps):
+        for T, d, gr in zip(sc.view_T_task_cam, sc.view_depth, sc.view_grasps, strict=True):
             out["view_T_task_cam"].append(np.asarray(T, np.float32))
             out["view_scene"].append(si)
             out["view_depth"].append(np.asarray(d, np.float16))
@@ -104,13 +104,13 @@ def pack_scenes(scenes: list[SceneRecord]) -> dict[str, NDArray]:
     arrays: dict[str, NDArray] = {}
     dtypes = {"scene_seed": np.int64, "tsdf_scene": np.int32, "view_scene": np.int32, "sample_tsdf": np.int32,
               "sample_view": np.int32, "sample_type": np.uint8}
-    for k, v in out.items():
+    for k, vals in out.items():
         if k.startswith("grasp_"):
-            arrays[k] = np.concatenate(v) if v else np.zeros((0, 3) if k == "grasp_centre" else (0,), np.float32)
+            arrays[k] = np.concatenate(vals) if vals else np.zeros((0, 3) if k == "grasp_centre" else (0,), np.float32)
         elif k in dtypes:
-            arrays[k] = np.asarray(v, dtype=dtypes[k])
+            arrays[k] = np.asarray(vals, dtype=dtypes[k])
         else:
-            arrays[k] = np.stack(v) if v else np.zeros((0,))
+            arrays[k] = np.stack(vals) if vals else np.zeros((0,))
     arrays["view_grasp_start"] = np.asarray(starts, np.int64)
     return arrays
 
@@ -121,7 +121,7 @@ def write_shard(path: str | Path, arrays: dict[str, NDArray], meta: dict[str, An
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")
     m = dict(meta, version=SHARD_VERSION)
-    np.savez_compressed(tmp, meta=np.asarray(json.dumps(m)), **arrays)
+    np.savez_compressed(tmp, meta=np.asarray(json.dumps(m)), **arrays)  # type: ignore[arg-type]
     tmp.replace(path)
     return file_sha256(path)
 
@@ -179,6 +179,25 @@ class GraspDataset:
     ``view_depth``; ``size``/``resolution`` describe the TSDF cube.
     """
 
+    scene_seed: NDArray[np.int64]
+    scene_T_world_task: NDArray[np.float64]
+    scene_target_bbox: NDArray[np.float32]
+    tsdf_grid: NDArray[np.float16]
+    tsdf_scene: NDArray[np.int32]
+    tsdf_views: NDArray[np.int16]
+    view_T_task_cam: NDArray[np.float32]
+    view_scene: NDArray[np.int32]
+    view_depth: NDArray[np.float16]
+    view_grasp_start: NDArray[np.int64]
+    grasp_centre: NDArray[np.float32]
+    grasp_angle: NDArray[np.float32]
+    grasp_width: NDArray[np.float32]
+    grasp_label: NDArray[np.uint8]
+    grasp_source: NDArray[np.uint8]
+    sample_tsdf: NDArray[np.int32]
+    sample_view: NDArray[np.int32]
+    sample_type: NDArray[np.uint8]
+
     def __init__(self, arrays: dict[str, NDArray], meta: dict[str, Any]) -> None:
         self.arrays = arrays
         self.meta = meta
@@ -203,7 +222,7 @@ class GraspDataset:
     def concatenate(parts: list[tuple[dict[str, NDArray], dict[str, Any]]], names: list[str] | None = None) -> GraspDataset:
         names = names or [f"part {i}" for i in range(len(parts))]
         meta0 = parts[0][1]
-        for (a, m), n in zip(parts, names):
+        for (_, m), n in zip(parts, names, strict=True):
             for key in ("intrinsics", "resolution", "size"):
                 if m.get(key) != meta0.get(key):
                     raise DatasetError(f"{n}: meta {key}={m.get(key)!r} differs from {names[0]}'s {meta0.get(key)!r}")

@@ -25,7 +25,7 @@ def render_spheres(intr: CameraIntrinsics, T_world_cam: NDArray, centres: NDArra
     d = rays @ R.T
     best = np.full(len(d), np.inf)
     a = np.sum(d * d, 1)
-    for c, r in zip(centres, radii):
+    for c, r in zip(centres, radii, strict=True):
         oc = t - c
         b = 2 * d @ oc
         cc = oc @ oc - r**2
@@ -40,7 +40,7 @@ def render_spheres(intr: CameraIntrinsics, T_world_cam: NDArray, centres: NDArra
 
 
 def _ray_blocked(c: NDArray, v: NDArray, centres: NDArray, radii: NDArray, skip: int) -> bool:
-    for i, (s, r) in enumerate(zip(centres, radii)):
+    for i, (s, r) in enumerate(zip(centres, radii, strict=True)):
         if i == skip:
             continue
         w = s - c

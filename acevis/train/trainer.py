@@ -13,7 +13,7 @@ import json
 import math
 import subprocess
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +24,8 @@ from acevis.core.model import ACENBVModel, ModelConfig, save_checkpoint
 from acevis.core.model.checkpoint import load_checkpoint, model_from_checkpoint
 from acevis.train.batch import Batch, BatchBuilder
 from acevis.train.dataset import GraspDataset, dataset_hash, shard_paths
-from acevis.train.losses import LossWeights, depth_loss, grasp_losses, total_loss
 from acevis.train.evaluate import evaluate
+from acevis.train.losses import LossWeights, depth_loss, grasp_losses, total_loss
 
 
 @dataclass
@@ -173,7 +173,7 @@ class Trainer:
     def _make_opt(self) -> torch.optim.Optimizer:
         var = [p for n, p in self.model.named_parameters() if n == "variance"]
         rest = [p for n, p in self.model.named_parameters() if n != "variance"]
-        groups = [{"params": rest}]
+        groups: list[dict[str, Any]] = [{"params": rest}]
         if var:
             groups.append({"params": var, "lr": self.cfg.lr * self.cfg.variance_lr_scale, "weight_decay": 0.0})
         return torch.optim.Adam(groups, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
@@ -191,14 +191,14 @@ class Trainer:
         r = 0.1 + (2.0 - 0.1) * min(1.0, self.step / steps)
         return torch.maximum(tn, b.r_depth - r), torch.minimum(tf, b.r_depth + r)
 
-    def losses(self, b: Batch, train: bool = True) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    def losses(self, b: Batch, train: bool = True) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         from acevis.core.model.render import ray_cube_intersect
 
         m = self.model
         planes = m.encode(b.grids)
         pred = m.predict_grasps(planes, b.g_centre, b.g_view)
         terms = grasp_losses(pred, b.g_label, b.g_angle, b.g_width, b.g_mask, m.cfg.w_max)
-        outs = {"grasp": pred}
+        outs: dict[str, Any] = {"grasp": pred}
         if m.cfg.use_nvs and bool(b.r_mask.any()):
             tn, tf, hit = ray_cube_intersect(b.r_o, b.r_d)
             near, far = self._depth_range(b, tn, tf) if train else (tn, tf)
@@ -266,7 +266,7 @@ class Trainer:
                                                            spe * cfg.batch_samples))
             bar = tqdm(range(spe), desc=f"epoch {self.epoch + 1}/{cfg.epochs}", disable=not self.show_progress,
                        dynamic_ncols=True, mininterval=5.0)
-            run = {}
+            run: dict[str, float] = {}
             for s in bar:
                 logs = self.train_step(order[s * cfg.batch_samples : (s + 1) * cfg.batch_samples])
                 for k, v in logs.items():

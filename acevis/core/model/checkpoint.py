@@ -165,9 +165,9 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     path = Path(path) if path is not None else DEFAULT_CHECKPOINT
     obj = load_checkpoint(path, verify=verify)
     model = model_from_checkpoint(obj, path)
-    model.checkpoint_path = str(path)  # type: ignore[attr-defined]
-    model.checkpoint_hash = _file_sha256(path)  # type: ignore[attr-defined]
-    model.checkpoint_meta = dict(obj.get("meta", {}))  # type: ignore[attr-defined]
+    setattr(model, "checkpoint_path", str(path))  # noqa: B010 (attributes for recordings)
+    setattr(model, "checkpoint_hash", _file_sha256(path))  # noqa: B010
+    setattr(model, "checkpoint_meta", dict(obj.get("meta", {})))  # noqa: B010
     return model.to(device).eval()
 
 

@@ -61,7 +61,7 @@ class UNet2D(nn.Module):
             if i < len(self.down) - 1:
                 skips.append(x)
                 x = F.max_pool2d(x, 2)
-        for up_t, up_c in zip(self.up_t, self.up_c):
+        for up_t, up_c in zip(self.up_t, self.up_c, strict=True):
             x = up_t(x)
             x = up_c(torch.cat([x, skips.pop()], 1))
         return self.out(x)

@@ -22,6 +22,8 @@ the paper's concatenation, which a fully-connected first layer does not care abo
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -81,10 +83,12 @@ class GraspDecoder(nn.Module):
         self.cfg = cfg
         H = cfg.grasp_hidden
         self.fc_in = nn.Linear(cfg.grasp_in_dim, H)
-        self.blocks0 = nn.ModuleList([nn.Linear(H, H) for _ in range(cfg.grasp_blocks)])
-        self.blocks1 = nn.ModuleList([nn.Linear(H, H) for _ in range(cfg.grasp_blocks)])
-        for lin in self.blocks1:
+        b0 = [nn.Linear(H, H) for _ in range(cfg.grasp_blocks)]
+        b1 = [nn.Linear(H, H) for _ in range(cfg.grasp_blocks)]
+        for lin in b1:
             nn.init.zeros_(lin.weight)
+        self.blocks0 = nn.ModuleList(b0)
+        self.blocks1 = nn.ModuleList(b1)
         self.fc_out = nn.Linear(H, 4)
 
     @staticmethod
@@ -125,7 +129,7 @@ class GraspDecoder(nn.Module):
             h = part if h is None else h.add_(part)
             start += d
         assert h is not None and start == W.shape[1]
-        for l0, l1 in zip(self.blocks0, self.blocks1):
+        for l0, l1 in zip(cast(list[nn.Linear], list(self.blocks0)), cast(list[nn.Linear], list(self.blocks1)), strict=True):
             if inplace:
                 t = self._lin(l0, F.relu(h))
                 h.add_(self._lin(l1, t.relu_()))

@@ -8,6 +8,7 @@ number of views x centres and depth for any rays from the same planes.
 
 from __future__ import annotations
 
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -26,14 +27,14 @@ class SDFDecoder(nn.Module):
     def __init__(self, in_dim: int, hidden: int = 64, layers: int = 2) -> None:
         super().__init__()
         dims = [in_dim] + [hidden] * layers
-        self.hidden = nn.ModuleList([nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:])])
+        self.hidden = nn.ModuleList([nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:], strict=True)])
         self.out = nn.Linear(dims[-1], 1)
         nn.init.constant_(self.out.bias, 0.05)
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         """``f (B, D, N)`` -> sdf ``(B, N)``."""
         B = f.shape[0]
-        for lin in self.hidden:
+        for lin in cast(list[nn.Linear], list(self.hidden)):
             f = F.relu(torch.baddbmm(lin.bias[None, :, None], lin.weight.expand(B, -1, -1), f))
         return torch.baddbmm(self.out.bias[None, :, None], self.out.weight.expand(B, -1, -1), f)[:, 0]
 
@@ -162,7 +163,7 @@ def model_flops(cfg: ModelConfig, n_grasps: int, n_depth_points: int = 0, n_enco
     samp = 2 * 4 * cfg.point_dim
     grasp = n_grasps * (2 * grasp_mac + n_pts * samp)
     dims = [cfg.point_dim] + [cfg.sdf_hidden] * cfg.sdf_layers + [1]
-    sdf_mac = sum(a * b for a, b in zip(dims[:-1], dims[1:]))
+    sdf_mac = sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=True))
     depth = n_depth_points * (2 * sdf_mac + samp)
     R, C, b = cfg.resolution, cfg.feat_dim, cfg.unet_base
     enc = 2 * 27 * C * R**3
