@@ -7,6 +7,7 @@ its .sha256) where acevis loads the default model from.
 
 examples:
   acevis train --data data/ace --out runs/ace --epochs 20
+  acevis train --data data/ace --out runs/ace --evaluate runs/ace/best.pt   held-out metrics only
   acevis train --data data/ace --out runs/ace --resume --export acevis/core/model/weights/ace_nbv.pt
 """
 
@@ -16,6 +17,10 @@ import argparse
 import json
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from acevis.train.trainer import TrainConfig
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -27,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if it exists")
     p.add_argument("--export", default="", help="after training copy OUT/best.pt (+ .sha256) to this path")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--evaluate", default="", metavar="CHECKPOINT",
+                   help="do not train: evaluate CHECKPOINT on every held-out sample of --data, write OUT/eval.json")
     add_config_arguments(p, TrainConfig, title="training")
 
 
@@ -35,6 +42,8 @@ def main(args: argparse.Namespace) -> int:
     from acevis.train.trainer import TrainConfig, Trainer
 
     cfg = config_from_args(TrainConfig, args)
+    if args.evaluate:
+        return _evaluate(args, cfg)
     tr = Trainer(args.data, args.out, cfg, resume=args.resume, show_progress=not args.quiet)
     print(f"train: {tr.ds.summary()} | {len(tr.train_idx)} train / {len(tr.val_idx)} val samples, "
           f"{tr.steps_per_epoch} steps per epoch, model {tr.model.count_parameters()} parameters")
@@ -50,4 +59,29 @@ def main(args: argparse.Namespace) -> int:
         digest = sidecar.read_text().split()[0]
         sidecar.write_text(f"{digest}  {dst.name}\n")
         print(f"train: exported {src} -> {dst}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace, cfg: TrainConfig) -> int:
+    import time
+
+    import torch
+
+    from acevis.core.model import load_model
+    from acevis.train.dataset import GraspDataset, dataset_hash
+    from acevis.train.evaluate import evaluate
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    model = load_model(args.evaluate)
+    ds = GraspDataset.load(args.data)
+    _, val = ds.split_by_scene(cfg.val_fraction, cfg.seed)
+    t0 = time.perf_counter()
+    m = evaluate(model, ds, val, max_rays=cfg.val_rays)
+    m.update(checkpoint=str(args.evaluate), checkpoint_hash=model.checkpoint_hash, data_hash=dataset_hash(args.data),
+             data_summary=ds.summary(), seconds=time.perf_counter() - t0)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "eval.json").write_text(json.dumps(m, indent=1))
+    print(json.dumps({k: v for k, v in m.items() if k not in ("by_type", "data_summary")}, indent=1))
     return 0
