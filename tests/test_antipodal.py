@@ -104,7 +104,7 @@ def test_score_is_the_documented_product(full_grasps):
     # grasps near the edge of the friction cone score well below the execution threshold; a
     # weak contact patch alone costs little (on SAPIEN it hardly changes the outcome)
     poor = ex["antipodality"] < 0.5
-    assert poor.any() and q[poor].max() < 0.76 < LoopConfig().q_min
+    assert poor.any() and q[poor].max() < 1 - 0.5 * c.antipodality_weight < LoopConfig().q_min
     small_patch = (ex["patch"] < 0.6) & ~poor
     assert small_patch.any() and q[small_patch].max() > q[poor].max()
     # horizontal approaches are discounted (the arm behind the hand is not modelled)

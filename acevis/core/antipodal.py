@@ -126,16 +126,16 @@ class GeometricDetectorConfig:
     """Thinnest object part to grasp (contact distance, metres)."""
     width_margin: float = 0.01
     """Added to the contact distance for the reported opening width (metres)."""
-    antipodality_weight: float = 0.5
+    antipodality_weight: float = 0.3
     """Score factor ``1 - w (1 - antipodality)``, antipodality = ``1 - (theta / cone)^4`` (theta: the worse
     angle between a contact normal and the closing axis). 1: the factor falls to 0 at the cone's edge;
     on SAPIEN (friction 0.8) grasps at the edge of the 20 deg cone still succeed ~80-90 %."""
     patch_weight: float = 0.1
     """Score factor ``1 - w (1 - patch)``, patch = share of the pad lines near the centre touching observed
     surface at the contact (1: proportional to the patch)."""
-    clearance_weight: float = 0.2
+    clearance_weight: float = 0.1
     """Score factor ``1 - w (1 - min(1, clearance / clearance_scale))``."""
-    observed_weight: float = 0.2
+    observed_weight: float = 0.25
     """Score factor ``1 - w (1 - observed)``, observed = how far the contacts' share of observed voxels
     is above ``min_observed`` (0 there, 1 fully observed)."""
     side_approach_from_deg: float = 60.0
