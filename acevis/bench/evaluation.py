@@ -70,6 +70,49 @@ def _run(policies: list[str], episodes: int, workers: int, log: str, seed_base: 
     return 3600.0 * n / wall, _steady_eph(res.new_rows), res.new_rows
 
 
+def recording_cost(policies: list[str], episodes: int, seed_base: int, folder: Path) -> dict[str, float]:
+    """Paired, in-process: CPU seconds of the episodes themselves and of writing their
+    recordings afterwards (the same records, unthreaded), per format. Less noisy than comparing
+    two evaluations: the same episodes, measured back to back in one process."""
+    import torch
+
+    from acevis.core.loop import LoopConfig, run_episode
+    from acevis.core.policies import make_policy
+    from acevis.core.protocols import ListSink
+    from acevis.eval.recording import make_episode_sinks, warm_up_recording
+    from acevis.sim import SimSource
+    from acevis.sim.config import SimConfig
+
+    torch.set_num_threads(1)
+    warm_up_recording()
+    src = SimSource(SimConfig())
+    out = {"episode": 0.0, "both": 0.0, "mcap": 0.0, "rrd": 0.0, "n": 0.0}
+    try:
+        src.observe(src.reset(0).T_world_cam0)  # warm-up (shader compile)
+        for name in policies:
+            policy = make_policy(name)
+            for i in range(episodes):
+                buf = ListSink()
+                c0 = time.process_time()
+                run_episode(src, policy, seed_base + i, buf, LoopConfig())
+                out["episode"] += time.process_time() - c0
+                for fmt in ("both", "mcap", "rrd"):
+                    c0 = time.process_time()
+                    sink = make_episode_sinks(folder / f"{fmt}-{name}-{i}", threaded=False, fmt=fmt)
+                    for m in buf.starts:
+                        sink.start(m)
+                    for r in buf.steps:
+                        sink.step(r)
+                    for e in buf.ends:
+                        sink.end(e)
+                    sink.close()
+                    out[fmt] += time.process_time() - c0
+                out["n"] += 1
+    finally:
+        src.close()
+    return out
+
+
 def run(opts: BenchOptions) -> list[BenchResult]:
     policies = opts.extra.get("policies", "fixed-traj,breyer-ig").split(",")
     episodes = int(opts.extra.get("episodes", 2 if opts.quick else 8))
@@ -115,4 +158,10 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                 BenchResult("eval", f"{tag}: recording size per episode",
                             sum(f.stat().st_size for f in files) / max(1, len(rows)) / 1e6, "MB", ""),
             ]
+        paired = recording_cost(policies, max(1, episodes // 2), 210_000, root / "paired")
+        n = max(1.0, paired["n"])
+        for fmt in ("both", "mcap", "rrd"):
+            out.append(BenchResult("eval", f"recording CPU / episode CPU, {fmt} (paired, in-process)",
+                                   100.0 * paired[fmt] / paired["episode"], "%",
+                                   f"{paired[fmt] / n:.3f} s vs {paired['episode'] / n:.3f} s per episode"))
     return out
