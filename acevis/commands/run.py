@@ -117,9 +117,15 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out or f"out/{args.policy}-seed{args.seed}")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    from acevis.core.model.checkpoint import CheckpointError
+
+    try:
+        policy = make_policy(args.policy, policy_cfg)
+    except (CheckpointError, ValueError, FileNotFoundError) as e:
+        print(f"acevis run: policy {args.policy}: {e}", file=sys.stderr)
+        return 2
     with console.status("starting the source ..."):
         source = build_source(args)
-        policy = make_policy(args.policy, policy_cfg)
     run_config = {
         "command": "run",
         "policy": args.policy,

@@ -21,6 +21,8 @@ class DetectorChoice:
 
     detector: Literal["geometric", "model"] = "geometric"
     """Grasp detector on the TSDF: 'geometric' (model-free antipodal) or 'model' (the ACE-NBV network)."""
+    checkpoint: str = ""
+    """Model checkpoint for detector=model ('' = the shipped one)."""
 
 
 @dataclass
@@ -35,7 +37,7 @@ class CandidateViewConfig:
     """Azimuths per polar angle (every 360/n degrees)."""
 
 
-def make_detector(kind: str, device: str = "cpu") -> GraspDetector:
+def make_detector(kind: str, device: str = "cpu", checkpoint: str = "") -> GraspDetector:
     """The geometric antipodal detector or the learned one (lazy imports)."""
     if kind == "geometric":
         from acevis.core.antipodal import AntipodalDetector
@@ -44,7 +46,7 @@ def make_detector(kind: str, device: str = "cpu") -> GraspDetector:
     if kind == "model":
         from acevis.core.imagine import ModelGraspDetector
 
-        return ModelGraspDetector(device=device)
+        return ModelGraspDetector(checkpoint=checkpoint or None, device=device)
     raise ValueError(f"unknown detector {kind!r}: choose 'geometric' or 'model'")
 
 

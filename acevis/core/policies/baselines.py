@@ -28,7 +28,7 @@ class InitialView(PolicyBase):
 
 @register_policy("initial-view", InitialViewConfig, "grasp from the initial view only")
 def _make_initial(cfg: InitialViewConfig) -> InitialView:
-    return InitialView(make_detector(cfg.detector))
+    return InitialView(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
 
 
 @dataclass
@@ -43,7 +43,7 @@ class TopView(PolicyBase):
     name = "top-view"
 
     def __init__(self, cfg: TopViewConfig) -> None:
-        super().__init__(make_detector(cfg.detector))
+        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
         self.cfg = cfg
 
     def first_view(self, setup: EpisodeSetup) -> NDArray[np.float64]:
@@ -77,7 +77,7 @@ class FixedTrajectory(PolicyBase):
     stop_on_quality = False
 
     def __init__(self, cfg: FixedTrajectoryConfig) -> None:
-        super().__init__(make_detector(cfg.detector))
+        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
         self.cfg = cfg
         self.poses: NDArray[np.float64] = np.zeros((0, 4, 4))
 

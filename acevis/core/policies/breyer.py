@@ -41,7 +41,7 @@ class BreyerIG(PolicyBase):
     name = "breyer-ig"
 
     def __init__(self, cfg: BreyerIGConfig) -> None:
-        super().__init__(make_detector(cfg.detector))
+        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
         self.cfg = cfg
 
     def plan(self, ctx: StepContext) -> Plan:
