@@ -99,7 +99,7 @@ class GeometricDetectorConfig:
     """Deep unobserved voxels within this of an observed occupied voxel are obstacles (inside an
     object or right behind a seen surface); deep ones farther from every seen surface (outside the
     views) count like shadows (metres; 'penalize' mode)."""
-    unobserved_penalty: float = 1.0
+    unobserved_penalty: float = 0.5
     """Score factor ``(1 - u) ** unobserved_penalty``, u = share of the fingers' volume and their
     closing path (from the contacts out to the opened fingers) that is unobserved ('penalize' mode;
     0: no penalty)."""
@@ -126,11 +126,11 @@ class GeometricDetectorConfig:
     """Thinnest object part to grasp (contact distance, metres)."""
     width_margin: float = 0.01
     """Added to the contact distance for the reported opening width (metres)."""
-    antipodality_weight: float = 0.3
+    antipodality_weight: float = 0.2
     """Score factor ``1 - w (1 - antipodality)``, antipodality = ``1 - (theta / cone)^4`` (theta: the worse
     angle between a contact normal and the closing axis). 1: the factor falls to 0 at the cone's edge;
     on SAPIEN (friction 0.8) grasps at the edge of the 20 deg cone still succeed ~80-90 %."""
-    patch_weight: float = 0.1
+    patch_weight: float = 0.05
     """Score factor ``1 - w (1 - patch)``, patch = share of the pad lines near the centre touching observed
     surface at the contact (1: proportional to the patch)."""
     clearance_weight: float = 0.1
