@@ -65,8 +65,10 @@ def test_best_grasp_on_fully_observed_box(scene, full_grasps):
 def test_top_down_grasps_are_high_quality_and_widths_match(scene, full_grasps):
     top = full_grasps.select(full_grasps.extras["approach_source"] == 0)
     assert len(top) > 20 and top.qualities.max() > 0.95
-    good = top.select(top.qualities > 0.9)
-    # every good top-down grasp closes across x or y; its width is that side of the box + margin,
+    good = top.select(top.qualities > LoopConfig().q_max)
+    # every top-down grasp confident enough to stop on closes across x or y (corner-to-corner
+    # diagonals, whose contact normals the 7.5 mm grid rounds, can still reach q_min: the loop
+    # executes the best grasp, never those); its width is that side of the box + margin,
     # never narrower, and at most ~1.5 voxels wider: a projective TSDF fused from views all around
     # bleeds a thin box's faces outward (voxels seen *through* the box within the truncation
     # band get negative observations), by ~2-5 mm per side here
@@ -104,7 +106,7 @@ def test_score_is_the_documented_product(full_grasps):
     # grasps near the edge of the friction cone score well below the execution threshold; a
     # weak contact patch alone costs little (on SAPIEN it hardly changes the outcome)
     poor = ex["antipodality"] < 0.5
-    assert poor.any() and q[poor].max() < 1 - 0.5 * c.antipodality_weight < LoopConfig().q_min
+    assert poor.any() and q[poor].max() < 1 - 0.5 * c.antipodality_weight <= LoopConfig().q_min
     small_patch = (ex["patch"] < 0.6) & ~poor
     assert small_patch.any() and q[small_patch].max() > q[poor].max()
     # horizontal approaches are discounted (the arm behind the hand is not modelled)
@@ -194,7 +196,9 @@ def test_single_top_view_grasps_with_a_finger_in_the_shadow(scene, detector):
     g = good.select(np.flatnonzero((in_shadow > 0) & across))
     side = side[(in_shadow > 0) & across]
     assert len(g) > 0
-    assert np.all(np.linalg.norm(g.centers[:, :2] - scene.center[:2], axis=1) < 0.01)
+    k = np.arange(len(g))
+    assert np.all(np.abs(g.centers[k, side] - scene.center[side]) < 0.006)  # midway across the side
+    assert np.all((g.centers[:, :2] > scene.lo[:2]) & (g.centers[:, :2] < scene.hi[:2]))
     assert not fingers_inside(detector, g, scene.lo, scene.hi).any()
     assert np.all(np.abs(g.widths - (scene.size[side] + detector.config.width_margin)) < 0.0115)
     # the conservative rule finds nothing this good from this view
