@@ -153,11 +153,11 @@ class _Fields:
     """Sampling fields over the task cube, read with ``grid_sample`` at *grid coordinates*
     (``g = M p_world + m`` in [-1, 1]^3, axis order (k, j, i); see :meth:`to_grid`).
 
-    S (1, 1, R, R, R), Obs (= O, 1, 1, R, R, R), grad (1, 3, R, R, R) of S in task axes per metre.
+    SO (1, 2, R, R, R): S and O (one ``grid_sample`` reads both), grad (1, 3, R, R, R) of S in task
+    axes per metre.
     """
 
-    S: torch.Tensor
-    Obs: torch.Tensor
+    SO: torch.Tensor
     grad: torch.Tensor
     M: torch.Tensor  # (3, 3) world -> grid coordinates (linear part)
     m: torch.Tensor  # (3,)
@@ -182,11 +182,16 @@ class _Fields:
 
     def s_at(self, g: torch.Tensor) -> torch.Tensor:
         """S at grid points (..., 3) -> (...)."""
-        return self._sample(self.S, g)[..., 0]
+        return self._sample(self.SO[:, :1], g)[..., 0]
 
     def o_at(self, g: torch.Tensor) -> torch.Tensor:
         """O at grid points (..., 3) -> (...)."""
-        return self._sample(self.Obs, g)[..., 0]
+        return self._sample(self.SO[:, 1:], g)[..., 0]
+
+    def so_at(self, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """S and O at grid points (..., 3) -> two (...) tensors, one sampling pass."""
+        so = self._sample(self.SO, g)
+        return so[..., 0], so[..., 1]
 
     def normal_at(self, g: torch.Tensor) -> torch.Tensor:
         """Unit outward normals (world) (..., 3) at grid points (..., 3) (zero where the gradient vanishes)."""
@@ -262,7 +267,7 @@ def _fields(grid: GridTensors, config: GeometricDetectorConfig) -> _Fields:
     m = perm @ (T_tw[:3, 3] / grid.voxel_size - 0.5) * (2.0 / (R - 1)) - 1.0
     f32 = dict(dtype=torch.float32, device=grid.device)
     return _Fields(
-        S[None, None].contiguous(), obs[None, None].contiguous(), torch.stack([gx, gy, gz])[None].contiguous(),
+        torch.stack([S, obs])[None].contiguous(), torch.stack([gx, gy, gz])[None].contiguous(),
         torch.as_tensor(M, **f32), torch.as_tensor(m, **f32), torch.as_tensor(T_tw[:3, :3], **f32), grid.trunc,
     )
 
@@ -496,9 +501,10 @@ class AntipodalDetector:
         for part, P in enumerate((self._finger_points, self._palm_points)):
             Pt = torch.as_tensor(P, **f32)
             pts = cg[alive, None] + torch.einsum("pa,nag->npg", Pt, axes_g[alive])
-            smin = fields.s_at(pts).amin(1) * fields.trunc if len(alive) else clearance[:0]
+            s_p, o_p = fields.so_at(pts)
+            smin = s_p.amin(1) * fields.trunc if len(alive) else clearance[:0]
             clearance[alive] = torch.minimum(clearance[alive], smin)
-            unobs[part, alive] = 1.0 - fields.o_at(pts).mean(1) if len(alive) else clearance[:0]
+            unobs[part, alive] = 1.0 - o_p.mean(1) if len(alive) else clearance[:0]
             alive = alive[smin >= c.min_clearance]
         centres, rot, src, half_w, obs_c, shift, cg, axes_g, clearance, unobs, index = (
             centres[alive], rot[alive], src[alive], half_w[alive], obs_c[alive], shift[alive], cg[alive],
@@ -517,10 +523,10 @@ class AntipodalDetector:
         yw = w0[:, None] + u[None] * (0.5 * W - w0)[:, None]  # (N, M_w) outward distances
         sides = torch.tensor([1.0, -1.0], **f32)
         yw_s = sides[None, :, None] * yw[:, None]  # (N, 2, M_w) signed offsets along y
-        S2 = fields.s_at(base[:, :, None, None] + yw_s[:, None, :, :, None] * axes_g[:, None, None, None, 1])  # (N, L, 2, M_w)
+        # (N, L, 2, M_w) samples; O2: the unobserved share of the closing path (each line from
+        # just inside its contact out to the open finger)
+        S2, O2 = fields.so_at(base[:, :, None, None] + yw_s[:, None, :, :, None] * axes_g[:, None, None, None, 1])
         occ2 = S2 < 0
-        # unobserved share of the closing path (each line from just inside its contact out to the open finger)
-        O2 = fields.o_at(base[:, :, None, None] + yw_s[:, None, :, :, None] * axes_g[:, None, None, None, 1])
         u_sweep = 1.0 - O2.mean((1, 2, 3))
         mi2 = torch.arange(M_w, device=dev)
         hit_side = occ2.any(3)  # (N, L, 2)
