@@ -43,6 +43,11 @@ class TrainConfig:
     rays of a depth image per batch). Each ray costs 64 + 4 x 32 SDF evaluations."""
     lr: float = 2e-4
     """Adam learning rate (paper: 2e-4)."""
+    lr_schedule: str = "constant"
+    """'constant' (the paper), or 'plateau': halve the learning rate when the validation AUC has not
+    improved for ``lr_patience`` epochs (down to lr / 16)."""
+    lr_patience: int = 3
+    """Epochs without a better validation AUC before a 'plateau' step."""
     weight_decay: float = 0.0
     """Adam weight decay."""
     pos_fraction: float = 0.5
@@ -136,6 +141,12 @@ class Trainer:
             self.model = model_from_checkpoint(obj, last).to(self.device)
             ex = obj.get("extra", {})
             self.opt = self._make_opt()
+            self.sched = self._make_sched()
+            if ex.get("scheduler") and self.sched is not None:
+                try:
+                    self.sched.load_state_dict(ex["scheduler"])
+                except (KeyError, ValueError):
+                    pass
             if "optimizer" in ex:
                 try:
                     self.opt.load_state_dict(ex["optimizer"])
@@ -152,7 +163,17 @@ class Trainer:
         else:
             self.model = ACENBVModel(mcfg).to(self.device)
             self.opt = self._make_opt()
+            self.sched = self._make_sched()
         self.weights = LossWeights(cfg.w_quality, cfg.w_rotation, cfg.w_width, cfg.w_depth)
+
+    def _make_sched(self) -> torch.optim.lr_scheduler.ReduceLROnPlateau | None:
+        if self.cfg.lr_schedule == "constant":
+            return None
+        if self.cfg.lr_schedule != "plateau":
+            raise ValueError(f"train: lr_schedule must be 'constant' or 'plateau', got {self.cfg.lr_schedule!r}")
+        mins = [g["lr"] / 16 for g in self.opt.param_groups]
+        return torch.optim.lr_scheduler.ReduceLROnPlateau(self.opt, mode="max", factor=0.5,
+                                                          patience=self.cfg.lr_patience, min_lr=mins)
 
     def _load_data(self) -> None:
         cfg = self.cfg
@@ -240,7 +261,8 @@ class Trainer:
         }
 
     def _save(self, metrics: dict[str, Any]) -> None:
-        extra = {"optimizer": self.opt.state_dict(), "epoch": self.epoch, "step": self.step, "elapsed": self.elapsed,
+        extra = {"optimizer": self.opt.state_dict(), "epoch": self.epoch,
+                 "scheduler": self.sched.state_dict() if self.sched is not None else None, "step": self.step, "elapsed": self.elapsed,
                  "best_auc": self.best_auc, "builder_rng": json.dumps(self.builder.rng.bit_generator.state)}
         save_checkpoint(self.out / "last.pt", self.model, self._meta(metrics), extra=extra)
         auc = metrics.get("auc", float("nan"))
@@ -283,6 +305,9 @@ class Trainer:
             metrics = self.validate()
             metrics.update({"epoch": self.epoch, "step": self.step, "hours": self.elapsed / 3600,
                             "train": {k: round(v, 5) for k, v in run.items()}})
+            if self.sched is not None and isinstance(metrics.get("auc"), float) and metrics["auc"] == metrics["auc"]:
+                self.sched.step(metrics["auc"])
+            metrics["lr"] = self.opt.param_groups[0]["lr"]
             self.history.append(metrics)
             with open(self.out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(metrics) + "\n")
