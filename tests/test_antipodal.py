@@ -7,7 +7,12 @@ import pytest
 import torch
 from box_scene import BoxScene
 
-from acevis.core.antipodal import AntipodalDetector, GeometricDetectorConfig, approach_directions, unobserved_classes
+from acevis.core.antipodal import (
+    AntipodalDetector,
+    GeometricDetectorConfig,
+    approach_directions,
+    unobserved_classes,
+)
 from acevis.core.geometry import Bbox, look_at, make_pose, transform_points
 from acevis.core.grasp import W_MAX, GraspSet
 from acevis.core.loop import LoopConfig

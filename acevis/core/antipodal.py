@@ -1,54 +1,77 @@
 """Model-free antipodal grasp detection on the TSDF (batched torch).
 
 The detector samples thousands of parallel-jaw grasp candidates around the target, rejects those
-whose gripper would hit anything that is occupied *or unobserved* (conservative: weight-0 voxels
-count as occupied), and scores the rest by how antipodal, well supported, clear and observed
-their contacts are. Everything runs as a few batched tensor passes (trilinear ``grid_sample``
-over all candidate points at once), each pass only over the candidates the previous one kept.
+whose gripper would hit an obstacle (observed occupied space, and unobserved space that is likely
+solid, see below), and scores the rest by how antipodal, well supported, clear and observed their
+contacts are and how much of the fingers' volume was never seen. Everything runs as a few batched
+tensor passes (trilinear ``grid_sample`` over all candidate points at once), each pass only over
+the candidates the previous one kept.
 
 Frames: the grasp frame of :mod:`acevis.core.grasp` (+z approach, +y closing axis, origin
 between the finger pads, fingertips at ``+tip_offset``); results are in the world frame.
 
+Unobserved space (``unobserved = "penalize"``, the default; :func:`unobserved_classes`). From a
+single view the thin wedges beside an object, exactly where a finger of a top-down grasp goes,
+are never seen; counting them as occupied (``unobserved = "occupied"``, the old rule) rejects
+nearly every single-view grasp. Unobserved voxels are split by what the observations around them
+say:
+
+* *shadow*: an observed free voxel within ``deep_unobserved`` (1.5 cm): free for the tests;
+* *hidden*: farther from observed free space, and within ``hidden_distance`` (3 cm) of an
+  observed occupied voxel or under one in its column (world z): inside an object or right behind
+  a seen surface, an obstacle like observed occupied space;
+* *remote*: the rest, far from anything seen (outside the views, e.g. above the scene at the edge
+  of a close-up top view, where the 20 cm palm often reaches): free for the tests.
+
+The unobserved share ``u`` of the fingers and their closing path lowers the score instead.
+
 Fields sampled from the TSDF (task frame, trilinear):
 
-* ``S`` = tsdf where observed, -1 where unobserved: ``S < 0`` is "not known to be free".
+* ``S`` = tsdf where observed, -1 at obstacles among the unobserved voxels, +0.25 at the others
+  ('penalize'; -1 at every unobserved voxel with 'occupied'): ``S < 0`` is "an obstacle".
   ``S * trunc`` approximates the distance to the nearest surface (along the camera rays).
 * ``O`` = share of observed voxels around a point, in [0, 1].
 * ``grad S`` (central differences): the outward surface normal at contacts.
 
-Pipeline per call:
+Pipeline per call (:meth:`AntipodalDetector.detect`; :meth:`AntipodalDetector.score` runs steps
+2-5 on given poses):
 
 1. Candidates: centres near the observed target surface (voxels with tsdf <= 0 in the bbox,
    moved a random distance inward along the normal) plus uniform ones in the bbox; approach
    directions top-down, tilted on the upper hemisphere, and along the latest view; in-plane
    angles in [0, pi) (half-turn symmetry), half of them aligned with the local surface normal.
 2. Closing line through the centre: the centre must be inside the object; the two contacts are
-   where the line leaves it on either side; both must lie on *observed* surface. The grasp is
-   re-centred midway between the contacts (the Panda's fingers close symmetrically).
+   where the line leaves it on either side; both must lie on *observed* surface (share of
+   observed voxels >= ``min_observed``) and inside the target bbox grown by ``bbox_margin``. The
+   grasp is re-centred midway between the contacts (the Panda's fingers close symmetrically).
 3. Collision: fingers opened to ``max_width`` and the palm, sampled on a grid of points, must
-   keep ``min_clearance`` from anything not known to be free.
-4. Closing sweep: lines across the finger pads (``pad_x`` x ``pad_z``) must meet nothing before
-   the object's contacts on the central line; the pad lines near the centre that touch the
-   object there form the contact patch; contact normals are averaged over the patch.
-5. Score = antipodality x patch x clearance x observed-ness, each in [0, 1]:
-   antipodality ``1 - (theta / cone)^4`` with theta the worse angle between a contact normal and
-   the closing axis (flat inside the cone, falling at its edge); patch = share of the pad lines
-   near the centre touching the object; clearance = min distance of the opened gripper to
-   anything not known free over ``clearance_scale``; observed-ness from the contacts' share of
-   observed voxels. Width = central contact distance + ``width_margin``, clipped to
-   [0, ``max_width``].
+   keep ``min_clearance`` from every obstacle.
+4. Closing sweep: lines across the finger pads (``pad_x`` x ``pad_z``) must meet no obstacle
+   before the object's contacts on the central line; the pad lines near the centre that touch the
+   object there form the contact patch; contact normals are averaged over the patch, and the
+   faces' tilt across the pad is read from where the lines meet them (theta is the worse of the
+   two: the TSDF rounds a box's corners, so averaged normals alone can look antipodal there).
+5. Score: a product of factors ``1 - w (1 - m)`` over the measures m in [0, 1] (antipodality
+   ``1 - (theta / cone)^4``; patch = share of the pad lines near the centre touching the object;
+   clearance = min distance of the opened gripper to an obstacle over ``clearance_scale``;
+   observed-ness of the contacts), a side-approach factor for near-horizontal approaches, and
+   ``(1 - u) ** unobserved_penalty``. The weights are calibrated on SAPIEN packed scenes (arm
+   execution): over 120 evaluation episodes, executed grasps with q >= 0.9 succeeded 98-100 %
+   (docs/results/detector_calibration.md). Width = central contact distance + ``width_margin``,
+   clipped to [0, ``max_width``].
 
 Known bias: a projective TSDF fused from views all around bleeds thin objects' faces outward by
 a few millimetres (voxels just outside a face are also seen *through* the object within the
 truncation band, and those negative observations pull the average down), so widths come out
-~2-5 mm per side wider than the object on a 7.5 mm grid.
+~2-5 mm per side wider than the object on a 7.5 mm grid. The same band marks a few millimetres
+of a single view's shadow behind an object's top edge as occupied.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -86,23 +109,24 @@ class GeometricDetectorConfig:
     line_step: float = 0.002
     """Spacing of the samples along closing lines (metres)."""
     unobserved: Literal["penalize", "occupied"] = "penalize"
-    """How unobserved (weight-0) voxels count. 'occupied': as obstacles everywhere (the conservative
-    rule: from one view the thin shadows beside an object, where a finger goes, reject nearly every
-    grasp). 'penalize': only *deep* unobserved space (farther than ``deep_unobserved`` from any
-    observed free voxel: inside objects, behind them, outside the camera's view) is an obstacle;
-    shallow unobserved space counts as free for the collision and closing tests, and the share of
-    the gripper's volume in it lowers the score (``unobserved_penalty``)."""
+    """How unobserved (weight-0) voxels count. 'occupied': every one is an obstacle (the old
+    conservative rule: from one view the thin shadows beside an object, where a finger goes, reject
+    nearly every grasp; measured on SAPIEN, 0 % success from the initial or the top view, all
+    aborts). 'penalize': only *hidden* unobserved space (far from observed free space and inside or
+    behind a seen surface, see :func:`unobserved_classes`) is an obstacle; the rest is free for the
+    collision and closing tests and its share of the fingers' volume lowers the score
+    (``unobserved_penalty``)."""
     deep_unobserved: float = 0.015
-    """Unobserved voxels farther than this from every observed free voxel are *deep* (metres;
-    'penalize' mode); nearer ones are shadows (free, penalized)."""
+    """'penalize': unobserved voxels with an observed free voxel within this (metres) are shadows
+    (never obstacles); the others are deep."""
     hidden_distance: float = 0.03
-    """Deep unobserved voxels within this of an observed occupied voxel are obstacles (inside an
-    object or right behind a seen surface); deep ones farther from every seen surface (outside the
-    views) count like shadows (metres; 'penalize' mode)."""
+    """'penalize': deep unobserved voxels within this (metres) of an observed occupied voxel, or
+    under one in their column, are obstacles (inside an object or right behind a seen surface);
+    deep ones with no seen surface near or above them (outside the views) are not."""
     unobserved_penalty: float = 0.5
-    """Score factor ``(1 - u) ** unobserved_penalty``, u = share of the fingers' volume and their
-    closing path (from the contacts out to the opened fingers) that is unobserved ('penalize' mode;
-    0: no penalty)."""
+    """'penalize': score factor ``(1 - u) ** unobserved_penalty``, u = unobserved share of the opened
+    fingers' volume and of their closing path (from the contacts out to the fingers), averaged
+    (0: no penalty). On SAPIEN grasps with u in 0.03-0.14 still succeeded ~95 %."""
     min_clearance: float = 0.001
     """Fingers (opened to max width) and palm must stay this far from any obstacle: observed
     occupied space and unobserved space as ``unobserved`` says (metres)."""
@@ -127,23 +151,27 @@ class GeometricDetectorConfig:
     width_margin: float = 0.01
     """Added to the contact distance for the reported opening width (metres)."""
     antipodality_weight: float = 0.2
-    """Score factor ``1 - w (1 - antipodality)``, antipodality = ``1 - (theta / cone)^4`` (theta: the worse
-    angle between a contact normal and the closing axis). 1: the factor falls to 0 at the cone's edge;
-    on SAPIEN (friction 0.8) grasps at the edge of the 20 deg cone still succeed ~80-90 %."""
+    """Score factor ``1 - w (1 - antipodality)``, antipodality = ``1 - (theta / cone)^4`` (theta: the
+    worse angle between a contact normal, or the face's tilt across the pad, and the closing axis;
+    theta beyond the cone is rejected). w = 1: the factor falls to 0 at the cone's edge; on SAPIEN
+    (friction 0.8, a 39 deg cone) grasps with antipodality < 0.4 still succeeded ~98 %.
+    Calibrated values of all score weights: docs/results/detector_calibration.md."""
     patch_weight: float = 0.05
-    """Score factor ``1 - w (1 - patch)``, patch = share of the pad lines near the centre touching observed
-    surface at the contact (1: proportional to the patch)."""
+    """Score factor ``1 - w (1 - patch)``, patch = share of the pad lines near the centre touching
+    observed surface at the contact (single views: typically 0.5-0.7; on SAPIEN it hardly changed
+    the outcome)."""
     clearance_weight: float = 0.1
     """Score factor ``1 - w (1 - min(1, clearance / clearance_scale))``."""
     observed_weight: float = 0.25
     """Score factor ``1 - w (1 - observed)``, observed = how far the contacts' share of observed voxels
-    is above ``min_observed`` (0 there, 1 fully observed)."""
+    is above ``min_observed`` (0 there, 1 fully observed); weakly observed contacts are where the
+    fingers closed on nothing on SAPIEN."""
     side_approach_from_deg: float = 60.0
     """Approaches tilted more than this from straight down (degrees) ramp the side-approach factor down."""
     side_approach_weight: float = 0.5
-    """Score factor ``1 - w * clip((tilt - from) / (90 - from), 0, 1)``: near-horizontal approaches often
-    fail on SAPIEN before the gripper arrives (the arm behind the hand meets the table or a
-    neighbour, which this gripper-only model does not see)."""
+    """Score factor ``1 - w * clip((tilt - from) / (90 - from), 0, 1)``: horizontal approaches failed
+    ~half the time on SAPIEN before the gripper arrived (the arm behind the hand meets the table or
+    a neighbour at the pre-grasp pose, which this gripper-only model does not see)."""
     max_grasps: int = 0
     """Return at most this many grasps, best first (0: all that pass)."""
 
@@ -265,7 +293,7 @@ def _fields(grid: GridTensors, config: GeometricDetectorConfig) -> _Fields:
     perm = np.array([[0, 0, 1], [0, 1, 0], [1, 0, 0]], dtype=np.float64)  # (i, j, k) -> (k, j, i)
     M = scale * perm @ T_tw[:3, :3]
     m = perm @ (T_tw[:3, 3] / grid.voxel_size - 0.5) * (2.0 / (R - 1)) - 1.0
-    f32 = dict(dtype=torch.float32, device=grid.device)
+    f32: dict[str, Any] = dict(dtype=torch.float32, device=grid.device)
     return _Fields(
         torch.stack([S, obs])[None].contiguous(), torch.stack([gx, gy, gz])[None].contiguous(),
         torch.as_tensor(M, **f32), torch.as_tensor(m, **f32), torch.as_tensor(T_tw[:3, :3], **f32), grid.trunc,
@@ -453,7 +481,7 @@ class AntipodalDetector:
         index = torch.arange(len(centres), device=dev)
         W = g.max_width
         tol = c.contact_tolerance
-        f32 = dict(dtype=torch.float32, device=dev)
+        f32: dict[str, Any] = dict(dtype=torch.float32, device=dev)
 
         # 1. central closing line: the centre inside, the nearest free samples on both sides, the
         #    contacts (zero crossings) there on observed surface; re-centre between them
