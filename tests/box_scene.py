@@ -3,6 +3,8 @@ standing on the table z = 0, rendered exactly (ray-slab intersection), fused int
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from acevis.core.geometry import Bbox, CameraIntrinsics, look_at, task_frame_for_bbox
@@ -52,7 +54,7 @@ class BoxScene:
     """
 
     def __init__(self, size=(0.05, 0.035, 0.08), xy=(0.5, 0.0), intr: CameraIntrinsics | None = None,
-                 neighbours: list[tuple[tuple[float, float, float], tuple[float, float]]] = ()):
+                 neighbours: Sequence[tuple[tuple[float, float, float], tuple[float, float]]] = ()):
         self.size = np.asarray(size, dtype=np.float64)
         self.lo = np.array([xy[0] - size[0] / 2, xy[1] - size[1] / 2, 0.0])
         self.hi = np.array([xy[0] + size[0] / 2, xy[1] + size[1] / 2, size[2]])
@@ -62,9 +64,9 @@ class BoxScene:
         self.intr = intr or CameraIntrinsics.from_fov(160, 120, 42.5)
         self.boxes = [(self.lo, self.hi)]
         for n_size, n_xy in neighbours:
-            n_size = np.asarray(n_size, dtype=np.float64)
-            lo = np.array([n_xy[0] - n_size[0] / 2, n_xy[1] - n_size[1] / 2, 0.0])
-            self.boxes.append((lo, lo + n_size))
+            extent = np.asarray(n_size, dtype=np.float64)
+            lo = np.array([n_xy[0] - extent[0] / 2, n_xy[1] - extent[1] / 2, 0.0])
+            self.boxes.append((lo, lo + extent))
 
     def render(self, T_world_cam: np.ndarray, intr: CameraIntrinsics | None = None) -> np.ndarray:
         return render_boxes_on_plane(intr or self.intr, T_world_cam, self.boxes)
