@@ -99,12 +99,7 @@ def recording_cost(policies: list[str], episodes: int, seed_base: int, folder: P
                 for fmt in ("both", "mcap", "rrd"):
                     c0 = time.process_time()
                     sink = make_episode_sinks(folder / f"{fmt}-{name}-{i}", threaded=False, fmt=fmt)
-                    for m in buf.starts:
-                        sink.start(m)
-                    for r in buf.steps:
-                        sink.step(r)
-                    for e in buf.ends:
-                        sink.end(e)
+                    buf.replay_into(sink)
                     sink.close()
                     out[fmt] += time.process_time() - c0
                 out["n"] += 1

@@ -209,6 +209,15 @@ class ListSink:
     def close(self) -> None:
         self.closed = True
 
+    def replay_into(self, sink: Sink) -> None:
+        """Send every kept message to ``sink`` in order (starts, steps, ends); does not close it."""
+        for m in self.starts:
+            sink.start(m)
+        for r in self.steps:
+            sink.step(r)
+        for e in self.ends:
+            sink.end(e)
+
 
 __all__ = [
     "ExecutionResult",

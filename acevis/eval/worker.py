@@ -196,17 +196,12 @@ class EpisodeWorker:
         row["cpu_time"] = time.process_time() - c0
         return row
 
-    def _replay(self, buffer: Any, folder: Path) -> None:
+    def _replay(self, buffer: ListSink, folder: Path) -> None:
         if folder.exists():
             shutil.rmtree(folder)
         sinks = self._make_sinks(folder, threaded=False)
         try:
-            for s in buffer.starts:
-                sinks.start(s)
-            for r in buffer.steps:
-                sinks.step(r)
-            for e in buffer.ends:
-                sinks.end(e)
+            buffer.replay_into(sinks)
         finally:
             sinks.close()
 
