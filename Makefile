@@ -2,8 +2,8 @@
 PY := .venv/bin/python
 ACEVIS := .venv/bin/acevis
 OUT ?= out/demo
-POLICY ?= breyer-ig
-SEED ?= 0
+POLICY ?= ace-nbv
+SEED ?= 3
 
 .PHONY: setup setup-browser demo test test-fast bench lint clean
 

@@ -36,8 +36,8 @@ def acevis(*args: str) -> None:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", default="breyer-ig", help="policy of the sim episode (ace-nbv once its checkpoint ships)")
-    p.add_argument("--seed", type=int, default=0, help="scene seed of the sim episode")
+    p.add_argument("--policy", default="ace-nbv", help="policy of the sim episode")
+    p.add_argument("--seed", type=int, default=3, help="scene seed of the sim episode (3: ace-nbv succeeds after 3 views)")
     p.add_argument("--session-seed", type=int, default=1, help="scene seed of the recorded session")
     p.add_argument("--width", type=int, default=320, help="depth width of the sim episode (keeps it a few MB)")
     p.add_argument("--height", type=int, default=240, help="depth height of the sim episode")

@@ -57,10 +57,11 @@ def test_cli_resume_and_mismatch(tmp_path, capsys):
 
 
 def test_a_policy_without_its_checkpoint_is_refused_before_anything_runs(tmp_path, capsys):
+    missing = tmp_path / "missing_no_nvs.pt"
     rc = main(["eval", "--policies", "top-view,ace-nbv-no-nvs", "--episodes", "2", "--out", str(tmp_path),
-               "--source", SRC, "--workers", "0"])
+               "--source", SRC, "--workers", "0", "--policy-arg", f"ace-nbv-no-nvs.checkpoint={missing}"])
     err = capsys.readouterr().err
-    assert rc == 2 and "policy 'ace-nbv-no-nvs' cannot be built" in err and "ace_nbv_no_nvs.pt" in err
+    assert rc == 2 and "policy 'ace-nbv-no-nvs' cannot be built" in err and "missing_no_nvs.pt" in err
     assert not (tmp_path / "episodes.csv").exists()
 
 

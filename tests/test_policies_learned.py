@@ -104,12 +104,14 @@ def test_ablation_variants_check_the_model_flags_and_no_nvs_has_no_depth():
     assert run_episode(AnalyticSource(), g, seed=0, config=LoopConfig(t_max=2, q_min=0.0)).end.n_views == 2
 
 
-def test_missing_ablation_checkpoint_names_the_file(tmp_path):
+def test_shipped_ablation_checkpoints_carry_their_flags_and_a_missing_one_names_the_file(tmp_path):
     from acevis.core.model.checkpoint import CheckpointError
-    from acevis.core.policies.learned import load_variant_model
+    from acevis.core.policies.learned import VariantMismatchError, default_checkpoint, load_variant_model
 
-    with pytest.raises(CheckpointError, match="ace_nbv_no_nvs.pt: no such file.*acevis train"):
-        load_variant_model("ace-nbv-no-nvs")
+    assert load_variant_model("ace-nbv-no-nvs").cfg.use_nvs is False
+    assert load_variant_model("ace-nbv-no-geo-ray").cfg.use_geo_ray is False
+    with pytest.raises(VariantMismatchError, match="ace_nbv.pt"):  # the full model is not an ablation
+        load_variant_model("ace-nbv-no-nvs", str(default_checkpoint("ace-nbv")))
     with pytest.raises(CheckpointError, match="nothing.pt"):
         load_variant_model("ace-nbv", str(tmp_path / "nothing.pt"))
 
