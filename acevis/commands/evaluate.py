@@ -63,8 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE, metavar="S",
                    help=f"seed of episode 0 (default {DEFAULT_SEED_BASE}, clear of training scenes)")
     p.add_argument("--log", choices=("none", "failures", "all"), default="none",
-                   help="record episodes under OUT/episodes/<policy>-seed<k>/ (default none; failures: "
-                        "buffered in memory, written only for episodes that did not succeed)")
+                   help="record episodes under OUT/episodes/<policy>-seed<k>/ (default none). Each episode is "
+                        "buffered in memory and written when it ends: all of them, or (failures) only "
+                        "those that did not succeed")
     p.add_argument("--log-format", choices=("mcap", "both", "rrd"), default="mcap",
                    help="recorded episodes as .mcap (default: ~5 %% more CPU per episode; `acevis view` and "
                         "Rerun open it), both .mcap and .rrd (~40 %% more on cheap episodes), or .rrd")

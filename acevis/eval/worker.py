@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from acevis.core.loop import EpisodeResult, LoopConfig
+from acevis.core.protocols import ListSink
 from acevis.core.records import EpisodeSetup, GraspOutcome
 
 SourceFactory = Callable[[], Any]
@@ -150,44 +151,34 @@ class EpisodeWorker:
         """Run ``task`` and return its ``episodes.csv`` row (never raises for an episode's own
         failure: the row then has outcome 'error' and the traceback's last line)."""
         from acevis.core.loop import run_episode
-        from acevis.core.protocols import ListSink
         from acevis.provenance import provenance
 
         t0, c0 = time.perf_counter(), time.process_time()
         if self._provenance is None:
             self._provenance = provenance()
         rec_dir = Path(self.spec.out_dir) / "episodes" / f"{task.policy}-seed{task.seed}"
-        sinks: Any = None
         buffer: ListSink | None = None
-        if self.spec.log == "all":
-            if rec_dir.exists():  # a torn recording of an interrupted earlier try
-                shutil.rmtree(rec_dir)
-            sinks = self._make_sinks(rec_dir, threaded=True)
-        elif self.spec.log == "failures":
-            buffer = sinks = ListSink()
+        if self.spec.log in ("all", "failures"):
+            # kept in memory and written after the episode on this thread: no writer threads
+            # competing with the other workers for the cores, and only the selected episodes cost
+            # anything (an episode killed half-way is re-run on resume, its recording with it)
+            buffer = ListSink()
         run_config = {**self.spec.run_configs.get(task.policy, {}), "seed": task.seed, "episode": task.episode}
         try:  # not an episode's failure: a broken set-up stops the evaluation
             source = self.source
             policy = self.policy(task.policy)
         except Exception as e:
-            if sinks is not None:
-                sinks.close()
             raise WorkerSetupError(f"worker {self.name}: cannot build the source or policy {task.policy!r}: "
                                    f"{type(e).__name__}: {e}") from e
         result: EpisodeResult | None = None
         error = ""
         try:
-            result = run_episode(source, policy, task.seed, sinks, self.spec.loop, run_config, self._provenance)
+            result = run_episode(source, policy, task.seed, buffer, self.spec.loop, run_config, self._provenance)
         except Exception as e:  # the episode's own failure: recorded, the evaluation goes on
             error = "".join(traceback.format_exception_only(type(e), e)).strip().replace("\n", " ")[:500]
-        finally:
-            if self.spec.log == "all" and sinks is not None:
-                sinks.close()
         success = result is not None and result.end.outcome is GraspOutcome.SUCCESS
         recording = ""
-        if self.spec.log == "all":
-            recording = str(rec_dir)
-        elif buffer is not None and not success and buffer.starts:
+        if buffer is not None and buffer.starts and (self.spec.log == "all" or not success):
             recording = str(rec_dir)
             self._replay(buffer, rec_dir)
         budget = self._budget_outcomes(result, task.seed) if result is not None else []
