@@ -104,7 +104,8 @@ def test_recorded_outcome_folder_bag_and_world_to_base(views, tmp_path):
     T_base_world = np.linalg.inv(T_world_base)
     assert np.allclose(src.recorded_views(), T_base_world @ np.stack([o.T_world_cam for o in obs]), atol=1e-9)
     ex = src.execute(_grasp(bbox))
-    assert ex.outcome is GraspOutcome.SUCCESS and ex.info["recorded"] and ex.info["recorded_lift"] == 0.1
+    assert ex.outcome is GraspOutcome.NOT_EXECUTABLE  # a recording cannot execute a grasp
+    assert ex.info["session_outcome"] == "success" and ex.info["session_lift"] == 0.1  # kept for reference
     lo, hi = src.target_bbox.lo, src.target_bbox.hi  # the bbox was converted to the base frame
     from acevis.core.geometry import transform_points
 

@@ -180,11 +180,7 @@ def test_the_bundled_session_bag_replays_through_the_engine():
         pytest.skip("recordings/ holds no recorded session yet")
     session = open_path(found[0], policy="fixed-traj")
     assert session.n_steps >= 2 and session.start.source.startswith("bag:")
-    end = session.end
-    if end.outcome.value in ("success", "failure"):  # a grasp was chosen: the bag's recorded outcome
-        assert end.info["recorded"] is True and end.info["reason"].startswith("outcome recorded in the bag")
-    else:
-        assert end.outcome.value in ("not_executable", "aborted")
+    assert session.end.outcome.value in ("not_executable", "aborted")  # a recording executes nothing
     first = session.steps[0].observation
     assert first.depth.shape == (first.intrinsics.height, first.intrinsics.width)
 

@@ -331,21 +331,19 @@ class BagSource:
         return ResolvedViews(out, ok)
 
     def execute(self, grasp: Grasp) -> ExecutionResult:
+        """A recorded session cannot execute grasps: the outcome is always ``not_executable``.
+
+        When the bag holds the outcome of the grasp executed *during the session* (``acevis
+        export-bag`` writes one), it is passed on in ``info`` as ``session_outcome`` (and
+        ``session_<key>`` for its details) for reference; it says nothing about ``grasp``."""
         self.executed.append(grasp)
         info: dict[str, Any] = {"source": self.name, "grasp_center": np.round(grasp.center, 4).tolist(),
-                                "grasp_quality": float(grasp.quality)}
+                                "grasp_quality": float(grasp.quality),
+                                "reason": "recorded session: grasps cannot be executed (not executed)"}
         if self.recorded_outcome is not None:
-            try:
-                outcome = GraspOutcome(self.recorded_outcome.get("outcome"))
-            except ValueError:
-                log.warning("%s: unknown recorded outcome %r", self.path, self.recorded_outcome)
-            else:
-                info.update(reason="outcome recorded in the bag (of the grasp executed during the session)",
-                            recorded=True, **{f"recorded_{k}": v for k, v in
-                                              (self.recorded_outcome.get("info") or {}).items()
-                                              if isinstance(v, bool | int | float | str)})
-                return ExecutionResult(outcome, info)
-        info.update(reason="recorded session: grasps cannot be executed, the outcome is unknown", recorded=False)
+            info["session_outcome"] = str(self.recorded_outcome.get("outcome"))
+            info.update({f"session_{k}": v for k, v in (self.recorded_outcome.get("info") or {}).items()
+                         if isinstance(v, bool | int | float | str)})
         return ExecutionResult(GraspOutcome.NOT_EXECUTABLE, info)
 
     def close(self) -> None:
