@@ -17,7 +17,7 @@ def render_spheres(intr: CameraIntrinsics, T_world_cam: np.ndarray, centers: np.
     rays = intr.pixel_rays().reshape(-1, 3) @ T_world_cam[:3, :3].T
     t = T_world_cam[:3, 3]
     best = np.full(len(rays), np.inf)
-    for c, r in zip(centers, radii):
+    for c, r in zip(centers, radii, strict=True):
         oc = t - c
         a = np.sum(rays * rays, 1)
         b = 2 * rays @ oc

@@ -7,6 +7,7 @@ import threading
 import numpy as np
 import pytest
 import torch
+from analytic_source import AnalyticSource
 
 from acevis.core.grasp import GraspSet
 from acevis.core.loop import LoopConfig, run_episode
@@ -14,7 +15,6 @@ from acevis.core.policies import UnknownPolicyError, make_policy
 from acevis.core.policies.base import PolicyBase
 from acevis.core.protocols import ListSink, MultiSink, ThreadedSink
 from acevis.core.records import GraspOutcome, StopReason
-from analytic_source import AnalyticSource
 
 
 class FixedQualityDetector:
@@ -100,7 +100,7 @@ def test_sinks_receive_everything_in_order_and_do_not_change_results():
                              sinks=MultiSink([a]))
     res_plain = run_episode(AnalyticSource(), policy_with("breyer-ig", [0.5, 0.6, 0.97], min_gain=-1.0), seed=1)
     assert len(a.starts) == 1 and len(a.ends) == 1 and [s.step for s in a.steps] == [0, 1, 2]
-    for x, y in zip(res_logged.steps, res_plain.steps):
+    for x, y in zip(res_logged.steps, res_plain.steps, strict=True):
         np.testing.assert_array_equal(x.tsdf.tsdf, y.tsdf.tsdf)
         assert x.chosen == y.chosen
         np.testing.assert_array_equal([c.score for c in x.candidates], [c.score for c in y.candidates])

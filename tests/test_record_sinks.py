@@ -69,7 +69,8 @@ def test_export_session_writes_a_replayable_bag(tmp_path):
     assert res.n_episode_views == 3 and res.n_frames > 3 and res.outcome == "success"
     src = record.BagSource(res.path, min_translation=0.0, min_rotation_deg=0.0)  # bbox from the bag
     assert len(src.recorded_views()) == res.n_frames
-    assert src.execute(src.reset(0) and _g(src)).outcome is GraspOutcome.SUCCESS
+    ex = src.execute(src.reset(0) and _g(src))
+    assert ex.outcome is GraspOutcome.NOT_EXECUTABLE and ex.info["session_outcome"] == "success"
     assert record.open(tmp_path / "rec" / "episode.mcap").complete
     # the episode's first view is the bag's first frame, depth to 1 mm
     ep = record.open(tmp_path / "rec" / "episode.mcap")

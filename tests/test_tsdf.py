@@ -17,7 +17,7 @@ def open3d_reference(depths, intr, poses, T_world_task):
         origin=T_world_task[:3, 3].reshape(3, 1),
     )
     pinhole = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-    for d, T in zip(depths, poses):
+    for d, T in zip(depths, poses, strict=True):
         color = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))
         rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
             color, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=3.0, convert_rgb_to_intensity=False
@@ -34,7 +34,7 @@ def test_matches_open3d_on_observed_voxels(sphere_scene, small_camera):
     depths = [render(small_camera, T) for T in poses]
     T_world_task = task_frame_for_bbox(bbox)
     vol = TSDFVolume(T_world_task)
-    for d, T in zip(depths, poses):
+    for d, T in zip(depths, poses, strict=True):
         vol.integrate(d, small_camera, T)
     ref_t, ref_w = open3d_reference(depths, small_camera, poses, T_world_task)
     ours_t, ours_w = vol.tsdf.numpy(), vol.weight.numpy()
@@ -53,7 +53,7 @@ def test_batched_equals_sequential(sphere_scene, small_camera):
     depths = np.stack([render(small_camera, T) for T in poses])
     T = task_frame_for_bbox(bbox)
     seq, bat = TSDFVolume(T), TSDFVolume(T)
-    for d, P in zip(depths, poses):
+    for d, P in zip(depths, poses, strict=True):
         seq.integrate(d, small_camera, P)
     bat.integrate(depths, small_camera, poses)
     np.testing.assert_allclose(seq.tsdf.numpy(), bat.tsdf.numpy(), atol=1e-5)

@@ -63,7 +63,7 @@ class EpisodeSetup:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-class GraspOutcome(str, enum.Enum):
+class GraspOutcome(str, enum.Enum):  # noqa: UP042 (str() and format() of members stay as they are)
     """How an episode ended."""
 
     SUCCESS = "success"
@@ -77,7 +77,7 @@ class GraspOutcome(str, enum.Enum):
     cannot reach it; the outcome is unknown."""
 
 
-class StopReason(str, enum.Enum):
+class StopReason(str, enum.Enum):  # noqa: UP042
     """Why the loop stopped after a step (or ``CONTINUE`` when it went on)."""
 
     CONTINUE = "continue"
