@@ -26,7 +26,6 @@ from browser import (
     untrained_model_scorer,
     viewer_episode,
     wait_until,
-    write_recording,
 )
 
 from acevis.viewer.shapes import viser_to_pose
@@ -138,16 +137,12 @@ def _read_url(proc: subprocess.Popen, timeout: float) -> tuple[str | None, list[
     return (found[0] if found else None), lines
 
 
-def test_the_sample_recording_opens_with_no_path_given(tmp_path):
+def test_the_sample_recording_opens_with_no_path_given():
     from acevis.viewer.episodes import is_bag, sample_recordings
 
     repo = Path(__file__).resolve().parents[1]
-    bundled = [p for p in sample_recordings(repo / "recordings") if not is_bag(p)]
+    assert [p for p in sample_recordings(repo / "recordings") if not is_bag(p)], "recordings/ ships a sample episode"
     cwd = repo
-    if not bundled:  # until the project ships one, give the command a recordings/ folder to find
-        (tmp_path / "recordings").mkdir()
-        write_recording(tmp_path / "recordings" / "sample.mcap", t_max=2)
-        cwd = tmp_path
     port = free_port()
     exe = shutil.which("acevis", path=str(Path(sys.executable).parent)) or "acevis"
     proc = subprocess.Popen([exe, "view", "--port", str(port), "--no-model"], cwd=cwd, text=True,

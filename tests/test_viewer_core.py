@@ -165,8 +165,7 @@ def test_the_bundled_sample_episode_opens():
     from acevis.viewer.episodes import open_path
 
     found = _samples(bag=False)
-    if not found:
-        pytest.skip("recordings/ holds no sample episode yet")
+    assert found, "recordings/ ships a sample episode (regenerate: recordings/make_samples.py)"
     ep = open_path(found[0])
     assert ep.n_steps >= 1 and ep.end is not None and ep.problem == ""
     assert ep.start.setup.scene, "the sim sample carries its ground-truth objects"
@@ -176,8 +175,7 @@ def test_the_bundled_session_bag_replays_through_the_engine():
     from acevis.viewer.episodes import open_path
 
     found = _samples(bag=True)
-    if not found:
-        pytest.skip("recordings/ holds no recorded session yet")
+    assert found, "recordings/ ships a recorded session (regenerate: recordings/make_samples.py)"
     session = open_path(found[0], policy="fixed-traj")
     assert session.n_steps >= 2 and session.start.source.startswith("bag:")
     assert session.end.outcome.value in ("not_executable", "aborted")  # a recording executes nothing

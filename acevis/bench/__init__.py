@@ -42,8 +42,8 @@ class BenchResult:
     note: str = ""
 
 
-def time_call(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> float:
-    """Median wall time of ``fn()`` in seconds over ``repeat`` runs after ``warmup`` runs."""
+def time_samples(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> list[float]:
+    """Wall times of ``fn()`` in seconds, ``repeat`` runs after ``warmup`` untimed runs."""
     for _ in range(warmup):
         fn()
     samples = []
@@ -51,4 +51,9 @@ def time_call(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> fl
         t0 = time.perf_counter()
         fn()
         samples.append(time.perf_counter() - t0)
-    return statistics.median(samples)
+    return samples
+
+
+def time_call(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> float:
+    """Median wall time of ``fn()`` in seconds over ``repeat`` runs after ``warmup`` runs."""
+    return statistics.median(time_samples(fn, repeat, warmup))

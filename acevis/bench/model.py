@@ -12,22 +12,15 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from acevis.bench import BenchOptions, BenchResult
+from acevis.bench import BenchOptions, BenchResult, time_samples
 
 
 def _times(fn, repeat: int, warmup: int = 1) -> tuple[float, float]:
     """(median, best) wall time of ``fn()`` in seconds. On a shared machine the best run is the
     closest to the call's own cost; both are reported."""
     import statistics
-    import time
 
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(max(1, repeat)):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
+    ts = time_samples(fn, repeat, warmup)
     return statistics.median(ts), min(ts)
 
 

@@ -34,12 +34,7 @@ def plot_history(metrics_jsonl: str | Path, out_png: str | Path, title: str = "A
     b.legend(fontsize=8)
     b.set_title("synthesised depth")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out_png, dpi=110)
 
 
 def plot_imagined_depth(model, ds, samples, out_png: str | Path, hw: tuple[int, int] = (60, 80)) -> Path:
@@ -88,9 +83,16 @@ def plot_imagined_depth(model, ds, samples, out_png: str | Path, hw: tuple[int, 
             axes[r, j].set_title(title, fontsize=9)
             axes[r, j].axis("off")
             fig.colorbar(im, ax=axes[r, j], fraction=0.04)
+    return _save(fig, out_png, dpi=100)
+
+
+def _save(fig, out_png: str | Path, dpi: int) -> Path:
+    """Lay out, write ``out_png`` (its folder created) and close ``fig``."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
+    fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out
