@@ -142,11 +142,6 @@ class EpisodeWorker:
             src, self._source = self._source, None
             src.close()
 
-    def _make_sinks(self, folder: Path, threaded: bool) -> Any:
-        from acevis.eval.recording import make_episode_sinks
-
-        return make_episode_sinks(folder, threaded=threaded, fmt=self.spec.log_format)
-
     def run(self, task: EpisodeTask) -> dict[str, Any]:
         """Run ``task`` and return its ``episodes.csv`` row (never raises for an episode's own
         failure: the row then has outcome 'error' and the traceback's last line)."""
@@ -188,9 +183,12 @@ class EpisodeWorker:
         return row
 
     def _replay(self, buffer: ListSink, folder: Path) -> None:
+        """Write the buffered episode to ``folder`` (replacing a torn one of an earlier try)."""
+        from acevis.eval.recording import make_episode_sinks
+
         if folder.exists():
             shutil.rmtree(folder)
-        sinks = self._make_sinks(folder, threaded=False)
+        sinks = make_episode_sinks(folder, threaded=False, fmt=self.spec.log_format)
         try:
             buffer.replay_into(sinks)
         finally:
