@@ -20,6 +20,14 @@ from acevis.core.tsdf import TSDFVolume
 from acevis.core.views import breyer_candidate_views
 
 
+def grown(bbox: Bbox) -> Bbox:
+    """Where centres may lie: surface points in the bbox pushed up to MAX_DEPTH_IN along a view."""
+    from acevis.core.centres import BBOX_MARGIN, MAX_DEPTH_IN
+
+    m = MAX_DEPTH_IN + BBOX_MARGIN + 1e-9
+    return Bbox.from_arrays(bbox.lo - m, bbox.hi + m)
+
+
 @pytest.fixture(scope="module")
 def setup(request):
     torch.manual_seed(0)
@@ -40,7 +48,7 @@ def test_imagine_shapes_and_consistency(setup):
     views = breyer_candidate_views(bbox)
     K, N = len(views), 128
     im = imagine(model, vol, bbox, views, intr, n_centres=N, depth_hw=(30, 40), generator=torch.Generator().manual_seed(1))
-    assert im.centres.shape == (N, 3) and bbox.contains(im.centres).all()
+    assert im.centres.shape == (K, N, 3) and grown(bbox).contains(im.centres.reshape(-1, 3)).all()
     assert im.qualities.shape == im.angles.shape == im.widths.shape == (K, N)
     assert im.rotations.shape == (K, N, 3, 3)
     assert im.quality_maps.shape == (K, 30, 40) and im.depth.shape == (K, 30, 40)
@@ -62,7 +70,7 @@ def test_imagine_shapes_and_consistency(setup):
     assert cands[4].score == im.scores[4]
     assert [c.reachable for c in cands[:3]] == [True, False, True]
     # the same call one view at a time gives the same numbers
-    one = imagine(model, encode_volume(model, vol), bbox, views[5:6], intr, depth_hw=(30, 40), centres=im.centres)
+    one = imagine(model, encode_volume(model, vol), bbox, views[5:6], intr, depth_hw=(30, 40), centres=im.centres[5:6])
     np.testing.assert_allclose(one.qualities[0], im.qualities[5], atol=1e-5)
     np.testing.assert_allclose(one.depth[0], im.depth[5], atol=1e-4)
     nodepth = imagine(model, vol, bbox, views, intr, depth_hw=None, centres=im.centres)
@@ -99,7 +107,7 @@ def test_model_grasp_detector_world_frame_and_caching(setup):
         assert len(calls) == 2
     finally:
         model.encode = orig
-    assert len(gs) == 64 and bbox.contains(gs.centers).all()
+    assert len(gs) == 64 and grown(bbox).contains(gs.centers).all()
     assert np.all(np.diff(gs.qualities) <= 0), "sorted by decreasing quality"
     np.testing.assert_allclose(gs.rotations[:, :, 2], np.broadcast_to(view_dir / np.linalg.norm(view_dir), (64, 3)), atol=1e-9)
     assert np.all((gs.widths >= 0) & (gs.widths <= 0.08))

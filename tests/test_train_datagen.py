@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acevis.train.datagen import widest_run_order
+from acevis.train.labeller import strided_intrinsics, widest_run_order
 
 
 def test_widest_run_order():
@@ -54,8 +54,8 @@ def test_rejection_boxes_lie_inside_the_panda_collision_hulls():
 def tiny_config(**kw):
     from acevis.train.datagen import DatagenConfig
 
-    base = dict(scenes=1, seed=7, scenes_per_shard=1, targets_per_scene=1, views_per_target=2, centres_per_view=12,
-                multi_tsdfs=1, renderer="raycast", width=80, height=60)
+    base = dict(scenes=1, seed=7, scenes_per_shard=1, targets_per_scene=1, grasp_views=2, extra_observations=1,
+                centres_per_view=12, multi_tsdfs=1, side_pairs=1, renderer="raycast", width=80, height=60, target_stride=2)
     base.update(kw)
     return DatagenConfig(**base)
 
@@ -74,10 +74,19 @@ def test_datagen_then_train_two_steps(tmp_path):
     assert tot["labels_per_s"] > 0
     man = json.loads((out / "manifest.json").read_text())
     assert man["shards"][0]["file"] == "shard_00000.npz" and len(man["shards"][0]["sha256"]) == 64
+    assert man["shards"][0]["bytes"] == (out / "shard_00000.npz").stat().st_size
     ds = GraspDataset.load(out)
     s = ds.summary()
-    assert s["views"] == 2 and s["tsdfs"] == 3 and s["samples"] == 2 + 2 + 2
-    assert ds.view_depth.shape == (2, 60, 80) and (ds.view_depth > 0).mean() > 0.9
+    # 2 grasp views + 1 observation-only view, each a single-view TSDF, plus one fused TSDF
+    assert s["views"] == 2 and s["tsdfs"] == 4
+    assert s["front-observe-front-grasp"] == 2 and s["front-observe-side-grasp"] == 2
+    assert s["multi-observe-front-grasp"] + s["multi-observe-side-grasp"] >= 1
+    # the observation-only TSDF fused no labelled view; the grasp views' own TSDFs fused themselves
+    assert (ds.tsdf_views[:2, 0] == [0, 1]).all() and (ds.tsdf_views[2] == -1).all()
+    # synthesis targets: every 2nd pixel of the 80x60 render, with the matching camera
+    assert ds.view_depth.shape == (2, 30, 40) and (ds.view_depth > 0).mean() > 0.9
+    assert ds.intrinsics == strided_intrinsics(ds.intrinsics.__class__.from_dict(ds.meta["observation_intrinsics"]), 2)
+    assert ds.tsdf_grid.dtype == np.uint8 and ds.meta["datagen_version"] == 2
     # physics-labelled grasps carry source 0; every positive came from a trial
     assert set(np.unique(ds.grasp_source)) <= {0, 1}
     assert np.all(ds.grasp_source[ds.grasp_label > 0] == 0)
@@ -108,14 +117,42 @@ def test_datagen_and_train_commands(tmp_path, capsys):
 
     data, run, exp = tmp_path / "d", tmp_path / "r", tmp_path / "w" / "m.pt"
     rc = main(["datagen", "--out", str(data), "--scenes", "1", "--seed", "11", "--scenes-per-shard", "1",
-               "--targets-per-scene", "1", "--views-per-target", "2", "--centres-per-view", "6", "--multi-tsdfs", "1",
-               "--renderer", "raycast", "--width", "64", "--height", "48", "--quiet"])
+               "--targets-per-scene", "1", "--grasp-views", "2", "--extra-observations", "1", "--centres-per-view", "6",
+               "--multi-tsdfs", "1", "--renderer", "raycast", "--width", "64", "--height", "48", "--target-stride", "2",
+               "--workers", "0", "--quiet"])
     assert rc == 0 and "labels/s" in capsys.readouterr().out
     rc = main(["train", "--data", str(data), "--out", str(run), "--epochs", "1", "--max-steps-per-epoch", "2",
                "--batch-size", "16", "--grasps-per-sample", "8", "--rays-per-sample", "16", "--val-fraction", "0",
                "--threads", "1", "--quiet", "--export", str(exp)])
     assert rc == 0
     assert load_model(exp).checkpoint_meta["step"] == 2
+
+
+def test_strided_intrinsics_is_exact():
+    from acevis.core.geometry import CameraIntrinsics
+
+    big = CameraIntrinsics.from_fov(640, 480, 42.5)
+    small = strided_intrinsics(big, 4)
+    assert (small.width, small.height) == (160, 120)
+    # pixel (u', v') of depth[::4, ::4] is pixel (4u', 4v'): the same ray
+    np.testing.assert_allclose(small.pixel_rays(), big.pixel_rays()[::4, ::4], atol=1e-12)
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+@pytest.mark.ray
+def test_datagen_on_ray_writes_the_same_shard(tmp_path):
+    """``--ray`` runs the shards through the executors of ``acevis eval --ray``; a shard is a pure
+    function of the config and its seeds, so a local Ray instance writes the same bytes."""
+    from acevis.train.datagen import run_datagen
+
+    cfg = tiny_config(centres_per_view=6, extra_observations=0)
+    a = run_datagen(cfg, tmp_path / "inline", workers=0, show_progress=False)
+    b = run_datagen(cfg, tmp_path / "ray", workers=1, show_progress=False, ray="local")
+    assert a["labels"] == b["labels"] == 12
+    ma = json.loads((tmp_path / "inline" / "manifest.json").read_text())["shards"][0]
+    mb = json.loads((tmp_path / "ray" / "manifest.json").read_text())["shards"][0]
+    assert ma["sha256"] == mb["sha256"] and mb["pid"] != ma["pid"]
 
 
 def test_train_smoke_on_synthetic_data(tmp_path):

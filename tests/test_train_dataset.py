@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from acevis.core.geometry import CameraIntrinsics
 from acevis.core.grasp import rotation_from_view_angle
 from acevis.train.batch import BatchBuilder, rot90_grid, rot90_pose
 from acevis.train.dataset import DatasetError, GraspDataset, dataset_hash, read_shard, write_shard
@@ -23,8 +24,14 @@ def data_dir(tmp_path_factory):
 
 def test_shards_round_trip_and_concatenate(data_dir):
     a, meta = read_shard(data_dir / "shard_00000.npz")
-    assert meta["version"] == 1 and a["tsdf_grid"].dtype == np.float16
+    assert meta["version"] == 2 and a["tsdf_grid"].dtype == np.uint8
     ds = GraspDataset.load(data_dir)
+    # the uint8 grid reads back as the network input within half a quantisation step
+    from acevis.train.synthetic import synthetic_scene
+
+    sc = synthetic_scene(0, CameraIntrinsics.from_dict(meta["intrinsics"]))
+    np.testing.assert_allclose(ds.grid(0), sc.tsdf_grids[0], atol=0.5 / 255 + 1e-6)
+    assert (ds.grid(0) > 0).sum() == (sc.tsdf_grids[0] > 0).sum()  # near-surface voxels stay nonzero
     s = ds.summary()
     assert s["scenes"] == 5 and s["tsdfs"] == 10 and s["views"] == 15 and s["samples"] == 20
     b, _ = read_shard(data_dir / "shard_00001.npz")

@@ -4,10 +4,11 @@ World-frame front end of :mod:`acevis.core.model`:
 
 * :func:`encode_volume` runs the encoder once per step -> :class:`SceneFeatures` (share it between
   the grasp detector and the NBV planner);
-* :func:`imagine` evaluates K candidate views x N grasp centres (sampled uniformly in the target
-  bbox, the same centres for every view) in one batched call: per view the grasp candidates (grasp
-  view = the candidate's optical axis, as in the paper), a grasp-quality map aligned with the
-  imagined depth, the imagined depth map and the score (max imagined quality);
+* :func:`imagine` evaluates K candidate views x N grasp centres in one batched call: per view the
+  grasp candidates (grasp view = the candidate's optical axis, as in the paper), a grasp-quality
+  map aligned with the imagined depth, the imagined depth map and the score (max imagined
+  quality). Centres come from :mod:`acevis.core.centres`, the distribution the model was trained
+  on: the observed target surface facing each view, pushed along it, plus a uniform share;
 * :class:`ModelGraspDetector` is the loop's grasp detector (``detect(volume, bbox, view_dir,
   generator) -> GraspSet``), with the grasp view = the latest observation's optical axis.
 
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from acevis.core.centres import SurfacePoints, observed_surface, sample_view_centres
 from acevis.core.geometry import Bbox, CameraIntrinsics, invert, transform_points
 from acevis.core.grasp import GraspSet, rotation_from_view_angle
 from acevis.core.model.network import ACENBVModel, grid_sdf_fn
@@ -33,6 +35,7 @@ from acevis.core.records import CandidateView
 from acevis.core.tsdf import TSDFSnapshot, TSDFVolume
 
 DepthMode = Literal["grid", "exact"]
+CentreSampling = Literal["surface", "uniform"]
 
 
 def _fingerprint(volume: TSDFVolume) -> tuple:
@@ -44,13 +47,15 @@ def _fingerprint(volume: TSDFVolume) -> tuple:
 class SceneFeatures:
     """The encoded TSDF of one step: ``planes`` ``(1, 3, C, R, R)`` on the model's device, the task
     frame ``T_world_task`` (4, 4) and cube side ``size`` (m). ``sdf_grid`` caches the decoded SDF on a
-    grid for fast depth maps (filled on first use)."""
+    grid for fast depth maps (filled on first use); ``surface`` the observed surface of the whole
+    cube (world points and normals, for :func:`grasp_centres`)."""
 
     planes: torch.Tensor
     T_world_task: NDArray[np.float64]
     size: float
     fingerprint: tuple = ()
     sdf_grid: torch.Tensor | None = None
+    surface: SurfacePoints | None = None
 
     @property
     def T_task_world(self) -> NDArray[np.float64]:
@@ -75,7 +80,8 @@ def encode_volume(model: ACENBVModel, volume: TSDFVolume | TSDFSnapshot) -> Scen
         raise ValueError(f"encode_volume: TSDF resolution {volume.resolution} != model resolution {R}")
     grid = volume.network_input().to(dev)[None]
     planes = model.encode(grid)
-    return SceneFeatures(planes, volume.T_world_task.copy(), volume.size, _fingerprint(volume))
+    return SceneFeatures(planes, volume.T_world_task.copy(), volume.size, _fingerprint(volume),
+                         surface=observed_surface(volume))
 
 
 def _as_features(model: ACENBVModel, fv: SceneFeatures | TSDFVolume | TSDFSnapshot) -> SceneFeatures:
@@ -88,24 +94,43 @@ def sample_centres(bbox: Bbox, n: int, generator: torch.Generator | None = None)
     return bbox.lo + u * bbox.size
 
 
+def grasp_centres(feats: SceneFeatures, bbox: Bbox, views: NDArray[np.floating], n: int,
+                  generator: torch.Generator | None = None, sampling: CentreSampling = "surface") -> NDArray[np.float64]:
+    """Grasp centres ``(K, n, 3)`` world for approach directions ``views (K, 3)``: "surface" is the
+    training distribution (:func:`acevis.core.centres.sample_view_centres` on the observed target
+    surface); "uniform" the same ``n`` centres uniform in the bbox for every view."""
+    K = len(np.asarray(views).reshape(-1, 3))
+    if sampling == "uniform":
+        return np.broadcast_to(sample_centres(bbox, n, generator), (K, n, 3)).copy()
+    if sampling != "surface":
+        raise ValueError(f"grasp_centres: sampling must be 'surface' or 'uniform', got {sampling!r}")
+    surface = feats.surface.within(bbox) if feats.surface is not None else SurfacePoints(np.zeros((0, 3)), np.zeros((0, 3)))
+    return sample_view_centres(surface, bbox, views, n, generator)
+
+
 @torch.no_grad()
 def predict_grasps_world(
     model: ACENBVModel, feats: SceneFeatures, centres_world: NDArray[np.floating], views_world: NDArray[np.floating]
 ) -> dict[str, NDArray]:
     """Model grasps for ``K`` views x ``N`` centres in one forward pass.
 
-    centres_world ``(N, 3)``; views_world ``(K, 3)`` unit approach directions (world). Returns
-    numpy arrays ``quality, angle, width`` ``(K, N)`` and ``rotations`` ``(K, N, 3, 3)`` world frame.
+    centres_world ``(N, 3)`` shared by all views or ``(K, N, 3)`` one set per view; views_world
+    ``(K, 3)`` unit approach directions (world). Returns numpy arrays ``quality, angle, width``
+    ``(K, N)`` and ``rotations`` ``(K, N, 3, 3)`` world frame.
     """
     dev = feats.planes.device
-    c = np.asarray(centres_world, dtype=np.float64).reshape(-1, 3)
     v = np.asarray(views_world, dtype=np.float64).reshape(-1, 3)
     v = v / np.linalg.norm(v, axis=-1, keepdims=True)
-    K, N = len(v), len(c)
+    K = len(v)
+    c = np.asarray(centres_world, dtype=np.float64)
+    c = np.broadcast_to(c.reshape(-1, 3), (K,) + c.reshape(-1, 3).shape) if c.ndim < 3 else c
+    if c.shape[0] != K:
+        raise ValueError(f"predict_grasps_world: centres {c.shape} for {K} views")
+    N = c.shape[1]
     c_n = torch.as_tensor(feats.world_to_norm(c), dtype=torch.float32, device=dev)
     v_t = feats.dir_to_task(v)
     v_n = torch.as_tensor(v_t, dtype=torch.float32, device=dev)
-    cc = c_n[None].expand(K, N, 3).reshape(1, K * N, 3)
+    cc = c_n.reshape(1, K * N, 3)
     vv = v_n[:, None].expand(K, N, 3).reshape(1, K * N, 3)
     out = model.predict_grasps(feats.planes, cc, vv)
     q = out["quality"].reshape(K, N).float().cpu().numpy().astype(np.float64)
@@ -120,7 +145,7 @@ def predict_grasps_world(
 class Imagination:
     """What :func:`imagine` returns for K views and N centres (world frame throughout).
 
-    centres (N, 3); T_world_cam (K, 4, 4); approach (K, 3) grasp views (= optical axes);
+    centres (K, N, 3) per view; T_world_cam (K, 4, 4); approach (K, 3) grasp views (= optical axes);
     qualities, angles, widths (K, N); rotations (K, N, 3, 3); quality_maps (K, h, w) float32 (max
     quality of the centres projecting into each pixel, NaN where none); depth (K, h, w) float32
     metres, 0 = no surface (None when not asked); scores (K,) = max quality per view;
@@ -145,7 +170,7 @@ class Imagination:
 
     def grasps(self, k: int) -> GraspSet:
         """The N imagined grasps of view ``k`` (world frame)."""
-        return GraspSet(self.centres.copy(), self.rotations[k], self.widths[k], self.qualities[k],
+        return GraspSet(self.centres[k].copy(), self.rotations[k], self.widths[k], self.qualities[k],
                         {"angle": self.angles[k]})
 
     def candidate_views(self, reachable: NDArray[np.bool_] | None = None) -> list[CandidateView]:
@@ -165,11 +190,13 @@ def quality_maps(
     centres_world: NDArray[np.floating], qualities: NDArray[np.floating], T_world_cam: NDArray[np.floating],
     intrinsics: CameraIntrinsics,
 ) -> NDArray[np.float32]:
-    """Project centres ``(N, 3)`` into K views and keep the max of ``qualities (K, N)`` per pixel:
-    ``(K, h, w)`` float32 with NaN where no centre projects (``intrinsics`` gives h, w)."""
+    """Project centres ``(N, 3)`` (shared) or ``(K, N, 3)`` (per view) into K views and keep the max
+    of ``qualities (K, N)`` per pixel: ``(K, h, w)`` float32 with NaN where no centre projects
+    (``intrinsics`` gives h, w)."""
     T = np.asarray(T_world_cam, dtype=np.float64).reshape(-1, 4, 4)
     K = len(T)
-    p = transform_points(invert(T), np.broadcast_to(np.asarray(centres_world, np.float64), (K,) + np.shape(centres_world)))
+    c = np.asarray(centres_world, np.float64)
+    p = transform_points(invert(T), np.broadcast_to(c, (K,) + c.shape[-2:]))
     z = p[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.round(intrinsics.fx * p[..., 0] / z + intrinsics.cx)
@@ -231,11 +258,13 @@ def imagine(
     centres: NDArray[np.floating] | None = None,
     depth_mode: DepthMode = "grid",
     grid_resolution: int | None = None,
+    centre_sampling: CentreSampling = "surface",
 ) -> Imagination:
     """Imagine grasp affordances (and depth) from K views in one batched call.
 
     views: ``T_world_cam (K, 4, 4)``; intrinsics: the depth camera (scaled to the map size);
-    n_centres: grasp centres drawn uniformly in ``bbox`` (or pass ``centres (N, 3)`` world);
+    n_centres: grasp centres per view from :func:`grasp_centres` with ``centre_sampling`` (or pass
+    ``centres`` world, ``(N, 3)`` shared or ``(K, N, 3)`` per view);
     depth_hw: ``(h, w)`` of the imagined depth maps, or None to skip depth (quality maps then use
     ``map_hw``); depth_mode: see :func:`imagine_depth`. The grasp view of view k is its optical
     axis (camera +z). Encodes ``features_or_volume`` first if it is a volume.
@@ -246,8 +275,12 @@ def imagine(
     feats = _as_features(model, features_or_volume)
     t1 = time.perf_counter()
     T = np.asarray(views, dtype=np.float64).reshape(-1, 4, 4)
-    c = sample_centres(bbox, n_centres, generator) if centres is None else np.asarray(centres, np.float64).reshape(-1, 3)
     approach = T[:, :3, 2] / np.linalg.norm(T[:, :3, 2], axis=-1, keepdims=True)
+    if centres is None:
+        c = grasp_centres(feats, bbox, approach, n_centres, generator, centre_sampling)
+    else:
+        c = np.asarray(centres, np.float64)
+        c = np.broadcast_to(c.reshape(-1, 3), (len(T),) + c.reshape(-1, 3).shape).copy() if c.ndim < 3 else c
     g = predict_grasps_world(model, feats, c, approach)
     t2 = time.perf_counter()
     h, w = depth_hw if depth_hw is not None else map_hw
@@ -258,7 +291,7 @@ def imagine(
     if depth_hw is not None:
         depth = imagine_depth(model, feats, T, intr, depth_mode, grid_resolution)
     t4 = time.perf_counter()
-    scores = g["quality"].max(axis=1) if len(c) else np.zeros(len(T))
+    scores = g["quality"].max(axis=1) if c.shape[1] else np.zeros(len(T))
     return Imagination(
         centres=c, T_world_cam=T, approach=approach, qualities=g["quality"], angles=g["angle"],
         widths=g["width"], rotations=g["rotations"], quality_maps=qmaps, depth=depth, scores=scores,
@@ -270,14 +303,15 @@ def imagine(
 class ModelGraspDetector:
     """The ACE-NBV network as the loop's grasp detector (``acevis.core.loop.GraspDetector``).
 
-    ``detect`` samples ``n_centres`` centres uniformly in the target bbox and predicts one grasp per
-    centre with the grasp view = ``view_dir`` (the latest observation's optical axis; top-down when
-    None). Features are cached per TSDF state, so ``encode(volume)`` then ``detect(volume, ...)`` and
+    ``detect`` samples ``n_centres`` centres (:func:`grasp_centres`, the training distribution, or
+    uniform in the bbox with ``centre_sampling="uniform"``) and predicts one grasp per centre with
+    the grasp view = ``view_dir`` (the latest observation's optical axis; top-down when None). Features are cached per TSDF state, so ``encode(volume)`` then ``detect(volume, ...)`` and
     ``imagine(detector.model, detector.encode(volume), ...)`` encode once.
     """
 
     def __init__(self, model: ACENBVModel | None = None, checkpoint: str | Path | None = None,
-                 device: str | torch.device = "cpu", n_centres: int = 512, min_quality: float = 0.0) -> None:
+                 device: str | torch.device = "cpu", n_centres: int = 512, min_quality: float = 0.0,
+                 centre_sampling: CentreSampling = "surface") -> None:
         if model is None:
             from acevis.core.model.checkpoint import load_model
 
@@ -285,6 +319,7 @@ class ModelGraspDetector:
         self.model = model.eval()
         self.n_centres = int(n_centres)
         self.min_quality = float(min_quality)
+        self.centre_sampling: CentreSampling = centre_sampling
         self._cache: SceneFeatures | None = None
 
     @property
@@ -305,7 +340,7 @@ class ModelGraspDetector:
         """Grasps (world frame, sorted by decreasing quality) for the object in ``bbox``."""
         feats = self.encode(volume)
         v = np.array([0.0, 0.0, -1.0]) if view_dir is None else np.asarray(view_dir, dtype=np.float64).reshape(3)
-        c = sample_centres(bbox, self.n_centres, generator)
+        c = grasp_centres(feats, bbox, v[None], self.n_centres, generator, self.centre_sampling)[0]
         g = predict_grasps_world(self.model, feats, c, v[None])
         gs = GraspSet(c, g["rotations"][0], g["width"][0], g["quality"][0],
                       {"angle": g["angle"][0]})

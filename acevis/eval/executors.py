@@ -1,8 +1,10 @@
-"""Where episodes run: in this process, in local worker processes, or on a Ray cluster.
+"""Where tasks run: in this process, in local worker processes, or on a Ray cluster.
 
-All three run the same function -- :meth:`acevis.eval.worker.EpisodeWorker.run` on a worker
-that keeps one source for many episodes -- and yield ``(task, row)`` pairs as episodes finish
-(completion order). Only the caller (the parent) writes results.
+All three run the same function -- ``worker.run(task)`` on a worker that ``spec.make_worker()``
+builds once per process and keeps for many tasks (:class:`WorkerSpecLike`: the evaluation's
+:class:`acevis.eval.worker.WorkerSpec` runs episodes, datagen's
+:class:`acevis.train.datagen.DatagenSpec` labels shards) -- and yield ``(task, result)`` pairs as
+tasks finish (completion order). Only the caller (the parent) writes results.
 """
 
 from __future__ import annotations
@@ -13,7 +15,87 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
-from acevis.eval.worker import EpisodeTask, EpisodeWorker, WorkerSpec, init_worker, run_task
+Task = Any
+"""A task: anything picklable the worker's ``run`` takes (an EpisodeTask, a shard index, ...)."""
+
+
+class TaskWorker(Protocol):
+    def run(self, task: Any) -> dict[str, Any]: ...
+
+    def close(self) -> None: ...
+
+
+class WorkerSpecLike(Protocol):
+    """Picklable description of a worker, sent once per worker process or actor."""
+
+    torch_threads: int
+
+    def make_worker(self) -> TaskWorker: ...
+
+
+WorkerSpec = WorkerSpecLike
+
+
+def describe_task(task: Any) -> str:
+    """How error messages name a task (``task.describe()`` when it has one)."""
+    d = getattr(task, "describe", None)
+    return str(d()) if callable(d) else repr(task)
+
+
+# --- process-pool entry points (one worker per process) ------------------------------------
+_WORKER: TaskWorker | None = None
+
+
+def init_worker(spec: WorkerSpecLike) -> None:
+    """``ProcessPoolExecutor`` initializer: limit threads, ignore Ctrl-C (the parent handles it
+    and stops the workers), die with the parent, build this process's worker."""
+    global _WORKER
+    import atexit
+    import signal
+
+    import torch
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    torch.set_num_threads(max(1, int(spec.torch_threads)))
+    _WORKER = spec.make_worker()
+    atexit.register(_close_worker)
+
+
+def _die_with_parent() -> None:
+    """Linux: ask the kernel to SIGKILL this process when its parent dies (a killed ``acevis eval``
+    or ``datagen`` leaves no orphans computing on)."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+        import os
+        import signal
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() == 1:  # the parent died before prctl took effect
+            os._exit(1)
+    except (OSError, AttributeError):  # no libc.so.6 (musl): orphans then end when their pipe closes
+        pass
+
+
+def _close_worker() -> None:
+    if _WORKER is not None:
+        try:
+            _WORKER.close()
+        except Exception:  # the process is exiting anyway; a failing close must not hide results
+            pass
+
+
+def run_task(task: Any) -> dict[str, Any]:
+    """Run one task on this process's worker (see :func:`init_worker`)."""
+    if _WORKER is None:
+        raise RuntimeError("run_task called in a process without init_worker")
+    return _WORKER.run(task)
 
 
 class WorkerCrashedError(RuntimeError):
@@ -21,7 +103,7 @@ class WorkerCrashedError(RuntimeError):
 
 
 class Executor(Protocol):
-    def run(self, tasks: list[EpisodeTask]) -> Iterator[tuple[EpisodeTask, dict[str, Any]]]: ...
+    def run(self, tasks: list[Task]) -> Iterator[tuple[Task, dict[str, Any]]]: ...
 
     def close(self, cancel: bool = False) -> None: ...
 
@@ -30,9 +112,9 @@ class InlineExecutor:
     """Runs tasks one by one in this process (``--workers 0``: debugging, profiling, tests)."""
 
     def __init__(self, spec: WorkerSpec) -> None:
-        self.worker = EpisodeWorker(spec)
+        self.worker = spec.make_worker()
 
-    def run(self, tasks: list[EpisodeTask]) -> Iterator[tuple[EpisodeTask, dict[str, Any]]]:
+    def run(self, tasks: list[Task]) -> Iterator[tuple[Task, dict[str, Any]]]:
         for t in tasks:
             yield t, self.worker.run(t)
 
@@ -49,9 +131,9 @@ class ProcessExecutor:
             max_workers=self.n, mp_context=mp.get_context("spawn"), initializer=init_worker, initargs=(spec,)
         )
 
-    def run(self, tasks: list[EpisodeTask]) -> Iterator[tuple[EpisodeTask, dict[str, Any]]]:
+    def run(self, tasks: list[Task]) -> Iterator[tuple[Task, dict[str, Any]]]:
         # submit a bounded window so an interrupt leaves little queued work behind
-        pending: dict[Future[dict[str, Any]], EpisodeTask] = {}
+        pending: dict[Future[dict[str, Any]], Task] = {}
         it = iter(tasks)
         window = 2 * self.n
 
@@ -71,8 +153,8 @@ class ProcessExecutor:
                     row = fut.result()
                 except BrokenProcessPool as e:
                     raise WorkerCrashedError(
-                        f"a worker process died while running {task.policy} seed {task.seed} (or a task beside "
-                        "it); the finished episodes are saved: rerun the same command to continue"
+                        f"a worker process died while running {describe_task(task)} (or a task beside "
+                        "it); the finished results are saved: rerun the same command to continue"
                     ) from e
                 yield task, row
             fill()
@@ -111,10 +193,10 @@ class RayExecutor:
         actor_cls = ray.remote(num_cpus=1)(_RayWorker)
         self.actors = [actor_cls.remote(spec) for _ in range(self.n)]
 
-    def run(self, tasks: list[EpisodeTask]) -> Iterator[tuple[EpisodeTask, dict[str, Any]]]:
+    def run(self, tasks: list[Task]) -> Iterator[tuple[Task, dict[str, Any]]]:
         ray = self.ray
         it = iter(tasks)
-        pending: dict[Any, tuple[EpisodeTask, Any]] = {}
+        pending: dict[Any, tuple[Task, Any]] = {}
 
         def submit(actor: Any) -> None:
             t = next(it, None)
@@ -132,7 +214,7 @@ class RayExecutor:
                     row = ray.get(ref)
                 except ray.exceptions.RayActorError as e:
                     raise WorkerCrashedError(
-                        f"a Ray worker died while running {task.policy} seed {task.seed}; finished episodes "
+                        f"a Ray worker died while running {describe_task(task)}; finished results "
                         "are saved: rerun the same command to continue"
                     ) from e
                 yield task, row
@@ -150,15 +232,15 @@ class RayExecutor:
 
 
 class _RayWorker:
-    """The Ray actor: an :class:`EpisodeWorker` with the process's thread limit applied."""
+    """The Ray actor: ``spec.make_worker()`` with the process's thread limit applied."""
 
     def __init__(self, spec: WorkerSpec) -> None:
         import torch
 
         torch.set_num_threads(max(1, int(spec.torch_threads)))
-        self.worker = EpisodeWorker(spec)
+        self.worker = spec.make_worker()
 
-    def run(self, task: EpisodeTask) -> dict[str, Any]:
+    def run(self, task: Any) -> dict[str, Any]:
         return self.worker.run(task)
 
     def close(self) -> None:

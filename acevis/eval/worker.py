@@ -9,7 +9,6 @@ source once from a picklable factory and keeps it, and its policies, for many ep
 
 from __future__ import annotations
 
-import atexit
 import hashlib
 import os
 import shutil
@@ -49,6 +48,9 @@ class EpisodeTask:
     seed: int
     episode: int
 
+    def describe(self) -> str:
+        return f"{self.policy} seed {self.seed}"
+
 
 @dataclass
 class SimSourceFactory:
@@ -85,6 +87,10 @@ class WorkerSpec:
     """Policy -> the resolved config that goes into each recording's EpisodeStart."""
     torch_threads: int = 1
     """Intra-op threads per worker (cores / workers: no oversubscription)."""
+
+    def make_worker(self) -> EpisodeWorker:
+        """The worker an executor keeps per process (see :mod:`acevis.eval.executors`)."""
+        return EpisodeWorker(self)
 
 
 def scene_hash(setup: EpisodeSetup) -> str:
@@ -282,37 +288,3 @@ class EpisodeWorker:
 
 def _grasp_key(g: Any) -> bytes:
     return np.round(np.asarray(g.pose, dtype=np.float64), 9).tobytes() + np.float64([g.width, g.quality]).tobytes()
-
-
-# --- process-pool entry points (one worker per process) ------------------------------------
-
-_WORKER: EpisodeWorker | None = None
-
-
-def init_worker(spec: WorkerSpec) -> None:
-    """``ProcessPoolExecutor`` initializer: limit threads, ignore Ctrl-C (the parent handles it
-    and stops the workers), build this process's worker."""
-    global _WORKER
-    import signal
-
-    import torch
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    torch.set_num_threads(max(1, int(spec.torch_threads)))
-    _WORKER = EpisodeWorker(spec)
-    atexit.register(_close_worker)
-
-
-def _close_worker() -> None:
-    if _WORKER is not None:
-        try:
-            _WORKER.close()
-        except Exception:  # the process is exiting anyway; a failing close must not hide results
-            pass
-
-
-def run_task(task: EpisodeTask) -> dict[str, Any]:
-    """Run one task on this process's worker (see :func:`init_worker`)."""
-    if _WORKER is None:
-        raise RuntimeError("run_task called in a process without init_worker")
-    return _WORKER.run(task)

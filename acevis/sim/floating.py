@@ -69,6 +69,13 @@ class TrialTiming:
     hold_time: float = 0.1
     contact_check_every: int = 3
     """Steps between contact checks during the approach."""
+    early_exit: bool = True
+    """End a trial as soon as its outcome is certain: the fingers closed on nothing (no lift can
+    change that), and the closing phase ends once the fingers have stopped moving."""
+    settled_finger_speed: float = 0.002
+    """Closing: the fingers count as stopped below this opening speed (m/s) ..."""
+    settled_finger_steps: int = 6
+    """... for this many steps in a row (after at least a quarter of close_time)."""
 
 
 @dataclass
@@ -147,9 +154,12 @@ class FloatingHand:
 class FloatingHandTrials:
     """Runs grasp trials with a floating hand on ``world``'s current settled scene."""
 
-    def __init__(self, world: Any, timing: TrialTiming | None = None) -> None:
+    def __init__(self, world: Any, timing: TrialTiming | None = None, detach_arm: bool = False) -> None:
         self.world = world
         self.timing = timing or TrialTiming()
+        self.detach_arm = bool(detach_arm)
+        """Remove the arm from the physics scene instead of parking it (data generation: the arm is
+        not used again before the next reset; same outcomes, ~15 % faster)."""
         self.T_grasp_hand = np.linalg.inv(SIM_GRIPPER.T_hand_grasp())
         self._hand: FloatingHand | None = None
         self._generation = -1
@@ -172,7 +182,11 @@ class FloatingHandTrials:
         hand = self.hand
         state0 = w.save_state()
         try:
-            w.robot.set_base_pose(ARM_PARK)
+            if self.detach_arm:
+                w.detach_robot()
+                state0 = w.save_state()
+            else:
+                w.robot.set_base_pose(ARM_PARK)
             state = w.save_state()
             success = np.zeros(n, dtype=bool)
             reasons: list[str] = []
@@ -200,6 +214,22 @@ class FloatingHandTrials:
         for _ in range(n):
             scene.step()
 
+    def _close(self, hand: FloatingHand, dt: float) -> None:
+        """Step while the fingers close: ``close_time``, or (early_exit) until they stop moving."""
+        tm = self.timing
+        n_close = max(1, int(round(tm.close_time / dt)))
+        if not tm.early_exit:
+            self._step(n_close)
+            return
+        still, prev = 0, hand.width()
+        for k in range(1, n_close + 1):
+            self._step(1)
+            wd = hand.width()
+            still = still + 1 if abs(wd - prev) / dt < tm.settled_finger_speed else 0
+            prev = wd
+            if still >= tm.settled_finger_steps and k >= n_close // 4:
+                return
+
     def _trial(self, T_world_grasp: NDArray[np.float64], target: str | None) -> tuple[bool, str, float, str | None]:
         w, hand, tm = self.world, self.hand, self.timing
         cfg = w.config
@@ -223,7 +253,9 @@ class FloatingHandTrials:
                     return False, "collision_approach", hand.width(), None
         z0 = {o.name: o.T_world_obj[2, 3] for o in w.objects}
         hand.set_width_target(0.0)
-        self._step(max(1, int(round(tm.close_time / dt))))
+        self._close(hand, dt)
+        if tm.early_exit and hand.width() < CLOSED_EMPTY_WIDTH:
+            return False, "closed_empty", hand.width(), None
         n_lift = max(1, int(np.ceil(cfg.lift_height / tm.lift_speed / dt)))
         for k in range(1, n_lift + 1):
             q = q_grasp.copy()

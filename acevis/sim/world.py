@@ -343,6 +343,16 @@ class SimWorld:
     def label_names(self) -> dict[int, str]:
         return {TABLE_LABEL: "table", **{o.label: o.name for o in self.objects}}
 
+    def detach_robot(self) -> None:
+        """Take the arm out of the current physics scene until the next reset (floating-hand
+        labelling: a parked but simulated arm costs ~60 us of every physics step). The arm's
+        methods must not be used again before :meth:`reset`."""
+        if getattr(self, "_robot_detached_generation", -1) == self.generation:
+            return
+        for link in self.robot.articulation.links:
+            self.scene.remove_entity(link.entity)
+        self._robot_detached_generation = self.generation
+
     def save_state(self) -> bytes:
         """Physics state of every body and articulation (``physx_system.pack``); valid until the
         set of bodies changes (the next reset)."""

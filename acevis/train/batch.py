@@ -115,7 +115,7 @@ class BatchBuilder:
         for s in samples:
             t_idx, v_idx = int(ds.sample_tsdf[s]), int(ds.sample_view[s])
             sc = int(ds.tsdf_scene[t_idx])
-            grid = ds.tsdf_grid[t_idx].astype(np.float32)
+            grid = ds.grid(t_idx)
             T_cam = ds.view_T_task_cam[v_idx].astype(np.float64)
             sl = ds.view_grasp_slice(v_idx)
             lab = ds.grasp_label[sl]

@@ -9,7 +9,8 @@ Arrays of one shard (``Ns`` scenes, ``Nt`` TSDFs, ``Nv`` views, ``Ng`` grasps, `
 
     scene_seed (Ns,) int64            scene_T_world_task (Ns, 4, 4) float64
     scene_target_bbox (Ns, 6) float32 target bbox (lo, hi) in the task frame
-    tsdf_grid (Nt, R, R, R) float16   network input (TSDFVolume.network_input(), noisy depth)
+    tsdf_grid (Nt, R, R, R) uint8     network input (TSDFVolume.network_input(), noisy depth) x 255,
+                                      rounded (0 = free or unobserved; version-1 shards: float16)
     tsdf_scene (Nt,) int32            tsdf_views (Nt, 8) int16   views fused into it (-1 = none)
     view_T_task_cam (Nv, 4, 4) float32   OpenCV camera; grasp view = its +z axis
     view_scene (Nv,) int32            view_depth (Nv, h, w) float16 metres, noise-free (0 = none)
@@ -21,7 +22,8 @@ Arrays of one shard (``Ns`` scenes, ``Nt`` TSDFs, ``Nv`` views, ``Ng`` grasps, `
     meta: JSON string (intrinsics of view_depth, resolution, size, version, ...)
 
 A *sample* pairs an input TSDF with a grasp view: its grasps and its ground-truth depth image.
-``sample_type``: 0 front-observe-front-grasp, 1 front-observe-side-grasp, 2 multi-observe-front-grasp.
+``sample_type``: 0 front-observe-front-grasp, 1 front-observe-side-grasp, 2 multi-observe-front-grasp,
+3 multi-observe-side-grasp (the grasp view was not fused: what the NBV planner imagines).
 """
 
 from __future__ import annotations
@@ -37,8 +39,23 @@ from numpy.typing import NDArray
 
 from acevis.core.geometry import CameraIntrinsics
 
-SHARD_VERSION = 1
-PAIR_TYPES = ("front-observe-front-grasp", "front-observe-side-grasp", "multi-observe-front-grasp")
+SHARD_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+PAIR_TYPES = ("front-observe-front-grasp", "front-observe-side-grasp", "multi-observe-front-grasp",
+              "multi-observe-side-grasp")
+GRID_SCALE = 255.0
+"""uint8 grids hold round(network input x GRID_SCALE); near-surface values are >= 0.01, so >= 3."""
+
+
+def quantise_grid(grid: NDArray[np.floating]) -> NDArray[np.uint8]:
+    """Network-input grid (values in [0, 1]) -> uint8 (error <= 0.002, compresses ~10x)."""
+    return np.clip(np.rint(np.asarray(grid, np.float32) * GRID_SCALE), 0, 255).astype(np.uint8)
+
+
+def dequantise_grid(grid: NDArray) -> NDArray[np.float32]:
+    """The stored grid as float32 network input (uint8 from version 2, float16 before)."""
+    g = np.asarray(grid)
+    return g.astype(np.float32) / GRID_SCALE if g.dtype == np.uint8 else g.astype(np.float32)
 MAX_FUSED = 8
 
 _INDEX_FIELDS = {  # field -> the table it indexes (offset when shards are concatenated)
@@ -78,7 +95,7 @@ def pack_scenes(scenes: list[SceneRecord]) -> dict[str, NDArray]:
         out["scene_T_world_task"].append(np.asarray(sc.T_world_task, np.float64))
         out["scene_target_bbox"].append(np.asarray(sc.target_bbox, np.float32).reshape(6))
         for g, views in zip(sc.tsdf_grids, sc.tsdf_views, strict=True):
-            out["tsdf_grid"].append(np.asarray(g, np.float16))
+            out["tsdf_grid"].append(quantise_grid(g))
             out["tsdf_scene"].append(si)
             row = np.full(MAX_FUSED, -1, np.int16)
             vv = [nv + v for v in views][:MAX_FUSED]
@@ -115,15 +132,29 @@ def pack_scenes(scenes: list[SceneRecord]) -> dict[str, NDArray]:
     return arrays
 
 
-def write_shard(path: str | Path, arrays: dict[str, NDArray], meta: dict[str, Any]) -> str:
-    """Write one shard atomically (``.tmp`` then rename); returns its SHA-256."""
+def shard_bytes(arrays: dict[str, NDArray], meta: dict[str, Any]) -> bytes:
+    """The ``.npz`` file of one shard, in memory (``np.savez_compressed``)."""
+    import io
+
+    buf = io.BytesIO()
+    m = dict(meta, version=SHARD_VERSION)
+    np.savez_compressed(buf, meta=np.asarray(json.dumps(m)), **arrays)  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
+def write_shard_bytes(path: str | Path, payload: bytes) -> str:
+    """Write a shard file atomically (``.tmp`` then rename); returns its SHA-256."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")
-    m = dict(meta, version=SHARD_VERSION)
-    np.savez_compressed(tmp, meta=np.asarray(json.dumps(m)), **arrays)  # type: ignore[arg-type]
+    tmp.write_bytes(payload)
     tmp.replace(path)
-    return file_sha256(path)
+    return hashlib.sha256(payload).hexdigest()
+
+
+def write_shard(path: str | Path, arrays: dict[str, NDArray], meta: dict[str, Any]) -> str:
+    """Write one shard atomically; returns its SHA-256."""
+    return write_shard_bytes(path, shard_bytes(arrays, meta))
 
 
 def file_sha256(path: str | Path) -> str:
@@ -151,8 +182,8 @@ def read_shard(path: str | Path) -> tuple[dict[str, NDArray], dict[str, Any]]:
     if missing:
         raise DatasetError(f"shard {path}: missing field(s) {missing}")
     meta = json.loads(str(arrays.pop("meta")))
-    if meta.get("version") != SHARD_VERSION:
-        raise DatasetError(f"shard {path}: version {meta.get('version')!r}, this acevis reads {SHARD_VERSION}")
+    if meta.get("version") not in READABLE_VERSIONS:
+        raise DatasetError(f"shard {path}: version {meta.get('version')!r}, this acevis reads {READABLE_VERSIONS}")
     if "grasp_source" not in arrays:
         arrays["grasp_source"] = np.zeros(len(arrays["grasp_label"]), np.uint8)
     return arrays, meta
@@ -182,7 +213,7 @@ class GraspDataset:
     scene_seed: NDArray[np.int64]
     scene_T_world_task: NDArray[np.float64]
     scene_target_bbox: NDArray[np.float32]
-    tsdf_grid: NDArray[np.float16]
+    tsdf_grid: NDArray[np.uint8]
     tsdf_scene: NDArray[np.int32]
     tsdf_views: NDArray[np.int16]
     view_T_task_cam: NDArray[np.float32]
@@ -260,16 +291,20 @@ class GraspDataset:
         """Scene index (S,) of every sample."""
         return self.tsdf_scene[self.sample_tsdf]
 
+    def grid(self, t: int) -> NDArray[np.float32]:
+        """Input TSDF ``t`` as the network reads it: ``(R, R, R)`` float32 in [0, 1]."""
+        return dequantise_grid(self.tsdf_grid[t])
+
     def view_grasp_slice(self, v: int) -> slice:
         return slice(int(self.view_grasp_start[v]), int(self.view_grasp_start[v + 1]))
 
     def summary(self) -> dict[str, Any]:
         lab = self.grasp_label
-        types = np.bincount(self.sample_type, minlength=3)
+        types = np.bincount(self.sample_type, minlength=len(PAIR_TYPES))
         return {
             "scenes": int(len(self.scene_seed)), "tsdfs": int(len(self.tsdf_grid)), "views": int(len(self.view_T_task_cam)),
             "grasps": int(len(lab)), "positives": int(lab.sum()), "positive_rate": float(lab.mean()) if len(lab) else 0.0,
-            "samples": int(self.n_samples), **{PAIR_TYPES[i]: int(types[i]) for i in range(3)},
+            "samples": int(self.n_samples), **{PAIR_TYPES[i]: int(types[i]) for i in range(len(PAIR_TYPES))},
         }
 
     def split_by_scene(self, val_fraction: float, seed: int = 0) -> tuple[NDArray[np.int64], NDArray[np.int64]]:

@@ -50,7 +50,7 @@ def summarise(p: dict[str, Any]) -> dict[str, Any]:
     class-balanced resample; depth L1 (m) on seen / unseen views."""
     q, y, t = p["q"], p["y"], p["ptype"]
     out: dict[str, Any] = classification_metrics(q, y)
-    out["by_type"] = {PAIR_TYPES[k]: classification_metrics(q[t == k], y[t == k]) for k in range(3) if (t == k).any()}
+    out["by_type"] = {PAIR_TYPES[k]: classification_metrics(q[t == k], y[t == k]) for k in range(len(PAIR_TYPES)) if (t == k).any()}
     pos, neg = np.flatnonzero(y > 0.5), np.flatnonzero(y <= 0.5)
     if len(pos) and len(neg):
         rng = np.random.default_rng(0)

@@ -57,7 +57,7 @@ def plot_imagined_depth(model, ds, samples, out_png: str | Path, hw: tuple[int, 
         sc = int(ds.tsdf_scene[t])
         T_wt = ds.scene_T_world_task[sc]
         with torch.no_grad():
-            planes = model.encode(torch.as_tensor(ds.tsdf_grid[t].astype(np.float32))[None, None])
+            planes = model.encode(torch.as_tensor(ds.grid(t))[None, None])
         feats = SceneFeatures(planes, T_wt, ds.size)
         T_wc = T_wt @ ds.view_T_task_cam[v].astype(np.float64)
         grid = imagine_depth(model, feats, T_wc[None], intr, mode="grid")[0]

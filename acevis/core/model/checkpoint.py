@@ -3,7 +3,8 @@
 A checkpoint is one ``torch.save`` file (loaded with ``weights_only=True``) holding::
 
     {"format": "acevis-ace-nbv", "version": 1, "config": ModelConfig as dict,
-     "state_dict": {...}, "state_sha256": hash of the tensors, "meta": {...}}
+     "state_dict": {...}, "state_sha256": hash of the tensors, "meta": {...},
+     "calibration": QualityCalibration as dict (optional; absent = identity)}
 
 ``meta`` carries what made it: data hash, training config, epoch, metrics, git commit. The shipped
 default lives at :data:`DEFAULT_CHECKPOINT` (package data) with a ``.sha256`` sidecar holding the
@@ -21,6 +22,7 @@ from typing import Any
 
 import torch
 
+from acevis.core.model.calibration import QualityCalibration
 from acevis.core.model.config import ModelConfig
 from acevis.core.model.network import ACENBVModel
 
@@ -65,8 +67,9 @@ def _plain(obj: Any) -> Any:
 
 def save_checkpoint(path: str | Path, model: ACENBVModel, meta: dict[str, Any] | None = None,
                     extra: dict[str, Any] | None = None, write_sidecar: bool = True) -> str:
-    """Write ``model`` (+ ``meta``, + ``extra`` e.g. optimizer state for resuming) atomically to
-    ``path``; also ``path.sha256`` when ``write_sidecar``. Returns the file's SHA-256."""
+    """Write ``model`` (+ ``meta``, + ``extra`` e.g. optimizer state for resuming, + the model's
+    calibration when it is not the identity) atomically to ``path``; also ``path.sha256`` when
+    ``write_sidecar``. Returns the file's SHA-256."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     sd = {k: v.detach().cpu() for k, v in model.state_dict().items()}
@@ -77,6 +80,9 @@ def save_checkpoint(path: str | Path, model: ACENBVModel, meta: dict[str, Any] |
     }
     if extra:
         obj["extra"] = extra
+    cal = getattr(model, "calibration", None)
+    if cal is not None and not cal.is_identity:
+        obj["calibration"] = _plain(cal.to_dict())
     buf = io.BytesIO()
     torch.save(obj, buf)
     tmp = path.with_name(path.name + ".tmp")
@@ -153,14 +159,18 @@ def model_from_checkpoint(obj: dict[str, Any], path: str | Path = "<memory>") ->
             parts.append(f"{len(shapes)} shape mismatch(es): " + "; ".join(shapes[:5]) + ("; ..." if len(shapes) > 5 else ""))
         raise CheckpointError(f"checkpoint {path}: weights do not match its config ({', '.join(parts)})")
     model.load_state_dict(sd)
+    try:
+        model.calibration = QualityCalibration.from_dict(obj.get("calibration"))
+    except ValueError as e:
+        raise CheckpointError(f"checkpoint {path}: field 'calibration': {e}") from e
     return model
 
 
 def load_model(path: str | Path | None = None, device: str | torch.device = "cpu", verify: bool = True) -> ACENBVModel:
     """The model in ``path`` (default: the shipped checkpoint), in eval mode on ``device``.
 
-    Attributes set on the model: ``checkpoint_path``, ``checkpoint_hash`` (file SHA-256) and
-    ``checkpoint_meta``.
+    Attributes set on the model: ``checkpoint_path``, ``checkpoint_hash`` (file SHA-256),
+    ``checkpoint_meta`` and ``calibration`` (identity when the file has none).
     """
     path = Path(path) if path is not None else DEFAULT_CHECKPOINT
     obj = load_checkpoint(path, verify=verify)
@@ -169,6 +179,13 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     setattr(model, "checkpoint_hash", _file_sha256(path))  # noqa: B010
     setattr(model, "checkpoint_meta", dict(obj.get("meta", {})))  # noqa: B010
     return model.to(device).eval()
+
+
+def read_metadata(path: str | Path | None = None) -> dict[str, Any]:
+    """What a checkpoint says about itself, read safely (``weights_only=True``, hashes checked):
+    ``config``, ``meta`` (data, training, metrics, commit) and ``calibration``."""
+    obj = load_checkpoint(path)
+    return {"config": obj["config"], "meta": obj.get("meta", {}), "calibration": obj.get("calibration")}
 
 
 def checkpoint_hash(path: str | Path | None = None) -> str:

@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from acevis.core.model.calibration import QualityCalibration
 from acevis.core.model.config import ModelConfig
 from acevis.core.model.encoder import TriPlaneEncoder, sample_triplane_cf
 from acevis.core.model.grasp_decoder import GraspDecoder
@@ -54,6 +55,8 @@ class ACENBVModel(nn.Module):
         else:
             self.sdf_decoder = None
             self.register_parameter("variance", None)
+        self.calibration = QualityCalibration()
+        """Raw logit -> success probability (identity until ``acevis calibrate`` fits one)."""
 
     # -- encoding -------------------------------------------------------------------------------
     def encode(self, grid: torch.Tensor) -> torch.Tensor:
@@ -66,10 +69,14 @@ class ACENBVModel(nn.Module):
     # -- grasps ---------------------------------------------------------------------------------
     def predict_grasps(self, planes: torch.Tensor, centres: torch.Tensor, views: torch.Tensor) -> dict[str, torch.Tensor]:
         """Grasp affordances at ``centres (B, M, 3)`` for grasp views ``views (B, M, 3)`` (unit approach
-        directions), both normalised task frame. Returns ``q_logit, quality (B, M)``, ``rot (B, M, 2)``
-        = (cos 2a, sin 2a), ``angle (B, M)`` in (-pi/2, pi/2], ``width (B, M)`` metres."""
+        directions), both normalised task frame. Returns ``q_logit, quality_raw (B, M)`` (the
+        head's sigmoid), ``quality (B, M)`` (calibrated by :attr:`calibration`; in training mode
+        the raw one), ``rot (B, M, 2)`` = (cos 2a, sin 2a), ``angle (B, M)`` in (-pi/2, pi/2],
+        ``width (B, M)`` metres."""
         out = self.grasp_decoder(planes, centres, views)
-        out["quality"] = torch.sigmoid(out["q_logit"])
+        out["quality_raw"] = torch.sigmoid(out["q_logit"])
+        out["quality"] = out["quality_raw"] if (self.training or self.calibration.is_identity) \
+            else self.calibration.apply(out["q_logit"])
         out["angle"] = 0.5 * torch.atan2(out["rot"][..., 1], out["rot"][..., 0])
         return out
 

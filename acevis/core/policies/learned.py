@@ -138,7 +138,10 @@ class LearnedPolicyConfig(DetectorChoice, CandidateViewConfig):
     model_device: str = "cpu"
     """Torch device of the model (cpu or cuda; the TSDF stays on the loop's --device)."""
     n_centres: int = 512
-    """Grasp centres sampled uniformly in the target bbox (detection and imagination)."""
+    """Grasp centres per view (detection and imagination)."""
+    centre_sampling: Literal["surface", "uniform"] = "surface"
+    """Where grasp centres are drawn: 'surface' (the observed target surface facing the view, pushed
+    0-4.5 cm along it, plus 20 % uniform: the training distribution) or 'uniform' in the bbox."""
     visited_angle_deg: float = 5.0
     """Never choose a candidate within this angle (and visited_distance) of a view already taken (0: allow)."""
     visited_distance: float = 0.05
@@ -178,7 +181,8 @@ class _LearnedBase(PolicyBase):
         if cfg.detector == "model":
             from acevis.core.imagine import ModelGraspDetector
 
-            detector: Any = ModelGraspDetector(model=self.model, n_centres=cfg.n_centres)
+            detector: Any = ModelGraspDetector(model=self.model, n_centres=cfg.n_centres,
+                                               centre_sampling=cfg.centre_sampling)
         else:
             detector = make_detector(cfg.detector, cfg.model_device)
         super().__init__(detector)
@@ -232,7 +236,7 @@ class AceNBV(_LearnedBase):
         with_depth = cfg.imagine_depth and self.model.sdf_decoder is not None
         im = imagine(self.model, feats, ctx.setup.target_bbox, poses[idx], ctx.observation.intrinsics,
                      n_centres=cfg.n_centres, depth_hw=hw if with_depth else None, map_hw=hw,
-                     generator=ctx.generator, depth_mode=cfg.depth_mode)
+                     generator=ctx.generator, depth_mode=cfg.depth_mode, centre_sampling=cfg.centre_sampling)
         scores = np.zeros(len(poses))
         scores[idx] = im.scores
         slot = {int(i): j for j, i in enumerate(idx)}
@@ -242,7 +246,7 @@ class AceNBV(_LearnedBase):
             extras: dict[str, Any] = {"visited": bool(visited[i]), "imagined": j is not None}
             if j is not None:
                 n_best = int(np.argmax(im.qualities[j])) if im.qualities.shape[1] else 0
-                extras["best_centre"] = im.centres[n_best] if len(im.centres) else np.zeros(3)
+                extras["best_centre"] = im.centres[j, n_best] if im.centres.shape[1] else np.zeros(3)
             cands.append(CandidateView(
                 T_world_cam=poses[i], score=float(scores[i]), reachable=bool(reachable[i]),
                 imagined_depth=None if (j is None or im.depth is None) else im.depth[j],
@@ -295,14 +299,14 @@ class GigaNBV(_LearnedBase):
             if g is None:
                 return None
             return g.center, g.approach / np.linalg.norm(g.approach), g.quality
-        from acevis.core.imagine import predict_grasps_world, sample_centres
+        from acevis.core.imagine import grasp_centres, predict_grasps_world
 
         feats = self.features(ctx)
         dirs = self._directions()
-        c = sample_centres(ctx.setup.target_bbox, self.cfg.n_centres, ctx.generator)
+        c = grasp_centres(feats, ctx.setup.target_bbox, dirs, self.cfg.n_centres, ctx.generator, self.cfg.centre_sampling)
         q = predict_grasps_world(self.model, feats, c, dirs)["quality"]  # (D, N)
         d, n = np.unravel_index(int(np.argmax(q)), q.shape)
-        return c[n], dirs[d], float(q[d, n])
+        return c[d, n], dirs[d], float(q[d, n])
 
     def plan(self, ctx: StepContext) -> Plan:
         from acevis.core.geometry import look_at

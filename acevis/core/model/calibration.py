@@ -1,0 +1,156 @@
+"""Grasp-quality calibration: the quality head's output as a success probability.
+
+The network's sigmoid output ranks grasps well but is not a probability of the grasp a policy
+actually executes (the best of hundreds of candidates is optimistic by selection). A
+:class:`QualityCalibration` maps the raw logit to a calibrated probability; it is fitted on
+held-out scenes against physics trials of exactly those executed grasps (``acevis calibrate``),
+stored in the checkpoint (``"calibration"``, plain JSON) and applied by
+:meth:`acevis.core.model.network.ACENBVModel.predict_grasps`, so every consumer (detector,
+planner, web app, :mod:`acevis.core.imagine`) sees calibrated qualities.
+
+Methods: ``identity`` (sigmoid of the logit), ``platt`` (sigmoid(a * logit + b)), ``isotonic``
+(a monotone piecewise-linear map of the raw quality, knots ``xs -> ys``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+Method = Literal["identity", "platt", "isotonic"]
+
+
+@dataclass
+class QualityCalibration:
+    """A fitted map raw logit -> success probability (see module docstring)."""
+
+    method: Method = "identity"
+    a: float = 1.0
+    b: float = 0.0
+    xs: list[float] = field(default_factory=list)
+    ys: list[float] = field(default_factory=list)
+    info: dict[str, Any] = field(default_factory=dict)
+    """How it was fitted: data, counts, ECE before/after (for the model card)."""
+
+    def __post_init__(self) -> None:
+        if self.method not in ("identity", "platt", "isotonic"):
+            raise ValueError(f"calibration: method must be identity, platt or isotonic, got {self.method!r}")
+        if self.method == "isotonic" and (len(self.xs) < 2 or len(self.xs) != len(self.ys)):
+            raise ValueError(f"calibration: isotonic needs >= 2 knots xs/ys of equal length, got {len(self.xs)}/{len(self.ys)}")
+
+    @property
+    def is_identity(self) -> bool:
+        return self.method == "identity"
+
+    def apply(self, logit: torch.Tensor) -> torch.Tensor:
+        """Calibrated quality (same shape as ``logit``) in [0, 1]."""
+        if self.method == "platt":
+            return torch.sigmoid(self.a * logit + self.b)
+        q = torch.sigmoid(logit)
+        if self.method == "isotonic":
+            xs = torch.as_tensor(self.xs, dtype=q.dtype, device=q.device)
+            ys = torch.as_tensor(self.ys, dtype=q.dtype, device=q.device)
+            qc = q.clamp(float(xs[0]), float(xs[-1]))
+            i = torch.searchsorted(xs, qc.contiguous(), right=True).clamp(1, len(xs) - 1)
+            x0, x1, y0, y1 = xs[i - 1], xs[i], ys[i - 1], ys[i]
+            t = torch.where(x1 > x0, (qc - x0) / (x1 - x0).clamp(min=1e-12), torch.zeros_like(qc))
+            return y0 + t * (y1 - y0)
+        return q
+
+    def apply_numpy(self, raw_quality: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Calibrated quality of raw (sigmoid) qualities."""
+        q = np.clip(np.asarray(raw_quality, np.float64), 1e-7, 1 - 1e-7)
+        return self.apply(torch.from_numpy(np.log(q / (1 - q)))).numpy()
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any] | None) -> QualityCalibration:
+        if not d:
+            return QualityCalibration()
+        try:
+            return QualityCalibration(method=d.get("method", "identity"), a=float(d.get("a", 1.0)), b=float(d.get("b", 0.0)),
+                                      xs=[float(x) for x in d.get("xs", [])], ys=[float(y) for y in d.get("ys", [])],
+                                      info=dict(d.get("info", {})))
+        except (TypeError, ValueError, AttributeError) as e:
+            raise ValueError(f"calibration: cannot read {str(d)[:80]!r}: {e}") from e
+
+
+# ---------------------------------------------------------------------------------------------- fitting
+def _logit(q: NDArray) -> NDArray[np.float64]:
+    q = np.clip(np.asarray(q, np.float64), 1e-6, 1 - 1e-6)
+    return np.log(q / (1 - q))
+
+
+def fit_platt(raw_quality: NDArray, success: NDArray, iters: int = 500) -> QualityCalibration:
+    """Platt scaling on the logit by Newton's method on the log loss (with a tiny ridge)."""
+    x = _logit(raw_quality)
+    y = np.asarray(success, np.float64)
+    w = np.array([1.0, 0.0])
+    X = np.stack([x, np.ones_like(x)], 1)
+    for _ in range(iters):
+        p = 1 / (1 + np.exp(-(X @ w)))
+        g = X.T @ (p - y) + 1e-6 * w
+        H = (X * (p * (1 - p))[:, None]).T @ X + 1e-6 * np.eye(2)
+        step = np.linalg.solve(H, g)
+        w -= step
+        if np.abs(step).max() < 1e-10:
+            break
+    return QualityCalibration("platt", a=float(w[0]), b=float(w[1]))
+
+
+def fit_isotonic(raw_quality: NDArray, success: NDArray, min_per_knot: int = 20) -> QualityCalibration:
+    """Isotonic regression (pool adjacent violators) on the raw quality with blocks of at least
+    ``min_per_knot`` samples, as a piecewise-linear map through the blocks' (mean q, rate)."""
+    order = np.argsort(raw_quality, kind="stable")
+    x = np.asarray(raw_quality, np.float64)[order]
+    y = np.asarray(success, np.float64)[order]
+    blocks: list[list[float]] = []  # [sum_x, sum_y, n]
+
+    def mean(b: list[float]) -> float:
+        return b[1] / b[2]
+
+    def push(b: list[float]) -> None:
+        blocks.append(b)
+        while len(blocks) > 1 and (mean(blocks[-2]) >= mean(blocks[-1]) or blocks[-2][2] < min_per_knot):
+            sx, sy, n = blocks.pop()
+            blocks[-1] = [blocks[-1][0] + sx, blocks[-1][1] + sy, blocks[-1][2] + n]
+
+    for xi, yi in zip(x, y, strict=True):
+        push([xi, yi, 1.0])
+    while len(blocks) > 1 and blocks[-1][2] < min_per_knot:  # a short last block joins its neighbour
+        sx, sy, n = blocks.pop()
+        blocks[-1] = [blocks[-1][0] + sx, blocks[-1][1] + sy, blocks[-1][2] + n]
+    xs = [b[0] / b[2] for b in blocks]
+    ys = [mean(b) for b in blocks]
+    xs, ys = [0.0] + xs + [1.0], [ys[0]] + ys + [ys[-1]]
+    return QualityCalibration("isotonic", xs=[float(v) for v in xs], ys=[float(v) for v in ys])
+
+
+def expected_calibration_error(q: NDArray, success: NDArray, bins: int = 10) -> tuple[float, list[dict[str, float]]]:
+    """ECE with ``bins`` equal-width bins over [0, 1] (sum over bins of share x |mean q - success
+    rate|), and the reliability table (per non-empty bin: lo, hi, n, mean_q, success)."""
+    q = np.asarray(q, np.float64)
+    y = np.asarray(success, np.float64)
+    edges = np.linspace(0, 1, bins + 1)
+    idx = np.clip(np.digitize(q, edges[1:-1]), 0, bins - 1)
+    ece, table = 0.0, []
+    for b in range(bins):
+        m = idx == b
+        if not m.any():
+            continue
+        mq, sr = float(q[m].mean()), float(y[m].mean())
+        ece += m.mean() * abs(mq - sr)
+        table.append({"lo": float(edges[b]), "hi": float(edges[b + 1]), "n": int(m.sum()), "mean_q": mq, "success": sr})
+    return float(ece), table
+
+
+def log_loss(q: NDArray, success: NDArray) -> float:
+    q = np.clip(np.asarray(q, np.float64), 1e-6, 1 - 1e-6)
+    y = np.asarray(success, np.float64)
+    return float(-(y * np.log(q) + (1 - y) * np.log(1 - q)).mean())
