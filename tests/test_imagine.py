@@ -112,3 +112,15 @@ def test_model_grasp_detector_world_frame_and_caching(setup):
     np.testing.assert_allclose(gs.rotations[:, :, 2], np.broadcast_to(view_dir / np.linalg.norm(view_dir), (64, 3)), atol=1e-9)
     assert np.all((gs.widths >= 0) & (gs.widths <= 0.08))
     assert im.scores.shape == (16,)
+
+
+def test_rescore_on_the_same_tsdf_reproduces_the_detection(setup):
+    model, bbox, vol, intr, T0 = setup
+    det = ModelGraspDetector(model=model, n_centres=32)
+    gs = det.detect(vol, bbox, T0[:3, 2], torch.Generator().manual_seed(3))
+    shuffled = gs.select(np.random.default_rng(0).permutation(len(gs)))
+    again = det.rescore(vol, shuffled, bbox)
+    assert len(again) == len(gs)
+    np.testing.assert_allclose(again.qualities, gs.qualities, atol=1e-6)  # best first, same numbers
+    np.testing.assert_allclose(again.centers, shuffled.centers[again.extras["index"]])
+    np.testing.assert_allclose(again.rotations[:, :, 2], shuffled.rotations[again.extras["index"], :, 2], atol=1e-9)

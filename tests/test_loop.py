@@ -142,3 +142,46 @@ def test_policy_overrides_are_checked():
 def test_base_policy_is_abstract():
     with pytest.raises(NotImplementedError):
         PolicyBase(FixedQualityDetector([0.1])).plan(None)  # type: ignore[arg-type]
+
+
+class ScheduleDetector(FixedQualityDetector):
+    """Each call: one grasp at the target centre, shifted by the call number along x (so grasps of
+    different steps are told apart); ``rescore`` judges grasps by ``rescore_quality(x shift)``."""
+
+    def __init__(self, qualities, rescore_quality):
+        super().__init__(qualities)
+        self.rescore_quality = rescore_quality
+        self.rescored = []
+
+    def detect(self, volume, bbox, view_dir, generator):
+        g = super().detect(volume, bbox, view_dir, generator)
+        g.centers = g.centers + np.array([0.001 * (self.calls - 1), 0.0, 0.0])
+        return g
+
+    def rescore(self, volume, grasps, bbox=None):
+        self.rescored.append(len(grasps))
+        shift = np.round((grasps.centers[:, 0] - bbox.center[0]) / 0.001).astype(int)
+        q = np.array([self.rescore_quality(int(k)) for k in shift])
+        out = GraspSet(grasps.centers, grasps.rotations, grasps.widths, q, {"index": np.arange(len(grasps))})
+        return out.sorted()
+
+
+def test_best_seen_executes_the_best_grasp_of_any_step_rechecked_on_the_last_tsdf():
+    # step 0 finds q 0.93, step 1 only 0.5, step 2 0.6: the paper's rule aborts (0.6 < q_min)
+    det_q = [0.93, 0.5, 0.6]
+    src = AnalyticSource()
+    latest = run_episode(src, policy_with("breyer-ig", det_q, min_gain=0.0), seed=0, config=LoopConfig(t_max=3))
+    assert latest.end.outcome is GraspOutcome.ABORTED
+    # best-seen: the re-check on the last TSDF keeps step 0's grasp at 0.91 -> executed
+    p = make_policy("breyer-ig", min_gain=0.0)
+    p.detector = ScheduleDetector(det_q, {0: 0.91, 1: 0.4, 2: 0.55}.get)
+    src = AnalyticSource()
+    res = run_episode(src, p, seed=0, config=LoopConfig(t_max=3, execute_grasp="best-seen"))
+    assert p.detector.rescored == [3], "one re-check at the end over every step's grasps"
+    assert res.end.outcome is GraspOutcome.SUCCESS and len(src.executed) == 1
+    assert res.end.info["executed_from_step"] == 0 and res.end.info["best_seen_quality"] == pytest.approx(0.91)
+    np.testing.assert_allclose(res.end.executed_grasp.center, res.steps[0].grasps.centers[0])
+    # ... and when the re-check finds the old grasp worse now, it is not executed
+    p.detector = ScheduleDetector(det_q, {0: 0.3, 1: 0.4, 2: 0.55}.get)
+    res = run_episode(AnalyticSource(), p, seed=0, config=LoopConfig(t_max=3, execute_grasp="best-seen"))
+    assert res.end.outcome is GraspOutcome.ABORTED and res.end.info["executed_from_step"] == 2

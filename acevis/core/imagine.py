@@ -335,6 +335,19 @@ class ModelGraspDetector:
             self._cache = encode_volume(self.model, volume)
         return self._cache
 
+    def rescore(self, volume: TSDFVolume | SceneFeatures, grasps: GraspSet, bbox: Bbox | None = None) -> GraspSet:
+        """The same grasp centres and approach directions judged on ``volume`` (e.g. the latest
+        TSDF): qualities, in-plane angles and widths predicted anew, best first;
+        ``extras["index"]`` is each grasp's row in the input."""
+        if len(grasps) == 0:
+            return GraspSet.empty()
+        feats = self.encode(volume)
+        approach = grasps.rotations[:, :, 2]
+        g = predict_grasps_world(self.model, feats, grasps.centers[:, None, :], approach)  # (N, 1)
+        out = GraspSet(grasps.centers.copy(), g["rotations"][:, 0], g["width"][:, 0], g["quality"][:, 0],
+                       {"angle": g["angle"][:, 0], "index": np.arange(len(grasps))})
+        return out.sorted()
+
     def detect(self, volume: TSDFVolume | SceneFeatures, bbox: Bbox, view_dir: NDArray[np.float64] | None,
                generator: torch.Generator) -> GraspSet:
         """Grasps (world frame, sorted by decreasing quality) for the object in ``bbox``."""

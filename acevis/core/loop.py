@@ -12,7 +12,7 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
@@ -50,6 +50,12 @@ class LoopConfig:
     """TSDF cube side in metres (the task frame sits under the target bbox)."""
     execute: bool = True
     """Execute the chosen grasp on the source (off: report the grasp, outcome not_executable)."""
+    execute_grasp: Literal["latest", "best-seen"] = "latest"
+    """Which grasp is executed: 'latest' (the best grasp of the last step: the paper's rule) or
+    'best-seen' (every step's best grasps, re-checked on the final TSDF by the policy's detector;
+    the best of them, if it reaches q_min)."""
+    pool_per_step: int = 8
+    """best-seen: how many of each step's best grasps are kept for the final re-check."""
     device: str = "cpu"
     """Torch device for the TSDF and the model (cpu or cuda)."""
 
@@ -193,6 +199,9 @@ def run_episode(
     stop = StopReason.CONTINUE
     grasps = GraspSet.empty()
     best_i: int | None = None
+    pool: list[GraspSet] = []
+    if cfg.execute_grasp not in ("latest", "best-seen"):
+        raise ValueError(f"LoopConfig.execute_grasp must be 'latest' or 'best-seen', got {cfg.execute_grasp!r}")
 
     for step in range(max(1, cfg.t_max)):
         timings: dict[str, float] = {}
@@ -205,6 +214,10 @@ def run_episode(
         ctx = StepContext(step, setup, volume, obs, GraspSet.empty(), visited, source, generator)
         grasps = policy.detect(ctx)
         ctx.grasps = grasps
+        if cfg.execute_grasp == "best-seen" and len(grasps):
+            top = grasps.sorted().select(np.arange(min(cfg.pool_per_step, len(grasps))))
+            top.extras = {"step": np.full(len(top), step)}
+            pool.append(top)
         t3 = time.perf_counter()
         timings.update(observe=t1 - t0, integrate=t2 - t1, detect=t3 - t2)
         best_i, best_q = _best(grasps)
@@ -247,6 +260,15 @@ def run_episode(
         T_next = plan.candidates[plan.chosen].T_world_cam
 
     best_grasp: Grasp | None = grasps[best_i] if best_i is not None else None
+    end_info: dict[str, Any] = {}
+    if cfg.execute_grasp == "best-seen" and pool:
+        seen = _concat(pool)
+        rescored = policy.rescore(ctx, seen) if hasattr(policy, "rescore") else seen.sorted()
+        if len(rescored):
+            src = int(rescored.extras["index"][0]) if "index" in rescored.extras else 0
+            end_info = {"executed_from_step": int(seen.extras["step"][src]), "latest_best_quality": float(best_q),
+                        "best_seen_quality": float(rescored.qualities[0])}
+            best_grasp = rescored[0]
     execution: ExecutionResult | None = None
     if best_grasp is None or best_grasp.quality < cfg.q_min:
         outcome = GraspOutcome.ABORTED
@@ -265,12 +287,21 @@ def run_episode(
         total_time=time.perf_counter() - t_episode,
         info={
             "best_quality": float(best_grasp.quality) if best_grasp is not None else 0.0,
+            **end_info,
             **({k: v for k, v in execution.info.items() if _jsonable(v)} if execution else {}),
         },
     )
     if sinks is not None:
         sinks.end(end)
     return EpisodeResult(start, steps, end, execution)
+
+
+def _concat(sets: list[GraspSet]) -> GraspSet:
+    """One GraspSet of several (extras kept where every set has them)."""
+    keys = set.intersection(*(set(g.extras) for g in sets)) if sets else set()
+    return GraspSet(np.concatenate([g.centers for g in sets]), np.concatenate([g.rotations for g in sets]),
+                    np.concatenate([g.widths for g in sets]), np.concatenate([g.qualities for g in sets]),
+                    {k: np.concatenate([g.extras[k] for g in sets]) for k in keys})
 
 
 def _jsonable(v: Any) -> bool:

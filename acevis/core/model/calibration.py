@@ -87,19 +87,32 @@ def _logit(q: NDArray) -> NDArray[np.float64]:
     return np.log(q / (1 - q))
 
 
-def fit_platt(raw_quality: NDArray, success: NDArray, iters: int = 500) -> QualityCalibration:
-    """Platt scaling on the logit by Newton's method on the log loss (with a tiny ridge)."""
+def fit_platt(raw_quality: NDArray, success: NDArray, iters: int = 100) -> QualityCalibration:
+    """Platt scaling on the logit: Newton's method with backtracking on the log loss."""
     x = _logit(raw_quality)
     y = np.asarray(success, np.float64)
-    w = np.array([1.0, 0.0])
     X = np.stack([x, np.ones_like(x)], 1)
+
+    def loss(w: NDArray) -> float:
+        z = X @ w
+        return float(np.mean(np.logaddexp(0.0, z) - y * z))
+
+    w = np.array([1.0, 0.0])
+    cur = loss(w)
     for _ in range(iters):
-        p = 1 / (1 + np.exp(-(X @ w)))
-        g = X.T @ (p - y) + 1e-6 * w
-        H = (X * (p * (1 - p))[:, None]).T @ X + 1e-6 * np.eye(2)
+        p = 0.5 * (1 + np.tanh(0.5 * (X @ w)))
+        g = X.T @ (p - y) / len(y)
+        H = (X * (p * (1 - p))[:, None]).T @ X / len(y) + 1e-9 * np.eye(2)
         step = np.linalg.solve(H, g)
-        w -= step
-        if np.abs(step).max() < 1e-10:
+        t = 1.0
+        while t > 1e-6:
+            new = loss(w - t * step)
+            if new <= cur:
+                break
+            t *= 0.5
+        w, done = w - t * step, cur - new < 1e-12
+        cur = min(cur, new)
+        if done:
             break
     return QualityCalibration("platt", a=float(w[0]), b=float(w[1]))
 

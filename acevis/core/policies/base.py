@@ -73,6 +73,18 @@ class PolicyBase:
             ctx.volume, ctx.setup.target_bbox, view_direction(ctx.observation.T_world_cam), ctx.generator
         )
 
+    def rescore(self, ctx: StepContext, grasps: GraspSet) -> GraspSet:
+        """``grasps`` judged again on the step's TSDF by this policy's detector, best first, with
+        ``extras["index"]`` = each one's row in ``grasps`` (grasps the detector rejects drop out)."""
+        det = self.detector
+        if hasattr(det, "rescore"):  # the model detector (its features of this TSDF are cached)
+            return det.rescore(ctx.volume, grasps, ctx.setup.target_bbox)
+        if hasattr(det, "score"):
+            return det.score(ctx.volume, grasps.poses, ctx.setup.target_bbox)
+        out = grasps.sorted()
+        out.extras = dict(out.extras, index=np.argsort(-grasps.qualities, kind="stable"))
+        return out
+
     def plan(self, ctx: StepContext) -> Plan:  # pragma: no cover - abstract
         raise NotImplementedError
 

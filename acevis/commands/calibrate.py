@@ -1,0 +1,44 @@
+"""Calibrate a checkpoint's grasp quality against physics: its output becomes a success probability.
+
+On held-out SAPIEN scenes the model detector proposes grasps from 1-3 fused noisy views, and the
+best grasp (the one the loop executes) is tried with the floating hand and with the Panda arm.
+A Platt (or isotonic) map from the raw quality to the arm's success is fitted on half the scenes
+and measured on the other half (ECE, log loss, reliability diagram), then refitted on all and
+stored in the checkpoint; every consumer (detector, planner, web app, acevis.core.imagine) then
+uses it. Samples are appended to OUT/samples.csv per scene: rerun the same command to resume.
+
+examples:
+  acevis calibrate --scenes 300 --out runs/calib                   # report only, shipped checkpoint
+  acevis calibrate --checkpoint runs/ace/best.pt --scenes 400 --out runs/calib --write runs/ace/calibrated.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from acevis.config import add_config_arguments
+    from acevis.train.calibrate import CalibrateConfig
+
+    p.add_argument("--checkpoint", default=None, help="checkpoint to calibrate (default: the shipped ace_nbv.pt)")
+    p.add_argument("--out", required=True, help="folder for samples.csv, calibration.json, reliability.png")
+    p.add_argument("--write", default=None, metavar="PATH",
+                   help="write the calibrated checkpoint here (may be the input file itself; its .sha256 is updated)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_config_arguments(p, CalibrateConfig, title="calibration")
+
+
+def main(args: argparse.Namespace) -> int:
+    from acevis.config import config_from_args
+    from acevis.train.calibrate import CalibrateConfig, run_calibration
+
+    cfg = config_from_args(CalibrateConfig, args)
+    rep = run_calibration(args.checkpoint, cfg, args.out, args.write, show_progress=not args.quiet)
+    short = {k: v for k, v in rep.items() if not k.startswith("reliability") and k != "config"}
+    print(json.dumps(short, indent=1))
+    print(f"calibrate: {rep['samples']} executed grasps on {rep['scenes']} scenes, arm success {rep['success_rate']:.1%}; "
+          f"held-out ECE {rep['test_ece_raw']:.3f} raw -> {rep['test_ece_calibrated']:.3f} calibrated ({rep['method']})"
+          + (f"; wrote {rep['written_to']}" if rep.get("written_to") else ""))
+    return 0

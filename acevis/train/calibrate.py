@@ -1,0 +1,233 @@
+"""Calibrating the grasp quality against physics (``acevis calibrate``).
+
+Collect: on held-out scenes (seeds no training or evaluation run uses) the SAPIEN source picks the
+target as an evaluation does; per scene ``observation_sets`` observations are fused as the loop
+fuses them (the initial view, then 0 .. ``max_views - 1`` candidate views of the policies'
+candidate set, noisy 640x480 depth), the model detector (grasp view = the latest view) proposes
+grasps with the centres the policies use, and **the best grasp** -- the one the loop would
+execute -- is tried in physics twice: with the floating hand (the training labels' protocol) and
+with the Panda arm (what ``acevis eval`` counts). Samples are appended per scene to
+``OUT/samples.csv``, so a killed run resumes.
+
+Fit: :mod:`acevis.core.model.calibration` on the arm outcome, on half the scenes (even seeds),
+measured on the other half; then refit on all and written into the checkpoint.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from acevis.core.model.calibration import (
+    QualityCalibration,
+    expected_calibration_error,
+    fit_isotonic,
+    fit_platt,
+    log_loss,
+)
+
+FIELDS = ("seed", "set", "n_views", "raw_quality", "hand_success", "hand_reason", "arm_success", "arm_outcome")
+
+
+@dataclass
+class CalibrateConfig:
+    """Options of ``acevis calibrate``."""
+
+    scenes: int = 300
+    """Held-out scenes (seeds seed .. seed + scenes - 1)."""
+    seed: int = 500000
+    """First scene seed (training uses 100000.., evaluation 1000000..)."""
+    observation_sets: int = 4
+    """Observation sets per scene (each gives one executed grasp)."""
+    max_views: int = 3
+    """Most views fused in one set (the initial view first, then random candidate views)."""
+    n_centres: int = 512
+    """Grasp centres of the detector (the policies' default)."""
+    centre_sampling: str = "surface"
+    """Where the detector draws centres: 'surface' (the policies' default) or 'uniform'."""
+    method: str = "platt"
+    """Calibration map: platt or isotonic."""
+    bins: int = 10
+    """Equal-width bins of the ECE and the reliability diagram."""
+
+
+def _sets(rng: np.random.Generator, T0: np.ndarray, candidates: np.ndarray, cfg: CalibrateConfig) -> list[list[np.ndarray]]:
+    out = []
+    for _ in range(cfg.observation_sets):
+        k = int(rng.integers(1, cfg.max_views + 1))
+        pick = rng.choice(len(candidates), size=min(k - 1, len(candidates)), replace=False) if k > 1 else []
+        out.append([T0] + [candidates[int(i)] for i in pick])
+    return out
+
+
+def collect(model: Any, cfg: CalibrateConfig, out: Path, show_progress: bool = True) -> list[dict[str, Any]]:
+    """Run the missing scenes of ``out/samples.csv`` (resumable); returns every sample row."""
+    from tqdm import tqdm
+
+    from acevis.core.geometry import task_frame_for_bbox
+    from acevis.core.grasp import GraspSet
+    from acevis.core.imagine import ModelGraspDetector
+    from acevis.core.model.calibration import QualityCalibration
+    from acevis.core.records import GraspOutcome
+    from acevis.core.tsdf import TSDFVolume
+    from acevis.core.views import breyer_candidate_views
+    from acevis.sim import SimConfig, SimSource
+    from acevis.sim.floating import FloatingHandTrials
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "samples.csv"
+    rows = read_samples(path)
+    done = {int(r["seed"]) for r in rows}
+    saved_cal, model.calibration = model.calibration, QualityCalibration()  # collect raw qualities
+    src = SimSource(SimConfig())
+    trials = FloatingHandTrials(src.world)
+    det = ModelGraspDetector(model=model, n_centres=cfg.n_centres, centre_sampling=cfg.centre_sampling)  # type: ignore[arg-type]
+    new_file = not path.is_file()
+    seeds = [cfg.seed + i for i in range(cfg.scenes) if cfg.seed + i not in done]
+    bar = tqdm(seeds, desc="calibration scenes", unit="scene", disable=not show_progress, dynamic_ncols=True)
+    try:
+        with open(path, "a", newline="") as f:
+            wr = csv.DictWriter(f, fieldnames=FIELDS)
+            if new_file:
+                wr.writeheader()
+            for seed in bar:
+                try:
+                    setup = src.reset(seed)
+                except RuntimeError as e:  # no valid target in this scene: skip it, say so
+                    print(f"calibrate: scene {seed} skipped ({e})", flush=True)
+                    continue
+                w = src.world
+                target = src.target.name if src.target is not None else None
+                rng = np.random.default_rng(np.random.SeedSequence([seed, 0xCA1B]))
+                gen = torch.Generator().manual_seed(seed)
+                res = src.resolve_views(breyer_candidate_views(setup.target_bbox))
+                cands = res.T_world_cam[np.asarray(res.reachable, bool)]
+                state = w.save_state()
+                for si, views in enumerate(_sets(rng, setup.T_world_cam0, cands, cfg)):
+                    vol = TSDFVolume(task_frame_for_bbox(setup.target_bbox))
+                    for T in views:
+                        vol.integrate(w.render_depth(T, noise=True), w.intrinsics, T)
+                    gs = det.detect(vol, setup.target_bbox, views[-1][:3, 2], gen)
+                    if len(gs) == 0:
+                        continue
+                    best = gs[0]
+                    hand = trials.run(GraspSet(best.pose[None, :3, 3], best.pose[None, :3, :3], np.array([best.width]),
+                                               np.array([best.quality])), target_name=target)
+                    w.restore_state(state)
+                    arm = src.executor.execute(best, target)
+                    w.restore_state(state)
+                    row = {"seed": seed, "set": si, "n_views": len(views), "raw_quality": f"{best.quality:.6f}",
+                           "hand_success": int(hand.success[0]), "hand_reason": hand.reasons[0],
+                           "arm_success": int(arm.outcome is GraspOutcome.SUCCESS), "arm_outcome": arm.outcome.value}
+                    wr.writerow(row)
+                    rows.append(row)
+                f.flush()
+                bar.set_postfix(samples=len(rows))
+    finally:
+        model.calibration = saved_cal
+        src.close()
+    return rows
+
+
+def read_samples(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _fit(q: np.ndarray, y: np.ndarray, method: str) -> QualityCalibration:
+    if method == "platt":
+        return fit_platt(q, y)
+    if method == "isotonic":
+        return fit_isotonic(q, y)
+    raise ValueError(f"calibrate: --method must be platt or isotonic, got {method!r}")
+
+
+def fit_report(rows: list[dict[str, Any]], cfg: CalibrateConfig, outcome: str = "arm_success") -> tuple[QualityCalibration, dict[str, Any]]:
+    """Fit on even seeds, measure on odd ones, then refit on all; the report holds ECE, log loss and
+    reliability tables before and after, on the held-out half."""
+    if len(rows) < 40:
+        raise ValueError(f"calibrate: {len(rows)} samples are too few to fit a calibration (want >= 40)")
+    seed = np.array([int(r["seed"]) for r in rows])
+    q = np.array([float(r["raw_quality"]) for r in rows])
+    y = np.array([int(r[outcome]) for r in rows], dtype=np.float64)
+    fit_m, test_m = seed % 2 == 0, seed % 2 == 1
+    half = _fit(q[fit_m], y[fit_m], cfg.method)
+    q_test_cal = half.apply_numpy(q[test_m])
+    ece_raw, table_raw = expected_calibration_error(q[test_m], y[test_m], cfg.bins)
+    ece_cal, table_cal = expected_calibration_error(q_test_cal, y[test_m], cfg.bins)
+    final = _fit(q, y, cfg.method)
+    ece_all, table_all = expected_calibration_error(final.apply_numpy(q), y, cfg.bins)
+    report = {
+        "samples": len(rows), "scenes": len(set(seed.tolist())), "outcome": outcome, "method": cfg.method,
+        "success_rate": float(y.mean()), "mean_raw_quality": float(q.mean()),
+        "hand_success_rate": float(np.mean([int(r["hand_success"]) for r in rows])),
+        "fit_samples": int(fit_m.sum()), "test_samples": int(test_m.sum()),
+        "test_ece_raw": ece_raw, "test_ece_calibrated": ece_cal,
+        "test_log_loss_raw": log_loss(q[test_m], y[test_m]), "test_log_loss_calibrated": log_loss(q_test_cal, y[test_m]),
+        "all_ece_calibrated_in_sample": ece_all,
+        "reliability_test_raw": table_raw, "reliability_test_calibrated": table_cal, "reliability_all_final": table_all,
+        "config": asdict(cfg),
+    }
+    final.info = {k: v for k, v in report.items() if not k.startswith("reliability")}
+    return final, report
+
+
+def reliability_plot(report: dict[str, Any], path: Path) -> None:
+    """Reliability diagram (held-out half): mean quality vs success rate per bin, raw and calibrated."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.6, 4.2), dpi=120)
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="perfectly calibrated")
+    for key, label, colour in (("reliability_test_raw", f"raw (ECE {report['test_ece_raw']:.3f})", "tab:red"),
+                               ("reliability_test_calibrated", f"calibrated (ECE {report['test_ece_calibrated']:.3f})", "tab:blue")):
+        t = report[key]
+        ax.plot([b["mean_q"] for b in t], [b["success"] for b in t], "o-", color=colour, label=label)
+        for b in t:
+            ax.annotate(str(b["n"]), (b["mean_q"], b["success"]), fontsize=6, xytext=(3, -8), textcoords="offset points",
+                        color=colour)
+    ax.set_xlabel("predicted quality of the executed (best) grasp")
+    ax.set_ylabel(f"success rate ({report['outcome'].replace('_', ' ')})")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"held-out scenes, {report['test_samples']} grasps", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def run_calibration(checkpoint: str | Path | None, cfg: CalibrateConfig, out: str | Path, write_to: str | Path | None,
+                    show_progress: bool = True) -> dict[str, Any]:
+    """Collect (resumable), fit, plot, and write the calibrated checkpoint to ``write_to`` (None:
+    only the report). Returns the report."""
+    from acevis.core.model.checkpoint import load_checkpoint, load_model, save_checkpoint
+
+    out = Path(out)
+    model = load_model(checkpoint)
+    t0 = time.perf_counter()
+    rows = collect(model, cfg, out, show_progress)
+    cal, report = fit_report(rows, cfg)
+    report["collect_seconds_this_run"] = time.perf_counter() - t0
+    report["checkpoint"] = str(getattr(model, "checkpoint_path", checkpoint))
+    report["checkpoint_sha256"] = str(getattr(model, "checkpoint_hash", ""))
+    (out / "calibration.json").write_text(json.dumps({"calibration": cal.to_dict(), "report": report}, indent=1))
+    reliability_plot(report, out / "reliability.png")
+    if write_to is not None:
+        obj = load_checkpoint(checkpoint)
+        model.calibration = cal
+        meta = dict(obj.get("meta", {}), calibrated_from_sha256=report["checkpoint_sha256"])
+        report["written_sha256"] = save_checkpoint(write_to, model, meta, extra=obj.get("extra"))
+        report["written_to"] = str(write_to)
+    return report
