@@ -5,7 +5,7 @@ OUT ?= out/demo
 POLICY ?= ace-nbv
 SEED ?= 3
 
-.PHONY: setup setup-browser demo test test-fast bench lint clean
+.PHONY: setup setup-browser demo test test-fast bench lint check-libs clean
 
 setup:
 	bash scripts/setup.sh
@@ -20,13 +20,16 @@ test: setup-browser
 	$(PY) -m pytest -q
 
 test-fast: setup
-	$(PY) -m pytest -q -m "not slow and not browser"
+	$(PY) -m pytest -q -m "not slow and not browser and not sim"
 
 bench: setup
 	$(ACEVIS) bench
 
+check-libs: setup
+	$(PY) scripts/check_system_libs.py .venv
+
 lint:
-	.venv/bin/ruff check acevis tests benchmarks
+	.venv/bin/ruff check acevis tests scripts recordings
 
 clean:
 	rm -rf out .pytest_cache

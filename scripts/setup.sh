@@ -59,6 +59,21 @@ if command -v dpkg-query >/dev/null 2>&1; then
     apt_install -t bookworm-backports mesa-vulkan-drivers libvulkan1
     say "Mesa Vulkan now $(mesa_version)"
   fi
+  # runtime libraries the wheels link against (open3d: libusb, GL, X11, glib; sapien: udev, vulkan).
+  # A fresh Debian 12 lacks some of them; scripts/check_system_libs.py proves the list complete.
+  RUNTIME_PKGS="libusb-1.0-0 libgl1 libegl1 libglx0 libopengl0 libglib2.0-0 libx11-6 libxext6 libsm6 libice6 libudev1 libgomp1"
+  missing=""
+  for pkg in $RUNTIME_PKGS; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"
+  done
+  if [ -n "$missing" ]; then
+    say "installing runtime libraries:$missing"
+    apt_update
+    # shellcheck disable=SC2086
+    apt_install $missing
+  else
+    say "runtime libraries present"
+  fi
   if [ "$WANT_BROWSER" = 1 ] && ! command -v chromium >/dev/null 2>&1; then
     say "installing Chromium (Debian) for the browser tests"
     apt_update
@@ -81,13 +96,17 @@ if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && "$VENV/bin/python" -c "
 else
   export PIP_DISABLE_PIP_VERSION_CHECK=1
   if ! "$VENV/bin/python" -c "import torch" 2>/dev/null; then
-    say "installing torch (CPU build) first"
-    "$VENV/bin/pip" install -q "torch==2.13.0" 2>&1 | grep -v "^WARNING: Location" || true
+    say "installing torch (CPU build) first (from the local file: seconds)"
+    "$VENV/bin/pip" install "torch==2.13.0" 2>&1 | grep --line-buffered -E "^(Collecting|Installing|Successfully|ERROR)" || true
     "$VENV/bin/python" -c "import torch" || { echo "torch install failed" >&2; exit 1; }
   fi
-  say "installing acevis and its extras (sim, record, eval, viewer, dev)"
-  "$VENV/bin/pip" install -q -e ".[all]" 2>&1 | grep -v "^WARNING: Location" || true
+  say "installing acevis and its extras (sim, record, eval, viewer, dev): ~100 packages, 5-7 min on 2 cores"
+  "$VENV/bin/pip" install -e ".[all]" 2>&1 \
+    | grep --line-buffered -E "^(Collecting|Building|Installing|Successfully|ERROR)" \
+    | awk '{ n++; if ($1 == "Collecting") printf "[setup]   %3d  %s\n", n, $2; else print "[setup]   " $0; fflush() }' || true
   "$VENV/bin/python" -c "import acevis, sapien, rerun, viser, open3d" || { echo "acevis install failed" >&2; exit 1; }
+  say "checking the system libraries every installed shared object needs"
+  "$VENV/bin/python" scripts/check_system_libs.py "$VENV" || exit 1
   echo "$want" > "$STAMP"
 fi
 say "ready: $VENV/bin/acevis --help"

@@ -4,7 +4,7 @@ and the `acevis view` command's messages."""
 
 from __future__ import annotations
 
-import time
+import threading
 
 import numpy as np
 import pytest
@@ -292,15 +292,16 @@ def test_live_viewer_streams_a_running_episode(model_scorer):
     live = LiveViewer(port=free_port(), scorers=[model_scorer], hold=False)
     try:
         assert isinstance(live, Sink) and live.url.startswith("http://127.0.0.1:")
-        times = []
+        drawn_on = []
+        changed = live.app.episode_changed
 
-        class Timed(MultiSink):
-            def step(self, record):
-                t = time.perf_counter()
-                super().step(record)
-                times.append(time.perf_counter() - t)
+        def spy(ep):  # where the app redraws: must be the viewer's worker, never the loop's thread
+            drawn_on.append(threading.current_thread().name)
+            return changed(ep)
 
-        res = run_episode(SceneSpheres(), ImaginingTestPolicy(), 1, Timed([live]),
+        live.app.episode_changed = spy
+
+        res = run_episode(SceneSpheres(), ImaginingTestPolicy(), 1, MultiSink([live]),
                           LoopConfig(t_max=3, q_max=1.01, q_min=0.0))
         assert live.wait_idle(30)
         ep = live.app.episode
@@ -309,7 +310,7 @@ def test_live_viewer_streams_a_running_episode(model_scorer):
         assert live.app.state.step == 2  # followed the run to its last step
         assert live.app.playback.follow.visible
         assert live.app.layers.drawn["cameras"]["count"] == 3
-        assert max(times) < 0.05  # queued, never drawn on the loop's thread
+        assert drawn_on and set(drawn_on) == {"acevis-live-viewer"}  # queued, never drawn on the loop's thread
     finally:
         live.close()
     assert live.app._closed

@@ -19,7 +19,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from acevis.train.dataset import SceneRecord, file_sha256, pack_scenes, shard_bytes, shard_paths, write_shard_bytes
+from acevis.train.dataset import (
+    SceneRecord,
+    file_sha256,
+    pack_scenes,
+    shard_bytes,
+    shard_paths,
+    write_shard_bytes,
+)
 from acevis.train.labeller import SceneLabeller
 
 DATAGEN_VERSION = 2

@@ -193,8 +193,8 @@ class SceneLabeller:
         origin = T_world_task[:3, 3]
         rec = SceneRecord(seed=seed, T_world_task=T_world_task,
                           target_bbox=np.concatenate([bbox.lo - origin, bbox.hi - origin]).astype(np.float32))
-        G, O = cfg.grasp_views, cfg.extra_observations
-        poses = sample_views(rng, bbox.center, G + O, cfg.polar_max_deg, cfg.distance_min, cfg.distance_max)
+        G, n_obs = cfg.grasp_views, cfg.extra_observations
+        poses = sample_views(rng, bbox.center, G + n_obs, cfg.polar_max_deg, cfg.distance_min, cfg.distance_max)
         rng.shuffle(poses)  # grasp views and observation views from the same distribution
         clean, singles = self._render_views(T_world_task, poses, rng)
         views = []
