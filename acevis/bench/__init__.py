@@ -19,6 +19,7 @@ AREAS: dict[str, str] = {
     "record": "acevis.bench.record",
     "eval": "acevis.bench.evaluation",
     "viewer": "acevis.bench.viewer",
+    "datagen": "acevis.bench.datagen",
 }
 """Area name -> module; ``acevis bench --only a,b`` picks some."""
 

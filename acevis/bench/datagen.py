@@ -1,0 +1,50 @@
+"""Data-generation benchmark: labels per second of ``acevis datagen`` on a few scenes, per worker
+and with one worker per core, the cost split (physics trials, rendering + fusion, geometric
+rejection) and the shard size per 1,000 scenes. The CPU's fp32 matmul GFLOP/s of the same run is
+reported beside it, so numbers from different machines can be compared."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from acevis.bench import BenchOptions, BenchResult
+
+AREA = "datagen"
+
+
+def run(opts: BenchOptions) -> list[BenchResult]:
+    from acevis.bench.model import _matmul_gflops
+    from acevis.train.datagen import DatagenConfig, run_datagen
+
+    cores = os.cpu_count() or 1
+    n1, n2 = (1, 2) if opts.quick else (2, 2 * cores)
+    out: list[BenchResult] = []
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    mm = _matmul_gflops(4)
+    torch.set_num_threads(threads)
+    with tempfile.TemporaryDirectory(prefix="acevis-bench-datagen-") as tmp:
+        cfg = DatagenConfig(scenes=n1, seed=900000, scenes_per_shard=1)
+        t0 = time.perf_counter()
+        one = run_datagen(cfg, Path(tmp) / "one", workers=1, show_progress=False)
+        wall1 = time.perf_counter() - t0
+        cfgp = DatagenConfig(scenes=n2, seed=910000, scenes_per_shard=1)
+        par = run_datagen(cfgp, Path(tmp) / "par", workers=cores, show_progress=False)
+        size = sum(p.stat().st_size for p in (Path(tmp) / "par").glob("shard_*.npz"))
+    out += [
+        BenchResult(AREA, f"labels/s, 1 worker ({n1} scenes, incl. start-up)", one["labels"] / wall1, "labels/s",
+                    f"{one['labels']} labels, {one['physics_trials']} trials; matmul {mm:.0f} GFLOP/s (1 thread)"),
+        BenchResult(AREA, f"labels/s, {cores} workers ({n2} scenes)", par["labels_per_s"], "labels/s",
+                    f"target >= 150; {par['labels'] / max(par['physics_trials'], 1):.2f} labels per physics trial"),
+        BenchResult(AREA, "training pairs (observation x labelled view) per second", par["samples"] * cfgp.centres_per_view
+                    / par["seconds"], "labels/s", "every labelled grasp seen from each of its observations"),
+        BenchResult(AREA, "physics trials per second", par["physics_trials_per_s"], "trials/s", f"{cores} workers"),
+        BenchResult(AREA, "shard size per 1,000 scenes", size / max(par["scenes"], 1) * 1000 / 1e9, "GB",
+                    "uint8 TSDFs, float16 160x120 depth targets, npz-compressed"),
+    ]
+    return out
