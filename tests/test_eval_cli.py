@@ -87,3 +87,48 @@ def test_learned_policy_from_a_checkpoint_and_resume_refuses_another_checkpoint(
     save_checkpoint(ckpt, ACENBVModel(ModelConfig()))
     assert main(cmd) == 2
     assert "policies.ace-nbv.checkpoint_hash" in capsys.readouterr().err
+
+
+def test_workers_die_with_a_killed_evaluation(tmp_path):
+    """SIGKILL of `acevis eval` (no chance to clean up) must not leave workers computing on."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    env = dict(os.environ, ACEVIS_TEST_PID_DIR=str(pids),
+               PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    parent = subprocess.Popen([sys.executable, "-c", "from acevis.cli import entrypoint; entrypoint()", "eval", "--policies", "top-view", "--episodes", "40",
+                               "--out", str(tmp_path / "e"), "--source", "test_eval_fixtures:SlowPidSource",
+                               "--workers", "2", "--no-progress"], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.time()
+        while len(list(pids.iterdir())) < 2 and time.time() - t0 < 120:
+            time.sleep(0.1)
+        workers = [int(p.name) for p in pids.iterdir()]
+        assert len(workers) == 2, "the workers never started"
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+
+        def alive(pid: int) -> bool:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return False
+            try:  # a zombie waiting for its (new) parent to reap it computes nothing
+                return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+            except OSError:
+                return False
+
+        t0 = time.time()
+        while any(alive(p) for p in workers) and time.time() - t0 < 15:
+            time.sleep(0.2)
+        assert not any(alive(p) for p in workers), "workers outlived their killed parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()

@@ -85,3 +85,21 @@ class BarrierSource(SeededSource):
             if time.time() - t0 > timeout:
                 raise TimeoutError(f"BarrierSource: only {len(list(d.iterdir()))} of {n} sources started")
             time.sleep(0.05)
+
+
+class SlowPidSource(SeededSource):
+    """A SeededSource that writes its process id into ``$ACEVIS_TEST_PID_DIR`` and takes 1 s per
+    reset (for killing an evaluation while its workers are busy)."""
+
+    def __init__(self) -> None:
+        import os
+        from pathlib import Path
+
+        super().__init__()
+        (Path(os.environ["ACEVIS_TEST_PID_DIR"]) / str(os.getpid())).touch()
+
+    def reset(self, seed: int):  # type: ignore[no-untyped-def]
+        import time
+
+        time.sleep(1.0)
+        return super().reset(seed)

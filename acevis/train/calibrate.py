@@ -109,6 +109,7 @@ def collect(model: Any, cfg: CalibrateConfig, out: Path, show_progress: bool = T
                 gen = torch.Generator().manual_seed(seed)
                 res = src.resolve_views(breyer_candidate_views(setup.target_bbox))
                 cands = res.T_world_cam[np.asarray(res.reachable, bool)]
+                trials.hand  # noqa: B018 -- the hand joins this scene first: a saved state must hold every body
                 state = w.save_state()
                 for si, views in enumerate(_sets(rng, setup.T_world_cam0, cands, cfg)):
                     vol = TSDFVolume(task_frame_for_bbox(setup.target_bbox))
