@@ -85,7 +85,13 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         raise
     args = sub.parse_args(argv[1:])
-    return int(module.main(args) or 0)  # type: ignore[attr-defined]
+    from acevis.config import ConfigError
+
+    try:
+        return int(module.main(args) or 0)  # type: ignore[attr-defined]
+    except ConfigError as e:  # a bad value: one line naming it, no traceback
+        print(f"acevis {name}: error: {e}", file=sys.stderr)
+        return 2
 
 
 def entrypoint() -> None:

@@ -19,6 +19,62 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
+class ConfigError(ValueError):
+    """A configuration value that cannot work (names the field and the value)."""
+
+
+def check_range(cls_name: str, field_name: str, value: Any, lo: float | None = None, hi: float | None = None,
+                integer: bool = False, lo_open: bool = False) -> None:
+    """Raise :class:`ConfigError` unless ``value`` is a finite number (an integer when asked) in
+    ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``)."""
+    import math
+
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(float(value))
+    if ok and integer:
+        ok = float(value).is_integer()
+    if ok and lo is not None:
+        ok = value > lo if lo_open else value >= lo
+    if ok and hi is not None:
+        ok = value <= hi
+    if not ok:
+        kind = "an integer" if integer else "a finite number"
+        bounds = "".join([f" {'>' if lo_open else '>='} {lo:g}" if lo is not None else "",
+                          " and" if lo is not None and hi is not None else "", f" <= {hi:g}" if hi is not None else ""])
+        raise ConfigError(f"{cls_name}.{field_name} must be {kind}{bounds}, got {value!r}")
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (seeds, counts)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {v}")
+    return v
+
+
+def prepare_out_dir(path: str | Any, what: str = "--out") -> Any:
+    """Create the output folder ``path`` (a Path is returned); :class:`ConfigError` names the path
+    when it is a file or cannot be created."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{what} {p}: exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{what} {p}: cannot create the folder ({e.strerror or e})") from e
+    probe = p / ".acevis-write-test"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ConfigError(f"{what} {p}: the folder is not writable ({e.strerror or e})") from e
+    return p
+
+
 def field_docs(cls: type) -> dict[str, str]:
     """Docstrings written under dataclass fields (``x: int = 1`` then ``\"\"\"doc\"\"\"``)."""
     docs: dict[str, str] = {}

@@ -132,3 +132,30 @@ def test_workers_die_with_a_killed_evaluation(tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--t-max", "0"], "LoopConfig.t_max must be an integer >= 1"),
+    (["--q-min", "nan"], "LoopConfig.q_min must be a finite number"),
+    (["--tsdf-resolution", "0"], "LoopConfig.tsdf_resolution"),
+    (["--policy-arg", "n_azimuth=-2"], "n_azimuth must be an integer >= 1"),
+    (["--policy-arg", "n_azimuth=abc"], "n_azimuth"),
+])
+def test_bad_values_are_one_line_errors(tmp_path, capsys, argv, msg):
+    rc = main(["eval", "--policies", "breyer-ig", "--episodes", "2", "--out", str(tmp_path / "e"), "--source", SRC,
+               "--workers", "0", "--no-progress", *argv])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and msg in err and "Traceback" not in err and len(err.splitlines()) == 1, err
+
+
+def test_out_that_is_a_file_is_a_one_line_error(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("keep me")
+    for out in (f, f / "below"):
+        rc = main(["eval", "--policies", "top-view", "--episodes", "1", "--out", str(out), "--source", SRC, "--workers", "0"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and str(out) in err and len(err.splitlines()) == 1, err
+    assert f.read_text() == "keep me"
+    with pytest.raises(SystemExit) as e:  # argparse: one usage line, exit status 2
+        main(["eval", "--policies", "top-view", "--episodes", "1", "--seed-base", "-3", "--out", str(tmp_path / "x")])
+    assert e.value.code == 2 and "--seed-base" in (err := capsys.readouterr().err) and "-3" in err

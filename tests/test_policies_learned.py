@@ -196,5 +196,5 @@ def test_run_help_shows_the_learned_policy_parameters(capsys):
         main(["run", "--policy", "ace-nbv", "--help"])
     out = capsys.readouterr().out
     assert e.value.code == 0
-    assert "--n-centres" in out and "Grasp centres sampled uniformly in the target bbox" in out
+    assert "--n-centres" in out and "Grasp centres per view" in out
     assert "--checkpoint" in out and "(default: model)" in out

@@ -35,13 +35,9 @@ def _positive_int(text: str) -> int:
 
 
 def _non_negative_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {v}")
-    return v
+    from acevis.config import non_negative_int
+
+    return non_negative_int(text)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run on a Ray cluster: 'auto', 'host:port', 'ray://host:port', or 'local' to start one")
     p.add_argument("--torch-threads", type=_positive_int, default=1, metavar="N",
                    help="torch threads per worker process (default 1)")
-    p.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE, metavar="S",
+    p.add_argument("--seed-base", type=_non_negative_int, default=DEFAULT_SEED_BASE, metavar="S",
                    help=f"seed of episode 0 (default {DEFAULT_SEED_BASE}, clear of training scenes)")
     p.add_argument("--log", choices=("none", "failures", "all"), default="none",
                    help="record episodes under OUT/episodes/<policy>-seed<k>/ (default none). Each episode is "
@@ -193,6 +189,9 @@ def main(args: argparse.Namespace) -> int:
                          torch_threads=args.torch_threads)
     except ValueError as e:
         return _err(str(e))
+    from acevis.config import prepare_out_dir
+
+    prepare_out_dir(args.out)  # a file or an uncreatable path: one line (ConfigError), before any work
     try:
         res = evaluate(cfg, args.out, source_factory=source_factory, progress=not (args.no_progress or args.quiet),
                        max_new=args.max_new, command=command_line(args))

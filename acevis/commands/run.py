@@ -35,14 +35,14 @@ def _peek(argv: list[str] | None, flag: str, default: str) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> None:
-    from acevis.config import add_config_arguments
+    from acevis.config import add_config_arguments, non_negative_int
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import get_spec, policy_specs
 
     specs = policy_specs()
     p.add_argument("--policy", default=DEFAULT_POLICY, metavar="NAME",
                    help=f"NBV policy (default {DEFAULT_POLICY}): " + ", ".join(specs))
-    p.add_argument("--seed", type=int, default=0, help="scene seed (same seed, same scene; default 0)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="scene seed >= 0 (same seed, same scene; default 0)")
     p.add_argument("--out", default=None, help="output folder (default out/<policy>-seed<seed>)")
     p.add_argument("--source", default="sim", help="'sim' (SAPIEN Panda scene) or 'bag:PATH' (ROS 2 bag in MCAP)")
     p.add_argument("--rrd", action=argparse.BooleanOptionalAction, default=True, help="write episode.rrd (Rerun)")
@@ -100,7 +100,7 @@ def build_source(args: argparse.Namespace) -> Any:
 def main(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from acevis.config import config_from_args, config_to_dict
+    from acevis.config import config_from_args, config_to_dict, prepare_out_dir
     from acevis.core.loop import LoopConfig, run_episode
     from acevis.core.policies import UnknownPolicyError, get_spec, make_policy
     from acevis.core.protocols import UnreachableViewError
@@ -114,8 +114,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     loop_cfg = config_from_args(LoopConfig, args)
     policy_cfg = config_from_args(spec.config_cls, args)
-    out = Path(args.out or f"out/{args.policy}-seed{args.seed}")
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(args.out or f"out/{args.policy}-seed{args.seed}")
     t0 = time.perf_counter()
     from acevis.core.model.checkpoint import CheckpointError
 

@@ -56,6 +56,18 @@ class LoopConfig:
     the best of them, if it reaches q_min)."""
     pool_per_step: int = 8
     """best-seen: how many of each step's best grasps are kept for the final re-check."""
+
+    def __post_init__(self) -> None:
+        from acevis.config import ConfigError, check_range
+
+        check_range("LoopConfig", "q_max", self.q_max, 0.0, 2.0)
+        check_range("LoopConfig", "q_min", self.q_min, 0.0, 1.0)
+        check_range("LoopConfig", "t_max", self.t_max, 1, 1000, integer=True)
+        check_range("LoopConfig", "tsdf_resolution", self.tsdf_resolution, 8, 512, integer=True)
+        check_range("LoopConfig", "tsdf_size", self.tsdf_size, 0.0, 5.0, lo_open=True)
+        check_range("LoopConfig", "pool_per_step", self.pool_per_step, 1, 10000, integer=True)
+        if self.execute_grasp not in ("latest", "best-seen"):
+            raise ConfigError(f"LoopConfig.execute_grasp must be 'latest' or 'best-seen', got {self.execute_grasp!r}")
     device: str = "cpu"
     """Torch device for the TSDF and the model (cpu or cuda)."""
 
@@ -200,8 +212,6 @@ def run_episode(
     grasps = GraspSet.empty()
     best_i: int | None = None
     pool: list[GraspSet] = []
-    if cfg.execute_grasp not in ("latest", "best-seen"):
-        raise ValueError(f"LoopConfig.execute_grasp must be 'latest' or 'best-seen', got {cfg.execute_grasp!r}")
 
     for step in range(max(1, cfg.t_max)):
         timings: dict[str, float] = {}

@@ -111,13 +111,19 @@ def parse_policy_args(name: str, pairs: list[str]) -> dict[str, Any]:
             raise ValueError(f"policy {name!r} has no parameter {key!r}; it has {sorted(fields)}")
         typ = hints[key]
         origin = typing.get_origin(typ)
-        if typ is bool:
-            out[key] = value.lower() in ("1", "true", "yes", "on")
-        elif origin is tuple:
-            elem = typing.get_args(typ)[0]
-            out[key] = tuple(elem(v) for v in value.split(",") if v)
-        elif typ in (int, float, str):
-            out[key] = typ(value)
-        else:
-            out[key] = value
+        try:
+            if typ is bool:
+                if value.lower() not in ("1", "true", "yes", "on", "0", "false", "no", "off"):
+                    raise ValueError("expected true or false")
+                out[key] = value.lower() in ("1", "true", "yes", "on")
+            elif origin is tuple:
+                elem = typing.get_args(typ)[0]
+                out[key] = tuple(elem(v) for v in value.split(",") if v)
+            elif typ in (int, float, str):
+                out[key] = typ(value)
+            else:
+                out[key] = value
+        except ValueError as e:
+            kind = getattr(typ, "__name__", str(typ))
+            raise ValueError(f"policy {name!r} parameter {key!r}: {value!r} is not a valid {kind} ({e})") from None
     return out

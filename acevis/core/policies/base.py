@@ -36,6 +36,15 @@ class CandidateViewConfig:
     n_azimuth: int = 8
     """Azimuths per polar angle (every 360/n degrees)."""
 
+    def __post_init__(self) -> None:
+        from acevis.config import check_range
+
+        name = type(self).__name__
+        check_range(name, "distance", self.distance, 0.0, 2.0, lo_open=True)
+        check_range(name, "n_azimuth", self.n_azimuth, 1, 360, integer=True)
+        for a in self.polar_deg:
+            check_range(name, "polar_deg", a, 0.0, 90.0)
+
 
 def make_detector(kind: str, device: str = "cpu", checkpoint: str = "") -> GraspDetector:
     """The geometric antipodal detector or the learned one (lazy imports)."""
