@@ -77,7 +77,8 @@ def observed_surface(volume: TSDFVolume | TSDFSnapshot, bbox: Bbox | None = None
     if len(idx) == 0:
         return SurfacePoints(np.zeros((0, 3)), np.zeros((0, 3)))
     world = transform_points(T, (idx + 0.5) * vs)
-    grad = np.stack(np.gradient(np.where(weight > 0, tsdf, 1.0).astype(np.float64)), -1)  # (R, R, R, 3) per voxel
+    parts: list[NDArray[np.float64]] = list(np.gradient(np.where(weight > 0, tsdf, 1.0).astype(np.float64)))
+    grad = np.stack(parts, -1)  # (R, R, R, 3) per voxel
     g = grad[idx[:, 0], idx[:, 1], idx[:, 2]]
     norm = np.linalg.norm(g, axis=-1, keepdims=True)
     n_task = np.where(norm > 1e-9, g / np.maximum(norm, 1e-9), np.array([0.0, 0.0, 1.0]))

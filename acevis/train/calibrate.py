@@ -62,7 +62,7 @@ def _sets(rng: np.random.Generator, T0: np.ndarray, candidates: np.ndarray, cfg:
     out = []
     for _ in range(cfg.observation_sets):
         k = int(rng.integers(1, cfg.max_views + 1))
-        pick = rng.choice(len(candidates), size=min(k - 1, len(candidates)), replace=False) if k > 1 else []
+        pick: list[int] = rng.choice(len(candidates), size=min(k - 1, len(candidates)), replace=False).tolist() if k > 1 else []
         out.append([T0] + [candidates[int(i)] for i in pick])
     return out
 
