@@ -79,3 +79,17 @@ def test_no_observed_surface_means_uniform_centres():
     c = sample_view_centres(s, bbox, np.array([[0.0, 0.0, -1.0]]), 50, torch.Generator().manual_seed(0))
     m = DEFAULT_CENTRES.bbox_margin
     assert c.shape == (1, 50, 3) and np.all((c >= bbox.lo - m) & (c <= bbox.hi + m))
+
+
+def test_auto_sampling_follows_the_checkpoint():
+    from acevis.core.imagine import resolve_centre_sampling
+    from acevis.core.model import ACENBVModel
+
+    m = ACENBVModel()
+    assert resolve_centre_sampling(m, "auto") == "uniform"  # checkpoints from before datagen v2
+    m.checkpoint_meta = {"centre_sampling": "surface"}
+    assert resolve_centre_sampling(m, "auto") == "surface" and resolve_centre_sampling(m, "uniform") == "uniform"
+    import pytest
+
+    with pytest.raises(ValueError, match="centre sampling"):
+        resolve_centre_sampling(m, "everywhere")

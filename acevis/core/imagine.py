@@ -36,6 +36,18 @@ from acevis.core.tsdf import TSDFSnapshot, TSDFVolume
 
 DepthMode = Literal["grid", "exact"]
 CentreSampling = Literal["surface", "uniform"]
+CentreSamplingChoice = Literal["auto", "surface", "uniform"]
+
+
+def resolve_centre_sampling(model: ACENBVModel, choice: str) -> CentreSampling:
+    """'auto' -> the distribution the checkpoint was trained on (``meta["centre_sampling"]``;
+    'uniform' for checkpoints from before it was recorded); 'surface'/'uniform' as given."""
+    if choice == "auto":
+        meta = getattr(model, "checkpoint_meta", {}) or {}
+        choice = str(meta.get("centre_sampling", "uniform"))
+    if choice not in ("surface", "uniform"):
+        raise ValueError(f"centre sampling must be 'auto', 'surface' or 'uniform', got {choice!r}")
+    return choice  # type: ignore[return-value]
 
 
 def _fingerprint(volume: TSDFVolume) -> tuple:
@@ -258,7 +270,7 @@ def imagine(
     centres: NDArray[np.floating] | None = None,
     depth_mode: DepthMode = "grid",
     grid_resolution: int | None = None,
-    centre_sampling: CentreSampling = "surface",
+    centre_sampling: CentreSamplingChoice = "auto",
 ) -> Imagination:
     """Imagine grasp affordances (and depth) from K views in one batched call.
 
@@ -277,7 +289,7 @@ def imagine(
     T = np.asarray(views, dtype=np.float64).reshape(-1, 4, 4)
     approach = T[:, :3, 2] / np.linalg.norm(T[:, :3, 2], axis=-1, keepdims=True)
     if centres is None:
-        c = grasp_centres(feats, bbox, approach, n_centres, generator, centre_sampling)
+        c = grasp_centres(feats, bbox, approach, n_centres, generator, resolve_centre_sampling(model, centre_sampling))
     else:
         c = np.asarray(centres, np.float64)
         c = np.broadcast_to(c.reshape(-1, 3), (len(T),) + c.reshape(-1, 3).shape).copy() if c.ndim < 3 else c
@@ -303,15 +315,15 @@ def imagine(
 class ModelGraspDetector:
     """The ACE-NBV network as the loop's grasp detector (``acevis.core.loop.GraspDetector``).
 
-    ``detect`` samples ``n_centres`` centres (:func:`grasp_centres`, the training distribution, or
-    uniform in the bbox with ``centre_sampling="uniform"``) and predicts one grasp per centre with
+    ``detect`` samples ``n_centres`` centres (:func:`grasp_centres`; ``centre_sampling="auto"``
+    uses the distribution the checkpoint was trained on) and predicts one grasp per centre with
     the grasp view = ``view_dir`` (the latest observation's optical axis; top-down when None). Features are cached per TSDF state, so ``encode(volume)`` then ``detect(volume, ...)`` and
     ``imagine(detector.model, detector.encode(volume), ...)`` encode once.
     """
 
     def __init__(self, model: ACENBVModel | None = None, checkpoint: str | Path | None = None,
                  device: str | torch.device = "cpu", n_centres: int = 512, min_quality: float = 0.0,
-                 centre_sampling: CentreSampling = "surface") -> None:
+                 centre_sampling: CentreSamplingChoice = "auto") -> None:
         if model is None:
             from acevis.core.model.checkpoint import load_model
 
@@ -319,7 +331,7 @@ class ModelGraspDetector:
         self.model = model.eval()
         self.n_centres = int(n_centres)
         self.min_quality = float(min_quality)
-        self.centre_sampling: CentreSampling = centre_sampling
+        self.centre_sampling: CentreSampling = resolve_centre_sampling(self.model, centre_sampling)
         self._cache: SceneFeatures | None = None
 
     @property

@@ -50,8 +50,10 @@ class CalibrateConfig:
     """Most views fused in one set (the initial view first, then random candidate views)."""
     n_centres: int = 512
     """Grasp centres of the detector (the policies' default)."""
-    centre_sampling: str = "surface"
-    """Where the detector draws centres: 'surface' (the policies' default) or 'uniform'."""
+    centre_sampling: str = "auto"
+    """Where the detector draws centres: 'auto' (what the checkpoint was trained with, the policies'
+    default), 'surface' or 'uniform'. The checkpoint written records it, so the policies' 'auto'
+    then samples as the calibration did."""
     method: str = "platt"
     """Calibration map: platt or isotonic."""
     bins: int = 10
@@ -89,6 +91,7 @@ def collect(model: Any, cfg: CalibrateConfig, out: Path, show_progress: bool = T
     src = SimSource(SimConfig())
     trials = FloatingHandTrials(src.world)
     det = ModelGraspDetector(model=model, n_centres=cfg.n_centres, centre_sampling=cfg.centre_sampling)  # type: ignore[arg-type]
+    cfg.centre_sampling = det.centre_sampling
     new_file = not path.is_file()
     seeds = [cfg.seed + i for i in range(cfg.scenes) if cfg.seed + i not in done]
     bar = tqdm(seeds, desc="calibration scenes", unit="scene", disable=not show_progress, dynamic_ncols=True)
@@ -228,7 +231,10 @@ def run_calibration(checkpoint: str | Path | None, cfg: CalibrateConfig, out: st
     if write_to is not None:
         obj = load_checkpoint(checkpoint)
         model.calibration = cal
-        meta = dict(obj.get("meta", {}), calibrated_from_sha256=report["checkpoint_sha256"])
+        from acevis.core.imagine import resolve_centre_sampling
+
+        meta = dict(obj.get("meta", {}), calibrated_from_sha256=report["checkpoint_sha256"],
+                    centre_sampling=resolve_centre_sampling(model, cfg.centre_sampling))
         report["written_sha256"] = save_checkpoint(write_to, model, meta, extra=obj.get("extra"))
         report["written_to"] = str(write_to)
     return report

@@ -258,6 +258,8 @@ class Trainer:
             "train_hours": self.elapsed / 3600.0, "metrics": metrics, "git_commit": _git_commit(),
             "torch": torch.__version__, "threads": torch.get_num_threads(),
             "datagen_meta": {k: v for k, v in self.ds.meta.items() if k != "intrinsics"},
+            # the grasp-centre distribution the labels were drawn from = what inference should query
+            "centre_sampling": "surface" if int(self.ds.meta.get("datagen_version", 1)) >= 2 else "uniform",
         }
 
     def _save(self, metrics: dict[str, Any]) -> None:

@@ -139,9 +139,10 @@ class LearnedPolicyConfig(DetectorChoice, CandidateViewConfig):
     """Torch device of the model (cpu or cuda; the TSDF stays on the loop's --device)."""
     n_centres: int = 512
     """Grasp centres per view (detection and imagination)."""
-    centre_sampling: Literal["surface", "uniform"] = "surface"
+    centre_sampling: Literal["auto", "surface", "uniform"] = "auto"
     """Where grasp centres are drawn: 'surface' (the observed target surface facing the view, pushed
-    0-4.5 cm along it, plus 20 % uniform: the training distribution) or 'uniform' in the bbox."""
+    0-4.5 cm along it, plus 20 % uniform: datagen v2's distribution), 'uniform' in the bbox, or
+    'auto': what the checkpoint was trained (and calibrated) with."""
     visited_angle_deg: float = 5.0
     """Never choose a candidate within this angle (and visited_distance) of a view already taken (0: allow)."""
     visited_distance: float = 0.05
@@ -178,11 +179,14 @@ class _LearnedBase(PolicyBase):
         else:
             check_variant(self.variant, model.cfg)
         self.model = model.eval()
+        from acevis.core.imagine import resolve_centre_sampling
+
+        self.centre_sampling = resolve_centre_sampling(self.model, cfg.centre_sampling)
         if cfg.detector == "model":
             from acevis.core.imagine import ModelGraspDetector
 
             detector: Any = ModelGraspDetector(model=self.model, n_centres=cfg.n_centres,
-                                               centre_sampling=cfg.centre_sampling)
+                                               centre_sampling=self.centre_sampling)
         else:
             detector = make_detector(cfg.detector, cfg.model_device)
         super().__init__(detector)
@@ -236,7 +240,7 @@ class AceNBV(_LearnedBase):
         with_depth = cfg.imagine_depth and self.model.sdf_decoder is not None
         im = imagine(self.model, feats, ctx.setup.target_bbox, poses[idx], ctx.observation.intrinsics,
                      n_centres=cfg.n_centres, depth_hw=hw if with_depth else None, map_hw=hw,
-                     generator=ctx.generator, depth_mode=cfg.depth_mode, centre_sampling=cfg.centre_sampling)
+                     generator=ctx.generator, depth_mode=cfg.depth_mode, centre_sampling=self.centre_sampling)
         scores = np.zeros(len(poses))
         scores[idx] = im.scores
         slot = {int(i): j for j, i in enumerate(idx)}
@@ -303,7 +307,7 @@ class GigaNBV(_LearnedBase):
 
         feats = self.features(ctx)
         dirs = self._directions()
-        c = grasp_centres(feats, ctx.setup.target_bbox, dirs, self.cfg.n_centres, ctx.generator, self.cfg.centre_sampling)
+        c = grasp_centres(feats, ctx.setup.target_bbox, dirs, self.cfg.n_centres, ctx.generator, self.centre_sampling)
         q = predict_grasps_world(self.model, feats, c, dirs)["quality"]  # (D, N)
         d, n = np.unravel_index(int(np.argmax(q)), q.shape)
         return c[d, n], dirs[d], float(q[d, n])
