@@ -27,7 +27,10 @@ class Episode:
 
     start: the EpisodeStart; steps: every finished step in order; end: the EpisodeEnd, or None when
     the recording stopped before it (killed run); metadata: the MCAP metadata records by name;
-    truncated: the file ends without its summary/footer (``problem`` says what the reader hit).
+    truncated: the file ends without its summary/footer (``problem`` says what the reader hit);
+    corrupt: a record failed its CRC or did not decode before the end of the file (a damaged file,
+    not a killed run); ``problem`` then names the byte offset. Either way ``steps`` holds what came
+    before the damage.
     """
 
     start: EpisodeStart
@@ -37,10 +40,11 @@ class Episode:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False
     problem: str = ""
+    corrupt: bool = False
 
     @property
     def complete(self) -> bool:
-        return self.end is not None and not self.truncated
+        return self.end is not None and not self.truncated and not self.corrupt
 
 
 @dataclass
@@ -67,14 +71,17 @@ class McapScan:
     truncated: bool
     problem: str
     profile: str = ""
+    corrupt: bool = False
 
 
 def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
-    """Stream every record of an MCAP file (summary not required), keeping messages on ``topics``
-    (all when None). A file that ends early or has a corrupt tail yields what came before, with
-    ``truncated=True``; a file that is not MCAP at all raises :class:`RecordFormatError`."""
+    """Stream every record of an MCAP file (summary not required, CRCs checked), keeping messages on
+    ``topics`` (all when None). A file that ends early yields what came before with
+    ``truncated=True``; a record that fails its CRC or does not decode yields what came before with
+    ``truncated=corrupt=True`` and the byte offset in ``problem``; a file that is not MCAP at all
+    raises :class:`RecordFormatError`."""
     from mcap import records as R
-    from mcap.exceptions import McapError
+    from mcap.exceptions import EndOfFile, McapError
     from mcap.stream_reader import StreamReader
 
     path = Path(path)
@@ -84,11 +91,12 @@ def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
     channels: dict[int, Any] = {}
     metadata: dict[str, dict[str, str]] = {}
     messages: list[RawMessage] = []
-    truncated, problem, profile = True, "", ""
+    truncated, problem, profile, corrupt = True, "", "", False
     n_records = 0
+    size = path.stat().st_size
     with open(path, "rb") as f:
         try:
-            for rec in StreamReader(f, skip_magic=False, emit_chunks=False).records:
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
                 n_records += 1
                 if isinstance(rec, R.Header):
                     profile = rec.profile
@@ -111,15 +119,21 @@ def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
         except Exception as e:  # EndOfFile, bad CRC, garbage: keep what was read
             if n_records == 0:
                 raise RecordFormatError(f"{path}: not an MCAP file ({type(e).__name__}: {e})") from e
-            problem = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+            what = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+            at = f.tell()
             truncated = True
+            if isinstance(e, EndOfFile) and at >= size:  # the writer stopped mid-record: a killed run
+                problem = f"the file ends mid-record ({what})"
+            else:
+                corrupt = True
+                problem = f"corrupt near byte {at} of {size} ({what}); the records before it were read"
     if truncated and not problem:
         problem = "the file ends without a footer"
     tops = {}
     for ch in channels.values():
         sch = schemas.get(ch.schema_id)
         tops[ch.topic] = sch.name if sch else ""
-    return McapScan(messages, metadata, tops, schemas, channels, truncated, problem, profile)
+    return McapScan(messages, metadata, tops, schemas, channels, truncated, problem, profile, corrupt)
 
 
 def _decoder_for(scan: McapScan) -> Any:
@@ -220,7 +234,7 @@ def read_episode(path: str | Path) -> Episode:
     end = None
     if by_topic[L.TOPIC_END]:
         end = end_from_doc(*record(by_topic[L.TOPIC_END][-1]))
-    return Episode(start, steps, end, path, scan.metadata, scan.truncated, scan.problem)
+    return Episode(start, steps, end, path, scan.metadata, scan.truncated, scan.problem, scan.corrupt)
 
 
 def _resolve(by_topic: dict[str, list[RawMessage]], ref: dict[str, Any], path: Path, step: int) -> RawMessage:

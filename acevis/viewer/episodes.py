@@ -150,7 +150,9 @@ def load_recording(path: str | Path) -> ViewerEpisode:
     if not steps:
         raise RecordingError(p, "the episode has no steps (was the run killed before its first view?)")
     problem = ""
-    if getattr(ep, "truncated", False):
+    if getattr(ep, "corrupt", False):
+        problem = f"the recording is corrupt ({ep.problem}): showing the {len(steps)} steps before the damage"
+    elif getattr(ep, "truncated", False):
         problem = f"the recording is incomplete ({getattr(ep, 'problem', '') or 'no footer'}): showing its {len(steps)} steps"
     return ViewerEpisode(episode_label(ep.start, p), ep.start, steps, getattr(ep, "end", None), path=p,
                          problem=problem)
