@@ -256,3 +256,32 @@ def test_the_loop_runs_on_a_recorded_session(views, tmp_path):
     for k, s in enumerate(res.steps):
         assert np.array_equal(s.observation.depth, obs[k].depth)
     assert res.end.outcome is GraspOutcome.NOT_EXECUTABLE
+
+
+def test_plausible_but_wrong_inputs_warn_or_fail(views, tmp_path, caplog):
+    """A camera frame the user named but /tf lacks is an error (never silently replaced); the images'
+    own frame stands in for the default name with a warning; a bbox no view sees warns; depth that
+    is millimetres passed as metres warns when it is integrated."""
+    import logging
+
+    from acevis.core.geometry import Bbox
+
+    bbox, obs = views
+    bag = _custom_bag(tmp_path / "frame.mcap", obs, frame="camera_link")
+    with pytest.raises(BagError, match=r"camera frame 'camera_depth_optical_frame' is not in /tf.*camera_link"):
+        BagSource(bag, bbox, BagTopics(camera_frame_required=True))
+    with caplog.at_level(logging.WARNING):
+        src = BagSource(bag, bbox)
+    assert src.camera_frame == "camera_link" and "using the images' frame_id 'camera_link'" in caplog.text
+    assert src.frames_seeing_bbox == 5
+    caplog.clear()
+    far = Bbox.from_arrays(bbox.lo + [3.0, 3.0, 0.0], bbox.hi + [3.0, 3.0, 0.0])
+    with caplog.at_level(logging.WARNING):
+        src = BagSource(bag, far)
+    assert src.frames_seeing_bbox == 0 and "outside every one of the 5 recorded views" in caplog.text
+    caplog.clear()
+    o = obs[0]
+    vol = TSDFVolume(task_frame_for_bbox(bbox))
+    with caplog.at_level(logging.WARNING):
+        vol.integrate(o.depth * 1000.0, o.intrinsics, o.T_world_cam, name="bag frame 0 (test)")
+    assert "millimetres?" in caplog.text and "bag frame 0 (test)" in caplog.text

@@ -89,7 +89,7 @@ def build_source(args: argparse.Namespace) -> Any:
         over = {k: getattr(args, k) for k in ("depth_topic", "info_topic", "camera_frame", "base_frame") if getattr(args, k)}
         import dataclasses
 
-        topics = dataclasses.replace(topics, **over)
+        topics = dataclasses.replace(topics, **over, camera_frame_required=bool(args.camera_frame))
         try:
             return BagSource(path, Bbox.parse(args.bbox) if args.bbox else None, topics)
         except ValueError as e:

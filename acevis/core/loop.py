@@ -218,7 +218,7 @@ def run_episode(
         t0 = time.perf_counter()
         obs = source.observe(T_next)
         t1 = time.perf_counter()
-        volume.integrate(obs.depth, obs.intrinsics, obs.T_world_cam)
+        volume.integrate(obs.depth, obs.intrinsics, obs.T_world_cam, name=f"{getattr(source, 'name', 'source')} depth")
         t2 = time.perf_counter()
         visited.append(np.asarray(obs.T_world_cam, dtype=np.float64))
         ctx = StepContext(step, setup, volume, obs, GraspSet.empty(), visited, source, generator)

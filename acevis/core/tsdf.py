@@ -46,6 +46,32 @@ def validate_depth(depth: NDArray | torch.Tensor, intrinsics: CameraIntrinsics, 
         raise DepthImageError(f"{name}: {n_bad} pixels are NaN or inf; mark missing returns with 0")
     if bool((d < 0).any()):
         raise DepthImageError(f"{name}: {int((d < 0).sum())} pixels are negative (min {float(d.min()):.3f} m)")
+    warn_implausible_depth(d, name)
+
+
+PLAUSIBLE_DEPTH_M = (0.05, 10.0)
+"""A wrist or tabletop depth camera sees its scene between these distances (m)."""
+_warned_depth: set[str] = set()
+
+
+def warn_implausible_depth(depth: torch.Tensor, name: str = "depth") -> None:
+    """Warn (once per ``name``) when the median valid depth lies outside :data:`PLAUSIBLE_DEPTH_M`:
+    millimetres passed as metres (median ~500 "m") or a wrong scale give a silently empty TSDF."""
+    import logging
+
+    valid = depth[depth > 0]
+    if valid.numel() == 0 or name in _warned_depth:
+        return
+    med = float(valid.float().median())
+    lo, hi = PLAUSIBLE_DEPTH_M
+    if med > hi:
+        hint = " (millimetres? depth must be metres: divide by 1000)" if med > 100 else ""
+        logging.getLogger("acevis").warning("%s: median depth %.3g m is beyond %g m%s", name, med, hi, hint)
+        _warned_depth.add(name)
+    elif med < lo:
+        hint = " (a wrong scale? depth must be metres)"
+        logging.getLogger("acevis").warning("%s: median depth %.3g m is nearer than %g m%s", name, med, lo, hint)
+        _warned_depth.add(name)
 
 
 @dataclass
@@ -161,14 +187,15 @@ class TSDFVolume:
         depth: NDArray | torch.Tensor,
         intrinsics: CameraIntrinsics,
         T_world_cam: NDArray[np.floating],
+        name: str = "depth",
     ) -> None:
-        """Fuse depth images into the volume.
+        """Fuse depth images into the volume (``name`` is how errors and warnings call them).
 
         depth: (H, W) or (B, H, W) float metres (0 = no return); T_world_cam: (4, 4) or (B, 4, 4),
         OpenCV camera axes. All B frames share ``intrinsics``. Equivalent to integrating them one
         after another (weights are 1 per observation, so the running average is a sum).
         """
-        validate_depth(depth, intrinsics)
+        validate_depth(depth, intrinsics, name)
         d = torch.as_tensor(depth, dtype=torch.float32, device=self.device)
         if d.ndim == 2:
             d = d[None]

@@ -46,7 +46,10 @@ class BagTopics:
     base_frame: str = "panda_link0"
     """The robot base: the world frame of the replay; the target bbox is given in it."""
     camera_frame: str = "camera_depth_optical_frame"
-    """Optical frame of the depth camera (OpenCV axes); when absent from /tf the images' frame_id is used."""
+    """Optical frame of the depth camera (OpenCV axes); when absent from /tf the images' frame_id is
+    used, with a warning (unless camera_frame_required)."""
+    camera_frame_required: bool = False
+    """camera_frame was named by the user: absent from /tf is an error, never replaced."""
     outcome_topic: str = "/acevis/outcome"
     """Optional std_msgs/String (JSON {"outcome": ...}) with the recorded grasp outcome."""
     depth_scale: float = 0.001

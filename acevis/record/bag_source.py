@@ -104,6 +104,24 @@ class BagSource:
         self._load(min_translation, np.deg2rad(min_rotation_deg), max_frames, int(tf_tolerance_s * 1e9),
                    allow_truncated)
         self.target_bbox = target_bbox if target_bbox is not None else self._bbox_from_metadata()
+        self.frames_seeing_bbox = self._frames_seeing(self.target_bbox)
+        if self.frames_seeing_bbox == 0:
+            log.warning("%s: the target bbox %s (in %s) is outside every one of the %d recorded views: a wrong bbox, "
+                        "or a bbox in another frame?", self.path, self.target_bbox.to_list(), self.topics.base_frame,
+                        len(self.frames))
+
+    def _frames_seeing(self, bbox: Bbox) -> int:
+        """How many recorded frames have the bbox centre in front of the camera and inside the image."""
+        c = bbox.center
+        n = 0
+        for T in self._T:
+            p = np.linalg.inv(T) @ np.append(c, 1.0)
+            if p[2] <= 1e-3:
+                continue
+            u = self.intrinsics.fx * p[0] / p[2] + self.intrinsics.cx
+            v = self.intrinsics.fy * p[1] / p[2] + self.intrinsics.cy
+            n += int(0 <= u < self.intrinsics.width and 0 <= v < self.intrinsics.height)
+        return n
 
     # --- loading ---------------------------------------------------------------------------------
 
@@ -188,9 +206,13 @@ class BagSource:
         first = self._decode_image(images[0].data)
         cam = tp.camera_frame.lstrip("/")
         header_frame = str(first.header.frame_id).lstrip("/")
-        if cam not in self.tf.frames and header_frame in self.tf.frames:
-            log.info("%s: camera frame %r not in TF, using the images' frame_id %r", self.path, cam, header_frame)
-            cam = header_frame
+        if cam not in self.tf.frames:
+            if tp.camera_frame_required:
+                raise BagError(f"{self.path}: camera frame {cam!r} is not in /tf or /tf_static (frames: "
+                               f"{', '.join(sorted(self.tf.frames)) or 'none'}; the images say {header_frame!r})")
+            if header_frame in self.tf.frames:
+                log.warning("%s: camera frame %r not in TF, using the images' frame_id %r", self.path, cam, header_frame)
+                cam = header_frame
         self.camera_frame = cam
         base = tp.base_frame.lstrip("/")
         t_first = min(m.log_time for m in msgs)
