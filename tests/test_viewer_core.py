@@ -339,3 +339,38 @@ def test_view_without_a_path_says_when_no_sample_is_bundled(tmp_path, monkeypatc
     write_recording(tmp_path / "s.mcap", t_max=2)
     paths, note = resolve_paths([])
     assert paths == [tmp_path / "s.mcap"] and "sample recording" in note
+
+
+def test_network_binding_lists_the_real_addresses():
+    from acevis.viewer.app import ViewerApp
+
+    local = ViewerApp([], port=free_port(), warm_up=False)
+    try:
+        assert local.url.startswith("http://127.0.0.1:") and local.network_urls == []
+    finally:
+        local.close()
+    lan = ViewerApp([], host="0.0.0.0", port=free_port(), warm_up=False)
+    try:
+        port = lan.server.get_port()
+        assert all(u.endswith(f":{port}") and "127.0.0." not in u for u in lan.network_urls)
+    finally:
+        lan.close()
+
+
+def test_view_on_all_interfaces_warns_on_the_command_line():
+    import subprocess
+    import sys
+    import time
+
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-c", "from acevis.cli import entrypoint; entrypoint()", "view", "--no-model",
+                          "--host", "0.0.0.0", "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    try:
+        t0, err = time.time(), ""
+        while "warning" not in err and time.time() - t0 < 60 and p.poll() is None:
+            err += p.stderr.readline()
+        assert "--host 0.0.0.0 serves the app" in err and "no login" in err, err
+    finally:
+        p.terminate()
+        p.wait(10)

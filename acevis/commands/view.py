@@ -104,6 +104,11 @@ def main(args: argparse.Namespace) -> int:
     app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes)
     moved = f" (port {args.port} was taken)" if app.server.get_port() != args.port and args.port != 0 else ""
     print(f"acevis viewer at {app.url}{moved}: open it in a browser; Ctrl-C to quit", flush=True)
+    if app.network_urls or args.host not in ("127.0.0.1", "localhost", "::1"):
+        reach = ", ".join(app.network_urls) or args.host
+        print(f"acevis view: warning: --host {args.host} serves the app, including the CPU-heavy 'imagine', to anyone "
+              f"who can reach {reach} (there is no login); use an SSH tunnel (ssh -L {app.server.get_port()}:127.0.0.1:"
+              f"{app.server.get_port()} HOST) to share it safely", file=sys.stderr, flush=True)
     try:
         app.serve_forever()
     except KeyboardInterrupt:

@@ -123,6 +123,18 @@ class ViewerApp:
         return f"http://{shown}:{self.server.get_port()}"
 
     @property
+    def network_urls(self) -> list[str]:
+        """Where other machines reach the app: the host's addresses when bound to all of them
+        (0.0.0.0), the bound address when it is not loopback, nothing for loopback."""
+        host = self.server.get_host()
+        port = self.server.get_port()
+        if host in ("127.0.0.1", "localhost", "::1"):
+            return []
+        if host not in ("0.0.0.0", "", "::"):
+            return [f"http://{host}:{port}"]
+        return [f"http://{a}:{port}" for a in host_addresses()]
+
+    @property
     def episode(self) -> ViewerEpisode | None:
         return self.episodes[self.state.episode] if self.episodes else None
 
@@ -353,3 +365,22 @@ class ViewerApp:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def host_addresses() -> list[str]:
+    """This machine's non-loopback IPv4 addresses (best effort, no network traffic)."""
+    import socket
+
+    addrs: set[str] = set()
+    try:
+        for info in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET):
+            addrs.add(str(info[4][0]))
+    except OSError:
+        pass
+    try:  # the address of the default route, found without sending anything
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(("192.0.2.1", 9))
+            addrs.add(s.getsockname()[0])
+    except OSError:
+        pass
+    return sorted(a for a in addrs if not a.startswith("127."))
