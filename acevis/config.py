@@ -43,15 +43,24 @@ def check_range(cls_name: str, field_name: str, value: Any, lo: float | None = N
         raise ConfigError(f"{cls_name}.{field_name} must be {kind}{bounds}, got {value!r}")
 
 
-def non_negative_int(text: str) -> int:
-    """argparse type: an integer >= 0 (seeds, counts)."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {v}")
-    return v
+def int_at_least(lo: int) -> Any:
+    """argparse type: a whole number >= ``lo`` (seeds, counts), with a one-line error."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {lo}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {lo}, got {v}")
+        return v
+
+    parse.__name__ = f"int>={lo}"
+    return parse
+
+
+non_negative_int = int_at_least(0)
+positive_int = int_at_least(1)
 
 
 def prepare_out_dir(path: str | Any, what: str = "--out") -> Any:

@@ -51,3 +51,17 @@ def sphere_scene():
 @pytest.fixture
 def front_pose():
     return look_at([0.2, 0.0, 0.35], [0.5, 0.0, 0.04])
+
+
+def observed_sphere(eye=(0.2, 0.0, 0.35)):
+    """``(bbox, intr, vol, T0)``: a 4 cm sphere at (0.5, 0, 0.04) seen once from ``eye`` at 160x120."""
+    from acevis.core.geometry import Bbox, look_at, task_frame_for_bbox
+    from acevis.core.tsdf import TSDFVolume
+
+    centre = np.array([0.5, 0.0, 0.04])
+    bbox = Bbox.from_arrays(centre - 0.04, centre + 0.04)
+    intr = CameraIntrinsics.from_fov(160, 120, 42.5)
+    vol = TSDFVolume(task_frame_for_bbox(bbox))
+    T0 = look_at(list(eye), centre)
+    vol.integrate(render_sphere_on_plane(intr, T0, centre, 0.04), intr, T0)
+    return bbox, intr, vol, T0

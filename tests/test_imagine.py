@@ -10,13 +10,10 @@ import torch
 from acevis.core.geometry import (
     Bbox,
     CameraIntrinsics,
-    look_at,
-    task_frame_for_bbox,
 )
 from acevis.core.imagine import ModelGraspDetector, encode_volume, imagine, quality_maps
 from acevis.core.model import ACENBVModel
 from acevis.core.records import CandidateView
-from acevis.core.tsdf import TSDFVolume
 from acevis.core.views import breyer_candidate_views
 
 
@@ -30,16 +27,11 @@ def grown(bbox: Bbox) -> Bbox:
 
 @pytest.fixture(scope="module")
 def setup(request):
+    from tests.conftest import observed_sphere
+
     torch.manual_seed(0)
     model = ACENBVModel().eval()
-    centre = np.array([0.5, 0.0, 0.04])
-    bbox = Bbox.from_arrays(centre - 0.04, centre + 0.04)
-    from tests.conftest import render_sphere_on_plane
-
-    intr = CameraIntrinsics.from_fov(160, 120, 42.5)
-    vol = TSDFVolume(task_frame_for_bbox(bbox))
-    T0 = look_at([0.2, 0.0, 0.35], centre)
-    vol.integrate(render_sphere_on_plane(intr, T0, centre, 0.04), intr, T0)
+    bbox, intr, vol, T0 = observed_sphere()
     return model, bbox, vol, intr, T0
 
 

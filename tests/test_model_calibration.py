@@ -61,12 +61,10 @@ def test_bad_calibration_dicts_are_named():
 
 
 def test_checkpoint_round_trip_and_every_consumer_sees_calibrated_qualities(tmp_path):
-    from acevis.core.geometry import Bbox, CameraIntrinsics, look_at, task_frame_for_bbox
     from acevis.core.imagine import ModelGraspDetector, imagine
     from acevis.core.model.checkpoint import CheckpointError, load_model, read_metadata, save_checkpoint
-    from acevis.core.tsdf import TSDFVolume
     from acevis.core.views import breyer_candidate_views
-    from tests.conftest import render_sphere_on_plane
+    from tests.conftest import observed_sphere
 
     torch.manual_seed(0)
     raw = ACENBVModel().eval()
@@ -84,12 +82,7 @@ def test_checkpoint_round_trip_and_every_consumer_sees_calibrated_qualities(tmp_
     for k, v in raw.state_dict().items():
         assert torch.equal(v, m.state_dict()[k])
 
-    centre = np.array([0.5, 0.0, 0.04])
-    bbox = Bbox.from_arrays(centre - 0.04, centre + 0.04)
-    intr = CameraIntrinsics.from_fov(160, 120, 42.5)
-    vol = TSDFVolume(task_frame_for_bbox(bbox))
-    T0 = look_at([0.2, 0.0, 0.35], centre)
-    vol.integrate(render_sphere_on_plane(intr, T0, centre, 0.04), intr, T0)
+    bbox, intr, vol, T0 = observed_sphere()
     g = torch.Generator().manual_seed(1)
     gs_raw = ModelGraspDetector(model=raw, n_centres=64).detect(vol, bbox, T0[:3, 2], g)
     gs_cal = ModelGraspDetector(model=m, n_centres=64).detect(vol, bbox, T0[:3, 2], torch.Generator().manual_seed(1))

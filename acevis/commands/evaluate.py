@@ -23,21 +23,8 @@ import os
 import sys
 from typing import Any
 
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {v}")
-    return v
-
-
-def _non_negative_int(text: str) -> int:
-    from acevis.config import non_negative_int
-
-    return non_negative_int(text)
+from acevis.config import non_negative_int as _non_negative_int
+from acevis.config import positive_int as _positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
