@@ -54,6 +54,9 @@ def chromium_page(url: str | None = None, width: int = 1280, height: int = 800) 
                 viewport={"width": width, "height": height})
             try:
                 page = ctx.pages[0] if ctx.pages else ctx.new_page()
+                # SwiftShader renders WebGL on the CPU: on a busy 2-core machine a screenshot or a click
+                # can take far longer than Playwright's 30 s default (a liveness limit, not a speed test)
+                page.set_default_timeout(1000 * float(os.environ.get("ACEVIS_BROWSER_TIMEOUT_S", "120")))
                 if url is not None:
                     page.goto(url)
                 yield page
