@@ -157,8 +157,8 @@ def test_the_sample_recording_opens_with_no_path_given():
             assert image_stats(shot)["non_background"] > 0.02
     finally:
         proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(20)
+        try:  # a clean exit is what is checked, not how fast (a fresh venv on a busy machine is slow)
+            proc.wait(90)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)

@@ -355,8 +355,8 @@ class ViewerApp:
         self._stop.set()
         self._closed = True
         self._player.join(timeout=2.0)
-        if self._warm_thread is not None:
-            self._warm_thread.join(timeout=10.0)
+        if self._warm_thread is not None:  # a daemon: it must not hold up Ctrl-C for long
+            self._warm_thread.join(timeout=2.0)
         with _quiet(not self._verbose):  # "(viser) Server stopped"
             self.server.stop()
 
