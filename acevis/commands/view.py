@@ -109,6 +109,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"acevis view: warning: --host {args.host} serves the app, including the CPU-heavy 'imagine', to anyone "
               f"who can reach {reach} (there is no login); use an SSH tunnel (ssh -L {app.server.get_port()}:127.0.0.1:"
               f"{app.server.get_port()} HOST) to share it safely", file=sys.stderr, flush=True)
+    import signal
+
+    # Ctrl-C / SIGINT quits even when this process started with SIGINT ignored (a background job of
+    # a non-interactive shell inherits that, and Python then never raises KeyboardInterrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         app.serve_forever()
     except KeyboardInterrupt:
