@@ -117,10 +117,3 @@ def sample_view_centres(
         out[:, :n_s] = surface.points[pick] + depth_in[None, :, None] * v[:, None, :]
     return out
 
-
-def sample_centres_for_volume(
-    volume: TSDFVolume | TSDFSnapshot, bbox: Bbox, views: NDArray[np.floating], n: int,
-    generator: torch.Generator | None = None, dist: CentreDistribution = DEFAULT_CENTRES,
-) -> NDArray[np.float64]:
-    """:func:`sample_view_centres` on the observed surface of ``volume`` in ``bbox``: ``(K, n, 3)``."""
-    return sample_view_centres(observed_surface(volume, bbox), bbox, views, n, generator, dist)

@@ -59,15 +59,24 @@ def _fingerprint(volume: TSDFVolume) -> tuple:
 class SceneFeatures:
     """The encoded TSDF of one step: ``planes`` ``(1, 3, C, R, R)`` on the model's device, the task
     frame ``T_world_task`` (4, 4) and cube side ``size`` (m). ``sdf_grid`` caches the decoded SDF on a
-    grid for fast depth maps (filled on first use); ``surface`` the observed surface of the whole
-    cube (world points and normals, for :func:`grasp_centres`)."""
+    grid for fast depth maps (filled on first use); :attr:`surface` the observed surface of the
+    whole cube (world points and normals, for :func:`grasp_centres`), extracted from ``tsdf`` on
+    first use only (uniform centres never need it)."""
 
     planes: torch.Tensor
     T_world_task: NDArray[np.float64]
     size: float
     fingerprint: tuple = ()
     sdf_grid: torch.Tensor | None = None
-    surface: SurfacePoints | None = None
+    tsdf: TSDFSnapshot | None = None
+    _surface: SurfacePoints | None = None
+
+    @property
+    def surface(self) -> SurfacePoints:
+        if self._surface is None:
+            self._surface = observed_surface(self.tsdf) if self.tsdf is not None else \
+                SurfacePoints(np.zeros((0, 3)), np.zeros((0, 3)))
+        return self._surface
 
     @property
     def T_task_world(self) -> NDArray[np.float64]:
@@ -84,6 +93,7 @@ class SceneFeatures:
 @torch.no_grad()
 def encode_volume(model: ACENBVModel, volume: TSDFVolume | TSDFSnapshot) -> SceneFeatures:
     """Encode a TSDF (the step's fused volume) once: ``SceneFeatures`` on the model's device."""
+    snapshot = volume if isinstance(volume, TSDFSnapshot) else None
     if isinstance(volume, TSDFSnapshot):
         volume = volume.to_volume()
     dev = next(model.parameters()).device
@@ -93,7 +103,7 @@ def encode_volume(model: ACENBVModel, volume: TSDFVolume | TSDFSnapshot) -> Scen
     grid = volume.network_input().to(dev)[None]
     planes = model.encode(grid)
     return SceneFeatures(planes, volume.T_world_task.copy(), volume.size, _fingerprint(volume),
-                         surface=observed_surface(volume))
+                         tsdf=snapshot if snapshot is not None else volume.snapshot())
 
 
 def _as_features(model: ACENBVModel, fv: SceneFeatures | TSDFVolume | TSDFSnapshot) -> SceneFeatures:
@@ -116,8 +126,7 @@ def grasp_centres(feats: SceneFeatures, bbox: Bbox, views: NDArray[np.floating],
         return np.broadcast_to(sample_centres(bbox, n, generator), (K, n, 3)).copy()
     if sampling != "surface":
         raise ValueError(f"grasp_centres: sampling must be 'surface' or 'uniform', got {sampling!r}")
-    surface = feats.surface.within(bbox) if feats.surface is not None else SurfacePoints(np.zeros((0, 3)), np.zeros((0, 3)))
-    return sample_view_centres(surface, bbox, views, n, generator)
+    return sample_view_centres(feats.surface.within(bbox), bbox, views, n, generator)
 
 
 @torch.no_grad()

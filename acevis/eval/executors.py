@@ -33,8 +33,6 @@ class WorkerSpecLike(Protocol):
     def make_worker(self) -> TaskWorker: ...
 
 
-WorkerSpec = WorkerSpecLike
-
 
 def describe_task(task: Any) -> str:
     """How error messages name a task (``task.describe()`` when it has one)."""
@@ -111,7 +109,7 @@ class Executor(Protocol):
 class InlineExecutor:
     """Runs tasks one by one in this process (``--workers 0``: debugging, profiling, tests)."""
 
-    def __init__(self, spec: WorkerSpec) -> None:
+    def __init__(self, spec: WorkerSpecLike) -> None:
         self.worker = spec.make_worker()
 
     def run(self, tasks: list[Task]) -> Iterator[tuple[Task, dict[str, Any]]]:
@@ -125,7 +123,7 @@ class InlineExecutor:
 class ProcessExecutor:
     """``n`` spawned worker processes, each with its own source (built on its first task)."""
 
-    def __init__(self, spec: WorkerSpec, n: int) -> None:
+    def __init__(self, spec: WorkerSpecLike, n: int) -> None:
         self.n = max(1, int(n))
         self.pool = ProcessPoolExecutor(
             max_workers=self.n, mp_context=mp.get_context("spawn"), initializer=init_worker, initargs=(spec,)
@@ -180,7 +178,7 @@ class RayExecutor:
     cluster's nodes need acevis installed (same version) for the actors to import it.
     """
 
-    def __init__(self, spec: WorkerSpec, n: int | None, address: str | None) -> None:
+    def __init__(self, spec: WorkerSpecLike, n: int | None, address: str | None) -> None:
         try:
             import ray
         except ImportError as e:
@@ -234,7 +232,7 @@ class RayExecutor:
 class _RayWorker:
     """The Ray actor: ``spec.make_worker()`` with the process's thread limit applied."""
 
-    def __init__(self, spec: WorkerSpec) -> None:
+    def __init__(self, spec: WorkerSpecLike) -> None:
         import torch
 
         torch.set_num_threads(max(1, int(spec.torch_threads)))
