@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("acevis.commands.bench", "performance benchmarks (TSDF, rendering, grasps, model, logging)"),
     "export-bag": ("acevis.commands.export_bag", "write a simulated episode as a ROS 2 bag (MCAP)"),
     "policies": ("acevis.commands.policies", "list the NBV policies and their parameters"),
+    "recover": ("acevis.commands.recover", "rewrite the .mcap/.rrd of a killed run as complete, readable files"),
 }
 
 EPILOG = """examples:

@@ -370,7 +370,9 @@ def test_view_on_all_interfaces_warns_on_the_command_line():
         t0, err = time.time(), ""
         while "warning" not in err and time.time() - t0 < 60 and p.poll() is None:
             err += p.stderr.readline()
-        assert "--host 0.0.0.0 serves the app" in err and "no login" in err, err
+        assert "--host 0.0.0.0 serves the app" in err and "without a token made for this start are refused" in err, err
+        out = p.stdout.readline()
+        assert "acevis viewer at http://" in out and "/?token=" in out, out  # the printed URL carries the token
     finally:
         p.terminate()
         p.wait(10)

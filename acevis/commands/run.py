@@ -56,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     bag.add_argument("--info-topic", default=None, help="sensor_msgs/CameraInfo topic")
     bag.add_argument("--camera-frame", default=None, help="optical frame of the depth camera")
     bag.add_argument("--base-frame", default=None, help="robot base / world frame")
+    bag.add_argument("--allow-truncated", action="store_true",
+                     help="use the frames before the damage of a truncated or corrupt bag (warns how much is "
+                     "dropped); without it such a bag is refused (repair it with `acevis recover PATH`)")
     add_config_arguments(p, LoopConfig, title="closed loop")
     try:
         from acevis.sim.config import SimConfig
@@ -90,11 +93,26 @@ def build_source(args: argparse.Namespace) -> Any:
         import dataclasses
 
         topics = dataclasses.replace(topics, **over, camera_frame_required=bool(args.camera_frame))
+        allow = bool(getattr(args, "allow_truncated", False))
         try:
-            return BagSource(path, Bbox.parse(args.bbox) if args.bbox else None, topics)
+            source = BagSource(path, Bbox.parse(args.bbox) if args.bbox else None, topics, allow_truncated=allow)
         except ValueError as e:
-            raise SystemExit(f"acevis run: {e}") from e
+            msg = str(e).replace("Pass allow_truncated=True to use them", "Pass --allow-truncated to use them")
+            raise SystemExit(f"acevis run: {msg}".replace("(mcap recover)", "(acevis recover PATH)")) from e
+        if allow:
+            warn_truncated_bag(path, topics.depth_topic)
+        return source
     raise SystemExit(f"acevis run: --source must be 'sim' or 'bag:PATH', got {args.source!r}")
+
+
+def warn_truncated_bag(path: Path, depth_topic: str, prog: str = "acevis run") -> list[str]:
+    """With --allow-truncated: one warning per damaged file of the bag, naming what is dropped."""
+    from acevis.record.recover import damage_notes
+
+    notes = damage_notes(path, depth_topic)
+    for n in notes:
+        print(f"{prog}: warning: {n}", file=sys.stderr, flush=True)
+    return notes
 
 
 def main(args: argparse.Namespace) -> int:

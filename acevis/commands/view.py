@@ -6,12 +6,19 @@ a recorded session (a ROS 2 bag in MCAP) is replayed through the engine first (-
 The app binds 127.0.0.1 unless --host says otherwise, and prints its URL. Several PATHs open
 together (a dropdown picks one); a file that cannot be read is named with the reason.
 
+Access: with --token TOKEN, or whenever --host is not loopback (a random token is then made for
+this start), every request without the token is refused (403) before viser sees it: no page, no
+WebSocket, so no scene and no 'imagine' for anyone without it. The printed URL carries the token
+(?token=...); the page keeps it in a cookie. The token crosses the network in clear text (plain
+HTTP): beyond a trusted network, use an SSH tunnel instead (ssh -L PORT:127.0.0.1:PORT HOST).
+
 examples:
   acevis view out/ep0/episode.mcap                 one run (the file, or its folder)
   acevis view out/a/episode.mcap out/b/episode.mcap   compare two runs
   acevis view                                      the bundled sample episode
   acevis view recordings/session.mcap --policy fixed-traj   a recorded session (bbox from the bag)
-  acevis view out/ep0 --port 8090 --host 0.0.0.0   serve to the local network
+  acevis view out/ep0 --port 8090 --host 0.0.0.0   serve to the local network (behind a generated token)
+  acevis view out/ep0 --token my-long-secret       a token of your choosing (also on 127.0.0.1)
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="episode recordings (.mcap written by `acevis run`, or a run folder); default: the sample")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--token", default=None, help="serve only to requests carrying this token (8-128 characters "
+                   "A-Z a-z 0-9 . _ ~ -); default: none on loopback, a generated one on any other --host")
     p.add_argument("--checkpoint", default=None, help="ACE-NBV checkpoint for 'imagine' (default: the shipped one)")
     p.add_argument("--device", default="cpu", help="torch device for the model (cpu or cuda)")
     p.add_argument("--no-model", action="store_true", help="do not load the model (information gain only)")
@@ -33,6 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres); "
                      "default: the one stored in the bag")
     bag.add_argument("--policy", default="breyer-ig", help="policy to run on the session (default breyer-ig)")
+    bag.add_argument("--allow-truncated", action="store_true",
+                     help="replay the frames before the damage of a truncated or corrupt bag (warns how much is "
+                     "dropped); without it such a bag is refused (repair it with `acevis recover PATH`)")
 
 
 def resolve_paths(paths: list[str]) -> tuple[list[Path], str]:
@@ -59,6 +71,17 @@ def main(args: argparse.Namespace) -> int:
     from acevis.viewer.episodes import RecordingError, is_bag, open_path
 
     console = Console(stderr=True)
+    from acevis.viewer.access import check_token, is_loopback, new_token
+
+    token = args.token
+    if token is not None:
+        try:
+            check_token(token)
+        except ValueError as e:
+            print(f"acevis view: error: {e}", file=sys.stderr)
+            return 2
+    elif not is_loopback(args.host):
+        token = new_token()
     paths, note = resolve_paths(list(args.paths))
     if not paths:
         print(f"acevis view: {note}", file=sys.stderr)
@@ -79,11 +102,18 @@ def main(args: argparse.Namespace) -> int:
         try:
             what = f"running {args.policy} on the recorded session {p}" if is_bag(p) else f"loading {p}"
             with console.status(f"{what} ..."):
-                ep = open_path(p, bbox, args.policy)
+                ep = open_path(p, bbox, args.policy, allow_truncated=args.allow_truncated)
         except RecordingError as e:
-            print(f"acevis view: {e}", file=sys.stderr)
+            msg = str(e).replace("Pass allow_truncated=True to use them", "Pass --allow-truncated to use them")
+            print(f"acevis view: {msg}".replace("(mcap recover)", "(acevis recover PATH)"), file=sys.stderr)
             failed.append(p)
             continue
+        if args.allow_truncated and is_bag(p):
+            from acevis.record.bag import BagTopics
+            from acevis.record.recover import damage_notes
+
+            for n in damage_notes(p, BagTopics().depth_topic):
+                print(f"acevis view: warning: {n}", file=sys.stderr, flush=True)
         episodes.append(ep)
         extra = f" ({ep.problem})" if ep.problem else ""
         console.print(f"loaded {ep.label}: {ep.n_steps} steps{extra}")
@@ -101,14 +131,17 @@ def main(args: argparse.Namespace) -> int:
             scorers, notes = default_scorers(args.checkpoint, args.device)
     for n in notes:
         console.print(f"[yellow]note[/yellow]: {n}")
-    app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes)
+    app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes, token=token)
     moved = f" (port {args.port} was taken)" if app.server.get_port() != args.port and args.port != 0 else ""
     print(f"acevis viewer at {app.url}{moved}: open it in a browser; Ctrl-C to quit", flush=True)
-    if app.network_urls or args.host not in ("127.0.0.1", "localhost", "::1"):
+    if app.network_urls or not is_loopback(args.host):
         reach = ", ".join(app.network_urls) or args.host
-        print(f"acevis view: warning: --host {args.host} serves the app, including the CPU-heavy 'imagine', to anyone "
-              f"who can reach {reach} (there is no login); use an SSH tunnel (ssh -L {app.server.get_port()}:127.0.0.1:"
-              f"{app.server.get_port()} HOST) to share it safely", file=sys.stderr, flush=True)
+        port = app.server.get_port()
+        made = "a token made for this start" if args.token is None else "the --token given"
+        print(f"acevis view: warning: --host {args.host} serves the app, including the CPU-heavy 'imagine', to the "
+              f"network at {reach}; requests without {made} are refused. The token crosses the network in clear "
+              f"text (plain HTTP): beyond a trusted network use an SSH tunnel instead (ssh -L {port}:127.0.0.1:{port} "
+              "HOST, and --host 127.0.0.1)", file=sys.stderr, flush=True)
     import signal
 
     # Ctrl-C / SIGINT quits even when this process started with SIGINT ignored (a background job of

@@ -61,13 +61,17 @@ class ViewerApp:
     scorers: the interactive scorers (default: :func:`acevis.viewer.scoring.default_scorers`);
     notes: lines shown under the scorer picker (why a scorer is missing); warm_up: run each
     scorer once on the first step in the background, so the first "imagine" click does not pay
-    torch's one-off start-up costs.
+    torch's one-off start-up costs. token: serve only to requests that carry it
+    (:mod:`acevis.viewer.access`; :attr:`url` then includes it); None serves everyone.
     """
 
     def __init__(self, episodes: list[ViewerEpisode] | None = None, host: str = "127.0.0.1", port: int = 8080,
                  scorers: list[ViewScorer] | None = None, notes: list[str] | None = None,
-                 verbose: bool = False, max_grasps: int = 25, title: str = "acevis", warm_up: bool = True) -> None:
+                 verbose: bool = False, max_grasps: int = 25, title: str = "acevis", warm_up: bool = True,
+                 token: str | None = None) -> None:
         import viser
+
+        from acevis.viewer.access import TokenGate, gated_viser_server
 
         self.episodes: list[ViewerEpisode] = list(episodes or [])
         self.state = ViewerState()
@@ -84,7 +88,8 @@ class ViewerApp:
             scorers, found_notes = default_scorers()
             notes = list(notes or []) + found_notes
         with _quiet(not verbose):  # viser prints a banner to stdout unconditionally
-            self.server = viser.ViserServer(host=host, port=port, label=title, verbose=verbose)
+            self.gate = TokenGate(token) if token else None
+            self.server = gated_viser_server(self.gate, host=host, port=port, label=title, verbose=verbose)
         self._verbose = verbose
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         gui = self.server.gui
@@ -120,7 +125,14 @@ class ViewerApp:
     def url(self) -> str:
         host = self.server.get_host()
         shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
-        return f"http://{shown}:{self.server.get_port()}"
+        return f"http://{shown}:{self.server.get_port()}{self._query}"
+
+    @property
+    def _query(self) -> str:
+        """``/?token=...`` when the app is served behind a token, else ``""``."""
+        from acevis.viewer.access import TOKEN_PARAM
+
+        return f"/?{TOKEN_PARAM}={self.gate.token}" if self.gate is not None else ""
 
     @property
     def network_urls(self) -> list[str]:
@@ -131,8 +143,8 @@ class ViewerApp:
         if host in ("127.0.0.1", "localhost", "::1"):
             return []
         if host not in ("0.0.0.0", "", "::"):
-            return [f"http://{host}:{port}"]
-        return [f"http://{a}:{port}" for a in host_addresses()]
+            return [f"http://{host}:{port}{self._query}"]
+        return [f"http://{a}:{port}{self._query}" for a in host_addresses()]
 
     @property
     def episode(self) -> ViewerEpisode | None:

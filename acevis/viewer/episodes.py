@@ -159,12 +159,13 @@ def load_recording(path: str | Path) -> ViewerEpisode:
 
 
 def load_bag(path: str | Path, bbox: Any = None, policy: str = "breyer-ig", seed: int = 0,
-             on_step: Callable[[Any], None] | None = None) -> ViewerEpisode:
+             on_step: Callable[[Any], None] | None = None, allow_truncated: bool = False) -> ViewerEpisode:
     """Replay a recorded session (ROS 2 bag in MCAP, or a rosbag2 folder): run the closed loop on
     its recorded frames with ``policy`` (the candidate views are the recorded views) and show the
     episode that results. ``bbox`` is the target (:class:`~acevis.core.geometry.Bbox`, base
     frame); None takes it from the bag's acevis metadata. No grasp is executed (the outcome is
-    unknown unless the bag records one).
+    unknown unless the bag records one). ``allow_truncated``: replay the frames before the damage
+    of a truncated or corrupt bag instead of refusing it.
     """
     p = Path(path)
     if not p.exists():
@@ -176,7 +177,7 @@ def load_bag(path: str | Path, bbox: Any = None, policy: str = "breyer-ig", seed
     try:
         from acevis.record.bag_source import BagSource
 
-        source = BagSource(p, bbox)
+        source = BagSource(p, bbox, allow_truncated=allow_truncated)
     except Exception as e:
         msg = str(e)
         raise RecordingError(p, msg[len(f"{p}: "):] if msg.startswith(f"{p}: ") else f"{type(e).__name__}: {msg}") from e
@@ -204,10 +205,13 @@ def is_bag(path: str | Path) -> bool:
         return False
 
 
-def open_path(path: str | Path, bbox: Any = None, policy: str = "breyer-ig") -> ViewerEpisode:
+def open_path(path: str | Path, bbox: Any = None, policy: str = "breyer-ig",
+              allow_truncated: bool = False) -> ViewerEpisode:
     """An episode recording (:func:`load_recording`) or a recorded session (:func:`load_bag`,
-    with ``bbox`` and ``policy``), whichever ``path`` is."""
-    return load_bag(path, bbox, policy) if is_bag(path) else load_recording(path)
+    with ``bbox``, ``policy`` and ``allow_truncated``), whichever ``path`` is."""
+    if is_bag(path):
+        return load_bag(path, bbox, policy, allow_truncated=allow_truncated)
+    return load_recording(path)
 
 
 def sample_recordings(root: Path | None = None) -> list[Path]:

@@ -1,0 +1,416 @@
+"""Recover the files of a killed (or damaged) run: a complete, readable copy of what can be read.
+
+A run killed mid-episode leaves ``episode.mcap`` without its summary and footer (and perhaps a
+half-written chunk at the end) and ``episode.rrd`` without the end-of-stream marker and footer
+that ``rerun rrd verify`` requires (and perhaps a half-written frame). Recovery keeps the longest
+readable prefix of each file and writes it back as a complete file:
+
+- ``.mcap``: every record is streamed with its CRC checked (:func:`acevis.record.mcap_reader.scan_mcap`);
+  the records before the first damaged or missing one are rewritten by
+  :func:`acevis.record.mcap_reader.recover` with a summary, a footer and CRCs. Only a prefix is
+  kept, never records after a damaged one: acevis steps refer to their depth image and TSDF by
+  their index on a topic, so skipping a damaged chunk in the middle would pair a step with
+  another step's data.
+- ``.rrd``: the file is walked frame by frame (``RRF2`` stream header, then frames of
+  ``kind: u64, length: u64, payload``); the complete frames are piped through
+  ``rerun rrd merge``, which re-encodes them with the end marker and footer. The result must pass
+  ``rerun rrd verify``. An ``.rrd`` has no checksums: damage inside a frame that still decodes
+  cannot be noticed (the exact data lives in the ``.mcap``).
+
+The original file is never changed: the copy goes beside it (``episode.mcap`` ->
+``episode.recovered.mcap``), or, with ``in_place``, takes the original's name while the original
+is kept as ``episode.mcap.orig``. Every outcome is a :class:`Recovery` that says what was kept.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+
+RRD_MAGIC = (b"RRF0", b"RRF1", b"RRF2")
+RRD_HEADER_BYTES = 12
+"""``RRF2`` + version (4 bytes) + encoding options (4 bytes)."""
+RRD_FRAME_HEADER = struct.Struct("<QQ")
+"""(kind, payload length); kind 0 is the end-of-stream marker (a footer follows it)."""
+RUN_FILES = ("episode.mcap", "episode.rrd")
+
+
+class RecoverError(ValueError):
+    """A file that cannot be recovered at all; the message is one line naming the file and why."""
+
+
+@dataclass
+class Recovery:
+    """What recovering one file gave.
+
+    source: the file read; output: the complete copy written (None when nothing was written);
+    status: "recovered" (a copy was written), "complete" (the file needed nothing);
+    size: bytes of ``source``; kept_bytes: bytes of ``source`` up to the end of its last complete
+    record (MCAP) or frame (RRD); messages: MCAP messages or RRD frames in the output;
+    steps: the acevis steps the output holds (for an MCAP: every step that reads back whole;
+    for an RRD: the values of its ``step`` timeline); depth_frames: depth images of a ROS 2 bag;
+    problem: what the reader hit in ``source``; checks: how the output was verified.
+    """
+
+    source: Path
+    kind: str
+    status: str
+    size: int
+    kept_bytes: int
+    output: Path | None = None
+    messages: int = 0
+    steps: list[int] = field(default_factory=list)
+    depth_frames: int | None = None
+    problem: str = ""
+    checks: list[str] = field(default_factory=list)
+
+    @property
+    def dropped_bytes(self) -> int:
+        return self.size - self.kept_bytes
+
+    def summary(self) -> str:
+        """One line: the file, what was kept, what was dropped and where the copy went."""
+        unit = "messages" if self.kind == "mcap" else "frames"
+        parts = [f"{self.messages} {unit}"]
+        if self.steps:
+            what = "steps" if self.kind == "mcap" else "steps with data"
+            parts.append(f"{len(self.steps)} {what} ({_ranges(self.steps)})")
+        elif self.depth_frames is None:
+            parts.append("no steps")
+        if self.depth_frames is not None:
+            parts.append(f"{self.depth_frames} depth frames")
+        kept = ", ".join(parts)
+        if self.status == "complete":
+            return f"{self.source}: already complete ({kept}); nothing to recover"
+        why = f" [{self.problem}]" if self.problem else ""
+        return (f"{self.source} -> {self.output}: kept {kept}; dropped {self.dropped_bytes} of {self.size} bytes"
+                f"{why}; {', '.join(self.checks)}")
+
+
+def _ranges(xs: list[int]) -> str:
+    """``[0, 1, 2, 5]`` -> ``"0-2, 5"``."""
+    out: list[str] = []
+    xs = sorted(xs)
+    i = 0
+    while i < len(xs):
+        j = i
+        while j + 1 < len(xs) and xs[j + 1] == xs[j] + 1:
+            j += 1
+        out.append(str(xs[i]) if i == j else f"{xs[i]}-{xs[j]}")
+        i = j + 1
+    return ", ".join(out)
+
+
+def recovered_path(path: Path) -> Path:
+    """Where the copy of ``path`` goes: ``episode.mcap`` -> ``episode.recovered.mcap``."""
+    return path.with_name(f"{path.stem}.recovered{path.suffix}")
+
+
+def file_kind(path: Path) -> str:
+    """"mcap" or "rrd", from the file's first bytes (its suffix when it is too short to tell)."""
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if head.startswith(b"\x89MCAP"):
+        return "mcap"
+    if head[:4] in RRD_MAGIC:
+        return "rrd"
+    if len(head) < 8 and path.suffix in (".mcap", ".rrd"):
+        return path.suffix[1:]
+    raise RecoverError(f"{path}: neither an MCAP nor an RRD file (it starts with {head[:8]!r})")
+
+
+# -------------------------------------------------------------------------------------------------
+# MCAP
+
+
+@dataclass
+class McapPrefix:
+    """The readable prefix of an MCAP: ``kept_bytes`` up to the end of the last record that read
+    whole with a good CRC, of ``size``; ``messages`` read per topic; ``complete``: it reached the
+    footer."""
+
+    kept_bytes: int
+    size: int
+    messages: dict[str, int]
+    complete: bool
+
+    @property
+    def dropped_bytes(self) -> int:
+        return self.size - self.kept_bytes
+
+
+def mcap_prefix(path: str | Path) -> McapPrefix:
+    """Stream ``path`` (CRCs checked, nothing kept in memory) and measure its readable prefix."""
+    from mcap import records as R
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    end, complete = 0, False
+    topics: dict[int, str] = {}
+    counts: dict[str, int] = {}
+    with open(path, "rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+                if isinstance(rec, R.Channel):
+                    topics[rec.id] = rec.topic
+                elif isinstance(rec, R.Message):
+                    t = topics.get(rec.channel_id, f"<channel {rec.channel_id}>")
+                    counts[t] = counts.get(t, 0) + 1
+                elif isinstance(rec, R.Footer):
+                    complete = True
+                end = f.tell()  # a chunk's records come out after the whole chunk was read and checked
+        except Exception:  # noqa: BLE001 - EndOfFile, bad CRC, garbage: the prefix ends here
+            pass
+    return McapPrefix(end, path.stat().st_size, counts, complete)
+
+
+def damage_notes(path: str | Path, count_topic: str) -> list[str]:
+    """One line per damaged MCAP of a bag (``path``: an ``.mcap`` or a rosbag2 folder): how many
+    messages on ``count_topic`` were read and how many bytes (from where) are dropped. Undamaged
+    files give nothing."""
+    path = Path(path)
+    notes = []
+    for f in [path] if path.is_file() else sorted(path.glob("*.mcap")):
+        pre = mcap_prefix(f)
+        if pre.complete:
+            continue
+        n = pre.messages.get(count_topic, 0)
+        cut = ("no bytes dropped: only the summary and footer are missing" if pre.dropped_bytes == 0 else
+               f"the last {pre.dropped_bytes} of {pre.size} bytes (from byte {pre.kept_bytes}) are dropped")
+        notes.append(f"{f}: truncated or damaged: using the {n} messages on {count_topic} before the damage; {cut}")
+    return notes
+
+
+def recover_mcap(src: str | Path, dst: str | Path | None = None) -> Recovery:
+    """Rewrite the readable prefix of the MCAP ``src`` as a complete file at ``dst`` (default
+    :func:`recovered_path`); an MCAP that is already complete is left alone (``status="complete"``)."""
+    from acevis.record import layout as L
+    from acevis.record.mcap_reader import read_episode, recover, scan_mcap
+    from acevis.record.serialize import RecordFormatError
+
+    src = Path(src)
+    size = src.stat().st_size
+    try:
+        scan = scan_mcap(src)
+    except RecordFormatError as e:
+        raise RecoverError(f"{src}: nothing to recover: {str(e).removeprefix(f'{src}: ')}") from e
+    n_depth = sum(m.schema_name in ("sensor_msgs/msg/Image", "sensor_msgs/Image") for m in scan.messages)
+    is_episode = L.TOPIC_START in scan.topics
+    rec = Recovery(src, "mcap", "recovered", size, size, messages=len(scan.messages),
+                   depth_frames=None if is_episode or not n_depth else n_depth, problem=scan.problem)
+    if not scan.truncated and not scan.corrupt:
+        rec.status = "complete"
+        if is_episode:
+            rec.steps = _episode_steps(src, read_episode)
+        return rec
+    rec.kept_bytes = mcap_prefix(src).kept_bytes
+    if rec.kept_bytes == size and not scan.corrupt:
+        rec.problem = "the file ends after its last complete record, without summary and footer (a killed run)"
+    out = Path(dst) if dst is not None else recovered_path(src)
+    tmp = out.with_name(out.name + ".partial")
+    try:
+        recover(src, tmp)
+        rec.checks = _check_mcap(tmp, len(scan.messages))
+        if is_episode:
+            rec.steps = _episode_steps(tmp, read_episode)
+            rec.checks.append(f"acevis.record.open reads {len(rec.steps)} steps")
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    rec.output = out
+    return rec
+
+
+def _check_mcap(path: Path, n_messages: int) -> list[str]:
+    """Open ``path`` with the indexed reader (it needs the summary) and count its messages."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        n = sum(1 for _ in reader.iter_messages(log_time_order=False))
+    if summary is None or summary.statistics is None:
+        raise RecoverError(f"{path}: the rewritten file has no summary section")
+    if n != n_messages or summary.statistics.message_count != n_messages:
+        raise RecoverError(f"{path}: the rewritten file holds {n} messages "
+                           f"(summary says {summary.statistics.message_count}), expected {n_messages}")
+    return [f"summary + footer + CRCs ({n} messages indexed)"]
+
+
+def _episode_steps(path: Path, read_episode: object) -> list[int]:
+    """Steps of the acevis episode in ``path`` that read back whole."""
+    ep = read_episode(path)  # type: ignore[operator]
+    return [int(s.step) for s in ep.steps]
+
+
+# -------------------------------------------------------------------------------------------------
+# RRD
+
+
+@dataclass
+class RrdFrames:
+    """The framing of an ``.rrd``: ``kept_bytes`` up to the last complete frame, ``frames`` before
+    the end marker, ``ended``: the end-of-stream marker is present, ``problem``: what cut it short."""
+
+    kept_bytes: int
+    frames: int
+    ended: bool
+    problem: str
+
+
+def rrd_frames(path: Path) -> RrdFrames:
+    """Walk the frames of an ``.rrd`` without decoding them (see the module docstring)."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(RRD_HEADER_BYTES)
+        if len(head) < RRD_HEADER_BYTES or head[:4] not in RRD_MAGIC:
+            raise RecoverError(f"{path}: not an RRD file (it starts with {head[:8]!r}, not RRF2)")
+        off, frames = RRD_HEADER_BYTES, 0
+        while off + RRD_FRAME_HEADER.size <= size:
+            f.seek(off)
+            kind, length = RRD_FRAME_HEADER.unpack(f.read(RRD_FRAME_HEADER.size))
+            if kind == 0:
+                return RrdFrames(off + RRD_FRAME_HEADER.size + length, frames, True, "")
+            if off + RRD_FRAME_HEADER.size + length > size:
+                return RrdFrames(off, frames, False, f"frame {frames} at byte {off} is cut short "
+                                 f"({length} bytes announced, {size - off - RRD_FRAME_HEADER.size} present)")
+            off += RRD_FRAME_HEADER.size + length
+            frames += 1
+    what = "the file ends without the end-of-stream marker and footer (a killed run)"
+    if off < size:
+        what = f"the file ends in a partial frame header at byte {off} (a killed run)"
+    return RrdFrames(off, frames, False, what)
+
+
+def _rerun(args: list[str], stdin: object = None, timeout: float = 600.0) -> subprocess.CompletedProcess[str]:
+    from acevis.record.rrd_reader import rerun_cli
+
+    exe = rerun_cli()
+    try:
+        return subprocess.run([exe, *args], stdin=stdin, capture_output=True, text=True, timeout=timeout,  # type: ignore[arg-type]
+                              env={**os.environ, "RUST_LOG": "warn", "RUST_BACKTRACE": "0"})
+    except FileNotFoundError as e:
+        raise RecoverError(f"the rerun command ({exe}) is not installed: pip install rerun-sdk") from e
+
+
+def _first_error(text: str) -> str:
+    """The first meaningful line of rerun's stderr (not its log noise or backtrace)."""
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    for ln in lines:
+        if "panicked" in ln or "err=" in ln or ln.startswith("Error"):
+            return ln[:300]
+    return (lines[0] if lines else "no output")[:300]
+
+
+def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
+    """Rewrite the complete frames of the ``.rrd`` ``src`` as a file that passes ``rerun rrd
+    verify`` at ``dst`` (default :func:`recovered_path`); a file that already passes is left alone."""
+    from acevis.record.rrd_reader import read_rrd
+
+    src = Path(src)
+    size = src.stat().st_size
+    fr = rrd_frames(src)
+    rec = Recovery(src, "rrd", "recovered", size, fr.kept_bytes, messages=fr.frames, problem=fr.problem)
+    timeout = 120.0 + size / 2e6
+    if fr.ended and _rerun(["rrd", "verify", str(src)], timeout=timeout).returncode == 0:
+        rec.status, rec.kept_bytes, rec.steps = "complete", size, read_rrd(src).steps()
+        return rec
+    if fr.ended:
+        rec.problem = "it has an end marker but fails rerun rrd verify"
+    if fr.frames == 0:
+        raise RecoverError(f"{src}: nothing to recover: no complete frame after the RRD header ({fr.problem})")
+    out = Path(dst) if dst is not None else recovered_path(src)
+    tmp = out.with_name(out.name + ".partial")
+    try:
+        with open(src, "rb") as f:
+            prefix = _PrefixPipe(f, fr.kept_bytes)
+            res = _rerun(["rrd", "merge", "-o", str(tmp)], stdin=prefix.read_end(), timeout=timeout)
+            prefix.close()
+        if res.returncode != 0:
+            raise RecoverError(f"{src}: rerun cannot decode its first {fr.kept_bytes} bytes "
+                               f"({_first_error(res.stderr)}): the file is damaged inside, not only cut short; "
+                               "the exact data is in the run's .mcap (recover that)")
+        ver = _rerun(["rrd", "verify", str(tmp)], timeout=timeout)
+        if ver.returncode != 0:
+            raise RecoverError(f"{src}: the rewritten file fails rerun rrd verify ({_first_error(ver.stderr)})")
+        rec.steps = read_rrd(tmp).steps()
+        rec.checks = ["passes rerun rrd verify (end marker + footer)", f"{len(rec.steps)} steps on the step timeline"]
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    rec.output = out
+    return rec
+
+
+class _PrefixPipe:
+    """The first ``n`` bytes of an open file, fed to a child process's stdin from a thread."""
+
+    def __init__(self, f: object, n: int) -> None:
+        import threading
+
+        self._r, self._w = os.pipe()
+        self._thread = threading.Thread(target=self._feed, args=(f, n), daemon=True)
+        self._thread.start()
+
+    def _feed(self, f: object, n: int) -> None:
+        try:
+            with os.fdopen(self._w, "wb") as w:
+                left = n
+                while left > 0:
+                    buf = f.read(min(left, 1 << 20))  # type: ignore[attr-defined]
+                    if not buf:
+                        break
+                    w.write(buf)
+                    left -= len(buf)
+        except BrokenPipeError:
+            pass  # the reader stopped early; its exit status says why
+
+    def read_end(self) -> int:
+        return self._r
+
+    def close(self) -> None:
+        self._thread.join(timeout=10)
+        os.close(self._r)
+
+
+# -------------------------------------------------------------------------------------------------
+# run folders and files
+
+
+def targets(path: str | Path) -> list[Path]:
+    """The files to recover for ``path``: a run folder's ``episode.mcap``/``episode.rrd``, or the file."""
+    p = Path(path)
+    if p.is_dir():
+        found = [p / n for n in RUN_FILES if (p / n).is_file()]
+        if not found:
+            have = ", ".join(sorted(x.name for x in p.iterdir())[:8]) or "nothing"
+            raise RecoverError(f"{p}: a folder without episode.mcap or episode.rrd (it holds {have})")
+        return found
+    if not p.exists():
+        raise RecoverError(f"{p}: no such file or folder")
+    if not p.is_file():
+        raise RecoverError(f"{p}: not a file or folder")
+    return [p]
+
+
+def recover_file(path: str | Path, in_place: bool = False) -> Recovery:
+    """Recover one ``.mcap`` or ``.rrd`` (see module docstring). With ``in_place`` the copy takes
+    the original's name and the original is kept as ``NAME.orig``."""
+    p = Path(path)
+    if p.stat().st_size == 0:
+        raise RecoverError(f"{p}: the file is empty (the run was killed before it wrote anything)")
+    kind = file_kind(p)
+    rec = recover_mcap(p) if kind == "mcap" else recover_rrd(p)
+    if in_place and rec.output is not None:
+        backup = p.with_name(p.name + ".orig")
+        if backup.exists():
+            raise RecoverError(f"{p}: --in-place would overwrite the earlier original {backup}; move it away first "
+                               f"(the recovered copy is {rec.output})")
+        os.replace(p, backup)
+        os.replace(rec.output, p)
+        rec.output = p
+        rec.checks.append(f"original kept as {backup.name}")
+    return rec
