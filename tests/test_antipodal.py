@@ -233,8 +233,9 @@ def test_finger_in_observed_occupied_space_is_rejected():
     det = AntipodalDetector()
     z = sc.hi[2] - 0.02
     # closing along y, the opened +y finger (4 to 5.4 cm from the centre) is 1.1 cm into the neighbour
-    assert len(det.score(vol, top_down_pose(sc.center, z, 1))) == 0
-    assert det.last_stats["observed_contacts"] == 1 and det.last_stats["collision_free"] == 0
+    res = det.score_with_counts(vol, top_down_pose(sc.center, z, 1))
+    assert len(res.grasps) == 0
+    assert res.counts.observed_contacts == 1 and res.counts.collision_free == 0
     # closing along x is clear and a good grasp
     ok = det.score(vol, top_down_pose(sc.center, z, 0))
     assert len(ok) == 1 and ok.qualities[0] > 0.9 and ok.extras["index"][0] == 0
