@@ -67,6 +67,31 @@ def test_batched_views_equal_one_at_a_time(model):
             np.testing.assert_allclose(batched["rot"][0, k * N : (k + 1) * N].numpy(), one["rot"][0].numpy(), atol=1e-4)
 
 
+def test_triplane_sampling_equals_grid_sample_values_and_gradients():
+    """sample_triplane (embedding-bag bilinear) is F.grid_sample's bilinear/border/align_corners=False
+    sampling of each plane, points inside and outside the cube, and so are the plane gradients."""
+    from acevis.core.model.encoder import sample_triplane
+
+    g = torch.Generator().manual_seed(3)
+    B, C, R, N = 2, 8, 12, 700
+    planes = torch.randn(B, 3, C, R, R, generator=g, requires_grad=True)
+    pts = (torch.rand(B, N, 3, generator=g) - 0.5) * 1.3  # some beyond the border
+    pts[0, :4] = torch.tensor([[-0.5, -0.5, -0.5], [0.5, 0.5, 0.5], [0.0, 0.0, 0.0], [0.49, -0.49, 0.2]])
+    ours = sample_triplane(planes, pts)  # (B, N, 3, C)
+    assert ours.shape == (B, N, 3, C)
+    ref = []
+    for p, (r, c) in enumerate([(0, 1), (0, 2), (1, 2)]):
+        grid = torch.stack([pts[..., c], pts[..., r]], -1)[:, None] * 2.0  # x -> columns, y -> rows
+        ref.append(torch.nn.functional.grid_sample(planes[:, p], grid, mode="bilinear", padding_mode="border",
+                                                   align_corners=False)[:, :, 0].transpose(1, 2))
+    ref_t = torch.stack(ref, 2)
+    np.testing.assert_allclose(ours.detach().numpy(), ref_t.detach().numpy(), atol=2e-5)
+    w = torch.randn(B, N, 3, C, generator=g)
+    (g_ours,) = torch.autograd.grad((ours * w).sum(), planes)
+    (g_ref,) = torch.autograd.grad((ref_t * w).sum(), planes)
+    np.testing.assert_allclose(g_ours.numpy(), g_ref.numpy(), atol=1e-4)
+
+
 def test_reference_axes_match_core_grasp():
     v = np.random.default_rng(0).normal(size=(200, 3))
     v[:5] = [[1, 0, 0], [0, 0, -1], [0.95, 0.1, -0.2], [0, 1, 0], [-1, 0, 0]]
@@ -81,7 +106,7 @@ def test_query_points_ray_step_and_view_aligned_cuboid():
     cfg = ModelConfig()
     c = torch.tensor([[[0.05, -0.1, 0.0]]])
     v = torch.nn.functional.normalize(torch.tensor([[[0.3, -0.2, -0.9]]]), dim=-1)
-    pts = grasp_query_points(c, v, cfg)[0, :, 0]  # (P, 3)
+    pts = grasp_query_points(c, v, cfg)[0, 0]  # (P, 3)
     assert pts.shape == (cfg.n_ray + 9, 3)
     ray = pts[: cfg.n_ray]
     steps = ray[1:] - ray[:-1]

@@ -14,10 +14,12 @@ and maps ``[v, C_ray, C_geo]`` (3 + 96 + 864 = 963) through a residual MLP (``fc
 half-turn symmetry is built in) and the opening width in ``[0, w_max]``. The angle ``a`` is measured
 from the reference axis ``x0`` exactly as :func:`acevis.core.grasp.rotation_from_view_angle` expects.
 
-Implementation: features stay channels-first ``(B, D, M)`` (grid_sample's output layout) and the
-MLP runs as batched matmuls ``W @ X``, so no gather/concat copies are made. The 963 inputs are
-ordered ``[v (3), C_ray (plane, channel), C_geo (plane, channel, vertex)]`` - a fixed permutation of
-the paper's concatenation, which a fully-connected first layer does not care about.
+Implementation: features are channels-last ``(B, M, D)`` (:func:`sample_triplane`'s layout) and the
+MLP runs as matmuls on ``(B * M, D)`` rows; ``fc_in`` is applied block-wise, so the 963-wide input is
+never concatenated. ``fc_in``'s columns are stored in the order ``[v (3), C_ray (plane, channel),
+C_geo (plane, channel, vertex)]`` - a fixed permutation of the paper's concatenation, which a
+fully-connected first layer does not care about; the C_geo block is read as (vertex, plane,
+channel) through a column permutation of the weight (:meth:`GraspDecoder.input_weights`).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from acevis.core.model.config import ModelConfig
-from acevis.core.model.encoder import sample_triplane_cf
+from acevis.core.model.encoder import plane_table, sample_triplane
 
 
 def reference_axes_torch(view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -45,29 +47,30 @@ def reference_axes_torch(view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
 
 
 def ray_and_cuboid_points(centres: torch.Tensor, views: torch.Tensor, cfg: ModelConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(ray (B, n_ray, M, 3), geo (B, 9, M, 3))``: the approach-ray samples (towards the hand first)
-    and the 8 cuboid vertices (signs ``(sx, sy, sz)`` in x0, y0, v, sz fastest) followed by the centre."""
+    """``(ray (B, M, n_ray, 3), geo (B, M, 9, 3))`` (query-major) for ``centres, views (B, M, 3)``:
+    the approach-ray samples (towards the hand first) and the 8 cuboid vertices (signs
+    ``(sx, sy, sz)`` in x0, y0, v, sz fastest) followed by the centre."""
     v = F.normalize(views, dim=-1)
     t = cfg.ray_t_min + cfg.ray_step * torch.arange(cfg.n_ray, dtype=centres.dtype, device=centres.device)
-    ray = centres[:, None] + t[None, :, None, None] * v[:, None]  # (B, n_ray, M, 3)
+    ray = centres[:, :, None] + t[None, None, :, None] * v[:, :, None]  # (B, M, n_ray, 3)
     x0, y0 = reference_axes_torch(v)
     h = 0.5 * cfg.cuboid_side
     signs = torch.tensor(
         [[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)] + [[0.0, 0.0, 0.0]],
         dtype=centres.dtype, device=centres.device,
     ) * h  # (9, 3): the 8 vertices, then the centre
-    geo = (centres[:, None] + signs[None, :, None, 0:1] * x0[:, None] + signs[None, :, None, 1:2] * y0[:, None]
-           + signs[None, :, None, 2:3] * v[:, None])  # (B, 9, M, 3)
+    frame = torch.stack([x0, y0, v], -2)  # (B, M, 3 axes, 3)
+    geo = centres[:, :, None] + signs @ frame  # (B, M, 9, 3)
     return ray, geo
 
 
 def grasp_query_points(centres: torch.Tensor, views: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
-    """Where the decoder reads features: ``(B, P, M, 3)`` with ``P = n_ray + 9`` (point-major).
+    """Where the decoder reads features: ``(B, M, P, 3)`` with ``P = n_ray + 9``.
 
     centres, views: ``(B, M, 3)`` (views unit, task frame). Order along P: the ray samples (towards
     the hand first), the 8 cuboid vertices, the centre.
     """
-    return torch.cat(ray_and_cuboid_points(centres, views, cfg), 1)
+    return torch.cat(ray_and_cuboid_points(centres, views, cfg), 2)
 
 
 class GraspDecoder(nn.Module):
@@ -91,57 +94,58 @@ class GraspDecoder(nn.Module):
         self.blocks1 = nn.ModuleList(b1)
         self.fc_out = nn.Linear(H, 4)
 
-    @staticmethod
-    def _lin(lin: nn.Linear | tuple[torch.Tensor, torch.Tensor | None], x: torch.Tensor) -> torch.Tensor:
-        """``W @ x + b`` for channels-first ``x (B, D, M)``."""
-        W, b = (lin.weight, lin.bias) if isinstance(lin, nn.Linear) else lin
-        Wb = W.expand(x.shape[0], *W.shape)
-        if b is None:
-            return torch.bmm(Wb, x)
-        return torch.baddbmm(b[None, :, None], Wb, x)
-
-    def features(self, planes: torch.Tensor, centres: torch.Tensor, views: torch.Tensor) -> list[torch.Tensor]:
-        """The decoder inputs, channels-first: ``[v (B, 3, M), C_ray (B, 96, M), C_geo (B, 864, M)]``
-        (or ``[v, C_Gp (B, 96, M)]`` without C_ray/C_geo)."""
+    def input_weights(self) -> list[torch.Tensor]:
+        """``fc_in``'s weight split into the blocks that multiply :meth:`features`' parts: ``[W_v (H, 3),
+        W_ray (H, 96), W_geo (H, 864)]`` with W_geo's columns reordered from the stored (plane,
+        channel, vertex) to the features' (vertex, plane, channel)."""
         cfg = self.cfg
+        W = self.fc_in.weight
+        D = cfg.point_dim
+        if not cfg.use_geo_ray:
+            return [W[:, :3], W[:, 3:]]
+        H = W.shape[0]
+        w_geo = W[:, 3 + D :].reshape(H, 3, cfg.feat_dim, 9).permute(0, 3, 1, 2).reshape(H, 9 * D)
+        return [W[:, :3], W[:, 3 : 3 + D], w_geo]
+
+    def features(self, planes: torch.Tensor, centres: torch.Tensor, views: torch.Tensor,
+                 table: torch.Tensor | None = None) -> list[torch.Tensor]:
+        """The decoder inputs, channels-last: ``[v (B, M, 3), C_ray (B, M, 96), C_geo (B, M, 864)]``
+        (or ``[v, C_Gp (B, M, 96)]`` without C_ray/C_geo); C_geo ordered (vertex, plane, channel).
+        ``table``: :func:`plane_table` of ``planes`` (made here when not given)."""
+        cfg = self.cfg
+        table = plane_table(planes) if table is None else table
         B, M = centres.shape[:2]
         v = F.normalize(views, dim=-1)
-        vt = v.transpose(1, 2)
         if not cfg.use_geo_ray:
-            return [vt, sample_triplane_cf(planes, centres).reshape(B, -1, M)]
-        ray, geo = ray_and_cuboid_points(centres, v, cfg)  # (B, n_ray, M, 3), (B, 9, M, 3)
-        # two samplings so both outputs are contiguous (B, 3, C, P, M) blocks: no copies below
-        f_ray = sample_triplane_cf(planes, ray.reshape(B, -1, 3)).reshape(B, 3, -1, cfg.n_ray, M)
-        c_ray = f_ray.amax(3).reshape(B, -1, M)
-        c_geo = sample_triplane_cf(planes, geo.reshape(B, -1, 3)).reshape(B, -1, M)
-        return [vt, c_ray, c_geo]
+            return [v, sample_triplane(planes, centres, table).reshape(B, M, -1)]
+        ray, geo = ray_and_cuboid_points(centres, v, cfg)  # (B, M, n_ray, 3), (B, M, 9, 3)
+        c_ray = sample_triplane(planes, ray.reshape(B, -1, 3), table).reshape(B, M, cfg.n_ray, -1).amax(2)
+        c_geo = sample_triplane(planes, geo.reshape(B, -1, 3), table).reshape(B, M, -1)
+        return [v, c_ray, c_geo]
 
     def _trunk(self, parts: list[torch.Tensor]) -> torch.Tensor:
-        """The residual MLP on channels-first inputs -> raw outputs ``(B, 4, M)``. Without autograd the
+        """The residual MLP on channels-last inputs -> raw outputs ``(B, M, 4)``. Without autograd the
         activations are updated in place (fewer passes over memory)."""
-        W, b = self.fc_in.weight, self.fc_in.bias
+        B, M = parts[0].shape[:2]
         inplace = not torch.is_grad_enabled()
-        h = None
-        start = 0
-        for x in parts:  # fc_in applied block-wise: no concatenated input is ever built
-            d = x.shape[1]
-            part = self._lin((W[:, start : start + d], b if h is None else None), x)
-            h = part if h is None else h.add_(part)
-            start += d
-        assert h is not None and start == W.shape[1]
+        h = self.fc_in.bias.expand(B * M, -1)
+        for x, W in zip(parts, self.input_weights(), strict=True):  # fc_in block by block: no concatenation
+            x2 = x.reshape(B * M, -1)
+            h = torch.addmm(h, x2, W.t()) if not (inplace and h.is_contiguous()) else h.addmm_(x2, W.t())
         for l0, l1 in zip(cast(list[nn.Linear], list(self.blocks0)), cast(list[nn.Linear], list(self.blocks1)), strict=True):
             if inplace:
-                t = self._lin(l0, F.relu(h))
-                h.add_(self._lin(l1, t.relu_()))
+                t = F.linear(F.relu(h), l0.weight, l0.bias)
+                h.add_(F.linear(t.relu_(), l1.weight, l1.bias))
             else:
-                h = h + self._lin(l1, F.relu(self._lin(l0, F.relu(h))))
-        return self._lin(self.fc_out, h.relu_() if inplace else F.relu(h))
+                h = h + l1(F.relu(l0(F.relu(h))))
+        out = self.fc_out(h.relu_() if inplace else F.relu(h))
+        return out.reshape(B, M, 4)
 
     def _outputs(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
         return {
-            "q_logit": out[:, 0],
-            "rot": F.normalize(out[:, 1:3].transpose(1, 2), dim=-1, eps=1e-6),
-            "width": torch.sigmoid(out[:, 3]) * self.cfg.w_max,
+            "q_logit": out[..., 0],
+            "rot": F.normalize(out[..., 1:3], dim=-1, eps=1e-6),
+            "width": torch.sigmoid(out[..., 3]) * self.cfg.w_max,
         }
 
     def head(self, parts: list[torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -154,16 +158,12 @@ class GraspDecoder(nn.Module):
         M = centres.shape[1]
         if chunk is None:
             chunk = M if torch.is_grad_enabled() else 2048
+        table = plane_table(planes)
         if M <= chunk:
-            return self._outputs(self._trunk(self.features(planes, centres, views)))
-        outs = [self._trunk(self.features(planes, centres[:, i : i + chunk], views[:, i : i + chunk]))
+            return self._outputs(self._trunk(self.features(planes, centres, views, table)))
+        outs = [self._trunk(self.features(planes, centres[:, i : i + chunk], views[:, i : i + chunk], table))
                 for i in range(0, M, chunk)]
-        return self._outputs(torch.cat(outs, 2))
-
-
-def angle_from_rot(rot: torch.Tensor) -> torch.Tensor:
-    """In-plane angle ``a`` in (-pi/2, pi/2] from ``(cos 2a, sin 2a)`` ``(..., 2)``."""
-    return 0.5 * torch.atan2(rot[..., 1], rot[..., 0])
+        return self._outputs(torch.cat(outs, 1))
 
 
 def rot_from_angle(angle: torch.Tensor) -> torch.Tensor:

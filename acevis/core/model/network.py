@@ -16,14 +16,14 @@ from torch import nn
 
 from acevis.core.model.calibration import QualityCalibration
 from acevis.core.model.config import ModelConfig
-from acevis.core.model.encoder import TriPlaneEncoder, sample_triplane_cf
+from acevis.core.model.encoder import TriPlaneEncoder, sample_triplane
 from acevis.core.model.grasp_decoder import GraspDecoder
 from acevis.core.model.render import SdfFn, ray_cube_intersect, render_depth
 
 
 class SDFDecoder(nn.Module):
-    """MLP(96 -> SDF) with ReLU activations, run channels-first
-    on ``(B, 96, N)`` features; the output bias starts slightly positive (empty space)."""
+    """MLP(96 -> SDF) with ReLU activations on channels-last ``(B, N, 96)`` features; the output bias
+    starts slightly positive (empty space)."""
 
     def __init__(self, in_dim: int, hidden: int = 64, layers: int = 2) -> None:
         super().__init__()
@@ -33,11 +33,10 @@ class SDFDecoder(nn.Module):
         nn.init.constant_(self.out.bias, 0.05)
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
-        """``f (B, D, N)`` -> sdf ``(B, N)``."""
-        B = f.shape[0]
+        """``f (B, N, D)`` -> sdf ``(B, N)``."""
         for lin in cast(list[nn.Linear], list(self.hidden)):
-            f = F.relu(torch.baddbmm(lin.bias[None, :, None], lin.weight.expand(B, -1, -1), f))
-        return torch.baddbmm(self.out.bias[None, :, None], self.out.weight.expand(B, -1, -1), f)[:, 0]
+            f = F.relu(lin(f))
+        return self.out(f)[..., 0]
 
 
 class ACENBVModel(nn.Module):
@@ -93,7 +92,7 @@ class ACENBVModel(nn.Module):
         if self.sdf_decoder is None:
             raise RuntimeError("this model was built with use_nvs=False: it has no geometry decoder")
         B, N = points.shape[:2]
-        return self.sdf_decoder(sample_triplane_cf(planes, points).reshape(B, -1, N))
+        return self.sdf_decoder(sample_triplane(planes, points).reshape(B, N, -1))
 
     def sdf_grid(self, planes: torch.Tensor, resolution: int | None = None) -> torch.Tensor:
         """SDF at the centres of a ``G^3`` grid over the cube: ``(B, 1, G, G, G)`` indexed ``[z, y, x]``
