@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from acevis.eval.comparisons import failure_table, paired_table
 from acevis.eval.metrics import Interval, PolicySummary, summarize
 from acevis.eval.store import read_rows
 
@@ -172,8 +173,15 @@ def _t_max_of(out_dir: Path, rows: list[dict[str, Any]]) -> int:
     return max(lens + [max([int(float(r["n_views"])) for r in rows] or [1])])
 
 
-def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots: bool = True) -> Report:
-    """Recompute ``table.md``, ``table.csv`` and the plots of ``out_dir`` from its episodes.csv."""
+PAIRED_REFERENCE = "ace-nbv"
+"""The policy every other one is compared with, paired on shared seeds, in ``table.md``."""
+
+
+def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots: bool = True,
+                 reference: str = PAIRED_REFERENCE) -> Report:
+    """Recompute ``table.md``, ``table.csv`` and the plots of ``out_dir`` from its episodes.csv
+    (``table.md`` also holds the failure breakdown and, when ``reference`` ran, the paired tests
+    of :mod:`acevis.eval.comparisons`)."""
     out_dir = Path(out_dir)
     csv_path = out_dir / "episodes.csv"
     if not csv_path.exists():
@@ -197,6 +205,10 @@ def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots:
         + markdown_table(summaries)
         + "\n## k-views SR (success rate with a budget of k views)\n\n"
         + k_views_table(summaries)
+        + "\n## Why episodes did not succeed (episodes, share of N)\n\n"
+        + failure_table(rows, [s.policy for s in summaries])
+        + (f"\n## {reference} against each policy, paired on the same seeds (exact McNemar test)\n\n"
+           + paired if (paired := paired_table(rows, reference, [s.policy for s in summaries])) else "")
     )
     tc = out_dir / "table.csv"
     write_table_csv(summaries, tc)

@@ -27,6 +27,7 @@ COLUMNS: tuple[str, ...] = (
     "stop_reason",
     "best_quality",
     "executed_quality",
+    "exec_reason",
     "planning_time",
     "episode_time",
     "wall_time",
@@ -50,7 +51,9 @@ policy, seed, episode (index i, seed = seed_base + i); outcome: success | failur
 not_executable | error; success: 1/0; n_views: observations taken (the first included);
 stop_reason: why the loop stopped (quality_reached, max_views, policy_done, no_gain,
 no_candidates); best_quality: best current grasp quality after the last view; executed_quality:
-quality of the executed grasp ('' if none); planning_time: seconds in grasp detection + view
+quality of the executed grasp ('' if none); exec_reason: what the executed grasp did (success,
+closed_empty, slipped, collision_pregrasp, lifted_other, ik_unreachable; '' if none was executed;
+see :mod:`acevis.eval.comparisons`); planning_time: seconds in grasp detection + view
 planning; episode_time: seconds of the whole episode (reset, observations, execution);
 wall_time: seconds the worker spent on the task (episode + budget trials + logging);
 cpu_time: CPU seconds of the worker process for the task (all its threads: the recording

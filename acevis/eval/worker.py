@@ -273,6 +273,7 @@ class EpisodeWorker:
             "stop_reason": end.stop_reason.value,
             "best_quality": float(end.info.get("best_quality", steps[-1].best_quality if steps else 0.0)),
             "executed_quality": float(end.executed_grasp.quality) if end.executed_grasp is not None else None,
+            "exec_reason": str(end.info.get("reason", "")) if end.executed_grasp is not None else "",
             "planning_time": float(end.planning_time),
             "episode_time": float(end.total_time),
             "budget_outcomes": budget,
