@@ -29,14 +29,14 @@ DEFAULT_POLICY = "fixed-traj"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from acevis.config import add_config_arguments
+    from acevis.config import add_config_arguments, non_negative_int
     from acevis.core.loop import LoopConfig
 
     p.add_argument("--out", required=True, help="the bag: a .mcap file, or a folder (rosbag2 layout with metadata.yaml)")
     p.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy that drives the episode (default {DEFAULT_POLICY})")
     p.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
                    help="a policy parameter (repeatable), e.g. n_views=6")
-    p.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="scene seed >= 0 (default 0)")
     p.add_argument("--views", choices=("episode", "candidates", "both"), default="both",
                    help="which views go into the bag (default both)")
     p.add_argument("--encoding", choices=("16UC1", "32FC1"), default="16UC1",

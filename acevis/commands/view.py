@@ -31,7 +31,9 @@ from pathlib import Path
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("paths", nargs="*", metavar="PATH",
                    help="episode recordings (.mcap written by `acevis run`, or a run folder); default: the sample")
-    p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    from acevis.viewer.access import port_number
+
+    p.add_argument("--port", type=port_number, default=8080, help="port (default 8080; the next free one if taken)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--token", default=None, help="serve only to requests carrying this token (8-128 characters "
                    "A-Z a-z 0-9 . _ ~ -); default: none on loopback, a generated one on any other --host")

@@ -55,6 +55,19 @@ def is_loopback(host: str) -> bool:
     return host in LOOPBACK or host.startswith("127.")
 
 
+def port_number(text: str) -> int:
+    """argparse type for ``--port``: 0 (any free port) to 65535, with a one-line error."""
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number 0-65535, got {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 0-65535, got {v}")
+    return v
+
+
 def check_token(token: str) -> str:
     """``token`` if it is 8-128 URL-safe characters; else ValueError naming the problem."""
     if not TOKEN_RE.match(token):

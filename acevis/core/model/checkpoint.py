@@ -16,7 +16,11 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
+import pickle
+import warnings
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -98,8 +102,10 @@ def load_checkpoint(path: str | Path | None = None, verify: bool = True) -> dict
     """Read and check a checkpoint dict (see module docstring); ``path=None`` = the shipped default.
 
     Raises :class:`CheckpointError` naming the file for: missing file, unreadable/truncated file,
-    wrong format or version, file hash != ``.sha256`` sidecar (when one exists), tensor hash !=
-    ``state_sha256``.
+    pickled objects other than tensors and plain data (never run), wrong format or version, file
+    hash != ``.sha256`` sidecar (when one exists), and with ``verify``: tensor hash !=
+    ``state_sha256``, a config with unknown fields, wrong types, negative counts or non-finite
+    numbers, weights whose names or shapes do not match the model the config describes.
     """
     path = Path(path) if path is not None else DEFAULT_CHECKPOINT
     if not path.is_file():
@@ -116,10 +122,11 @@ def load_checkpoint(path: str | Path | None = None, verify: bool = True) -> dict
                 "the file is corrupt or was replaced without updating its hash"
             )
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about pickle protocols of files it then refuses
+            warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
+            obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many types for a damaged zip/pickle
-        raise CheckpointError(f"checkpoint {path}: cannot be read ({type(e).__name__}: {e}); "
-                              "the file is truncated or not a torch checkpoint") from e
+        raise _read_error(path, e) from e
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
         fmt = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
         raise CheckpointError(f"checkpoint {path}: format {fmt!r} is not {FORMAT!r}")
@@ -128,36 +135,86 @@ def load_checkpoint(path: str | Path | None = None, verify: bool = True) -> dict
     for key in ("config", "state_dict", "state_sha256"):
         if key not in obj:
             raise CheckpointError(f"checkpoint {path}: field {key!r} is missing")
+    if not isinstance(obj["state_dict"], dict) or not all(isinstance(v, torch.Tensor) for v in obj["state_dict"].values()):
+        raise CheckpointError(f"checkpoint {path}: field 'state_dict' is not a dict of tensors")
     if verify:
         got = state_sha256(obj["state_dict"])
         if got != obj["state_sha256"]:
             raise CheckpointError(f"checkpoint {path}: weights hash {got[:16]}... != stored state_sha256 "
                                   f"{str(obj['state_sha256'])[:16]}...: the weights were altered or damaged")
+        cfg = check_config(obj["config"], path)
+        with torch.device("meta"):  # shapes only, no memory
+            want = ACENBVModel(cfg).state_dict()
+        problem = _weights_mismatch(want, obj["state_dict"])
+        if problem:
+            raise CheckpointError(f"checkpoint {path}: weights do not match its config ({problem})")
+        try:
+            QualityCalibration.from_dict(obj.get("calibration"))
+        except (TypeError, ValueError, KeyError) as e:
+            raise CheckpointError(f"checkpoint {path}: field 'calibration': {e}") from e
     return obj
 
 
-def model_from_checkpoint(obj: dict[str, Any], path: str | Path = "<memory>") -> ACENBVModel:
-    """Build the model a checkpoint dict describes; a config/weights mismatch names the tensors."""
+def _read_error(path: Path, e: Exception) -> CheckpointError:
+    """One line for what ``torch.load(weights_only=True)`` raised (torch's own messages span lines)."""
+    text = str(e)
+    if isinstance(e, pickle.UnpicklingError) and "Weights only load failed" in text:
+        return CheckpointError(f"checkpoint {path}: refused: it holds pickled objects other than tensors and plain "
+                               "data, which could run code if loaded unsafely (nothing in it was run); a damaged file "
+                               "or not an acevis checkpoint")
+    if path.stat().st_size == 0:
+        return CheckpointError(f"checkpoint {path}: the file is empty")
+    first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+    what = f"{type(e).__name__}: {first[:200]}" if first else type(e).__name__
+    return CheckpointError(f"checkpoint {path}: cannot be read ({what}); the file is truncated or not a torch checkpoint")
+
+
+def check_config(d: Any, path: str | Path = "<memory>") -> ModelConfig:
+    """The :class:`ModelConfig` a checkpoint's ``config`` field describes; :class:`CheckpointError`
+    names the field for unknown names, wrong types, negative counts or non-finite numbers."""
+    if not isinstance(d, dict):
+        raise CheckpointError(f"checkpoint {path}: field 'config' is a {type(d).__name__}, not a dict")
     try:
-        cfg = ModelConfig.from_dict(obj["config"])
+        cfg = ModelConfig.from_dict(d)
     except (TypeError, ValueError) as e:
-        raise CheckpointError(f"checkpoint {path}: bad config: {e}") from e
-    model = ACENBVModel(cfg)
-    want = model.state_dict()
-    sd = obj["state_dict"]
+        raise CheckpointError(f"checkpoint {path}: field 'config': {e}") from e
+    default = ModelConfig()
+    for f in fields(ModelConfig):
+        v, want = getattr(cfg, f.name), type(getattr(default, f.name))
+        where = f"checkpoint {path}: field 'config.{f.name}'"
+        if want is bool and not isinstance(v, bool):
+            raise CheckpointError(f"{where} must be true or false, got {v!r}")
+        if want is int and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            raise CheckpointError(f"{where} must be a whole number >= 0, got {v!r}")
+        if want is float and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)):
+            raise CheckpointError(f"{where} must be a finite number, got {v!r}")
+    return cfg
+
+
+def _weights_mismatch(want: dict[str, torch.Tensor], sd: dict[str, torch.Tensor]) -> str:
+    """What differs between the tensors a model expects and a state dict ("" when they match)."""
     missing = sorted(set(want) - set(sd))
     unexpected = sorted(set(sd) - set(want))
     shapes = [f"{k}: file {tuple(sd[k].shape)} vs model {tuple(want[k].shape)}"
               for k in sorted(set(want) & set(sd)) if tuple(sd[k].shape) != tuple(want[k].shape)]
-    if missing or unexpected or shapes:
-        parts = []
-        if missing:
-            parts.append(f"missing {missing[:5]}{' ...' if len(missing) > 5 else ''}")
-        if unexpected:
-            parts.append(f"unexpected {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}")
-        if shapes:
-            parts.append(f"{len(shapes)} shape mismatch(es): " + "; ".join(shapes[:5]) + ("; ..." if len(shapes) > 5 else ""))
-        raise CheckpointError(f"checkpoint {path}: weights do not match its config ({', '.join(parts)})")
+    parts = []
+    if missing:
+        parts.append(f"missing {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+    if unexpected:
+        parts.append(f"unexpected {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}")
+    if shapes:
+        parts.append(f"{len(shapes)} shape mismatch(es): " + "; ".join(shapes[:5]) + ("; ..." if len(shapes) > 5 else ""))
+    return ", ".join(parts)
+
+
+def model_from_checkpoint(obj: dict[str, Any], path: str | Path = "<memory>") -> ACENBVModel:
+    """Build the model a checkpoint dict describes; a config/weights mismatch names the tensors."""
+    cfg = check_config(obj.get("config"), path)
+    model = ACENBVModel(cfg)
+    sd = obj["state_dict"]
+    problem = _weights_mismatch(model.state_dict(), sd)
+    if problem:
+        raise CheckpointError(f"checkpoint {path}: weights do not match its config ({problem})")
     model.load_state_dict(sd)
     try:
         model.calibration = QualityCalibration.from_dict(obj.get("calibration"))
