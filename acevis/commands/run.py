@@ -38,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     from acevis.config import add_config_arguments, non_negative_int
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import get_spec, policy_specs
+    from acevis.viewer.access import port_number
 
     specs = policy_specs()
     p.add_argument("--policy", default=DEFAULT_POLICY, metavar="NAME",
@@ -48,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     p.add_argument("--rrd", action=argparse.BooleanOptionalAction, default=True, help="write episode.rrd (Rerun)")
     p.add_argument("--mcap", action=argparse.BooleanOptionalAction, default=True, help="write episode.mcap")
     p.add_argument("--view", action="store_true", help="stream the episode live into the Viser app")
-    p.add_argument("--port", type=int, default=8080, help="viewer port with --view (default 8080)")
+    p.add_argument("--port", type=port_number, default=8080, help="viewer port with --view (default 8080)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     bag = p.add_argument_group("recorded session (--source bag:PATH)")
     bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres); default: the one stored in the bag")
