@@ -45,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
                    help=f"NBV policy (default {DEFAULT_POLICY}): " + ", ".join(specs))
     p.add_argument("--seed", type=non_negative_int, default=0, help="scene seed >= 0 (same seed, same scene; default 0)")
     p.add_argument("--out", default=None, help="output folder (default out/<policy>-seed<seed>)")
-    p.add_argument("--source", default="sim", help="'sim' (SAPIEN Panda scene) or 'bag:PATH' (ROS 2 bag in MCAP)")
+    p.add_argument("--source", default="sim", help="'sim' (SAPIEN Panda scene) or 'bag:PATH' (ROS 2 bag: MCAP or sqlite3)")
     p.add_argument("--rrd", action=argparse.BooleanOptionalAction, default=True, help="write episode.rrd (Rerun)")
     p.add_argument("--mcap", action=argparse.BooleanOptionalAction, default=True, help="write episode.mcap")
     p.add_argument("--view", action="store_true", help="stream the episode live into the Viser app")
@@ -53,10 +53,14 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     bag = p.add_argument_group("recorded session (--source bag:PATH)")
     bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres); default: the one stored in the bag")
-    bag.add_argument("--depth-topic", default=None, help="sensor_msgs/Image depth topic")
+    bag.add_argument("--depth-topic", default=None, help="depth topic: sensor_msgs/Image, or CompressedImage in "
+                     "image_transport compressedDepth (TOPIC/compressedDepth is used when only that was recorded)")
     bag.add_argument("--info-topic", default=None, help="sensor_msgs/CameraInfo topic")
     bag.add_argument("--camera-frame", default=None, help="optical frame of the depth camera")
     bag.add_argument("--base-frame", default=None, help="robot base / world frame")
+    bag.add_argument("--tf-tolerance", type=float, default=0.05, metavar="SECONDS",
+                     help="how far from a /tf sample a depth frame's pose may be taken (default 0.05 s); frames "
+                     "beyond it are skipped and counted. `acevis inspect-bag PATH` shows what a bag offers")
     bag.add_argument("--allow-truncated", action="store_true",
                      help="use the frames before the damage of a truncated or corrupt bag (warns how much is "
                      "dropped); without it such a bag is refused (repair it with `acevis recover PATH`)")
@@ -96,12 +100,13 @@ def build_source(args: argparse.Namespace) -> Any:
         topics = dataclasses.replace(topics, **over, camera_frame_required=bool(args.camera_frame))
         allow = bool(getattr(args, "allow_truncated", False))
         try:
-            source = BagSource(path, Bbox.parse(args.bbox) if args.bbox else None, topics, allow_truncated=allow)
+            source = BagSource(path, Bbox.parse(args.bbox) if args.bbox else None, topics, allow_truncated=allow,
+                               tf_tolerance_s=getattr(args, "tf_tolerance", 0.05))
         except ValueError as e:
             msg = str(e).replace("Pass allow_truncated=True to use them", "Pass --allow-truncated to use them")
             raise SystemExit(f"acevis run: {msg}".replace("(mcap recover)", "(acevis recover PATH)")) from e
         if allow:
-            warn_truncated_bag(path, topics.depth_topic)
+            warn_truncated_bag(path, source.depth_topic)
         return source
     raise SystemExit(f"acevis run: --source must be 'sim' or 'bag:PATH', got {args.source!r}")
 
