@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("acevis.commands.calibrate", "fit the model's grasp-quality calibration against physics trials"),
     "bench": ("acevis.commands.bench", "performance benchmarks (TSDF, rendering, grasps, model, logging)"),
     "export-bag": ("acevis.commands.export_bag", "write a simulated episode as a ROS 2 bag (MCAP)"),
+    "inspect-bag": ("acevis.commands.inspect_bag", "what a recorded ROS 2 bag offers before a run: topics, TF, usable frames"),
     "policies": ("acevis.commands.policies", "list the NBV policies and their parameters"),
     "recover": ("acevis.commands.recover", "rewrite the .mcap/.rrd of a killed run as complete, readable files"),
 }
