@@ -84,7 +84,7 @@ def test_colour_maps_mark_missing_values_and_unreachable_views():
     assert not np.array_equal(img[0, 5], img[5, 5])  # near and far differ
     q = cm.quality_rgb(np.array([[np.nan, 1.0]], np.float32))
     np.testing.assert_array_equal(q[0, 0], cm.MISSING_RGB)
-    np.testing.assert_array_equal(q[0, 1], cm.lut("viridis")[255])
+    np.testing.assert_array_equal(q[0, 1], cm.quality_colors(np.array([1.0]))[0])  # the grippers' colour of q = 1
     s = cm.score_colors(np.array([1.0, 2.0, 50.0]), np.array([True, True, False]))
     np.testing.assert_array_equal(s[2], cm.UNREACHABLE_RGB)
     np.testing.assert_array_equal(s[1], cm.lut("viridis")[255])  # range from reachable views only
@@ -101,16 +101,19 @@ def test_a_recording_round_trips_into_the_viewer(tmp_path, episode):
     ep = load_recording(p)
     assert ep.n_steps == episode.n_steps == 3 and ep.problem == ""
     assert ep.end is not None and ep.end.outcome == episode.end.outcome
-    assert ep.label.startswith("ep.mcap · test-imagine seed 0")
+    assert ep.label == "ep · test-imagine · seed 0"
     np.testing.assert_allclose(ep.steps[1].tsdf.tsdf, episode.steps[1].tsdf.tsdf)
     assert [len(s.candidates) for s in ep.steps] == [16, 16, 0]
     assert len(ep.start.setup.scene) == 2
 
 
-def test_a_run_folder_opens_its_episode_mcap(tmp_path):
-    write_recording(tmp_path / "episode.mcap", t_max=2)
-    ep = load_recording(tmp_path)
-    assert ep.n_steps == 2 and ep.path == tmp_path / "episode.mcap"
+def test_a_run_folder_opens_its_episode_mcap_and_names_it(tmp_path):
+    run = tmp_path / "ace-nbv-seed7"
+    run.mkdir()
+    write_recording(run / "episode.mcap", t_max=2)
+    ep = load_recording(run)
+    assert ep.n_steps == 2 and ep.path == run / "episode.mcap"
+    assert ep.label == "ace-nbv-seed7 · test-imagine · seed 0"  # the folder names it, not "episode.mcap"
 
 
 def test_a_truncated_recording_opens_with_a_warning(tmp_path):
@@ -245,8 +248,21 @@ def test_imagine_scores_the_query_view(app, episode):
     assert np.isfinite(v.quality_map).any() and 0.0 <= v.score <= 1.0
     assert v.score == pytest.approx(float(np.nanmax(v.quality_map)), abs=1e-6)
     assert v.best_grasp is not None and v.best_grasp.quality == pytest.approx(v.score)
-    assert "score" in app.imagine.result.content
+    assert "score" in app.imagine.result.content and "test episode · step 1" in app.imagine.result.content
     assert app.server.scene.get_handle_by_name("/query/best_grasp") is not None
+
+
+def test_a_result_is_cleared_when_the_step_changes_naming_where_it_came_from(app, episode):
+    app.set_step(1)
+    app.imagine.set_query(episode.steps[1].candidates[2].T_world_cam)
+    app.imagine.imagine()
+    assert not np.all(app.imagine.quality_img.image == app.imagine.quality_img.image[0, 0])
+    app.set_step(0)
+    text = app.imagine.result.content
+    assert "cleared" in text and "test episode · step 1" in text and "test episode · step 0" in text
+    assert np.all(app.imagine.quality_img.image == app.imagine.quality_img.image[0, 0])  # the placeholder
+    assert app.server.scene.get_handle_by_name("/query/best_grasp") is None
+    assert app.imagine.shown_key is None
 
 
 def test_the_browser_camera_pose_is_taken_as_is_in_opencv_axes(app):
@@ -262,25 +278,44 @@ def test_the_browser_camera_pose_is_taken_as_is_in_opencv_axes(app):
     class Event:
         client = Client()
 
+    app.set_step(0)
     app.imagine.auto.value = False
     app.imagine._on_use_camera(Event())
     np.testing.assert_allclose(app.imagine.query_T, T, atol=1e-9)
     np.testing.assert_allclose(app.imagine.gizmo.position, T[:3, 3])
+    # the query sits at the eye: no gizmo or frustum drawn there (they covered the page)
+    assert app.imagine.gizmo.visible is False and app.imagine.frustum.visible is False
+    assert app.imagine.frustum.variant == "wireframe"
+    app.set_step(1)  # the next step starts again from its chosen view, gizmo shown
+    np.testing.assert_allclose(app.imagine.query_T, app.record.chosen_view.T_world_cam)
+    assert app.imagine.gizmo.visible is True and app.imagine.frustum.visible is True
+    app.imagine.auto.value = True
 
 
-def test_score_all_candidates_compares_model_and_information_gain(app, episode):
+def test_score_all_candidates_compares_scorers_and_recolours_the_frustums(app, episode):
     app.set_step(0)
-    rows = app.imagine.score_candidates()
+    res = app.imagine.score_candidates()
     rec = episode.steps[0]
-    assert rows is not None and len(rows) == len(rec.candidates)
-    assert all(set(r.scores) == {"ace-nbv", "breyer-ig"} for r in rows)
-    assert [r.recorded for r in rows] == pytest.approx([c.score for c in rec.candidates])
-    assert all(0.0 <= r.scores["ace-nbv"] <= 1.0 and r.scores["breyer-ig"] >= 0 for r in rows)
-    assert any(r.scores["breyer-ig"] > 0 for r in rows)  # the target's far side is unobserved
-    assert "recorded choice" in app.imagine.table.content
-    app.set_step(2)
-    assert app.imagine.score_candidates() == []
-    assert "no candidate views" in app.imagine.table.content
+    assert res is not None and len(res.rows) == len(rec.candidates)
+    assert set(res.units) == {"ace-nbv", "breyer-ig"}  # the test policy is neither: both are other columns
+    assert [r.recorded for r in res.rows] == pytest.approx([c.score for c in rec.candidates])
+    assert all(0.0 <= r.scores["ace-nbv"] <= 1.0 and r.scores["breyer-ig"] >= 0 for r in res.rows)
+    assert any(r.scores["breyer-ig"] > 0 for r in res.rows)  # the target's far side is unobserved
+    assert "unknown policy 'test-imagine'" in res.method  # not a registry policy: it cannot be re-run
+    assert "<table" in app.imagine.table.content and "white-space:nowrap" in app.imagine.table.content
+    assert "test episode · step 0" in app.imagine.summary.content
+    # the frustums now show the first scorer's scores, and the legend says so
+    assert app.layers.drawn["candidates"]["coloured_by"] == "ace-nbv"
+    colours = cm.score_colors(np.array([r.scores["ace-nbv"] for r in res.rows]),
+                              np.array([r.reachable for r in res.rows]))
+    k = next(i for i in range(len(res.rows)) if i != rec.chosen)
+    assert tuple(app.server.scene.get_handle_by_name(f"/candidates/view_{k:02d}").color) == tuple(colours[k])
+    assert "ace-nbv" in app.views.colorbar_text.content
+    app.set_step(2)  # another step: the scores and colours are cleared, not left looking current
+    assert app.imagine.last_rescore is None and app.imagine.table.content == ""
+    assert "cleared" in app.imagine.summary.content and app.recoloured is None
+    res = app.imagine.score_candidates()
+    assert res.rows == [] and "no candidate views" in app.imagine.summary.content
 
 
 # -- live mode -------------------------------------------------------------------------------------------

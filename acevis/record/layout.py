@@ -85,3 +85,58 @@ STEP_PERIOD_NS = 1_000_000_000
 
 RR_TIMELINE_STEP = "step"
 RR_TIMELINE_SIM = "sim_time"
+
+# Rerun entity paths (the tree in the module docstring), written by RerunSink, read by rrd_reader
+RR_WORLD = "/world"
+RR_BASE = "/world/base"
+RR_SCENE = "/world/scene"
+RR_TARGET_BBOX = "/world/target_bbox"
+RR_TSDF_BOUNDS = "/world/tsdf/bounds"
+RR_TSDF_MESH = "/world/tsdf/mesh"
+RR_TSDF_POINTS = "/world/tsdf/points"
+RR_CAMERA = "/world/camera"
+RR_CAMERA_DEPTH = "/world/camera/depth"
+RR_CANDIDATES = "/world/candidates"
+RR_CHOSEN = "/world/chosen"
+RR_CHOSEN_DEPTH = "/world/chosen/imagined_depth"
+RR_CHOSEN_QUALITY = "/world/chosen/quality_map"
+RR_GRASPS = "/world/grasps"
+RR_BEST_GRASP = "/world/grasps/best"
+RR_EXECUTED = "/world/executed_grasp"
+RR_IMAGINED = "/imagined"
+RR_METRICS = "/metrics"
+RR_BEST_QUALITY = "/metrics/best_quality"
+RR_MAX_SCORE = "/metrics/max_score"
+RR_CHOSEN_SCORE = "/metrics/chosen_score"
+RR_N_GRASPS = "/metrics/n_grasps"
+RR_SCORES = "/metrics/scores"
+RR_TIMINGS = "/metrics/timings"
+RR_EPISODE = "/episode"
+RR_LOG = "/episode/log"
+RR_PROPERTIES = "/__properties"
+"""Where Rerun keeps recording properties (``send_property(name, ...)`` -> ``/__properties/<name>``)."""
+
+
+def rr_name(name: str) -> str:
+    """``name`` as one entity-path part (letters, digits and ``-_.``; anything else ``_``)."""
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(name)) or "_"
+
+
+def rr_scene_object(name: str) -> str:
+    """Entity of scene object ``name`` (its Transform3D; the Mesh3D is at ``<path>/mesh``)."""
+    return f"{RR_SCENE}/{rr_name(name)}"
+
+
+def rr_candidate(i: int) -> str:
+    """Entity of candidate view ``i`` (Transform3D + Pinhole)."""
+    return f"{RR_CANDIDATES}/{i}"
+
+
+def rr_imagined(i: int) -> str:
+    """Entity of candidate ``i``'s imagined images (``<path>/depth``, ``<path>/quality``)."""
+    return f"{RR_IMAGINED}/{i}"
+
+
+def rr_timing(stage: str) -> str:
+    """Scalars entity of the timing of loop stage ``stage``."""
+    return f"{RR_TIMINGS}/{rr_name(stage)}"

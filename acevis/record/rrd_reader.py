@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.record import layout as L
+
 _CONTROL = "rerun.controls.RowId"
 
 
@@ -39,8 +41,9 @@ class EntityData:
 
 @dataclass
 class RrdContents:
-    """The contents of an ``.rrd``: ``entities`` by path, ``recording_id``, ``application_id``,
-    ``has_blueprint`` and ``properties`` (``/__properties/...`` entities as plain dicts)."""
+    """The contents of an ``.rrd``: ``entities`` by path (:mod:`acevis.record.layout` names them),
+    ``recording_id``, ``application_id``, ``has_blueprint`` and ``properties`` (``/__properties/...``
+    entities as plain dicts)."""
 
     path: Path
     entities: dict[str, EntityData]
@@ -61,7 +64,7 @@ class RrdContents:
                 out.update(s for s, _ in rows if s is not None)
         return sorted(out)
 
-    def depth_image_sizes(self, entity: str = "/world/camera/depth") -> dict[int, tuple[int, int]]:
+    def depth_image_sizes(self, entity: str = L.RR_CAMERA_DEPTH) -> dict[int, tuple[int, int]]:
         """``{step: (width, height)}`` of the depth images at ``entity`` (encoded or raw)."""
         e = self.entities.get(entity)
         if e is None:
@@ -73,7 +76,7 @@ class RrdContents:
             out[step if step is not None else -1] = (int(fmt["width"]), int(fmt["height"]))
         return out
 
-    def depth_images(self, entity: str = "/world/camera/depth") -> dict[int, NDArray[np.float32]]:
+    def depth_images(self, entity: str = L.RR_CAMERA_DEPTH) -> dict[int, NDArray[np.float32]]:
         """``{step: depth (H, W) float32 metres}`` decoded from PNG or raw buffers and ``meter``."""
         e = self.entities[entity]
         meters = {s: float(v) for s, v in e.rows.get("EncodedDepthImage:meter", []) + e.rows.get("DepthImage:meter", [])}
@@ -100,7 +103,7 @@ class RrdContents:
 
     def properties(self, name: str) -> dict[str, Any]:
         """A recording property sent with ``send_property(name, AnyValues(...))``."""
-        e = self.entities.get(f"/__properties/{name}")
+        e = self.entities.get(f"{L.RR_PROPERTIES}/{name}")
         if e is None:
             return {}
         return {k: (v[-1][1][0] if isinstance(v[-1][1], list) and len(v[-1][1]) == 1 else v[-1][1])

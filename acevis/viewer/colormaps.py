@@ -1,7 +1,10 @@
-"""Colour maps for the viewer: depth and quality images, score and quality colours, colour bars.
+"""Colour maps for the viewer: depth and quality images, colour bars; the colours of grasps,
+candidate views and objects are the shared palette (:mod:`acevis.record.palette`, re-exported here),
+so the web app draws an episode as Rerun and Foxglove do.
 
-Lookup tables come from matplotlib (imported once, lazily) and are applied with numpy indexing,
-so colouring a 640x480 image costs a few milliseconds. Every function returns uint8 RGB.
+Lookup tables come from matplotlib (imported once, lazily; viridis from the palette) and are
+applied with numpy indexing, so colouring a 640x480 image costs a few milliseconds. Every function
+returns uint8 RGB.
 """
 
 from __future__ import annotations
@@ -11,27 +14,39 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-MISSING_RGB = np.array([40, 40, 40], np.uint8)
-"""Pixels with no value (depth 0, NaN quality): dark grey."""
-CHOSEN_RGB = (255, 0, 255)
-"""The chosen next view (magenta, as in the Rerun recording)."""
-BEST_GRASP_RGB = (0, 200, 255)
-"""The best grasp of a step (cyan, as in the Rerun recording)."""
-TARGET_RGB = (255, 140, 0)
-"""The target object and its bbox (orange)."""
-OBJECT_RGB = (170, 170, 190)
-"""The other scene objects."""
-UNREACHABLE_RGB = (150, 150, 150)
-"""Candidate views the arm cannot reach."""
+from acevis.record.palette import (
+    BEST_GRASP_RGB,
+    CHOSEN_RGB,
+    MISSING_RGB,
+    OBJECT_RGB,
+    OUTCOME_RGB,
+    TARGET_RGB,
+    TSDF_SURFACE_RGB,
+    UNREACHABLE_RGB,
+    VIRIDIS,
+    apply_table,
+    outcome_color,
+    quality_colors,
+    quality_map_rgb,
+    score_colors,
+    score_range,
+)
+
+__all__ = [
+    "BEST_GRASP_RGB", "CHOSEN_RGB", "MISSING_RGB", "OBJECT_RGB", "OUTCOME_RGB", "QUERY_RGB", "TARGET_RGB",
+    "TSDF_SURFACE_RGB", "UNREACHABLE_RGB", "apply", "colorbar_rgb", "depth_range", "depth_rgb", "lut",
+    "outcome_color", "placeholder", "quality_colors", "quality_rgb", "score_colors", "score_range", "upscale",
+]
+
 QUERY_RGB = (255, 220, 0)
-"""The interactive query view (yellow)."""
-OUTCOME_RGB = {"success": (30, 200, 60), "failure": (230, 40, 40)}
-"""Executed grasp by outcome; anything else (not executable, aborted) is grey."""
+"""The interactive query view (yellow; the web app's own)."""
 
 
 @lru_cache(maxsize=8)
 def lut(name: str) -> NDArray[np.uint8]:
     """``(256, 3)`` uint8 table of matplotlib colour map ``name`` (viridis, turbo, RdYlGn, ...)."""
+    if name == "viridis":
+        return VIRIDIS
     import matplotlib
 
     cmap = matplotlib.colormaps[name]
@@ -39,15 +54,9 @@ def lut(name: str) -> NDArray[np.uint8]:
 
 
 def apply(values: NDArray[np.floating], vmin: float, vmax: float, name: str = "viridis") -> NDArray[np.uint8]:
-    """Colours ``(..., 3)`` uint8 of ``values`` ``(...)`` mapped linearly from [vmin, vmax];
-    non-finite values get :data:`MISSING_RGB`."""
-    v = np.asarray(values, dtype=np.float64)
-    finite = np.isfinite(v)
-    span = max(float(vmax) - float(vmin), 1e-12)
-    idx = np.clip(((np.where(finite, v, vmin) - vmin) / span * 255.0).round(), 0, 255).astype(np.intp)
-    out = lut(name)[idx]
-    out[~finite] = MISSING_RGB
-    return out
+    """Colours ``(..., 3)`` uint8 of ``values`` ``(...)`` mapped linearly from [vmin, vmax] onto
+    matplotlib's ``name``; non-finite values get :data:`MISSING_RGB`."""
+    return apply_table(values, vmin, vmax, lut(name))
 
 
 def depth_range(*depths: NDArray[np.floating] | None) -> tuple[float, float]:
@@ -79,8 +88,9 @@ def depth_rgb(depth: NDArray[np.floating], near: float | None = None, far: float
 
 
 def quality_rgb(quality_map: NDArray[np.floating], min_height: int = 0) -> NDArray[np.uint8]:
-    """``(H', W', 3)`` image of a quality map ``(H, W)`` in [0, 1] (viridis; NaN in dark grey)."""
-    return upscale(apply(np.asarray(quality_map, dtype=np.float32), 0.0, 1.0, "viridis"), min_height)
+    """``(H', W', 3)`` image of a quality map ``(H, W)`` in [0, 1] (the grasp-quality colours of
+    :func:`quality_colors`; NaN in dark grey)."""
+    return upscale(quality_map_rgb(quality_map), min_height)
 
 
 def upscale(img: NDArray[np.uint8], min_height: int) -> NDArray[np.uint8]:
@@ -94,43 +104,6 @@ def upscale(img: NDArray[np.uint8], min_height: int) -> NDArray[np.uint8]:
 def placeholder(text_rows: int = 60, width: int = 80) -> NDArray[np.uint8]:
     """A flat dark image standing in for a map that does not exist."""
     return np.full((text_rows, width, 3), MISSING_RGB, np.uint8)
-
-
-def quality_colors(q: NDArray[np.floating]) -> NDArray[np.uint8]:
-    """Grasp colours ``(N, 3)`` for qualities ``(N,)`` in [0, 1]: saturated red (0) -> yellow -> green
-    (1), a hue ramp (a diverging map's pale middle would read as white grippers)."""
-    h = np.clip(np.nan_to_num(np.asarray(q, dtype=np.float64), nan=0.0), 0.0, 1.0) / 3.0  # hue 0 .. 1/3
-    s, v = 0.85, 0.9
-    i = np.floor(h * 6.0)
-    f = h * 6.0 - i
-    p_, q_, t_ = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
-    rgb = np.where((i == 0)[..., None], np.stack([np.full_like(h, v), t_, np.full_like(h, p_)], -1),
-                   np.stack([q_, np.full_like(h, v), np.full_like(h, p_)], -1))  # sectors 0 and 1 (hue < 120 deg)
-    rgb = np.where((h >= 1.0 / 3.0)[..., None], np.array([p_, v, p_]), rgb)
-    return (rgb * 255.0 + 0.5).astype(np.uint8)
-
-
-def score_range(scores: NDArray[np.floating], reachable: NDArray[np.bool_] | None = None) -> tuple[float, float]:
-    """(min, max) of the finite scores of reachable views; (0, 1) when there are none."""
-    s = np.asarray(scores, dtype=np.float64)
-    ok = np.isfinite(s) & (np.ones_like(s, bool) if reachable is None else np.asarray(reachable, bool))
-    if not ok.any():
-        return 0.0, 1.0
-    lo, hi = float(s[ok].min()), float(s[ok].max())
-    return (lo, hi) if hi > lo else (lo - 0.5 if lo != 0 else 0.0, hi + 0.5 if hi != 0 else 1.0)
-
-
-def score_colors(scores: NDArray[np.floating], reachable: NDArray[np.bool_],
-                 lo: float | None = None, hi: float | None = None) -> NDArray[np.uint8]:
-    """Candidate-view colours ``(K, 3)``: viridis over [lo, hi] (default: the reachable scores'
-    range), unreachable views grey."""
-    s = np.asarray(scores, dtype=np.float64)
-    r = np.asarray(reachable, bool)
-    if lo is None or hi is None:
-        lo, hi = score_range(s, r)
-    out = apply(s, lo, hi, "viridis")
-    out[~r] = UNREACHABLE_RGB
-    return out
 
 
 def colorbar_rgb(name: str = "viridis", width: int = 256, height: int = 14) -> NDArray[np.uint8]:

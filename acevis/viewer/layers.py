@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from acevis.core.records import StepRecord
+from acevis.record.encoding import SURFACE_BAND, surface_mesh, surface_voxels
 from acevis.viewer import colormaps as cm
 from acevis.viewer.episodes import ViewerEpisode
 from acevis.viewer.shapes import (
@@ -171,19 +172,18 @@ class SceneLayers:
         snap = rec.tsdf
 
         def mesh() -> tuple[NDArray[np.float32], NDArray[np.int32]]:
-            return snap.surface_mesh(world=True)
+            m = surface_mesh(snap, with_normals=False)
+            return m.vertices, m.faces
 
         def voxels() -> tuple[NDArray[np.float32], NDArray[np.uint8]]:
-            mask = (snap.weight > 0) & (np.abs(snap.tsdf) < 0.5)
-            pts = snap.surface_points(band=0.5, world=True).astype(np.float32)
-            vals = snap.tsdf[mask]
-            return pts, cm.apply(vals, -0.5, 0.5, "coolwarm")
+            pts, vals = surface_voxels(snap)
+            return pts, cm.apply(vals, -SURFACE_BAND, SURFACE_BAND, "coolwarm")
 
         verts, faces = self._cache.get_or((ep.key, i, "mesh"), mesh)
         self._clear("tsdf_mesh")
         if len(faces):
             self._keep("tsdf_mesh", self.scene.add_mesh_simple(
-                "/tsdf_mesh/surface", verts, faces, color=(120, 180, 230), side="double", flat_shading=False,
+                "/tsdf_mesh/surface", verts, faces, color=cm.TSDF_SURFACE_RGB, side="double", flat_shading=False,
                 cast_shadow=False, receive_shadow=False))
         self.drawn["tsdf_mesh"] = {"vertices": int(len(verts)), "faces": int(len(faces))}
         self._keep("tsdf_mesh", self.scene.add_line_segments(
@@ -305,7 +305,7 @@ class SceneLayers:
         if end.executed_grasp is None:
             return
         gr = end.executed_grasp
-        color = cm.OUTCOME_RGB.get(end.outcome.value, (150, 150, 150))
+        color = cm.outcome_color(end.outcome.value)
         v, f = gripper_mesh(gr.pose, gr.width, thin=1.2)
         self._keep("executed", self.scene.add_mesh_simple(
             "/executed/gripper", v, f, color=color, opacity=0.8, cast_shadow=False, receive_shadow=False))
