@@ -7,28 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from acevis.core.analytic import render_spheres
 from acevis.core.geometry import Bbox, CameraIntrinsics, look_at
 from acevis.core.grasp import Grasp
 from acevis.core.protocols import ExecutionResult, ResolvedViews, UnreachableViewError
 from acevis.core.records import EpisodeSetup, GraspOutcome, Observation
-
-
-def render_spheres(intr: CameraIntrinsics, T_world_cam: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    rays = intr.pixel_rays().reshape(-1, 3) @ T_world_cam[:3, :3].T
-    t = T_world_cam[:3, 3]
-    best = np.full(len(rays), np.inf)
-    for c, r in zip(centers, radii, strict=True):
-        oc = t - c
-        a = np.sum(rays * rays, 1)
-        b = 2 * rays @ oc
-        disc = b * b - 4 * a * (oc @ oc - r * r)
-        s = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
-        best = np.minimum(best, np.where(s > 0, s, np.inf))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_plane = -t[2] / rays[:, 2]
-    best = np.minimum(best, np.where(s_plane > 0, s_plane, np.inf))
-    best[~np.isfinite(best)] = 0
-    return best.reshape(intr.height, intr.width).astype(np.float32)
 
 
 class AnalyticSource:

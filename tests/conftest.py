@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
+from acevis.core.analytic import render_spheres
 from acevis.core.geometry import Bbox, CameraIntrinsics, look_at
 
 
@@ -12,22 +15,24 @@ def render_sphere_on_plane(
     intr: CameraIntrinsics, T_world_cam: np.ndarray, center: np.ndarray, radius: float, plane_z: float = 0.0
 ) -> np.ndarray:
     """Exact depth (H, W) float32 metres of a sphere resting above the plane z = plane_z."""
-    rays = intr.pixel_rays().reshape(-1, 3)
-    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
-    dirs = rays @ R.T  # world directions with camera z = 1 (depth = ray parameter)
-    oc = t - center
-    a = np.sum(dirs * dirs, 1)
-    b = 2 * dirs @ oc
-    c = oc @ oc - radius**2
-    disc = b * b - 4 * a * c
-    s_sphere = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
-    s_sphere = np.where(s_sphere > 0, s_sphere, np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_plane = (plane_z - t[2]) / dirs[:, 2]
-    s_plane = np.where(s_plane > 0, s_plane, np.inf)
-    s = np.minimum(s_sphere, s_plane)
-    s[~np.isfinite(s)] = 0.0
-    return s.reshape(intr.height, intr.width).astype(np.float32)
+    return render_spheres(intr, T_world_cam, np.asarray(center)[None], np.array([radius]), plane_z)
+
+
+_SAPIEN_BEFORE = pytest.StashKey[bool]()
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    item.stash[_SAPIEN_BEFORE] = "sapien" in sys.modules
+
+
+def pytest_runtest_teardown(item: pytest.Item) -> None:
+    """A test that starts SAPIEN (in its fixtures or its body) must carry ``@pytest.mark.sim``:
+    ``make test-fast`` (``-m "not slow and not browser and not sim"``) leaves those out, and an
+    unmarked one would run the simulator there. Checked in this process until the first test imports
+    SAPIEN (it stays imported)."""
+    if not item.stash.get(_SAPIEN_BEFORE, True) and "sapien" in sys.modules and item.get_closest_marker("sim") is None:
+        pytest.fail(f"{item.nodeid} imports SAPIEN but is not marked @pytest.mark.sim", pytrace=False)
 
 
 @pytest.fixture

@@ -86,8 +86,11 @@ def test_fixed_trajectory_takes_all_four_views_even_with_good_grasps():
 
 
 def test_unreachable_candidates_are_never_chosen():
+    # the quality never reaches q_max and no gain is too small to go on (min_gain < 0): the policy
+    # chooses a view on every step but the last, so there are t_max - 1 = 2 choices to check
     src = AnalyticSource(reach_radius=0.62)
-    res = run_episode(src, policy_with("breyer-ig", [0.3], min_gain=0.0), seed=0, config=LoopConfig(t_max=3))
+    res = run_episode(src, policy_with("breyer-ig", [0.3], min_gain=-1.0), seed=0, config=LoopConfig(t_max=3))
+    assert res.end.n_views == 3 >= 2 and res.steps[-1].stop_reason is StopReason.MAX_VIEWS
     for step in res.steps[:-1]:
         chosen = step.chosen_view
         assert chosen is not None and chosen.reachable

@@ -34,7 +34,7 @@ def _scene():
     centres[:, 2] = radii
     bbox = Bbox.from_arrays(centres[0] - radii[0], centres[0] + radii[0])
     intr = CameraIntrinsics.from_fov(640, 480, 42.5)
-    from acevis.train.synthetic import render_spheres
+    from acevis.core.analytic import render_spheres
 
     vol = TSDFVolume(task_frame_for_bbox(bbox))
     small = intr.scaled(160, 120)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from acevis.bench import BenchOptions, BenchResult
+from acevis.core.analytic import render_spheres
 from acevis.core.geometry import Bbox, CameraIntrinsics, look_at
 from acevis.core.grasp import Grasp, GraspSet, rotation_from_view_angle
 from acevis.core.protocols import ExecutionResult, ResolvedViews
@@ -32,17 +33,7 @@ _RADIUS = 0.04
 
 def _render(intr: CameraIntrinsics, T: np.ndarray) -> np.ndarray:
     """Exact depth (H, W) float32 of the sphere above the table z = 0."""
-    d = intr.pixel_rays().reshape(-1, 3) @ T[:3, :3].T
-    t = T[:3, 3]
-    oc = t - _CENTER
-    a, b, c = np.sum(d * d, 1), 2 * d @ oc, oc @ oc - _RADIUS**2
-    disc = b * b - 4 * a * c
-    s = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sp = -t[2] / d[:, 2]
-    s = np.minimum(np.where(s > 0, s, np.inf), np.where(sp > 0, sp, np.inf))
-    s[~np.isfinite(s)] = 0
-    return s.reshape(intr.height, intr.width).astype(np.float32)
+    return render_spheres(intr, T, _CENTER[None], np.array([_RADIUS]))
 
 
 class _SphereSource:

@@ -12,31 +12,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.core.analytic import render_spheres
 from acevis.core.geometry import Bbox, CameraIntrinsics, invert, look_at, task_frame_for_bbox
 from acevis.core.grasp import W_MAX
 from acevis.core.tsdf import TSDFVolume
 from acevis.train.dataset import SceneRecord, pack_scenes
-
-
-def render_spheres(intr: CameraIntrinsics, T_world_cam: NDArray, centres: NDArray, radii: NDArray) -> NDArray[np.float32]:
-    """Exact z-depth (H, W) float32 of spheres above the table plane z = 0 (0 = no hit)."""
-    rays = intr.pixel_rays().reshape(-1, 3)
-    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
-    d = rays @ R.T
-    best = np.full(len(d), np.inf)
-    a = np.sum(d * d, 1)
-    for c, r in zip(centres, radii, strict=True):
-        oc = t - c
-        b = 2 * d @ oc
-        cc = oc @ oc - r**2
-        disc = b * b - 4 * a * cc
-        s = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
-        best = np.minimum(best, np.where(s > 0, s, np.inf))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sp = -t[2] / d[:, 2]
-    best = np.minimum(best, np.where(sp > 0, sp, np.inf))
-    best[~np.isfinite(best)] = 0.0
-    return best.reshape(intr.height, intr.width).astype(np.float32)
 
 
 def _ray_blocked(c: NDArray, v: NDArray, centres: NDArray, radii: NDArray, skip: int) -> bool:
