@@ -18,7 +18,8 @@ import pytest
 
 import acevis.record as record
 from acevis.cli import main as cli
-from acevis.record.recover import RecoverError, mcap_prefix, recover_file, rrd_frames
+from acevis.record.recover import RecoverError, mcap_prefix, recover_file
+from acevis.record.recover_rrd import rrd_frames
 from acevis.record.rrd_reader import read_rrd, verify_rrd
 
 TESTS = Path(__file__).resolve().parent

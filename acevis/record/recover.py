@@ -11,11 +11,9 @@ readable prefix of each file and writes it back as a complete file:
   kept, never records after a damaged one: acevis steps refer to their depth image and TSDF by
   their index on a topic, so skipping a damaged chunk in the middle would pair a step with
   another step's data.
-- ``.rrd``: the file is walked frame by frame (``RRF2`` stream header, then frames of
-  ``kind: u64, length: u64, payload``); the complete frames are piped through
-  ``rerun rrd merge``, which re-encodes them with the end marker and footer. The result must pass
-  ``rerun rrd verify``. An ``.rrd`` has no checksums: damage inside a frame that still decodes
-  cannot be noticed (the exact data lives in the ``.mcap``).
+- ``.rrd`` (:mod:`acevis.record.recover_rrd`): the complete frames are piped through
+  ``rerun rrd merge``, which re-encodes them with the end marker and footer; the result must pass
+  ``rerun rrd verify``.
 
 The original file is never changed: the copy goes beside it (``episode.mcap`` ->
 ``episode.recovered.mcap``), or, with ``in_place``, takes the original's name while the original
@@ -25,16 +23,10 @@ is kept as ``episode.mcap.orig``. Every outcome is a :class:`Recovery` that says
 from __future__ import annotations
 
 import os
-import struct
-import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
 RRD_MAGIC = (b"RRF0", b"RRF1", b"RRF2")
-RRD_HEADER_BYTES = 12
-"""``RRF2`` + version (4 bytes) + encoding options (4 bytes)."""
-RRD_FRAME_HEADER = struct.Struct("<QQ")
-"""(kind, payload length); kind 0 is the end-of-stream marker (a footer follows it)."""
 RUN_FILES = ("episode.mcap", "episode.rrd")
 
 
@@ -247,136 +239,6 @@ def _episode_steps(path: Path, read_episode: object) -> list[int]:
 
 
 # -------------------------------------------------------------------------------------------------
-# RRD
-
-
-@dataclass
-class RrdFrames:
-    """The framing of an ``.rrd``: ``kept_bytes`` up to the last complete frame, ``frames`` before
-    the end marker, ``ended``: the end-of-stream marker is present, ``problem``: what cut it short."""
-
-    kept_bytes: int
-    frames: int
-    ended: bool
-    problem: str
-
-
-def rrd_frames(path: Path) -> RrdFrames:
-    """Walk the frames of an ``.rrd`` without decoding them (see the module docstring)."""
-    size = path.stat().st_size
-    with open(path, "rb") as f:
-        head = f.read(RRD_HEADER_BYTES)
-        if len(head) < RRD_HEADER_BYTES or head[:4] not in RRD_MAGIC:
-            raise RecoverError(f"{path}: not an RRD file (it starts with {head[:8]!r}, not RRF2)")
-        off, frames = RRD_HEADER_BYTES, 0
-        while off + RRD_FRAME_HEADER.size <= size:
-            f.seek(off)
-            kind, length = RRD_FRAME_HEADER.unpack(f.read(RRD_FRAME_HEADER.size))
-            if kind == 0:
-                return RrdFrames(off + RRD_FRAME_HEADER.size + length, frames, True, "")
-            if off + RRD_FRAME_HEADER.size + length > size:
-                return RrdFrames(off, frames, False, f"frame {frames} at byte {off} is cut short "
-                                 f"({length} bytes announced, {size - off - RRD_FRAME_HEADER.size} present)")
-            off += RRD_FRAME_HEADER.size + length
-            frames += 1
-    what = "the file ends without the end-of-stream marker and footer (a killed run)"
-    if off < size:
-        what = f"the file ends in a partial frame header at byte {off} (a killed run)"
-    return RrdFrames(off, frames, False, what)
-
-
-def _rerun(args: list[str], stdin: object = None, timeout: float = 600.0) -> subprocess.CompletedProcess[str]:
-    from acevis.record.rrd_reader import rerun_cli
-
-    exe = rerun_cli()
-    try:
-        return subprocess.run([exe, *args], stdin=stdin, capture_output=True, text=True, timeout=timeout,  # type: ignore[arg-type]
-                              env={**os.environ, "RUST_LOG": "warn", "RUST_BACKTRACE": "0"})
-    except FileNotFoundError as e:
-        raise RecoverError(f"the rerun command ({exe}) is not installed: pip install rerun-sdk") from e
-
-
-def _first_error(text: str) -> str:
-    """The first meaningful line of rerun's stderr (not its log noise or backtrace)."""
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    for ln in lines:
-        if "panicked" in ln or "err=" in ln or ln.startswith("Error"):
-            return ln[:300]
-    return (lines[0] if lines else "no output")[:300]
-
-
-def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
-    """Rewrite the complete frames of the ``.rrd`` ``src`` as a file that passes ``rerun rrd
-    verify`` at ``dst`` (default :func:`recovered_path`); a file that already passes is left alone."""
-    from acevis.record.rrd_reader import read_rrd
-
-    src = Path(src)
-    size = src.stat().st_size
-    fr = rrd_frames(src)
-    rec = Recovery(src, "rrd", "recovered", size, fr.kept_bytes, messages=fr.frames, problem=fr.problem)
-    timeout = 120.0 + size / 2e6
-    if fr.ended and _rerun(["rrd", "verify", str(src)], timeout=timeout).returncode == 0:
-        rec.status, rec.kept_bytes, rec.steps = "complete", size, read_rrd(src).steps()
-        return rec
-    if fr.ended:
-        rec.problem = "it has an end marker but fails rerun rrd verify"
-    if fr.frames == 0:
-        raise RecoverError(f"{src}: nothing to recover: no complete frame after the RRD header ({fr.problem})")
-    out = Path(dst) if dst is not None else recovered_path(src)
-    tmp = out.with_name(out.name + ".partial")
-    try:
-        with open(src, "rb") as f:
-            prefix = _PrefixPipe(f, fr.kept_bytes)
-            res = _rerun(["rrd", "merge", "-o", str(tmp)], stdin=prefix.read_end(), timeout=timeout)
-            prefix.close()
-        if res.returncode != 0:
-            raise RecoverError(f"{src}: rerun cannot decode its first {fr.kept_bytes} bytes "
-                               f"({_first_error(res.stderr)}): the file is damaged inside, not only cut short; "
-                               "the exact data is in the run's .mcap (recover that)")
-        ver = _rerun(["rrd", "verify", str(tmp)], timeout=timeout)
-        if ver.returncode != 0:
-            raise RecoverError(f"{src}: the rewritten file fails rerun rrd verify ({_first_error(ver.stderr)})")
-        rec.steps = read_rrd(tmp).steps()
-        rec.checks = ["passes rerun rrd verify (end marker + footer)", f"{len(rec.steps)} steps on the step timeline"]
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
-    rec.output = out
-    return rec
-
-
-class _PrefixPipe:
-    """The first ``n`` bytes of an open file, fed to a child process's stdin from a thread."""
-
-    def __init__(self, f: object, n: int) -> None:
-        import threading
-
-        self._r, self._w = os.pipe()
-        self._thread = threading.Thread(target=self._feed, args=(f, n), daemon=True)
-        self._thread.start()
-
-    def _feed(self, f: object, n: int) -> None:
-        try:
-            with os.fdopen(self._w, "wb") as w:
-                left = n
-                while left > 0:
-                    buf = f.read(min(left, 1 << 20))  # type: ignore[attr-defined]
-                    if not buf:
-                        break
-                    w.write(buf)
-                    left -= len(buf)
-        except BrokenPipeError:
-            pass  # the reader stopped early; its exit status says why
-
-    def read_end(self) -> int:
-        return self._r
-
-    def close(self) -> None:
-        self._thread.join(timeout=10)
-        os.close(self._r)
-
-
-# -------------------------------------------------------------------------------------------------
 # run folders and files
 
 
@@ -402,8 +264,12 @@ def recover_file(path: str | Path, in_place: bool = False) -> Recovery:
     p = Path(path)
     if p.stat().st_size == 0:
         raise RecoverError(f"{p}: the file is empty (the run was killed before it wrote anything)")
-    kind = file_kind(p)
-    rec = recover_mcap(p) if kind == "mcap" else recover_rrd(p)
+    if file_kind(p) == "mcap":
+        rec = recover_mcap(p)
+    else:
+        from acevis.record.recover_rrd import recover_rrd
+
+        rec = recover_rrd(p)
     if in_place and rec.output is not None:
         backup = p.with_name(p.name + ".orig")
         if backup.exists():
