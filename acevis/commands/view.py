@@ -3,6 +3,10 @@ model what it imagines from any view (drag the camera gizmo or use your browser'
 
 With no PATH the bundled sample episode (recordings/sim-episode/episode.mcap) opens. A PATH that is
 a recorded session (a ROS 2 bag in MCAP) is replayed through the engine first (--policy, --bbox).
+A PATH that is an `acevis eval --out` folder (it holds episodes.csv) opens the evaluation: its
+episodes as a sortable, filterable table (e.g. "ace-nbv failures"), its result plots; a click on
+a row replays that episode's recording (--log failures|all), or re-runs that seed with logging
+first when it was not recorded (seeded: the same episode); two policies on one seed side by side.
 The app binds 127.0.0.1 unless --host says otherwise, and prints its URL. Several PATHs open
 together (a dropdown picks one); a file that cannot be read is named with the reason.
 
@@ -19,6 +23,7 @@ examples:
   acevis view recordings/session.mcap --policy fixed-traj   a recorded session (bbox from the bag)
   acevis view out/ep0 --port 8090 --host 0.0.0.0   serve to the local network (behind a generated token)
   acevis view out/ep0 --token my-long-secret       a token of your choosing (also on 127.0.0.1)
+  acevis view out/eval                             browse an evaluation (acevis eval --out out/eval)
 """
 
 from __future__ import annotations
@@ -30,7 +35,8 @@ from pathlib import Path
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("paths", nargs="*", metavar="PATH",
-                   help="episode recordings (.mcap written by `acevis run`, or a run folder); default: the sample")
+                   help="episode recordings (.mcap written by `acevis run`, or a run folder), or one `acevis eval` "
+                        "output folder; default: the sample")
     from acevis.viewer.access import port_number
 
     p.add_argument("--port", type=port_number, default=8080, help="port (default 8080; the next free one if taken)")
@@ -84,8 +90,26 @@ def main(args: argparse.Namespace) -> int:
             return 2
     elif not is_loopback(args.host):
         token = new_token()
-    paths, note = resolve_paths(list(args.paths))
-    if not paths:
+    from acevis.viewer.evaluation import EvalFolder, EvalFolderError, is_eval_folder
+
+    evals = [p for p in args.paths if is_eval_folder(p)]
+    if len(evals) > 1:
+        print(f"acevis view: one evaluation folder at a time (got {', '.join(evals)})", file=sys.stderr)
+        return 2
+    evaluation = None
+    if evals:
+        try:
+            with console.status(f"reading the evaluation {evals[0]} ..."):
+                evaluation = EvalFolder(evals[0])
+        except EvalFolderError as e:
+            print(f"acevis view: {e}", file=sys.stderr)
+            return 2
+        n_rec = sum(1 for r in evaluation.rows if r.recording is not None)
+        console.print(f"evaluation {evals[0]}: {len(evaluation.rows)} episodes of {', '.join(evaluation.policies)}; "
+                      f"{n_rec} recorded")
+    rest = [p for p in args.paths if p not in evals]
+    paths, note = resolve_paths(rest) if rest or evaluation is None else ([], "")
+    if not paths and evaluation is None:
         print(f"acevis view: {note}", file=sys.stderr)
         return 2
     if note:
@@ -119,7 +143,7 @@ def main(args: argparse.Namespace) -> int:
         episodes.append(ep)
         extra = f" ({ep.problem})" if ep.problem else ""
         console.print(f"loaded {ep.label}: {ep.n_steps} steps{extra}")
-    if not episodes:
+    if not episodes and evaluation is None:
         return 2
 
     from acevis.viewer.app import ViewerApp
@@ -133,7 +157,8 @@ def main(args: argparse.Namespace) -> int:
             scorers, notes = default_scorers(args.checkpoint, args.device)
     for n in notes:
         console.print(f"[yellow]note[/yellow]: {n}")
-    app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes, token=token)
+    app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes, token=token,
+                    evaluation=evaluation)
     moved = f" (port {args.port} was taken)" if app.server.get_port() != args.port and args.port != 0 else ""
     print(f"acevis viewer at {app.url}{moved}: open it in a browser; Ctrl-C to quit", flush=True)
     if app.network_urls or not is_loopback(args.host):

@@ -3,7 +3,8 @@ them together (which episode, which step, which candidate, playing or not).
 
 Every change goes through :class:`ViewerApp` methods (``set_step``, ``select_candidate``, ...),
 whether it comes from a GUI callback, the play thread, a live run or a test, so the scene and the
-panels never disagree. All GUI state is shared by every connected browser.
+panels never disagree. All GUI state is shared by every connected browser. An evaluation folder
+(:mod:`acevis.viewer.evaluation`) adds an Evaluation tab whose rows open episodes here.
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from acevis.viewer.episodes import ViewerEpisode
 from acevis.viewer.imagine_panel import ImaginePanel, StepContext
 from acevis.viewer.layers import SceneLayers
@@ -23,13 +27,14 @@ from acevis.viewer.panels import (
     NONE_OPTION,
     LayersPanel,
     PlaybackPanel,
-    PlotPanel,
     SummaryPanel,
     ViewsPanel,
     candidate_options,
     option_index,
 )
+from acevis.viewer.plots import PlotPanel
 from acevis.viewer.scoring import ViewScorer
+from acevis.viewer.status import frame_scene, scene_points, step_status, unique_label
 
 
 @contextlib.contextmanager
@@ -60,28 +65,38 @@ class ViewerApp:
     (port 0 picks a free one; a taken port moves to the next free one: read :attr:`url`);
     scorers: the interactive scorers (default: :func:`acevis.viewer.scoring.default_scorers`);
     notes: lines shown under the scorer picker (why a scorer is missing); warm_up: run each
-    scorer once on the first step in the background, so the first "imagine" click does not pay
-    torch's one-off start-up costs. token: serve only to requests that carry it
-    (:mod:`acevis.viewer.access`; :attr:`url` then includes it); None serves everyone.
+    scorer once on the first step in the background, and encode each newly shown step's TSDF in
+    the background, so an "imagine" click pays only the decoders. token: serve only to requests
+    that carry it (:mod:`acevis.viewer.access`; :attr:`url` then includes it); None serves
+    everyone. evaluation: an :class:`~acevis.viewer.evaluation.EvalFolder` to browse;
+    eval_factories: ``{"source_factory": ..., "policy_factory": ...}`` for its re-runs (default:
+    from its config.json).
     """
 
     def __init__(self, episodes: list[ViewerEpisode] | None = None, host: str = "127.0.0.1", port: int = 8080,
                  scorers: list[ViewScorer] | None = None, notes: list[str] | None = None,
                  verbose: bool = False, max_grasps: int = 25, title: str = "acevis", warm_up: bool = True,
-                 token: str | None = None) -> None:
+                 token: str | None = None, evaluation: Any = None, eval_factories: dict[str, Any] | None = None) -> None:
         import viser
 
         from acevis.viewer.access import TokenGate, gated_viser_server
+        from acevis.viewer.compare import CompareView
 
-        self.episodes: list[ViewerEpisode] = list(episodes or [])
+        self.episodes: list[ViewerEpisode] = []
+        for ep in episodes or []:
+            ep.label = unique_label(ep.label, [e.label for e in self.episodes])
+            self.episodes.append(ep)
         self.state = ViewerState()
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._drawing = False
         self._closed = False
+        self._warm = warm_up
         self.last_draw_seconds = 0.0
         self.shown: tuple[Any, int, int | None] | None = None
         """(episode key, step, selected candidate) of the last completed redraw."""
+        self.recoloured: tuple[Any, NDArray[np.float64], str] | None = None
+        """(step key, scores, what) the candidate frustums are coloured by instead of the recorded scores."""
         if scorers is None:
             from acevis.viewer.scoring import default_scorers
 
@@ -97,24 +112,37 @@ class ViewerApp:
         self.layers = SceneLayers(self.server, on_candidate_click=self.select_candidate, max_grasps=max_grasps)
         self.playback = PlaybackPanel(gui, [e.label for e in self.episodes])
         tabs = gui.add_tab_group()
+        self.evaluation = None
+        if evaluation is not None:
+            from acevis.viewer.eval_links import EvalLinks
+
+            with tabs.add_tab("Evaluation", icon=viser.Icon.TABLE):
+                self.evaluation = EvalLinks(self, gui, evaluation, eval_factories or {})
         with tabs.add_tab("Views", icon=viser.Icon.CAMERA):
             self.views = ViewsPanel(gui)
         with tabs.add_tab("Imagine", icon=viser.Icon.SPARKLES):
-            self.imagine = ImaginePanel(self.server, gui, scorers, list(notes or []), self._step_context)
+            self.imagine = ImaginePanel(self.server, gui, scorers, list(notes or []), self._step_context,
+                                        self.recolour_candidates)
         with tabs.add_tab("Plot", icon=viser.Icon.CHART_LINE):
             self.plot = PlotPanel(gui)
         with tabs.add_tab("Episode", icon=viser.Icon.INFO_CIRCLE):
             self.summary = SummaryPanel(gui)
+        with tabs.add_tab("Compare", icon=viser.Icon.COLUMNS):
+            self.compare = CompareView(self.server, gui, on_link=lambda i: self.set_step(i), max_grasps=max_grasps)
         with tabs.add_tab("Layers", icon=viser.Icon.STACK_2):
             self.layer_panel = LayersPanel(gui, self.layers, max_grasps)
         self.tabs = tabs
         self._wire()
+        self._prepare_wanted = threading.Event()
         self._player = threading.Thread(target=self._play_loop, name="acevis-viewer-play", daemon=True)
         self._player.start()
+        self._preparer = threading.Thread(target=self._prepare_loop, name="acevis-viewer-prepare", daemon=True)
+        self._preparer.start()
         if self.episodes:
             self.set_episode(0)
         else:
-            self.status.content = "no episode loaded yet: waiting for a run"
+            self.status.content = ("pick an episode in the Evaluation tab" if evaluation is not None
+                                   else "no episode loaded yet: waiting for a run")
         self._warm_thread: threading.Thread | None = None
         if warm_up:
             self._warm_thread = threading.Thread(target=self.warm_up, name="acevis-viewer-warm-up", daemon=True)
@@ -136,15 +164,10 @@ class ViewerApp:
 
     @property
     def network_urls(self) -> list[str]:
-        """Where other machines reach the app: the host's addresses when bound to all of them
-        (0.0.0.0), the bound address when it is not loopback, nothing for loopback."""
-        host = self.server.get_host()
-        port = self.server.get_port()
-        if host in ("127.0.0.1", "localhost", "::1"):
-            return []
-        if host not in ("0.0.0.0", "", "::"):
-            return [f"http://{host}:{port}{self._query}"]
-        return [f"http://{a}:{port}{self._query}" for a in host_addresses()]
+        """Where other machines reach the app (see :func:`acevis.viewer.net.network_urls`)."""
+        from acevis.viewer.net import network_urls
+
+        return network_urls(self.server.get_host(), self.server.get_port(), self._query)
 
     @property
     def episode(self) -> ViewerEpisode | None:
@@ -161,8 +184,10 @@ class ViewerApp:
 
         @pb.step.on_update
         def _(_e: Any) -> None:
-            if int(pb.step.value) != self.state.step:
-                self.set_step(int(pb.step.value), from_slider=True)
+            ep = self.episode
+            i = int(pb.step.value)
+            if ep is not None and i != self.state.step and i < ep.n_steps:
+                self.set_step(i, from_slider=True)
 
         @pb.play.on_click
         def _(_e: Any) -> None:
@@ -191,11 +216,11 @@ class ViewerApp:
         ep, rec = self.episode, self.record
         if ep is None or rec is None or ep.start is None:
             return None
-        return StepContext((ep.key, rec.step), rec, ep.start.setup.target_bbox)
+        return StepContext((ep.key, rec.step), rec, ep.start.setup.target_bbox, ep.label, ep.start, ep)
 
     # -- state changes --------------------------------------------------------------------------
     def set_episode(self, index: int) -> None:
-        """Show episode ``index`` from its first step."""
+        """Show episode ``index`` from its first step, framed."""
         with self._lock:
             self.state = ViewerState(episode=max(0, min(int(index), len(self.episodes) - 1)), playing=self.state.playing)
             ep = self.episode
@@ -204,24 +229,42 @@ class ViewerApp:
             self.layers.show_episode(ep)
             self.summary.show(ep)
             self.playback.set_range(ep.n_steps)
+            self.frame(ep)
             self.imagine.frustum = None
-            self.set_step(0)
-            self.imagine.reset_query()
+            self.set_step(0, new_episode=True)
 
-    def set_step(self, i: int, from_slider: bool = False) -> None:
+    def frame(self, ep: ViewerEpisode) -> None:
+        """Point the browsers' cameras (and the initial camera of new ones) at ``ep``'s scene, far
+        enough to see the TSDF cube and every camera (and the compared episode beside it)."""
+        if ep.start is None:
+            return
+        pts = scene_points(ep)
+        if self.compare.active:
+            pts = np.concatenate([pts, scene_points(self.compare.episode) + self.compare.scene_offset()])
+        f = frame_scene(ep.start.setup.target_bbox.center if not self.compare.active else pts.mean(0), pts)
+        self.server.initial_camera.position, self.server.initial_camera.look_at = f.position, f.look_at
+        for client in self.server.get_clients().values():
+            client.camera.position, client.camera.look_at = f.position, f.look_at
+            client.camera.up_direction = f.up
+
+    def set_step(self, i: int, from_slider: bool = False, new_episode: bool = False) -> None:
         """Show step ``i`` (clamped) of the current episode."""
         with self._lock:
             ep = self.episode
             if ep is None or not ep.steps:
                 return
             i = max(0, min(int(i), ep.n_steps - 1))
-            changed = i != self.state.step
+            changed = i != self.state.step or new_episode
             self.state.step = i
             if changed:
                 self.state.selected = None
             if not from_slider and int(self.playback.step.value) != i:
                 self.playback.step.value = i
             self._draw()
+            if changed:
+                self.imagine.step_changed(new_episode)
+                self.compare.follow(i)
+                self._prepare_wanted.set()
 
     def select_candidate(self, k: int | None) -> None:
         """Outline candidate ``k`` (None: back to the chosen view) and show its images."""
@@ -247,6 +290,33 @@ class ViewerApp:
         with self._lock:
             self._draw()
 
+    def recolour_candidates(self, scores: NDArray[np.float64] | None, what: str) -> None:
+        """Colour the shown step's candidate frustums by ``scores`` (K,) (e.g. re-scored), saying
+        ``what`` they are; None gives back the recorded scores' colours."""
+        with self._lock:
+            ctx = self._step_context()
+            self.recoloured = None if scores is None or ctx is None else (ctx.key, np.asarray(scores, np.float64), what)
+            self._draw()
+
+    def _apply_recolour(self, rec: Any) -> tuple[NDArray[np.float64], str] | None:
+        from acevis.viewer import colormaps as cm
+
+        ctx = self._step_context()
+        if self.recoloured is None or ctx is None or self.recoloured[0] != ctx.key:
+            return None
+        _, scores, what = self.recoloured
+        reach = np.array([c.reachable for c in rec.candidates], bool)
+        if len(scores) != len(reach):
+            return None
+        lo, hi = cm.score_range(scores, reach)
+        colors = cm.score_colors(scores, reach, lo, hi)
+        for k in range(len(reach)):
+            h = self.server.scene.get_handle_by_name(f"/candidates/view_{k:02d}")
+            if h is not None and k != rec.chosen:
+                h.color = tuple(int(v) for v in colors[k])
+        self.layers.drawn["candidates"]["coloured_by"] = what
+        return scores, what
+
     def _draw(self) -> None:
         ep, rec = self.episode, self.record
         if ep is None or rec is None:
@@ -254,6 +324,7 @@ class ViewerApp:
         t0 = time.perf_counter()
         sel = self.state.selected
         self.layers.show_step(ep, self.state.step, sel)
+        recoloured = self._apply_recolour(rec)
         opts = candidate_options(rec)
         want = opts[sel + 1] if sel is not None and sel + 1 < len(opts) else NONE_OPTION
         self._drawing = True
@@ -264,17 +335,12 @@ class ViewerApp:
                 self.views.candidate.value = want
         finally:
             self._drawing = False
-        self.views.show(rec, sel)
+        self.views.show(rec, sel, ep.start.policy if ep.start is not None else None, recoloured)
         self.plot.show(ep, self.state.step)
-        dt = time.perf_counter() - t0
-        n = ep.n_steps
-        live = " · live" if ep.live else ""
-        self.playback.step_text.content = (
-            f"step **{rec.step}** of {n - 1}{live} · best quality {rec.best_quality:.2f} · "
-            f"`{rec.stop_reason.value}`")
+        self.playback.step_text.content = step_status(rec, self.state.step, ep.n_steps, ep.start, ep.end, ep.live)
         warn = f"  \n**{ep.problem}**" if ep.problem else ""
         self.status.content = f"**{ep.label}**{warn}"
-        self.last_draw_seconds = dt
+        self.last_draw_seconds = time.perf_counter() - t0
         self.shown = (ep.key, rec.step, sel)
 
     def _play_loop(self) -> None:
@@ -292,6 +358,22 @@ class ViewerApp:
                 continue
             self.set_step(self.state.step + 1)
 
+    def _prepare_loop(self) -> None:
+        """Encode the shown step's TSDF soon after it is shown (so "imagine" is warm)."""
+        while not self._stop.is_set():
+            if not self._prepare_wanted.wait(0.5):
+                continue
+            self._prepare_wanted.clear()
+            if not self._warm:
+                continue
+            self._stop.wait(0.3)  # let a scrub settle first
+            if self._prepare_wanted.is_set():
+                continue
+            try:
+                self.imagine.prepare()
+            except Exception:  # reported when the user clicks
+                pass
+
     def warm_up(self) -> None:
         """Score the shown step's camera view once with every scorer (fills the feature cache and
         torch's kernels); errors are ignored here and reported when the user clicks."""
@@ -302,14 +384,15 @@ class ViewerApp:
             if self._stop.is_set():
                 return
             try:
-                s.score(ctx.key, ctx.record, ctx.bbox, ctx.record.observation.T_world_cam[None])
+                s.score(ctx.key, ctx.record, ctx.bbox, ctx.record.observation.T_world_cam[None], start=ctx.start)
             except Exception:
                 pass
 
-    # -- live episodes --------------------------------------------------------------------------
+    # -- more episodes --------------------------------------------------------------------------
     def add_episode(self, ep: ViewerEpisode, show: bool = True) -> int:
-        """Add an episode (e.g. a new live run); returns its index."""
+        """Add an episode (a live run, a recording opened from the Evaluation tab); returns its index."""
         with self._lock:
+            ep.label = unique_label(ep.label, [e.label for e in self.episodes])
             self.episodes.append(ep)
             if ep.live:
                 self.playback.follow.visible = True
@@ -335,12 +418,13 @@ class ViewerApp:
             self.summary.show(ep)
             if ep.key != self.layers.episode_key:
                 self.layers.show_episode(ep)
+                self.frame(ep)
             if ep.steps and (self.playback.follow.value or self.state.step >= ep.n_steps):
                 self.set_step(ep.n_steps - 1)
-                if self.imagine.query_T is None:
-                    self.imagine.reset_query()
             else:
                 self._draw()
+            if int(self.playback.step.value) != self.state.step:  # the slider and the text agree
+                self.playback.step.value = self.state.step
 
     # -- lifetime -------------------------------------------------------------------------------
     def wait_for_client(self, timeout: float = 30.0) -> bool:
@@ -367,6 +451,7 @@ class ViewerApp:
         self._stop.set()
         self._closed = True
         self._player.join(timeout=2.0)
+        self._preparer.join(timeout=2.0)
         if self._warm_thread is not None:  # a daemon: it must not hold up Ctrl-C for long
             self._warm_thread.join(timeout=2.0)
         with _quiet(not self._verbose):  # "(viser) Server stopped"
@@ -377,22 +462,3 @@ class ViewerApp:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def host_addresses() -> list[str]:
-    """This machine's non-loopback IPv4 addresses (best effort, no network traffic)."""
-    import socket
-
-    addrs: set[str] = set()
-    try:
-        for info in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET):
-            addrs.add(str(info[4][0]))
-    except OSError:
-        pass
-    try:  # the address of the default route, found without sending anything
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.connect(("192.0.2.1", 9))
-            addrs.add(s.getsockname()[0])
-    except OSError:
-        pass
-    return sorted(a for a in addrs if not a.startswith("127."))

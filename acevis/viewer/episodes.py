@@ -15,6 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from acevis.core.records import EpisodeEnd, EpisodeStart, StepRecord
+from acevis.viewer.status import episode_label
+
+__all__ = ["RecordingError", "ViewerEpisode", "episode_label", "load_bag", "load_recording", "open_path"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 """First 8 bytes of every MCAP file."""
@@ -61,12 +64,6 @@ class ViewerEpisode:
         if not self.steps:
             raise IndexError(f"episode {self.label!r} has no steps yet")
         return self.steps[max(0, min(int(i), len(self.steps) - 1))]
-
-
-def episode_label(start: EpisodeStart | None, path: Path | None = None) -> str:
-    """``"<file name> · <policy> seed <seed>"`` (or the live form)."""
-    who = f"{start.policy} seed {start.setup.seed}" if start is not None else "waiting for an episode"
-    return f"{path.name} · {who}" if path is not None else f"live · {who}"
 
 
 def sniff(path: Path) -> str:
@@ -190,7 +187,7 @@ def load_bag(path: str | Path, bbox: Any = None, policy: str = "breyer-ig", seed
     finally:
         source.close()
     start = sink.starts[0]
-    return ViewerEpisode(f"{p.name} · {policy} on the recorded session", start, sink.steps,
+    return ViewerEpisode(f"{p.stem} · {policy} on the recorded session", start, sink.steps,
                          sink.ends[0] if sink.ends else None, path=p)
 
 

@@ -1,10 +1,15 @@
-"""Interactive view scoring: set a query view (drag a camera gizmo, or take the browser's camera)
-and ask a scorer what the policy would imagine from there, or re-score every candidate view of
-the step.
+"""The "Imagine" tab: set a query view (drag the yellow camera, or take the browser's camera) and ask
+a scorer what the policy would imagine from there, or re-score every candidate view of the step
+(:mod:`acevis.viewer.rescore`).
 
 The query camera is the depth camera of the step (its intrinsics); only its pose comes from the
 gizmo or the browser. Viser's cameras follow OpenCV axes (+z forward, +y down) like acevis, so
-the browser camera's ``(wxyz, position)`` is ``T_world_cam`` as it is.
+the browser camera's ``(wxyz, position)`` is ``T_world_cam`` as it is. A query taken from the
+browser camera sits at the eye: its gizmo and frustum are hidden while it is the query (drawn
+there they would cover the page), and the next step starts again from its chosen view.
+
+Results name the episode and step they were computed on; when the step or episode on screen
+changes they are cleared (:meth:`ImaginePanel.step_changed`), never left looking current.
 """
 
 from __future__ import annotations
@@ -19,9 +24,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from acevis.core.geometry import Bbox, look_at
-from acevis.core.records import StepRecord
+from acevis.core.records import EpisodeStart, StepRecord
 from acevis.viewer import colormaps as cm
+from acevis.viewer import legends
 from acevis.viewer.panels import IMAGE_HEIGHT
+from acevis.viewer.rescore import Rescore, rescore_html, rescore_step, rescore_summary
 from acevis.viewer.scoring import ScoreResult, ViewResult, ViewScorer
 from acevis.viewer.shapes import frustum_params, gripper_mesh, pose_to_viser, viser_to_pose
 
@@ -31,48 +38,55 @@ class StepContext:
     """What the panel needs from the app about the step on screen."""
 
     key: Any
-    """Cache key of the step (episode id, step index)."""
+    """Cache key of the step (episode key, step index)."""
     record: StepRecord
     bbox: Bbox
+    label: str = ""
+    """The episode's label (named in every result)."""
+    start: EpisodeStart | None = None
+    episode: Any = None
+    """The :class:`~acevis.viewer.episodes.ViewerEpisode` (its steps, for the policy replay)."""
 
-
-@dataclass
-class RescoreRow:
-    """One candidate in a "score all candidates" table."""
-
-    index: int
-    reachable: bool
-    recorded: float
-    scores: dict[str, float]
+    @property
+    def where(self) -> str:
+        return f"{self.label} · step {self.record.step}"
 
 
 class ImaginePanel:
     """The "Imagine" tab (see module docstring).
 
-    ``context()`` returns the step on screen (None when nothing is loaded). Results are kept in
-    :attr:`last_query` and :attr:`last_rescore` (what the tests and the benchmark read).
+    ``context()`` returns the step on screen (None when nothing is loaded); ``recolour(scores,
+    what)`` recolours the candidate frustums (None: back to the recorded scores). Results are kept
+    in :attr:`last_query` and :attr:`last_rescore` (what the tests and the benchmark read).
     """
 
     def __init__(self, server: Any, gui: Any, scorers: list[ViewScorer], notes: list[str],
-                 context: Callable[[], StepContext | None]) -> None:
+                 context: Callable[[], StepContext | None],
+                 recolour: Callable[[NDArray[np.float64] | None, str], None] | None = None) -> None:
         self.server = server
         self.scene = server.scene
         self.scorers = list(scorers)
         self.context = context
+        self.recolour = recolour or (lambda _s, _w: None)
         self._lock = threading.Lock()
         self.last_query: ScoreResult | None = None
-        self.last_rescore: list[RescoreRow] | None = None
+        self.last_rescore: Rescore | None = None
         self.query_T: NDArray[np.float64] | None = None
+        self.query_from = "chosen"
+        """Where the query pose came from: "chosen", "gizmo", "browser" or "set"."""
+        self.shown_key: Any = None
+        """Step key the results on screen belong to (None: nothing shown)."""
+        self._shown_label = ""
         self.busy = False
         self.last_timing: dict[str, float] = {}
-        """perf_counter() stamps of the last run: "received" (callback entered), "shown" (results
-        handed to viser)."""
+        """perf_counter() stamps of the last run: "received" (callback entered), "text" (result
+        text handed to viser), "shown" (images and grasp too)."""
+        self._replays: dict[Any, Any] = {}
 
         names = [s.label for s in self.scorers] or ["(no scorer available)"]
-        gui.add_markdown("Drag the yellow camera, or use your browser's view, then **imagine**: the model "
+        gui.add_markdown("Drag the yellow camera, or use your browser's view, then **imagine**: the scorer "
                          "scores that view on this step's TSDF.")
-        self.scorer = gui.add_dropdown("scorer", names, initial_value=names[0],
-                                       hint="what scores the query view")
+        self.scorer = gui.add_dropdown("scorer", names, initial_value=names[0], hint="what scores the query view")
         self.scorer.disabled = len(self.scorers) <= 1
         if notes:
             gui.add_markdown("  \n".join(f"*{n}*" for n in notes))
@@ -86,15 +100,19 @@ class ImaginePanel:
         self.result = gui.add_markdown("")
         blank = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
         self.depth_img = gui.add_image(blank, label="imagined depth (query)", format="png")
+        self.depth_bar = gui.add_image(legends.depth_bar(0.3, 0.8), label="depth colours", format="png")
+        self.depth_text = gui.add_markdown("")
         self.quality_img = gui.add_image(blank, label="quality map (query)", format="png")
+        self.quality_bar = gui.add_image(legends.quality_map_bar(), label="quality colours", format="png")
+        self.quality_text = gui.add_markdown("")
         gui.add_divider()
-        self.rescore_btn = gui.add_button("score all candidates", icon="list-numbers",
-                                          disabled=not self.scorers,
-                                          hint="re-run the NBV scoring on this step's candidate views")
-        self.with_ig = gui.add_checkbox("also information gain (breyer-ig)", initial_value=True,
-                                        visible=any(s.name == "breyer-ig" for s in self.scorers)
-                                        and any(s.name != "breyer-ig" for s in self.scorers))
-        self.table = gui.add_markdown("")
+        self.rescore_btn = gui.add_button("score all candidates", icon="list-numbers", disabled=not self.scorers,
+                                          hint="re-run the recording's own policy (its recorded config) on this "
+                                               "step's candidate views; frustums are recoloured by the result")
+        self.with_ig = gui.add_checkbox("also the other scorers", initial_value=True,
+                                        visible=len({s.name for s in self.scorers}) > 1)
+        self.summary = gui.add_markdown("")
+        self.table = gui.add_html("")
 
         self.gizmo = self.scene.add_transform_controls("/query/gizmo", scale=0.07, line_width=2.0,
                                                        depth_test=False, visible=True)
@@ -106,10 +124,12 @@ class ImaginePanel:
         self.rescore_btn.on_click(lambda _e: self._run_safely(self.score_candidates))
 
     # -- the query pose --------------------------------------------------------------------------
-    def set_query(self, T_world_cam: NDArray[np.floating], move_gizmo: bool = True) -> None:
-        """Set the query camera pose ``T_world_cam`` (4, 4), OpenCV axes."""
+    def set_query(self, T_world_cam: NDArray[np.floating], move_gizmo: bool = True, source: str = "set") -> None:
+        """Set the query camera pose ``T_world_cam`` (4, 4), OpenCV axes; ``source`` "browser" hides
+        the gizmo and its frustum (they would sit at the eye)."""
         T = np.asarray(T_world_cam, dtype=np.float64)
         self.query_T = T
+        self.query_from = source
         if move_gizmo:
             q, t = pose_to_viser(T)
             self.gizmo.wxyz, self.gizmo.position = q, t
@@ -118,7 +138,11 @@ class ImaginePanel:
             fov, aspect = frustum_params(ctx.record.observation.intrinsics)
             self.frustum = self.scene.add_camera_frustum(
                 "/query/gizmo/frustum", fov=fov, aspect=aspect, scale=0.04, color=cm.QUERY_RGB,
-                thickness=0.003, variant="filled", cast_shadow=False, receive_shadow=False)
+                thickness=0.003, variant="wireframe", cast_shadow=False, receive_shadow=False)
+        show = source != "browser"
+        self.gizmo.visible = show
+        if self.frustum is not None:
+            self.frustum.visible = show
 
     def reset_query(self) -> None:
         """Query = the step's chosen next view, else its camera, else a view above the bbox."""
@@ -127,15 +151,16 @@ class ImaginePanel:
             return
         rec = ctx.record
         if rec.chosen_view is not None:
-            self.set_query(rec.chosen_view.T_world_cam)
+            self.set_query(rec.chosen_view.T_world_cam, source="chosen")
         elif rec.observation is not None:
-            self.set_query(rec.observation.T_world_cam)
+            self.set_query(rec.observation.T_world_cam, source="chosen")
         else:
             c = ctx.bbox.center
-            self.set_query(look_at(c + np.array([0.0, -0.2, 0.3]), c))
+            self.set_query(look_at(c + np.array([0.0, -0.2, 0.3]), c), source="chosen")
 
     def _on_gizmo(self, event: Any) -> None:
         self.query_T = viser_to_pose(self.gizmo.wxyz, self.gizmo.position)
+        self.query_from = "gizmo"
         if getattr(event, "phase", "end") == "end" and self.auto.value and self.scorers:
             self._run_safely(self.imagine)
 
@@ -144,9 +169,49 @@ class ImaginePanel:
         if client is None:
             return
         cam = client.camera
-        self.set_query(viser_to_pose(cam.wxyz, cam.position))
+        self.set_query(viser_to_pose(cam.wxyz, cam.position), source="browser")
         if self.auto.value and self.scorers:
             self._run_safely(self.imagine)
+
+    # -- keeping results tied to the step on screen ------------------------------------------------
+    def step_changed(self, new_episode: bool = False) -> None:
+        """The app shows another step or episode: clear results computed elsewhere (saying which),
+        give back the frustums' recorded colours, and move a browser-camera query (or, on a new
+        episode, any query) back to the new step's chosen view."""
+        ctx = self.context()
+        key = ctx.key if ctx is not None else None
+        if self.shown_key is not None and self.shown_key != key:
+            was = self._where_shown
+            now = ctx.where if ctx is not None else "nothing"
+            self.result.content = f"*the result for {was} was cleared: now on {now}; click **imagine***"
+            blank = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+            self.depth_img.image, self.quality_img.image = blank, blank
+            self.depth_text.content = self.quality_text.content = ""
+            if self.last_rescore is not None:
+                self.summary.content = f"*the scores for {was} were cleared: click **score all candidates***"
+                self.table.content = ""
+                self.last_rescore = None
+            self._remove("/query/best_grasp")
+            self.recolour(None, "")
+            self.shown_key = None
+        if new_episode or self.query_from == "browser" or self.query_T is None:
+            self.reset_query()
+
+    @property
+    def _where_shown(self) -> str:
+        k = self.shown_key
+        return f"{self._shown_label} · step {k[1]}" if isinstance(k, tuple) and len(k) == 2 else "another step"
+
+    def prepare(self) -> None:
+        """Encode the shown step's TSDF for every scorer that caches it (the app calls this in the
+        background after a step change, so the next "imagine" is warm)."""
+        ctx = self.context()
+        if ctx is None:
+            return
+        for s in self.scorers:
+            prep = getattr(s, "prepare", None)
+            if prep is not None:
+                prep(ctx.key, ctx.record)
 
     # -- running scorers -------------------------------------------------------------------------
     def _scorer(self) -> ViewScorer:
@@ -160,9 +225,9 @@ class ImaginePanel:
             return  # one query at a time; a click while busy is dropped
         try:
             self.busy = True
-            t0 = time.perf_counter()
+            self.last_timing = {"received": time.perf_counter()}
             fn()
-            self.last_timing = {"received": t0, "shown": time.perf_counter()}
+            self.last_timing["shown"] = time.perf_counter()
         except Exception as e:  # show the problem in the panel rather than in a server log
             self.result.content = f"**failed:** {type(e).__name__}: {e}"
         finally:
@@ -170,8 +235,8 @@ class ImaginePanel:
             self._lock.release()
 
     def imagine(self) -> ScoreResult | None:
-        """Score the query view with the selected scorer and show the result (images, the best
-        grasp in the scene). Returns the result (None when nothing is loaded)."""
+        """Score the query view with the selected scorer and show the result (text, images, the
+        best grasp in the scene). Returns the result (None when nothing is loaded)."""
         ctx = self.context()
         if ctx is None or not self.scorers:
             self.result.content = "nothing to imagine on: no step loaded" if ctx is None else "no scorer available"
@@ -180,85 +245,95 @@ class ImaginePanel:
             self.reset_query()
         assert self.query_T is not None
         scorer = self._scorer()
-        self.result.content = f"imagining with {scorer.label} ..."
-        res = scorer.score(ctx.key, ctx.record, ctx.bbox, self.query_T[None])
+        res = scorer.score(ctx.key, ctx.record, ctx.bbox, self.query_T[None], start=ctx.start)
+        self.last_timing["scored"] = time.perf_counter()
         self._show_query(res, scorer, ctx)
         self.last_query = res
         return res
 
     def _show_query(self, res: ScoreResult, scorer: ViewScorer, ctx: StepContext) -> None:
         v: ViewResult = res.views[0]
-        lines = [f"**score {v.score:.4g}** ({scorer.unit}) · {scorer.label} · step {ctx.record.step}",
-                 f"{1e3 * res.seconds:.0f} ms" + (" (TSDF encoded)" if res.encoded else ""),
-                 f"map: {v.map_kind}"]
+        where = {"browser": "your browser's view (its camera is hidden while you look through it)",
+                 "gizmo": "the yellow camera", "chosen": "the step's chosen view"}.get(self.query_from, "the set pose")
+        lines = [f"**score {v.score:.4g}** ({scorer.unit}) · {scorer.label}",
+                 f"on **{ctx.where}** · query: {where}",
+                 f"{1e3 * res.seconds:.0f} ms" + (" (TSDF encoded)" if res.encoded else "")]
         if v.best_grasp is not None:
             g = v.best_grasp
             lines.insert(1, f"best grasp: quality **{g.quality:.3f}**, width {100 * g.width:.1f} cm")
         self.result.content = "  \n".join(lines)  # text first: it is what the eye looks for
-        near, far = cm.depth_range(v.imagined_depth, ctx.record.observation.depth)
-        self.depth_img.image = (cm.depth_rgb(v.imagined_depth, near, far, IMAGE_HEIGHT) if v.imagined_depth is not None
-                                else cm.upscale(cm.placeholder(), IMAGE_HEIGHT))
-        self.quality_img.image = (cm.quality_rgb(v.quality_map, IMAGE_HEIGHT) if v.quality_map is not None
-                                  else cm.upscale(cm.placeholder(), IMAGE_HEIGHT))
+        self.last_timing["text"] = time.perf_counter()
+        self.shown_key, self._shown_label = ctx.key, ctx.label
+        if v.imagined_depth is not None:
+            near, far = cm.depth_range(v.imagined_depth)
+            self.depth_img.image = cm.depth_rgb(v.imagined_depth, near, far, IMAGE_HEIGHT)
+            self.depth_bar.image = legends.depth_bar(near, far)
+            self.depth_text.content = legends.range_caption(near, far, "m (depth; dark grey = no surface)")
+        else:
+            self.depth_img.image = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+            self.depth_text.content = "no imagined depth from this scorer"
+        self._show_map(v)
         if v.best_grasp is not None:
             g = v.best_grasp
             verts, faces = gripper_mesh(g.pose, g.width)
-            self.scene.add_mesh_simple("/query/best_grasp", verts, faces, color=tuple(int(c) for c in cm.quality_colors(np.array([g.quality]))[0]),
-                                       cast_shadow=False, receive_shadow=False)
+            color = tuple(int(c) for c in cm.quality_colors(np.array([g.quality]))[0])
+            self.scene.add_mesh_simple("/query/best_grasp", verts, faces, color=color, cast_shadow=False,
+                                       receive_shadow=False)
         else:
             self._remove("/query/best_grasp")
+
+    def _show_map(self, v: ViewResult) -> None:
+        if v.quality_map is None:
+            self.quality_img.image = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+            self.quality_text.content = "no quality map from this scorer"
+            return
+        box = legends.target_crop(v.quality_map)
+        self.quality_img.image = cm.quality_rgb(legends.crop(v.quality_map, box), IMAGE_HEIGHT)
+        what = "quality 0 .. 1" if v.map_kind == "quality" else f"{v.map_kind}, 0 .. 1"
+        self.quality_text.content = f"{what} · {box.describe()} · dark grey: no grasp centre projects there"
 
     def _remove(self, name: str) -> None:
         h = self.scene.get_handle_by_name(name)
         if h is not None:
             h.remove()
 
-    def score_candidates(self) -> list[RescoreRow] | None:
-        """Re-score every candidate view of the step (the selected scorer, plus information gain
-        when ticked) and show the table; returns its rows."""
+    def replay_for(self, ctx: StepContext) -> tuple[Any, str]:
+        """The episode's :class:`~acevis.viewer.replay.PolicyReplay` (built once), or (None, why not)."""
+        from acevis.viewer.replay import PolicyReplay, ReplayUnavailable
+
+        key = ctx.key[0] if isinstance(ctx.key, tuple) else ctx.key
+        if key not in self._replays:
+            if ctx.start is None or ctx.episode is None:
+                self._replays[key] = "the episode has no recorded start"
+            else:
+                try:
+                    self._replays[key] = PolicyReplay(ctx.start, ctx.episode.steps)
+                except ReplayUnavailable as e:
+                    self._replays[key] = str(e)
+        got = self._replays[key]
+        return (None, got) if isinstance(got, str) else (got, "")
+
+    def score_candidates(self) -> Rescore | None:
+        """Re-score every candidate view of the step (the recording's policy with its recorded
+        config, plus the other scorers when ticked), show the table and recolour the frustums."""
         ctx = self.context()
         if ctx is None or not self.scorers:
             return None
         rec = ctx.record
-        if not rec.candidates:
-            self.table.content = "this step has no candidate views (the loop stopped here): nothing to re-score"
-            self.last_rescore = []
-            return []
-        poses = np.stack([c.T_world_cam for c in rec.candidates])
-        main = self._scorer()
-        use = [main] + [s for s in self.scorers if s is not main and s.name == "breyer-ig" and self.with_ig.value]
-        self.table.content = "scoring ..."
-        results = {s.name: s.score(ctx.key, rec, ctx.bbox, poses) for s in use}
-        rows = [RescoreRow(k, bool(c.reachable), float(c.score), {n: float(r.views[k].score) for n, r in results.items()})
-                for k, c in enumerate(rec.candidates)]
-        self.last_rescore = rows
-        self.table.content = rescore_markdown(rows, rec.chosen, {n: r.seconds for n, r in results.items()})
-        return rows
-
-
-def best_reachable(rows: list[RescoreRow], name: str) -> int | None:
-    """Index of the reachable row with the highest score under ``name``."""
-    ok = [r for r in rows if r.reachable and name in r.scores and np.isfinite(r.scores[name])]
-    return max(ok, key=lambda r: r.scores[name]).index if ok else None
-
-
-def rescore_markdown(rows: list[RescoreRow], chosen: int | None, seconds: dict[str, float]) -> str:
-    """The comparison table: recorded score, each scorer's score, and whose pick each view is."""
-    names = list(seconds)
-    picks = {n: best_reachable(rows, n) for n in names}
-    head = "| view | recorded | " + " | ".join(names) + " | |\n|---|---|" + "---|" * len(names) + "---|\n"
-    body = []
-    for r in rows:
-        marks = []
-        if r.index == chosen:
-            marks.append("recorded choice")
-        marks += [f"{n} pick" for n in names if picks[n] == r.index]
-        cells = " | ".join(f"{r.scores[n]:.3g}" for n in names)
-        body.append(f"| {r.index}{'' if r.reachable else ' (unreachable)'} | {r.recorded:.3g} | {cells} | "
-                    f"{', '.join(marks)} |")
-    foot = " · ".join(f"{n}: {1e3 * s:.0f} ms" for n, s in seconds.items())
-    agree = [n for n in names if picks[n] == chosen]
-    verdict = (f"the recorded choice (view {chosen}) is also the pick of: {', '.join(agree)}" if agree
-               else f"no scorer here picks the recorded choice (view {chosen})" if chosen is not None
-               else "the loop chose no view at this step")
-    return head + "\n".join(body) + f"\n\n{verdict}  \n{foot}"
+        self.shown_key, self._shown_label = ctx.key, ctx.label
+        if not rec.candidates or ctx.start is None:
+            self.summary.content = (f"**{ctx.where}** has no candidate views (the loop stopped here): "
+                                    "nothing to re-score")
+            self.table.content = ""
+            self.last_rescore = Rescore(ctx.label, rec.step, ctx.start.policy if ctx.start else "", [], None, "")
+            return self.last_rescore
+        self.summary.content = f"scoring the {len(rec.candidates)} candidates of {ctx.where} ..."
+        replay, why = (None, "") if ctx.start.policy == "breyer-ig" else self.replay_for(ctx)
+        res = rescore_step(ctx.label, ctx.start, rec, ctx.bbox, self.scorers, replay, why, bool(self.with_ig.value))
+        self.last_rescore = res
+        self.summary.content = rescore_summary(res)
+        self.table.content = rescore_html(res)
+        coloured = res.colour_scores()
+        if coloured is not None:
+            self.recolour(*coloured)
+        return res

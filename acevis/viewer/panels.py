@@ -1,6 +1,7 @@
-"""GUI panels of the replay: playback, layer toggles, the selected view's images, the plot over
-steps and the episode summary. Each panel only builds and fills widgets; the app wires the
-callbacks (:mod:`acevis.viewer.app`).
+"""GUI panels of the replay: playback, layer toggles (with the layers' colour legends), the
+selected view's images (with theirs) and the episode summary. Each panel only builds and fills
+widgets; the app wires the callbacks (:mod:`acevis.viewer.app`). The plots are in
+:mod:`acevis.viewer.plots`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from numpy.typing import NDArray
 
 from acevis.core.records import CandidateView, StepRecord
 from acevis.viewer import colormaps as cm
+from acevis.viewer import legends
 from acevis.viewer.episodes import ViewerEpisode
 from acevis.viewer.layers import LAYERS, SceneLayers
 
@@ -80,6 +82,13 @@ class LayersPanel:
             self.boxes[layer.name] = box
         self.n_grasps = gui.add_slider("grasps shown", min=1, max=200, step=1, initial_value=max_grasps,
                                        hint="the best N predicted grasps are drawn")
+        gui.add_image(legends.grasp_bar(), label="grasp colours", format="png")
+        gui.add_markdown("predicted grasps: quality 0 (left, red) .. 1 (right, green); best grasp cyan; "
+                         "executed grasp green = success, red = failure")
+        gui.add_image(legends.voxel_bar(), label="voxel colours", format="png")
+        lo, hi = legends.VOXEL_TSDF_RANGE
+        gui.add_markdown(f"near-surface voxels: tsdf {lo:g} (left, just behind the surface) .. {hi:g} "
+                         "(right, in front of it), in truncation units")
 
 
 def _toggle(layers: SceneLayers, name: str, box: Any) -> Callable[[Any], None]:
@@ -122,15 +131,22 @@ class ViewsPanel:
         blank = cm.placeholder(60, 80)
         self.real = gui.add_image(cm.upscale(blank, IMAGE_HEIGHT), label="real depth (this step)", format="png")
         self.imagined = gui.add_image(cm.upscale(blank, IMAGE_HEIGHT), label="imagined depth (candidate)", format="png")
+        self.depth_bar = gui.add_image(legends.depth_bar(0.3, 0.8), label="depth colours", format="png")
+        self.depth_text = gui.add_markdown("")
         self.quality = gui.add_image(cm.upscale(blank, IMAGE_HEIGHT), label="quality map (candidate)", format="png")
-        self.colorbar = gui.add_image(cm.colorbar_rgb("viridis", 256, 12), label="candidate score", format="png")
+        self.quality_bar = gui.add_image(legends.quality_map_bar(), label="quality colours", format="png")
+        self.quality_text = gui.add_markdown("")
+        self.colorbar = gui.add_image(legends.score_bar(), label="candidate score", format="png")
         self.colorbar_text = gui.add_markdown("")
         self.shown: dict[str, Any] = {}
         self._raycasts: dict[tuple[int, int | None], NDArray[np.float32] | None] = {}
         """TSDF ray-casts of candidates without imagined depth, by (id of the step record, candidate)."""
 
-    def show(self, rec: StepRecord, selected: int | None) -> None:
-        """Fill the images for step ``rec`` and candidate ``selected`` (None: the chosen one)."""
+    def show(self, rec: StepRecord, selected: int | None, policy: str | None = None,
+             recoloured: tuple[NDArray[np.float64], str] | None = None) -> None:
+        """Fill the images for step ``rec`` and candidate ``selected`` (None: the chosen one);
+        ``policy`` names the unit of the candidate scores; ``recoloured``: (scores, what) when the
+        frustums show re-scored values instead of the recorded ones."""
         obs = rec.observation
         k = selected if selected is not None else rec.chosen
         cand: CandidateView | None = rec.candidates[k] if k is not None and 0 <= k < len(rec.candidates) else None
@@ -163,78 +179,67 @@ class ViewsPanel:
                 g = np.asarray(cand.extras["gain_image"], np.float32)
                 top = float(g.max()) if g.size and g.max() > 0 else 1.0
                 qmap, map_kind = np.where(g > 0, g / top, np.nan).astype(np.float32), "information gain per ray (scaled)"
-            self.quality.image = cm.quality_rgb(qmap, IMAGE_HEIGHT) if qmap is not None else \
-                cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+            if qmap is not None:
+                box = legends.target_crop(qmap)
+                self.quality.image = cm.quality_rgb(legends.crop(qmap, box), IMAGE_HEIGHT)
+                self.quality_text.content = f"{map_kind} 0 .. 1 · {box.describe()} · dark grey: nothing projects there"
+            else:
+                self.quality.image = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
+                self.quality_text.content = ""
             tag = " (chosen)" if k == rec.chosen else ""
-            lines.append(f"**view {k}{tag}** · score **{cand.score:.4g}**"
+            lines.append(f"**view {k}{tag}** · score **{cand.score:.4g}** ({legends.score_unit(policy)})"
                          + ("" if cand.reachable else " · unreachable"))
             if raycast:
                 lines.append("this policy imagines no depth: shown is the fused TSDF ray-cast from the view")
-            lines.append(f"map: {map_kind}" if qmap is not None else "no quality map for this policy")
+            if qmap is None:
+                lines.append("no quality map for this policy")
             self.shown.update(imagined=imagined is not None and not raycast, raycast=raycast,
                               quality_map=qmap is not None, score=cand.score)
-        lines.append(f"depth colours: {near:.2f} m (blue) .. {far:.2f} m (red)")
+        self.depth_bar.image = legends.depth_bar(near, far)
+        self.depth_text.content = legends.range_caption(near, far, "m (both depth images; dark grey = no return)")
         self.caption.content = "  \n".join(lines)
         if rec.candidates:
-            s = np.array([c.score for c in rec.candidates])
+            s = np.array([c.score for c in rec.candidates]) if recoloured is None else recoloured[0]
             r = np.array([c.reachable for c in rec.candidates])
             lo, hi = cm.score_range(s, r)
-            self.colorbar_text.content = f"frustum colours: score {lo:.3g} (left) .. {hi:.3g} (right); " \
-                                         "magenta = chosen, grey = unreachable"
+            what = "recorded score" if recoloured is None else recoloured[1]
+            self.colorbar_text.content = (f"frustum colours: {what} {legends.range_caption(lo, hi, '')} · "
+                                          f"{legends.score_unit(policy)} · magenta = chosen, grey = unreachable")
         else:
             self.colorbar_text.content = "no candidates at this step"
 
 
-class PlotPanel:
-    """Best grasp quality and the chosen view's score over the steps (uPlot)."""
-
-    def __init__(self, gui: Any) -> None:
-        import viser.uplot as up
-
-        self._up = up
-        x = np.array([0.0, 1.0])
-        self.plot = gui.add_uplot(
-            data=(x, np.zeros(2), np.zeros(2), np.zeros(2)),
-            series=(
-                up.Series(label="step"),
-                up.Series(label="best quality", stroke="#1f77b4", width=2, scale="q"),
-                up.Series(label="q_max", stroke="#999999", width=1, dash=(4.0, 4.0), scale="q"),
-                up.Series(label="chosen score", stroke="#d62728", width=2, scale="s"),
-            ),
-            scales={"x": up.Scale(time=False), "q": up.Scale(range=(0.0, 1.0)), "s": up.Scale(auto=True)},
-            axes=(up.Axis(label="step"), up.Axis(scale="q", label="quality"),
-                  up.Axis(scale="s", side=1, label="score", grid={"show": False})),
-            title="over the episode", aspect=1.4,
-        )
-        self.text = gui.add_markdown("")
-        self.data: tuple[NDArray[np.float64], ...] = ()
-
-    def show(self, ep: ViewerEpisode, current: int) -> None:
-        steps = ep.steps
-        if not steps:
-            return
-        x = np.arange(len(steps), dtype=np.float64)
-        q = np.array([s.best_quality for s in steps], np.float64)
-        qmax = float(ep.start.config.get("loop", {}).get("q_max", 0.95)) if ep.start is not None else 0.95
-        chosen = np.array([s.chosen_view.score if s.chosen_view is not None else np.nan for s in steps], np.float64)
-        if len(x) == 1:  # uPlot needs two points to draw a line
-            x, q, chosen = np.array([0.0, 1.0]), np.repeat(q, 2), np.repeat(chosen, 2)
-        self.data = (x, q, np.full_like(x, qmax), chosen)
-        self.plot.data = self.data
-        s = steps[min(current, len(steps) - 1)]
-        self.text.content = (f"step {s.step}: best quality **{s.best_quality:.3f}**, "
-                             f"stop: `{s.stop_reason.value}`"
-                             + (f", chosen score {s.chosen_view.score:.4g}" if s.chosen_view is not None else ""))
+ELSEWHERE = (
+    "**In Rerun** (`rerun episode.rrd`, or `rerun episode.mcap`): every step's stage timings and "
+    "candidate scores as time series, each candidate's imagined depth and quality map and breyer-ig's "
+    "information-gain image as images. **Here**: the same per-step timings, candidate scores and "
+    "grasp counts (Plot tab), each candidate's maps (Views tab, pick a candidate), the recorded "
+    "configuration (below), and what only the web app does: imagining from any view and re-scoring "
+    "the candidates (Imagine tab).")
 
 
 class SummaryPanel:
-    """Policy, seed, outcome, views, times: one markdown block."""
+    """Policy, seed, outcome, views, times (one markdown block), the recorded configuration and
+    where to find what this app does not show."""
 
     def __init__(self, gui: Any) -> None:
         self.md = gui.add_markdown("")
+        with gui.add_folder("recorded configuration", expand_by_default=False):
+            self.config = gui.add_markdown("")
+        gui.add_markdown(ELSEWHERE)
 
     def show(self, ep: ViewerEpisode) -> None:
         self.md.content = summary_markdown(ep)
+        self.config.content = config_markdown(ep)
+
+
+def config_markdown(ep: ViewerEpisode) -> str:
+    """The recording's run configuration (``EpisodeStart.config``) as indented JSON."""
+    import json
+
+    if ep.start is None or not ep.start.config:
+        return "*no configuration recorded*"
+    return "```\n" + json.dumps(ep.start.config, indent=1, default=str, sort_keys=True) + "\n```"
 
 
 def summary_markdown(ep: ViewerEpisode) -> str:

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from acevis.core.geometry import Bbox, CameraIntrinsics
 from acevis.core.grasp import Grasp
-from acevis.core.records import StepRecord
+from acevis.core.records import EpisodeStart, StepRecord
 
 
 class ScorerUnavailable(RuntimeError):
@@ -81,10 +81,25 @@ class ViewScorer(Protocol):
     unit: str
     """What the score means: "max imagined quality" or "voxels"."""
 
-    def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating]) -> ScoreResult:
+    def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating],
+              start: EpisodeStart | None = None) -> ScoreResult:
         """Score views ``T_world_cam`` (K, 4, 4) (OpenCV axes) on ``rec``'s TSDF for the target in
-        ``bbox``; ``step_key`` identifies the step in caches (e.g. (episode id, step))."""
+        ``bbox``; ``step_key`` identifies the step in caches (e.g. (episode id, step)). ``start``:
+        the recording's first message; a scorer of the recording's own policy takes its settings
+        from the recorded config (see :func:`recorded_policy_config`)."""
         ...
+
+
+def recorded_policy_config(start: EpisodeStart | None, policies: tuple[str, ...]) -> dict[str, Any]:
+    """The recorded ``policy_config`` of ``start`` when its policy is one of ``policies``, else {}."""
+    if start is None or start.policy not in policies or not isinstance(start.config, dict):
+        return {}
+    cfg = start.config.get("policy_config")
+    return dict(cfg) if isinstance(cfg, dict) else {}
+
+
+LEARNED_POLICIES = ("ace-nbv", "ace-nbv-no-geo-ray", "ace-nbv-no-nvs")
+"""Policies whose score is the model's max imagined quality (the ModelScorer's)."""
 
 
 def _poses(T_in: NDArray[np.floating]) -> NDArray[np.float64]:
@@ -99,9 +114,11 @@ class ModelScorer:
     """ACE-NBV imagination (see module docstring).
 
     model: an ``ACENBVModel`` (default: :func:`acevis.core.model.checkpoint.load_model` of the
-    shipped checkpoint, or ``checkpoint``); n_centres: grasp centres sampled in the bbox (the same
-    ones for every query on a step, from a generator seeded by ``seed``); map_hw: (h, w) of the
-    imagined depth and quality maps.
+    shipped checkpoint, or ``checkpoint``); n_centres: grasp centres per view (the same draw for
+    every query on a step, from a generator seeded by ``seed`` + step); map_hw: (h, w) of the
+    imagined depth and quality maps. On a recording of a learned policy, ``n_centres`` and
+    ``centre_sampling`` are the recorded ones (the scores of one query still differ from the
+    recorded scores by the draw of centres: :mod:`acevis.viewer.replay` reproduces those).
     """
 
     name = "ace-nbv"
@@ -109,13 +126,14 @@ class ModelScorer:
 
     def __init__(self, model: Any | None = None, checkpoint: str | Path | None = None, device: str = "cpu",
                  n_centres: int = 512, map_hw: tuple[int, int] = (45, 60), seed: int = 0,
-                 label: str | None = None) -> None:
+                 label: str | None = None, centre_sampling: str = "auto") -> None:
         if model is None:
             model = load_default_model(checkpoint, device)
         self.model = model.eval()
         self.n_centres = int(n_centres)
         self.map_hw = map_hw
         self.seed = int(seed)
+        self.centre_sampling = centre_sampling
         ck = str(getattr(model, "checkpoint_hash", ""))[:10]
         self.label = label or f"ACE-NBV model{f' ({ck})' if ck else ''}"
         self._features: OrderedDict[Any, Any] = OrderedDict()
@@ -133,18 +151,33 @@ class ModelScorer:
             self._features.popitem(last=False)
         return feats, True
 
+    def settings(self, start: EpisodeStart | None = None) -> dict[str, Any]:
+        """``n_centres`` and ``centre_sampling`` for a recording (its own when a learned policy made it)."""
+        rec = recorded_policy_config(start, LEARNED_POLICIES)
+        return {"n_centres": int(rec.get("n_centres", self.n_centres)),
+                "centre_sampling": str(rec.get("centre_sampling", self.centre_sampling))}
+
+    def prepare(self, step_key: Any, rec: StepRecord) -> bool:
+        """Encode ``rec``'s TSDF now (e.g. in the background when a step is shown), so the first
+        query on the step pays only the decoders; True when it was encoded by this call."""
+        with self._lock:
+            return self._encode(step_key, rec)[1]
+
     @torch.no_grad()
-    def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating]) -> ScoreResult:
+    def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating],
+              start: EpisodeStart | None = None) -> ScoreResult:
         from acevis.core.imagine import imagine
 
         T = _poses(T_world_cam)
+        opts = self.settings(start)
         t0 = time.perf_counter()
         with self._lock:
             feats, encoded = self._encode(step_key, rec)
             t1 = time.perf_counter()
             gen = torch.Generator().manual_seed(self.seed + int(rec.step))
-            im = imagine(self.model, feats, bbox, T, rec.observation.intrinsics, n_centres=self.n_centres,
-                         depth_hw=self.map_hw, map_hw=self.map_hw, generator=gen)
+            im = imagine(self.model, feats, bbox, T, rec.observation.intrinsics, n_centres=opts["n_centres"],
+                         depth_hw=self.map_hw, map_hw=self.map_hw, generator=gen,
+                         centre_sampling=opts["centre_sampling"])  # type: ignore[arg-type]
         views = []
         for k in range(len(T)):
             gs = im.grasps(k)
@@ -156,23 +189,35 @@ class ModelScorer:
 
 
 class InformationGainScorer:
-    """Breyer et al.'s information gain (see module docstring); ``downsample`` as the policy's
-    (one ray per downsample x downsample sensor pixels)."""
+    """Breyer et al.'s information gain (see module docstring): one ray per ``downsample`` x
+    ``downsample`` sensor pixels; None = the policy's default (``BreyerIGConfig.downsample``). On a
+    breyer-ig recording the recorded ``downsample`` is used, so its candidates re-score to the
+    recorded gains (the computation is deterministic)."""
 
     name = "breyer-ig"
     unit = "voxels"
     label = "information gain (breyer-ig)"
 
-    def __init__(self, downsample: int = 8) -> None:
+    def __init__(self, downsample: int | None = None) -> None:
+        if downsample is None:
+            from acevis.core.policies.breyer import BreyerIGConfig
+
+            downsample = BreyerIGConfig().downsample
         self.downsample = int(downsample)
 
-    def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating]) -> ScoreResult:
+    def settings(self, start: EpisodeStart | None = None) -> dict[str, Any]:
+        """``downsample`` for a recording (its own when breyer-ig made it)."""
+        return {"downsample": int(recorded_policy_config(start, ("breyer-ig",)).get("downsample", self.downsample))}
+
+    def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating],
+              start: EpisodeStart | None = None) -> ScoreResult:
         from acevis.core.information_gain import information_gain
 
         T = _poses(T_world_cam)
+        ds = self.settings(start)["downsample"]
         t0 = time.perf_counter()
         intr: CameraIntrinsics = rec.observation.intrinsics
-        small = intr.scaled(max(1, intr.width // self.downsample), max(1, intr.height // self.downsample))
+        small = intr.scaled(max(1, intr.width // ds), max(1, intr.height // ds))
         ig = information_gain(rec.tsdf, bbox, T, small, return_images=True, render_depth=True)
         gains = np.asarray(ig.gain, np.float64)
         views = []

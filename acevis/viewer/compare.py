@@ -1,0 +1,157 @@
+"""Two episodes side by side in one 3D scene (e.g. two policies on the same seed), with linked step
+sliders.
+
+The second episode is drawn by its own :class:`~acevis.viewer.layers.SceneLayers` into a
+:class:`PrefixedScene`: every node it adds lands under ``/compare/...``, a frame moved by
+``offset`` (world metres), so the same drawing code shows it beside the first without knowing.
+The compare panel has its own step slider; with "link the step sliders" on (default), moving
+either slider moves the other to the same step (clamped to each episode's length).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+COMPARE_ROOT = "/compare"
+
+
+class PrefixedScene:
+    """A viser scene API whose ``add_*`` and ``get_handle_by_name`` calls put ``prefix`` before
+    every node name; set-up calls that apply to the whole scene (lights, up direction) are no-ops,
+    as the main scene has made them already."""
+
+    def __init__(self, scene: Any, prefix: str) -> None:
+        self._scene = scene
+        self.prefix = prefix.rstrip("/")
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._scene, name)
+        if name.startswith("add_") or name == "get_handle_by_name":
+            def prefixed(node: str, *args: Any, **kwargs: Any) -> Any:
+                return attr(self.prefix + node, *args, **kwargs)
+
+            return prefixed
+        return attr
+
+    def set_up_direction(self, *_a: Any, **_k: Any) -> None:
+        pass
+
+    def configure_default_lights(self, *_a: Any, **_k: Any) -> None:
+        pass
+
+    def add_grid(self, *_a: Any, **_k: Any) -> None:
+        return None  # one ground grid is enough
+
+
+class _InitialCamera:
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    look_at: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class _PrefixedServer:
+    """What :class:`SceneLayers` reads of a server: ``scene`` (prefixed) and ``initial_camera``
+    (the second episode leaves the main camera alone)."""
+
+    def __init__(self, server: Any, prefix: str) -> None:
+        self.scene = PrefixedScene(server.scene, prefix)
+        self.initial_camera = _InitialCamera()
+
+
+class CompareView:
+    """The second episode beside the first (see module docstring).
+
+    ``on_link(step)`` is called when the compare slider moves with the link on (the app moves its
+    own slider). ``offset``: where the second episode's world origin is drawn (metres).
+    """
+
+    def __init__(self, server: Any, gui: Any, on_link: Callable[[int], None],
+                 offset: tuple[float, float, float] = (0.0, 0.75, 0.0), max_grasps: int = 25) -> None:
+        from acevis.viewer.layers import SceneLayers
+
+        self.server = server
+        self.offset = np.asarray(offset, np.float64)
+        self.root = server.scene.add_frame(COMPARE_ROOT, show_axes=False, position=tuple(self.offset),
+                                           visible=False)
+        self.layers = SceneLayers(_PrefixedServer(server, COMPARE_ROOT), max_grasps=max_grasps)  # type: ignore[arg-type]
+        self.on_link = on_link
+        self.episode: Any = None
+        self.step = 0
+        with gui.add_folder("compare side by side", expand_by_default=True):
+            self.text = gui.add_markdown("*no second episode: open one from the Evaluation tab "
+                                         "(compare on this seed) or pass two recordings*")
+            self.slider = gui.add_slider("compare step", min=0, max=1, step=1, initial_value=0, disabled=True,
+                                         hint="the step of the episode on the right")
+            self.link = gui.add_checkbox("link the step sliders", initial_value=True,
+                                         hint="moving one slider moves the other to the same step")
+            self.close_btn = gui.add_button("close the comparison", icon="x", visible=False)
+        self.slider.on_update(self._on_slider)
+        self.close_btn.on_click(lambda _e: self.close())
+        self._label: Any = None
+
+    @property
+    def active(self) -> bool:
+        return self.episode is not None
+
+    def show(self, ep: Any, step: int = 0) -> None:
+        """Draw ``ep`` beside the main episode, at ``step``."""
+        self.episode = ep
+        self.root.visible = True
+        self.layers.show_episode(ep)
+        n = max(ep.n_steps, 1)
+        self.slider.max = max(n - 1, 1)
+        self.slider.disabled = n <= 1
+        self.close_btn.visible = True
+        if ep.start is not None:
+            c = ep.start.setup.target_bbox.center
+            self._label = self.server.scene.add_label(
+                f"{COMPARE_ROOT}/title", ep.label, position=tuple(np.asarray(c) + np.array([0.0, 0.0, 0.22])),
+                font_screen_scale=0.9)
+        self.set_step(step)
+
+    def set_step(self, i: int) -> None:
+        """Show step ``i`` (clamped) of the compared episode."""
+        if self.episode is None or not self.episode.steps:
+            return
+        i = max(0, min(int(i), self.episode.n_steps - 1))
+        self.step = i
+        if int(self.slider.value) != i:
+            self.slider.value = i
+        self.layers.show_step(self.episode, i)
+        rec = self.episode.steps[i]
+        self.text.content = (f"right: **{self.episode.label}** · step **{i}** of 0–{self.episode.n_steps - 1} · "
+                             f"best quality {rec.best_quality:.3f} · `{rec.stop_reason.value}`"
+                             + (f" · outcome **{self.episode.end.outcome.value}**"
+                                if self.episode.end is not None and i == self.episode.n_steps - 1 else ""))
+
+    def follow(self, main_step: int) -> None:
+        """The main slider moved to ``main_step``: follow it when linked."""
+        if self.active and bool(self.link.value) and main_step != self.step:
+            self.set_step(main_step)
+
+    def _on_slider(self, _event: Any) -> None:
+        i = int(self.slider.value)
+        if not self.active or i == self.step:
+            return
+        self.set_step(i)
+        if bool(self.link.value):
+            self.on_link(i)
+
+    def close(self) -> None:
+        """Remove the second episode from the scene."""
+        self.episode = None
+        for name in self.layers.roots:
+            self.layers._clear(name)
+        self.root.visible = False
+        if self._label is not None:
+            self._label.remove()
+            self._label = None
+        self.close_btn.visible = False
+        self.slider.disabled = True
+        self.text.content = "*comparison closed*"
+
+    def scene_offset(self) -> NDArray[np.float64]:
+        return self.offset.copy()

@@ -1,0 +1,60 @@
+"""What the Evaluation tab's clicks do to the app: open a row's recording as an episode (once;
+again it is just shown), re-run a row with logging, and put two rows side by side."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from acevis.viewer.eval_panel import EvalPanel
+from acevis.viewer.evaluation import EvalFolder, EvalRow
+
+
+class EvalLinks:
+    """The Evaluation tab of ``app`` on ``folder`` (see module docstring); ``factories``:
+    ``source_factory`` / ``policy_factory`` for re-runs (default: from config.json)."""
+
+    def __init__(self, app: Any, gui: Any, folder: EvalFolder, factories: dict[str, Any]) -> None:
+        self.app = app
+        self.folder = folder
+        self.factories = factories
+        self._opened: dict[Path, Any] = {}
+        self.last_rerun: Any = None
+        self.panel = EvalPanel(gui, folder, self.open_row, self.rerun, self.compare)
+
+    def episode_of(self, row: EvalRow) -> Any:
+        """The :class:`~acevis.viewer.episodes.ViewerEpisode` of ``row``'s recording (loaded once)."""
+        from acevis.viewer.episodes import load_recording
+
+        if row.recording is None:
+            raise ValueError(f"{row.policy} seed {row.seed} has no recording")
+        path = row.recording.resolve()
+        if path not in self._opened:
+            ep = load_recording(path)
+            ep.label = f"{row.policy} · seed {row.seed} · {row.outcome} (row {row.index})"
+            self._opened[path] = ep
+        return self._opened[path]
+
+    def open_row(self, row: EvalRow) -> None:
+        """Show ``row``'s episode (adding it to the recording dropdown the first time)."""
+        ep = self.episode_of(row)
+        app = self.app
+        if ep in app.episodes:
+            app.set_episode(app.episodes.index(ep))
+        else:
+            app.add_episode(ep, show=True)
+
+    def rerun(self, row: EvalRow) -> str:
+        """Re-run ``row`` with logging; returns what happened (shown in the panel)."""
+        from acevis.viewer.rerun_episode import rerun
+
+        res = rerun(self.folder, row, self.factories.get("source_factory"), self.factories.get("policy_factory"))
+        self.last_rerun = res
+        return res.describe(row)
+
+    def compare(self, a: EvalRow, b: EvalRow) -> None:
+        """``a``'s episode as the main one, ``b``'s beside it, step sliders linked."""
+        self.open_row(a)
+        app = self.app
+        app.compare.show(self.episode_of(b), app.state.step)
+        app.frame(app.episode)

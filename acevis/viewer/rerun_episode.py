@@ -1,0 +1,104 @@
+"""Re-running one episode of an evaluation with logging, so an episode ``--log none|failures`` did
+not record can be replayed: the evaluation's own worker (:class:`acevis.eval.worker.EpisodeWorker`,
+the code ``acevis eval`` runs), configured from the folder's ``config.json``, runs that (policy,
+seed) once more with ``log="all"`` and writes ``episodes/<policy>-seed<k>/episode.mcap`` where the
+evaluation would have. Runs are seeded, so the re-run is the same episode when the code, the
+checkpoint and the machine's libraries are the same; :class:`RerunResult` says whether its
+outcome and views match the row in ``episodes.csv``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from acevis.viewer.evaluation import EvalFolder, EvalRow
+
+
+class RerunError(RuntimeError):
+    """The episode cannot be re-run here (no config.json, an unknown policy or source)."""
+
+
+@dataclass
+class RerunResult:
+    """The recording written, the worker's new row and whether it agrees with the recorded one."""
+
+    recording: Path
+    row: dict[str, Any]
+    same_outcome: bool
+    same_views: bool
+
+    def describe(self, old: EvalRow) -> str:
+        new = f"{self.row.get('outcome')}, {self.row.get('n_views')} views"
+        if self.same_outcome and self.same_views:
+            return f"re-run reproduced the evaluation's episode ({new})"
+        return (f"re-run gave {new}; the evaluation recorded {old.outcome}, {old.n_views} views: not the same "
+                "episode (another commit, checkpoint or library version?)")
+
+
+def worker_spec(folder: EvalFolder, policy: str, source_factory: Any = None, policy_factory: Any = None) -> Any:
+    """The :class:`~acevis.eval.worker.WorkerSpec` of ``folder``'s evaluation for ``policy``, logging
+    every episode as MCAP into the folder (``source_factory``/``policy_factory``: as
+    :func:`acevis.eval.runner.evaluate` takes them; default: from config.json)."""
+    from acevis.config import config_to_dict
+    from acevis.core.loop import LoopConfig
+    from acevis.core.policies import UnknownPolicyError, get_spec
+    from acevis.eval.worker import WorkerSpec, default_policy_factory
+    from acevis.viewer.replay import ReplayUnavailable, config_from_record
+
+    ident = folder.config.get("identity")
+    if not isinstance(ident, dict):
+        raise RerunError(f"{folder.path}: config.json has no 'identity' (needed to re-run an episode)")
+    pol = ident.get("policies", {}).get(policy)
+    if pol is None:
+        raise RerunError(f"{folder.path}: config.json does not describe policy {policy!r}")
+    try:
+        cfg, _ = config_from_record(get_spec(policy).config_cls, pol.get("config") or {})
+        loop, _ = config_from_record(LoopConfig, ident.get("loop") or {})
+    except (UnknownPolicyError, ReplayUnavailable) as e:
+        raise RerunError(f"{policy}: {e}") from e
+    if source_factory is None:
+        source_factory = _source_factory(str(ident.get("source", "sim")), ident.get("source_config"))
+    return WorkerSpec(
+        source_factory=source_factory, policy_configs={policy: cfg}, loop=loop, out_dir=str(folder.path),
+        log="all", log_format="mcap", policy_factory=policy_factory or default_policy_factory,
+        run_configs={policy: {"command": "view: re-run of an eval episode", "policy": policy,
+                              "loop": config_to_dict(loop), "policy_config": config_to_dict(cfg),
+                              "source": ident.get("source"), "sim": ident.get("source_config"),
+                              "eval_dir": str(folder.path)}})
+
+
+def _source_factory(source: str, source_config: dict[str, Any] | None) -> Any:
+    if source == "sim":
+        from acevis.eval.worker import SimSourceFactory
+        from acevis.sim.config import SimConfig
+        from acevis.viewer.replay import config_from_record
+
+        return SimSourceFactory(config_from_record(SimConfig, source_config or {})[0])
+    from acevis.commands.evaluate import _import_factory
+
+    try:
+        return _import_factory(source)
+    except ValueError as e:
+        raise RerunError(f"the evaluation's source {source!r} cannot be rebuilt here: {e}") from e
+
+
+def rerun(folder: EvalFolder, row: EvalRow, source_factory: Any = None, policy_factory: Any = None) -> RerunResult:
+    """Run ``row``'s (policy, seed) again with logging (see module docstring); the row's
+    ``recording`` then points at the new ``episode.mcap``."""
+    from acevis.eval.worker import EpisodeTask
+
+    spec = worker_spec(folder, row.policy, source_factory, policy_factory)
+    worker = spec.make_worker()
+    try:
+        new = worker.run(EpisodeTask(row.policy, row.seed, row.episode))
+    finally:
+        worker.close()
+    if new.get("outcome") == "error":
+        raise RerunError(f"the re-run of {row.policy} seed {row.seed} failed: {new.get('error')}")
+    folder.refresh_recording(row)
+    if row.recording is None:
+        raise RerunError(f"the re-run wrote no recording under {folder.path / 'episodes' / row.folder_name}")
+    return RerunResult(row.recording, new, new.get("outcome") == row.outcome,
+                       int(new.get("n_views", -1)) == row.n_views)

@@ -1,0 +1,135 @@
+"""The web app on an `acevis eval` folder, without a browser: reading the folder, filtering,
+sorting and paging (also on a 400 x 8 folder), finding recordings, re-running an unrecorded
+episode with the evaluation's own worker, and the app's Evaluation tab opening and comparing rows."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import pytest
+from browser import free_port, untrained_model_scorer
+from test_eval_fixtures import SeededSource, policy_factory
+
+from acevis.core.loop import LoopConfig
+from acevis.eval.runner import evaluate
+from acevis.eval.spec import EvalConfig
+from acevis.eval.store import COLUMNS
+from acevis.viewer.evaluation import EvalFolder, EvalFolderError, is_eval_folder, parse_filter
+
+POLICIES = ["fixed-traj", "breyer-ig"]
+
+
+@pytest.fixture(scope="module")
+def eval_dir(tmp_path_factory):
+    """A small real evaluation (analytic scenes, deterministic detector): failures recorded."""
+    out = tmp_path_factory.mktemp("eval")
+    cfg = EvalConfig(policies=list(POLICIES), episodes=4, workers=0, loop=LoopConfig(t_max=3), log="failures",
+                     source="test_eval_fixtures:SeededSource")
+    evaluate(cfg, out, source_factory=SeededSource, policy_factory=policy_factory, progress=False)
+    return out
+
+
+def synthetic_csv(path, n_seeds: int = 400, policies: tuple[str, ...] = tuple(f"policy-{k}" for k in range(8))) -> None:
+    """An episodes.csv of n_seeds x len(policies) rows with varied outcomes (no recordings)."""
+    outcomes = ("success", "failure", "aborted", "success")
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(COLUMNS))
+        w.writeheader()
+        for s in range(n_seeds):
+            for j, p in enumerate(policies):
+                w.writerow({"policy": p, "seed": 1000000 + s, "episode": s, "outcome": outcomes[(s + j) % 4],
+                            "success": int(outcomes[(s + j) % 4] == "success"), "n_views": 1 + (s * 7 + j) % 8,
+                            "best_quality": round(0.5 + ((s * 13 + j) % 50) / 100, 3),
+                            "episode_time": 1.0 + (s % 10) / 3, "stop_reason": "max_views"})
+
+
+def test_a_400_by_8_folder_loads_once_and_pages(tmp_path):
+    synthetic_csv(tmp_path / "episodes.csv")
+    assert is_eval_folder(tmp_path) and not is_eval_folder(tmp_path / "episodes.csv")
+    folder = EvalFolder(tmp_path)
+    assert len(folder.rows) == 3200 and len(folder.policies) == 8
+    page = folder.query("policy-3 failures", sort="best quality", descending=True, page=0, page_size=15)
+    want = [r for r in folder.rows if r.policy == "policy-3" and r.outcome == "failure"]
+    assert page.total == len(want) == 100 and len(page.rows) == 15 and page.pages == math.ceil(100 / 15)
+    q = [r.best_quality for r in page.rows]
+    assert q == sorted(q, reverse=True) and q[0] == max(r.best_quality for r in want)
+    last = folder.query("policy-3 failures", sort="best quality", descending=True, page=99, page_size=15)
+    assert last.page == last.pages - 1 and len(last.rows) == 100 - 15 * (last.pages - 1)  # clamped to the last page
+    # the GUI holds one page whatever the folder's size: the work per page is bounded by design
+    assert all(len(folder.query(page=k).rows) <= 15 for k in (0, 100, 213))
+
+
+def test_filter_words(tmp_path):
+    f = parse_filter("ace-nbv failures views>=3 1000003", ["ace-nbv", "ace-nbv-no-nvs", "breyer-ig"])
+    assert f.policies == {"ace-nbv"} and f.outcomes == {"failure"} and not f.problems  # exact name, not the ablation
+    assert ("n_views", ">=", 3.0) in f.compares and ("seed", "=", 1000003.0) in f.compares
+    g = parse_filter("nbv aborted errors frobnicate", ["ace-nbv", "breyer-ig"])
+    assert g.policies == {"ace-nbv"} and g.outcomes == {"aborted", "error"}
+    assert len(g.problems) == 1 and "'frobnicate'" in g.problems[0]
+
+
+def test_the_folder_errors_name_the_file(tmp_path):
+    with pytest.raises(EvalFolderError, match="no episodes.csv"):
+        EvalFolder(tmp_path)
+    (tmp_path / "episodes.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(EvalFolderError, match="not an acevis episodes.csv"):
+        EvalFolder(tmp_path)
+
+
+def test_a_real_evaluation_folder_finds_its_recordings(eval_dir):
+    folder = EvalFolder(eval_dir)
+    assert folder.policies == POLICIES and len(folder.rows) == 8
+    assert folder.plots and "Evaluation results" in folder.table_md
+    for r in folder.rows:  # --log failures: exactly the episodes that did not succeed are recorded
+        assert (r.recording is not None) == (r.outcome != "success"), (r.policy, r.seed, r.outcome)
+        if r.recording is not None:
+            assert r.recording.name == "episode.mcap" and r.recording.parent.name == f"{r.policy}-seed{r.seed}"
+    assert {r.policy for r in folder.same_seed(folder.rows[0])} == {"breyer-ig"}
+
+
+def test_an_unrecorded_episode_is_rerun_with_logging_and_reproduces(eval_dir):
+    from acevis.viewer.episodes import load_recording
+    from acevis.viewer.rerun_episode import rerun
+
+    folder = EvalFolder(eval_dir)
+    row = next((r for r in folder.rows if r.recording is None), None)
+    assert row is not None, "every episode failed: the fixture needs a success"
+    res = rerun(folder, row, policy_factory=policy_factory)  # the source comes from config.json (--source)
+    assert res.same_outcome and res.same_views, res.describe(row)
+    assert row.recording == eval_dir / "episodes" / row.folder_name / "episode.mcap"
+    ep = load_recording(row.recording)
+    assert ep.n_steps == row.n_views and ep.end.outcome.value == row.outcome
+    assert ep.start.setup.seed == row.seed and ep.start.config["seed"] == row.seed
+    again = EvalFolder(eval_dir)  # a new look at the folder finds it
+    assert next(r for r in again.rows if (r.policy, r.seed) == (row.policy, row.seed)).recording is not None
+
+
+def test_the_evaluation_tab_opens_rows_and_compares_two_policies(eval_dir):
+    from acevis.viewer.app import ViewerApp
+
+    folder = EvalFolder(eval_dir)
+    app = ViewerApp([], port=free_port(), scorers=[untrained_model_scorer()], warm_up=False, evaluation=folder,
+                    eval_factories={"policy_factory": policy_factory})
+    try:
+        panel = app.evaluation.panel
+        recorded = next(r for r in folder.rows if r.recording is not None)
+        panel.filter.value = recorded.policy
+        page = panel.page
+        assert page.total == 4 and all(r.policy == recorded.policy for r in page.rows)
+        shown = [b.label for b in panel.buttons if b.visible]
+        assert len(shown) == 4 and all(lbl.startswith(f"{recorded.policy} · ") for lbl in shown)
+        assert any(lbl.endswith("▶ replay") for lbl in shown)
+        row = next(r for r in page.rows if r.recording is not None)
+        panel.click(row, wait=True)
+        assert app.episode is not None and app.episode.start.setup.seed == row.seed, panel.last_action
+        assert app.episode.label.startswith(f"{row.policy} · seed {row.seed}")
+        other = folder.same_seed(row)[0]  # recorded or not: the comparison re-runs what is missing
+        panel.compare_with.value = f"{other.policy} ({other.outcome})"
+        panel._in_background(panel._do_compare, wait=True)
+        assert app.compare.active and app.compare.episode.start.policy == other.policy, panel.last_action
+        app.set_step(1)  # linked sliders: the right-hand episode follows (clamped to its length)
+        assert app.compare.step == min(1, app.compare.episode.n_steps - 1)
+        assert app.server.scene.get_handle_by_name("/compare/tsdf_mesh/surface") is not None
+    finally:
+        app.close()
