@@ -114,7 +114,10 @@ def test_frames_without_tf_at_their_stamp_are_skipped_and_counted(obs, tmp_path,
     assert np.allclose(loose.recorded_views()[5], POSES[5], atol=1e-9)  # held from its one sample
     with pytest.raises(BagError, match=r"no depth frame has a camera pose: .*within 0.050 s"):
         BagSource(_staged_bag(tmp_path / "none", obs, {0: 5.0}), BBOX)
-    with pytest.raises(BagError, match="tf_tolerance_s must be a finite number >= 0"):
+    with pytest.raises(
+        BagError,
+        match=r"the tf tolerance \(tf_tolerance_s, --tf-tolerance\) must be a finite number of seconds >= 0",
+    ):
         BagSource(bag, BBOX, tf_tolerance_s=-1.0)
 
 
@@ -167,12 +170,20 @@ def test_named_topics_db3_files_and_clear_errors(obs, tmp_path):
         f"{tmp_path / 'bogus'}: {RAW}/compressedDepth frame 0: field format='16UC1; compressedDepth jpeg': unknown "
         "compressed depth format"
     )
+    for mode in ("file", "message"):  # rosbag2's zstd compression of the .db3, or of each message
+        with RosbagsWriter(tmp_path / mode, depth_format="16UC1", compression=mode) as w:
+            w.tf("panda_link0", "camera_depth_optical_frame", obs[1].T_world_cam, 1)
+            w.camera_info(INTR, 1)
+            w.depth(obs[1].depth, 1)
+        assert any(p.name.endswith(".db3.zstd") for p in (tmp_path / mode).iterdir()) == (mode == "file")
+        assert np.array_equal(BagSource(tmp_path / mode, BBOX).depth(0), obs[1].depth)
     (tmp_path / "empty").mkdir()
     with pytest.raises(BagError, match="a folder without .mcap or .db3 files"):
         BagSource(tmp_path / "empty", BBOX)
 
 
 @pytest.mark.sim
+@pytest.mark.slow  # the first SAPIEN render of a process (shader compile) dominates
 def test_a_simulated_episode_through_every_compressed_format(tmp_path):
     """SAPIEN views (the initial view and reachable candidates) in a raw bag, converted to sqlite3 +
     compressedDepth PNG and RVL by rosbags: the same poses, the same TSDF."""

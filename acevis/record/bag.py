@@ -36,7 +36,8 @@ class BagTopics:
     """Topic and frame names of a recorded session (defaults: RealSense on a Franka Panda)."""
 
     depth_topic: str = "/camera/depth/image_rect_raw"
-    """sensor_msgs/Image depth topic (16UC1 millimetres or 32FC1 metres)."""
+    """Depth topic: sensor_msgs/Image (16UC1 millimetres or 32FC1 metres) or CompressedImage
+    (image_transport compressedDepth); when it was not recorded, ``<depth_topic>/compressedDepth`` is read."""
     info_topic: str = "/camera/depth/camera_info"
     """sensor_msgs/CameraInfo of the depth camera."""
     tf_topic: str = "/tf"

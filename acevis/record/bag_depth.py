@@ -97,10 +97,11 @@ def depth_metres(
             raw = decode_compressed_depth(bytes(msg.data), fmt)
         except DepthCodecError as e:
             raise DepthMessageError(f"{where}: field format={str(msg.format)!r}: {e}") from e
-        if fmt.bits == 16:
-            d = (raw.astype(np.float64) * depth_scale).astype(np.float32)
-        else:
-            d = raw
+        d = (
+            (raw.astype(np.float64) * depth_scale).astype(np.float32)
+            if fmt.bits == 16
+            else raw.astype(np.float32)
+        )
         h, w = d.shape
     else:
         d = _image_metres(msg, depth_scale, where)

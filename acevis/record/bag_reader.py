@@ -166,9 +166,14 @@ def _read_mcap(path: Path, files: list[Path], wanted: set[str] | None, allow_tru
         sch = schemas[topic]
         if ch.message_encoding == "cdr" and sch is not None and (wanted is None or topic in wanted):
             try:
-                out._decoders[topic] = factory.decoder_for("cdr", sch)
-            except Exception as e:  # a schema mcap_ros2 cannot parse: named when the topic is used
+                fn = factory.decoder_for("cdr", sch)
+            except (
+                Exception
+            ) as e:  # a schema mcap_ros2 cannot parse: reported as undecodable when the topic is used
+                fn = None
                 out.problem = out.problem or f"{topic}: message definition does not parse ({e})"
+            if fn is not None:
+                out._decoders[topic] = fn
     return out
 
 

@@ -38,7 +38,8 @@ RAW_FORMATS = ("16UC1", "32FC1")
 
 class RosbagsWriter:
     """A rosbag2 folder being written (``storage``: "sqlite3" or "mcap"); ``depth_format``: one of
-    :data:`RAW_FORMATS` or a compressedDepth format string. Use as a context manager."""
+    :data:`RAW_FORMATS` or a compressedDepth format string; ``compression``: rosbag2's zstd
+    compression of each "file" or each "message", or "none". Use as a context manager."""
 
     def __init__(
         self,
@@ -47,12 +48,20 @@ class RosbagsWriter:
         storage: str = "sqlite3",
         depth_format: str = "16UC1",
         topics: BagTopics | None = None,
+        compression: str = "none",
     ) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
 
         if storage not in ("sqlite3", "mcap"):
             raise ValueError(f"storage must be sqlite3 or mcap, got {storage!r}")
+        modes = {
+            "none": CompressionMode.NONE,
+            "file": CompressionMode.FILE,
+            "message": CompressionMode.MESSAGE,
+        }
+        if compression not in modes:
+            raise ValueError(f"compression must be none, file or message, got {compression!r}")
         self.tp = topics or BagTopics()
         self.compressed = depth_format not in RAW_FORMATS
         self.format = parse_format(depth_format) if self.compressed else None
@@ -64,6 +73,7 @@ class RosbagsWriter:
         self.ts = get_typestore(Stores.ROS2_HUMBLE)
         plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
         self.writer = Writer(self.path, version=8, storage_plugin=plugin)
+        self.writer.set_compression(modes[compression], CompressionFormat.ZSTD)
         self.writer.open()
         self._conns: dict[str, Any] = {}
 

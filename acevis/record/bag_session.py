@@ -161,7 +161,7 @@ def load_session(
                 f"unknown; topics present: {present}",
             )
         )
-    expected = {
+    expected: dict[str, tuple[str, ...]] = {
         tp.info_topic: ("sensor_msgs/msg/CameraInfo",),
         tp.tf_topic: ("tf2_msgs/msg/TFMessage",),
         tp.tf_static_topic: ("tf2_msgs/msg/TFMessage",),
@@ -207,8 +207,8 @@ def _read_messages(s: BagSession, usable: set[str]) -> None:
                     s.tf.add(
                         tr.header.frame_id,
                         tr.child_frame_id,
-                        [t.x, t.y, t.z],
-                        [q.x, q.y, q.z, q.w],
+                        np.array([t.x, t.y, t.z], np.float64),
+                        np.array([q.x, q.y, q.z, q.w], np.float64),
                         _stamp_ns(tr.header, m.log_time),
                         static,
                     )

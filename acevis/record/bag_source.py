@@ -108,7 +108,8 @@ class BagSource:
     def _load(self, min_t: float, min_r: float, max_frames: int | None, allow_truncated: bool) -> None:
         if self.tf_tolerance_s < 0 or not np.isfinite(self.tf_tolerance_s):
             raise BagError(
-                f"{self.path}: tf_tolerance_s must be a finite number >= 0, got {self.tf_tolerance_s!r}"
+                f"{self.path}: the tf tolerance (tf_tolerance_s, --tf-tolerance) must be a finite number of seconds "
+                f">= 0, got {self.tf_tolerance_s!r}"
             )
         s = load_session(self.path, self.topics, tf_tolerance_s=self.tf_tolerance_s)
         for f in s.blocking:

@@ -149,9 +149,9 @@ def _vle_nibbles(values: NDArray[np.int64]) -> NDArray[np.uint8]:
         n_nib += (values >> (3 * j)) > 0
     owner = np.repeat(np.arange(len(values)), n_nib)
     first = np.cumsum(n_nib) - n_nib
-    j = np.arange(len(owner)) - first[owner]
-    nib = (values[owner] >> (3 * j)) & 7
-    nib |= np.where(j < n_nib[owner] - 1, 8, 0)
+    pos = np.arange(len(owner)) - first[owner]
+    nib = (values[owner] >> (3 * pos)) & 7
+    nib |= np.where(pos < n_nib[owner] - 1, 8, 0)
     return nib.astype(np.uint8)
 
 
@@ -207,7 +207,7 @@ def decode_rvl(data: bytes, n_pixels: int) -> NDArray[np.uint16]:
     cs = np.cumsum((nib[:n] & 7).astype(np.int64) << (3 * j))
     vals = cs[ends]
     vals[1:] -= cs[ends[:-1]]
-    vl = memoryview(vals)  # fast scalar reads for the walk below
+    vl = memoryview(np.ascontiguousarray(vals).data)  # fast scalar reads for the walk below
     heads: list[int] = []  # value index of every (zero run, non-zero run) header
     p = done = 0
     try:
@@ -289,7 +289,7 @@ def encode_compressed_depth(
     f = fmt if isinstance(fmt, CompressedDepthFormat) else parse_format(fmt)
     if f.bits == 32:
         qa, qb = quantisation_params(depth_max, depth_quantization)
-        values = quantise_inverse_depth(image, qa, qb, depth_max)
+        values = quantise_inverse_depth(np.asarray(image, np.float32), qa, qb, depth_max)
     else:
         qa = qb = 0.0
         values = np.asarray(image).astype(np.uint16, copy=True)
