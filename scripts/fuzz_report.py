@@ -44,6 +44,20 @@ WHAT = {
               "MCAP must hold exactly the finished steps, the RRD must pass rerun rrd verify)",
 }
 
+FOUND = [
+    "checkpoints: torch's refusal of a code-carrying pickle (and other torch errors) came through as a "
+    "multi-line message (24 unclear errors); now one line, 'refused: it holds pickled objects other than tensors'",
+    "checkpoints: a config with a negative count, weights whose shapes do not fit the config (with a matching "
+    "hash) and a malformed calibration were returned by load_checkpoint/read_metadata as good (5 silent); now "
+    "checked on load, naming the field",
+    "cli: `acevis view --port -5` / `--port 70000` printed a traceback from viser's server thread and then hung; "
+    "`acevis run --view --port 70000` likewise; now 'expected a port number 0-65535'",
+    "cli: `acevis export-bag --seed -1` started the simulator and ended in a numpy traceback; now rejected by "
+    "argparse",
+    "mcap (before this suite): issue 11 measured 3 of 20 seeded byte flips of the sample episode loading as "
+    "valid; the CRC checks of commit 21c5b52 fixed that, and this suite finds 0 of 25",
+]
+
 
 def _commit() -> str:
     try:
@@ -137,6 +151,7 @@ def render(outcomes: list[F.Outcome], orphans: tuple[int, int] | None, total: fl
     ]
     if bad:
         lines += ["## Failures", "", *[f"- {o.group} / {o.case}: {o.kind}: {o.detail}" for o in bad], ""]
+    lines += ["## Found when the suite was first run (fixed since)", "", *[f"- {f}" for f in FOUND], ""]
     return "\n".join(lines)
 
 
