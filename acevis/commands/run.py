@@ -183,9 +183,11 @@ def main(args: argparse.Namespace) -> int:
             f"best q {rec.best_quality:.2f}, {rec.stop_reason.value}"
         )
 
+    from acevis.record.bag_reader import BagError  # a recorded frame that does not decode, found mid-episode
+
     try:
         result = run_episode(source, policy, args.seed, sinks, loop_cfg, run_config, provenance(), on_step)
-    except UnreachableViewError as e:
+    except (UnreachableViewError, BagError) as e:
         status.stop()
         print(f"acevis run: {e}", file=sys.stderr)
         return 1
