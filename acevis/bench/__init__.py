@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 AREAS: dict[str, str] = {
@@ -58,3 +59,17 @@ def time_samples(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) ->
 def time_call(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> float:
     """Median wall time of ``fn()`` in seconds over ``repeat`` runs after ``warmup`` runs."""
     return statistics.median(time_samples(fn, repeat, warmup))
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with ``n`` torch CPU threads (a benchmark's own setting: ``acevis bench`` is the
+    entry point), then restore the count it had before."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(n)))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -16,18 +16,15 @@ AREA = "datagen"
 
 
 def run(opts: BenchOptions) -> list[BenchResult]:
+    from acevis.bench import torch_threads
     from acevis.bench.model import _matmul_gflops
     from acevis.train.datagen import DatagenConfig, run_datagen
 
     cores = os.cpu_count() or 1
     n1, n2 = (1, 2) if opts.quick else (2, 2 * cores)
     out: list[BenchResult] = []
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    mm = _matmul_gflops(4)
-    torch.set_num_threads(threads)
+    with torch_threads(1):
+        mm = _matmul_gflops(4)
     with tempfile.TemporaryDirectory(prefix="acevis-bench-datagen-") as tmp:
         cfg = DatagenConfig(scenes=n1, seed=900000, scenes_per_shard=1)
         t0 = time.perf_counter()

@@ -74,8 +74,7 @@ def recording_cost(policies: list[str], episodes: int, seed_base: int, folder: P
     """Paired, in-process: CPU seconds of the episodes themselves and of writing their
     recordings afterwards (the same records, unthreaded), per format. Less noisy than comparing
     two evaluations: the same episodes, measured back to back in one process."""
-    import torch
-
+    from acevis.bench import torch_threads
     from acevis.core.loop import LoopConfig, run_episode
     from acevis.core.policies import make_policy
     from acevis.core.protocols import ListSink
@@ -83,28 +82,28 @@ def recording_cost(policies: list[str], episodes: int, seed_base: int, folder: P
     from acevis.sim import SimSource
     from acevis.sim.config import SimConfig
 
-    torch.set_num_threads(1)
-    warm_up_recording()
-    src = SimSource(SimConfig())
-    out = {"episode": 0.0, "both": 0.0, "mcap": 0.0, "rrd": 0.0, "n": 0.0}
-    try:
-        src.observe(src.reset(0).T_world_cam0)  # warm-up (shader compile)
-        for name in policies:
-            policy = make_policy(name)
-            for i in range(episodes):
-                buf = ListSink()
-                c0 = time.process_time()
-                run_episode(src, policy, seed_base + i, buf, LoopConfig())
-                out["episode"] += time.process_time() - c0
-                for fmt in ("both", "mcap", "rrd"):
+    with torch_threads(1):  # episodes and writers on one torch thread
+        warm_up_recording()
+        src = SimSource(SimConfig())
+        out = {"episode": 0.0, "both": 0.0, "mcap": 0.0, "rrd": 0.0, "n": 0.0}
+        try:
+            src.observe(src.reset(0).T_world_cam0)  # warm-up (shader compile)
+            for name in policies:
+                policy = make_policy(name)
+                for i in range(episodes):
+                    buf = ListSink()
                     c0 = time.process_time()
-                    sink = make_episode_sinks(folder / f"{fmt}-{name}-{i}", threaded=False, fmt=fmt)
-                    buf.replay_into(sink)
-                    sink.close()
-                    out[fmt] += time.process_time() - c0
-                out["n"] += 1
-    finally:
-        src.close()
+                    run_episode(src, policy, seed_base + i, buf, LoopConfig())
+                    out["episode"] += time.process_time() - c0
+                    for fmt in ("both", "mcap", "rrd"):
+                        c0 = time.process_time()
+                        sink = make_episode_sinks(folder / f"{fmt}-{name}-{i}", threaded=False, fmt=fmt)
+                        buf.replay_into(sink)
+                        sink.close()
+                        out[fmt] += time.process_time() - c0
+                    out["n"] += 1
+        finally:
+            src.close()
     return out
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from acevis.bench import BenchOptions, BenchResult, time_samples
+from acevis.bench import BenchOptions, BenchResult, time_samples, torch_threads
 
 
 def _times(fn, repeat: int, warmup: int = 1) -> tuple[float, float]:
@@ -73,51 +73,50 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     out: list[BenchResult] = []
     default_threads = torch.get_num_threads()
     for threads in sorted({1, default_threads}):
-        torch.set_num_threads(threads)
-        tag = f"{threads} thread{'s' if threads > 1 else ''}"
-        with torch.no_grad():
-            feats = encode_volume(model, vol)
-            t_enc, b_enc = _times(lambda: encode_volume(model, vol), repeat=rep)
+        with torch_threads(threads):
+            tag = f"{threads} thread{'s' if threads > 1 else ''}"
+            with torch.no_grad():
+                feats = encode_volume(model, vol)
+                t_enc, b_enc = _times(lambda: encode_volume(model, vol), repeat=rep)
 
-            def batched(depth, feats=feats):
-                feats.sdf_grid = None  # the depth grid is decoded anew every step, count it
-                return imagine(model, feats, bbox, views, intr, depth_hw=(30, 40) if depth else None, centres=centres)
+                def batched(depth, feats=feats):
+                    feats.sdf_grid = None  # the depth grid is decoded anew every step, count it
+                    return imagine(model, feats, bbox, views, intr, depth_hw=(30, 40) if depth else None, centres=centres)
 
-            def per_view(depth, feats=feats):
-                feats.sdf_grid = None
-                for k in range(K):
-                    if depth:
-                        feats.sdf_grid = None
-                    imagine(model, feats, bbox, views[k : k + 1], intr, depth_hw=(30, 40) if depth else None,
-                            centres=centres)
+                def per_view(depth, feats=feats):
+                    feats.sdf_grid = None
+                    for k in range(K):
+                        if depth:
+                            feats.sdf_grid = None
+                        imagine(model, feats, bbox, views[k : k + 1], intr, depth_hw=(30, 40) if depth else None,
+                                centres=centres)
 
-            t_b0, b_b0 = _times(lambda: batched(False), repeat=rep)
-            t_b1, b_b1 = _times(lambda: batched(True), repeat=rep)
-            t_v0, b_v0 = _times(lambda: per_view(False), repeat=max(2, rep // 3))
-            t_v1, b_v1 = _times(lambda: per_view(True), repeat=max(2, rep // 3))
-        mm = _matmul_gflops(rep * 2)
-        n_rays = K * 30 * 40
-        samples = cfg.n_uniform_infer + cfg.n_up_steps_infer * cfg.n_importance_infer
-        fl0 = model_flops(cfg, K * N)
-        G = cfg.resolution
-        fl1 = fl0 + model_flops(cfg, 0, n_depth_points=G**3) + n_rays * samples * 16.0  # grid decode + trilinear
-        g0, g1 = fl0 / b_b0 / 1e9, fl1 / b_b1 / 1e9
-        med = "median {:.1f} ms over {} runs"
-        out += [
-            BenchResult("model", f"encode TSDF once per step ({tag}), best", b_enc * 1e3, "ms", f"{which}; " + med.format(t_enc * 1e3, rep)),
-            BenchResult("model", f"imagine 16 views x 512 centres, batched, no depth ({tag}), best", b_b0 * 1e3, "ms",
-                        "target <= 100 ms; " + med.format(t_b0 * 1e3, rep)),
-            BenchResult("model", f"  same, one view at a time ({tag}), best", b_v0 * 1e3, "ms",
-                        f"batched {b_v0 / b_b0:.1f}x faster; " + med.format(t_v0 * 1e3, max(2, rep // 3))),
-            BenchResult("model", f"imagine + 40x30 depth per view, batched ({tag}), best", b_b1 * 1e3, "ms",
-                        "target <= 250 ms; " + med.format(t_b1 * 1e3, rep)),
-            BenchResult("model", f"  same, one view at a time ({tag}), best", b_v1 * 1e3, "ms",
-                        f"batched {b_v1 / b_b1:.1f}x faster; " + med.format(t_v1 * 1e3, max(2, rep // 3))),
-            BenchResult("model", "GFLOP per batched call, no depth", fl0 / 1e9, "GFLOP", f"with depth {fl1 / 1e9:.2f}"),
-            BenchResult("model", f"achieved GFLOP/s, batched no depth ({tag})", g0, "GFLOP/s",
-                        f"{100 * g0 / mm:.0f} % of matmul (target >= 40 %), best run"),
-            BenchResult("model", f"achieved GFLOP/s, batched with depth ({tag})", g1, "GFLOP/s", f"{100 * g1 / mm:.0f} % of matmul"),
-            BenchResult("model", f"torch fp32 matmul 1024^2 ({tag}), best", mm, "GFLOP/s", "same run"),
-        ]
-    torch.set_num_threads(default_threads)
+                t_b0, b_b0 = _times(lambda: batched(False), repeat=rep)
+                t_b1, b_b1 = _times(lambda: batched(True), repeat=rep)
+                t_v0, b_v0 = _times(lambda: per_view(False), repeat=max(2, rep // 3))
+                t_v1, b_v1 = _times(lambda: per_view(True), repeat=max(2, rep // 3))
+            mm = _matmul_gflops(rep * 2)
+            n_rays = K * 30 * 40
+            samples = cfg.n_uniform_infer + cfg.n_up_steps_infer * cfg.n_importance_infer
+            fl0 = model_flops(cfg, K * N)
+            G = cfg.resolution
+            fl1 = fl0 + model_flops(cfg, 0, n_depth_points=G**3) + n_rays * samples * 16.0  # grid decode + trilinear
+            g0, g1 = fl0 / b_b0 / 1e9, fl1 / b_b1 / 1e9
+            med = "median {:.1f} ms over {} runs"
+            out += [
+                BenchResult("model", f"encode TSDF once per step ({tag}), best", b_enc * 1e3, "ms", f"{which}; " + med.format(t_enc * 1e3, rep)),
+                BenchResult("model", f"imagine 16 views x 512 centres, batched, no depth ({tag}), best", b_b0 * 1e3, "ms",
+                            "target <= 100 ms; " + med.format(t_b0 * 1e3, rep)),
+                BenchResult("model", f"  same, one view at a time ({tag}), best", b_v0 * 1e3, "ms",
+                            f"batched {b_v0 / b_b0:.1f}x faster; " + med.format(t_v0 * 1e3, max(2, rep // 3))),
+                BenchResult("model", f"imagine + 40x30 depth per view, batched ({tag}), best", b_b1 * 1e3, "ms",
+                            "target <= 250 ms; " + med.format(t_b1 * 1e3, rep)),
+                BenchResult("model", f"  same, one view at a time ({tag}), best", b_v1 * 1e3, "ms",
+                            f"batched {b_v1 / b_b1:.1f}x faster; " + med.format(t_v1 * 1e3, max(2, rep // 3))),
+                BenchResult("model", "GFLOP per batched call, no depth", fl0 / 1e9, "GFLOP", f"with depth {fl1 / 1e9:.2f}"),
+                BenchResult("model", f"achieved GFLOP/s, batched no depth ({tag})", g0, "GFLOP/s",
+                            f"{100 * g0 / mm:.0f} % of matmul (target >= 40 %), best run"),
+                BenchResult("model", f"achieved GFLOP/s, batched with depth ({tag})", g1, "GFLOP/s", f"{100 * g1 / mm:.0f} % of matmul"),
+                BenchResult("model", f"torch fp32 matmul 1024^2 ({tag}), best", mm, "GFLOP/s", "same run"),
+            ]
     return out

@@ -42,6 +42,10 @@ def main(args: argparse.Namespace) -> int:
     from acevis.train.trainer import TrainConfig, Trainer
 
     cfg = config_from_args(TrainConfig, args)
+    if cfg.threads:  # this command is the process's entry point: the one place its thread count is set
+        import torch
+
+        torch.set_num_threads(cfg.threads)
     if args.evaluate:
         return _evaluate(args, cfg)
     tr = Trainer(args.data, args.out, cfg, resume=args.resume, show_progress=not args.quiet)
@@ -65,19 +69,15 @@ def main(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace, cfg: TrainConfig) -> int:
     import time
 
-    import torch
-
     from acevis.core.model import load_model
     from acevis.train.dataset import GraspDataset, dataset_hash
-    from acevis.train.evaluate import evaluate
+    from acevis.train.evaluate import validation_metrics
 
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
     model = load_model(args.evaluate)
     ds = GraspDataset.load(args.data)
     _, val = ds.split_by_scene(cfg.val_fraction, cfg.seed)
     t0 = time.perf_counter()
-    m = evaluate(model, ds, val, max_rays=cfg.val_rays)
+    m = validation_metrics(model, ds, val, max_rays=cfg.val_rays)
     m.update(checkpoint=str(args.evaluate), checkpoint_hash=model.checkpoint_hash, data_hash=dataset_hash(args.data),
              data_summary=ds.summary(), seconds=time.perf_counter() - t0)
     out = Path(args.out)

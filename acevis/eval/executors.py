@@ -44,19 +44,25 @@ def describe_task(task: Any) -> str:
 _WORKER: TaskWorker | None = None
 
 
+def enter_worker(spec: WorkerSpecLike) -> TaskWorker:
+    """The entry point of a worker process (pool process or Ray actor): set its torch thread count
+    (``spec.torch_threads``, the one place a worker's threads are set) and build its worker."""
+    import torch
+
+    torch.set_num_threads(max(1, int(spec.torch_threads)))
+    return spec.make_worker()
+
+
 def init_worker(spec: WorkerSpecLike) -> None:
-    """``ProcessPoolExecutor`` initializer: limit threads, ignore Ctrl-C (the parent handles it
-    and stops the workers), die with the parent, build this process's worker."""
+    """``ProcessPoolExecutor`` initializer: ignore Ctrl-C (the parent handles it and stops the
+    workers), die with the parent, then :func:`enter_worker`."""
     global _WORKER
     import atexit
     import signal
 
-    import torch
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
-    torch.set_num_threads(max(1, int(spec.torch_threads)))
-    _WORKER = spec.make_worker()
+    _WORKER = enter_worker(spec)
     atexit.register(_close_worker)
 
 
@@ -230,13 +236,10 @@ class RayExecutor:
 
 
 class _RayWorker:
-    """The Ray actor: ``spec.make_worker()`` with the process's thread limit applied."""
+    """The Ray actor: the worker of :func:`enter_worker`."""
 
     def __init__(self, spec: WorkerSpecLike) -> None:
-        import torch
-
-        torch.set_num_threads(max(1, int(spec.torch_threads)))
-        self.worker = spec.make_worker()
+        self.worker = enter_worker(spec)
 
     def run(self, task: Any) -> dict[str, Any]:
         return self.worker.run(task)

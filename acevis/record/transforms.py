@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from acevis.core.geometry import make_pose
-
 
 def matrix_to_quaternion(R: NDArray[np.floating]) -> NDArray[np.float64]:
     """Unit quaternions ``(..., 4)`` as (x, y, z, w), w >= 0, of rotations ``(..., 3, 3)``.
@@ -40,11 +38,6 @@ def quaternion_to_matrix(q: NDArray[np.floating]) -> NDArray[np.float64]:
         np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
         np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
     ], -2)
-
-
-def pose_from_tq(t: NDArray[np.floating], q: NDArray[np.floating]) -> NDArray[np.float64]:
-    """``(..., 4, 4)`` poses from translations ``(..., 3)`` and quaternions ``(..., 4)`` (x, y, z, w)."""
-    return make_pose(quaternion_to_matrix(q), t)
 
 
 def slerp(q0: NDArray[np.floating], q1: NDArray[np.floating], a: float) -> NDArray[np.float64]:

@@ -65,7 +65,8 @@ def summarise(p: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def evaluate(model: ACENBVModel, ds: GraspDataset, idx: np.ndarray, batch_samples: int = 8, max_rays: int = 64,
-             device: str | torch.device = "cpu") -> dict[str, Any]:
-    """:func:`summarise` of :func:`predict_samples`."""
+def validation_metrics(model: ACENBVModel, ds: GraspDataset, idx: np.ndarray, batch_samples: int = 8,
+                       max_rays: int = 64, device: str | torch.device = "cpu") -> dict[str, Any]:
+    """The model's held-out metrics on dataset samples ``idx``: :func:`summarise` of
+    :func:`predict_samples` (not :func:`acevis.eval.evaluate`, which runs closed-loop episodes)."""
     return summarise(predict_samples(model, ds, idx, batch_samples, max_rays, device))

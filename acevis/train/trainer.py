@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -22,9 +21,10 @@ import torch
 
 from acevis.core.model import ACENBVModel, ModelConfig, save_checkpoint
 from acevis.core.model.checkpoint import load_checkpoint, model_from_checkpoint
+from acevis.provenance import git_commit
 from acevis.train.batch import Batch, BatchBuilder
 from acevis.train.dataset import GraspDataset, dataset_hash, shard_paths
-from acevis.train.evaluate import evaluate
+from acevis.train.evaluate import validation_metrics
 from acevis.train.losses import LossWeights, depth_loss, grasp_losses, total_loss
 
 
@@ -82,7 +82,7 @@ class TrainConfig:
     time_budget_h: float = 0.0
     """Stop (after validating and saving) when this many hours have passed (0 = no limit)."""
     threads: int = 0
-    """torch CPU threads (0 = torch's default)."""
+    """torch CPU threads, set by ``acevis train`` for its process (0 = torch's default)."""
     seed: int = 0
     """Seed of sampling, augmentation and initialisation."""
     device: str = "cpu"
@@ -105,14 +105,6 @@ class TrainConfig:
         return max(1, self.batch_size // self.grasps_per_sample)
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except Exception:
-        return ""
-
-
 class Trainer:
     """Runs training; see the module docstring. ``run()`` returns the last validation metrics."""
 
@@ -122,8 +114,6 @@ class Trainer:
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.data_dir = Path(data)
-        if cfg.threads:
-            torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self._load_data()
         self.show_progress = show_progress
@@ -248,14 +238,14 @@ class Trainer:
             return {}
         if len(idx) > self.cfg.val_max_samples:
             idx = np.sort(np.random.default_rng(1234).choice(idx, self.cfg.val_max_samples, replace=False))
-        return evaluate(self.model, self.ds, idx, self.cfg.batch_samples, self.cfg.val_rays, self.device)
+        return validation_metrics(self.model, self.ds, idx, self.cfg.batch_samples, self.cfg.val_rays, self.device)
 
     # -- loop ---------------------------------------------------------------------------------------
     def _meta(self, metrics: dict[str, Any]) -> dict[str, Any]:
         return {
             "data_hash": self.data_hash, "data_dir": str(self.data_dir), "data_summary": self.ds.summary(),
             "train_config": asdict(self.cfg), "epoch": self.epoch, "step": self.step,
-            "train_hours": self.elapsed / 3600.0, "metrics": metrics, "git_commit": _git_commit(),
+            "train_hours": self.elapsed / 3600.0, "metrics": metrics, "git_commit": git_commit(),
             "torch": torch.__version__, "threads": torch.get_num_threads(),
             "datagen_meta": {k: v for k, v in self.ds.meta.items() if k != "intrinsics"},
             # the grasp-centre distribution the labels were drawn from = what inference should query

@@ -14,45 +14,18 @@ from numpy.typing import NDArray
 
 from acevis.core.geometry import Bbox, CameraIntrinsics, depth_to_points, make_pose, transform_points
 from acevis.core.gripper import PANDA_GRIPPER, GripperGeometry
+from acevis.record.transforms import matrix_to_quaternion, quaternion_to_matrix
 
 
 def matrix_to_wxyz(R: NDArray[np.floating]) -> NDArray[np.float64]:
-    """Unit quaternions ``(..., 4)`` (w, x, y, z; w >= 0) of rotations ``(..., 3, 3)``."""
-    R = np.asarray(R, dtype=np.float64)
-    m = R.reshape(-1, 3, 3)
-    tr = np.trace(m, axis1=1, axis2=2)
-    # Shepperd's method: pick the largest of 4 candidates for numerical stability
-    cands = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], 1)
-    k = np.argmax(cands, 1)
-    q = np.empty((len(m), 4))
-    s = np.sqrt(np.maximum(1.0 + 2.0 * cands[np.arange(len(m)), k] - tr, 1e-12)) * 2.0  # 4 * |q_k|
-    i0 = k == 0
-    q[i0] = np.stack([0.25 * s[i0], (m[i0, 2, 1] - m[i0, 1, 2]) / s[i0], (m[i0, 0, 2] - m[i0, 2, 0]) / s[i0],
-                      (m[i0, 1, 0] - m[i0, 0, 1]) / s[i0]], 1)
-    i1 = k == 1
-    q[i1] = np.stack([(m[i1, 2, 1] - m[i1, 1, 2]) / s[i1], 0.25 * s[i1], (m[i1, 0, 1] + m[i1, 1, 0]) / s[i1],
-                      (m[i1, 0, 2] + m[i1, 2, 0]) / s[i1]], 1)
-    i2 = k == 2
-    q[i2] = np.stack([(m[i2, 0, 2] - m[i2, 2, 0]) / s[i2], (m[i2, 0, 1] + m[i2, 1, 0]) / s[i2], 0.25 * s[i2],
-                      (m[i2, 1, 2] + m[i2, 2, 1]) / s[i2]], 1)
-    i3 = k == 3
-    q[i3] = np.stack([(m[i3, 1, 0] - m[i3, 0, 1]) / s[i3], (m[i3, 0, 2] + m[i3, 2, 0]) / s[i3],
-                      (m[i3, 1, 2] + m[i3, 2, 1]) / s[i3], 0.25 * s[i3]], 1)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 0] < 0] *= -1.0
-    return q.reshape(R.shape[:-2] + (4,))
+    """Unit quaternions ``(..., 4)`` (w, x, y, z; w >= 0) of rotations ``(..., 3, 3)`` (viser's order
+    of :func:`acevis.record.transforms.matrix_to_quaternion`)."""
+    return np.roll(matrix_to_quaternion(R), 1, axis=-1)
 
 
 def wxyz_to_matrix(wxyz: NDArray[np.floating]) -> NDArray[np.float64]:
     """Rotations ``(..., 3, 3)`` of quaternions ``(..., 4)`` (w, x, y, z; normalised here)."""
-    q = np.asarray(wxyz, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    return quaternion_to_matrix(np.roll(np.asarray(wxyz, dtype=np.float64), -1, axis=-1))
 
 
 def pose_to_viser(T: NDArray[np.floating]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
