@@ -52,19 +52,6 @@ def transform_points(T_a_b: FloatArray, points_b: FloatArray) -> NDArray[np.floa
     return points_b @ np.swapaxes(T_a_b[..., :3, :3], -1, -2) + T_a_b[..., None, :3, 3]
 
 
-def is_rigid(T: FloatArray, atol: float = 1e-5) -> bool:
-    """True when every pose in ``(..., 4, 4)`` has an orthonormal, right-handed rotation."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape[-2:] != (4, 4) or not np.all(np.isfinite(T)):
-        return False
-    R = T[..., :3, :3]
-    eye = np.broadcast_to(np.eye(3), R.shape)
-    ok_orth = np.allclose(R @ np.swapaxes(R, -1, -2), eye, atol=atol)
-    ok_det = np.allclose(np.linalg.det(R), 1.0, atol=atol)
-    ok_last = np.allclose(T[..., 3, :], [0, 0, 0, 1], atol=atol)
-    return bool(ok_orth and ok_det and ok_last)
-
-
 def rotation_angle(R_a: FloatArray, R_b: FloatArray) -> NDArray[np.float64]:
     """Geodesic angle (radians) between rotations ``(..., 3, 3)``."""
     R = np.swapaxes(np.asarray(R_a, float), -1, -2) @ np.asarray(R_b, float)

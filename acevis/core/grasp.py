@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from acevis.core.geometry import make_pose, transform_points
+from acevis.core.geometry import make_pose
 
 W_MAX = 0.08
 """Maximum opening width of the Panda gripper (metres)."""
@@ -61,11 +61,6 @@ def view_angle_from_rotation(R: NDArray[np.floating]) -> tuple[NDArray[np.float6
     x = R[..., :, 0]
     angle = np.arctan2(np.sum(x * y0, -1), np.sum(x * x0, -1))
     return v, angle
-
-
-def canonical_angle(angle: NDArray[np.floating]) -> NDArray[np.float64]:
-    """Fold in-plane angles onto [0, pi): the gripper's half-turn symmetry."""
-    return np.mod(np.asarray(angle, dtype=np.float64), np.pi)
 
 
 def flip_half_turn(R: NDArray[np.floating]) -> NDArray[np.float64]:
@@ -144,11 +139,3 @@ class GraspSet:
     def sorted(self) -> GraspSet:
         """By decreasing quality."""
         return self.select(np.argsort(-self.qualities, kind="stable"))
-
-    def transformed(self, T_a_b: NDArray[np.floating]) -> GraspSet:
-        """Express grasps given in frame b in frame a."""
-        T = np.asarray(T_a_b, dtype=np.float64)
-        return GraspSet(
-            transform_points(T, self.centers), T[:3, :3] @ self.rotations, self.widths.copy(),
-            self.qualities.copy(), dict(self.extras),
-        )

@@ -43,13 +43,6 @@ class GripperGeometry:
         T[2, 3] = self.hand_to_grasp
         return T
 
-    def finger_boxes(self, width: float) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
-        """Axis-aligned boxes (centre (3,), half-extents (3,)) of both fingers opened to ``width``."""
-        zc = self.tip_offset - self.finger_length / 2
-        half = np.array([self.finger_width / 2, self.finger_thickness / 2, self.finger_length / 2])
-        yc = width / 2 + self.finger_thickness / 2
-        return [(np.array([0.0, yc, zc]), half), (np.array([0.0, -yc, zc]), half)]
-
     def palm_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         sx, sy, sz = self.palm_size
         return np.array([0.0, 0.0, self.finger_root_z - sz / 2]), np.array([sx / 2, sy / 2, sz / 2])

@@ -2,8 +2,8 @@
 
 :func:`run_episode` is the one orchestrator: sources produce observations, the policy and its grasp
 detector compute, and every result is handed to the sinks as a :class:`StepRecord`. Logging never
-changes what is computed; sinks are closed by the caller (or by :func:`run_episode` with
-``close_sinks=True``) on every exit path.
+changes what is computed; :func:`run_episode` never closes the sinks: the caller does, on every
+exit path.
 """
 
 from __future__ import annotations
@@ -191,9 +191,9 @@ def run_episode(
         setup=setup,
         config=dict(run_config or {}),
         versions=dict(prov.get("versions", {})),
-        checkpoint_hash=getattr(policy, "checkpoint_hash", ""),
+        checkpoint_hash=policy.checkpoint_hash,
         git_commit=str(prov.get("git_commit", "")),
-        source=getattr(source, "name", "sim"),
+        source=source.name,
     )
     if sinks is not None:
         sinks.start(start)
@@ -218,7 +218,7 @@ def run_episode(
         t0 = time.perf_counter()
         obs = source.observe(T_next)
         t1 = time.perf_counter()
-        volume.integrate(obs.depth, obs.intrinsics, obs.T_world_cam, name=f"{getattr(source, 'name', 'source')} depth")
+        volume.integrate(obs.depth, obs.intrinsics, obs.T_world_cam, name=f"{source.name} depth")
         t2 = time.perf_counter()
         visited.append(np.asarray(obs.T_world_cam, dtype=np.float64))
         ctx = StepContext(step, setup, volume, obs, GraspSet.empty(), visited, source, generator)

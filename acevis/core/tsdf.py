@@ -244,7 +244,3 @@ class TSDFVolume:
         ``(tsdf + 1) / 2`` in (0, 1), everything else (free beyond truncation, unobserved) 0."""
         near = (self.weight > 0) & (self.tsdf.abs() < 0.98)
         return torch.where(near, 0.5 * (self.tsdf + 1.0), torch.zeros_like(self.tsdf))[None]
-
-    def task_to_index(self, points_task: torch.Tensor) -> torch.Tensor:
-        """Continuous voxel coordinates of task-frame points (voxel centres at integers)."""
-        return points_task / self.voxel_size - 0.5

@@ -170,10 +170,3 @@ def _fmt(v: Any) -> str:
     if isinstance(v, list | tuple):
         return ";".join(_fmt(x) for x in v)
     return str(v)
-
-
-def split_list(text: str, cast: type = float) -> list[Any]:
-    """Parse a ``;``-separated cell (empty entries -> None)."""
-    if text is None or text == "":
-        return []
-    return [cast(x) if x != "" else None for x in text.split(";")]

@@ -78,17 +78,6 @@ def click(locator: Any, timeout: float = 60.0) -> None:
     locator.click(force=True, timeout=timeout * 1000)
 
 
-def non_background_share(png: bytes, background: tuple[int, int, int] = (255, 255, 255), tol: int = 30) -> float:
-    """Share of pixels of a PNG that differ from ``background`` by more than ``tol`` (sum over RGB)."""
-    import io
-
-    import numpy as np
-    from PIL import Image
-
-    a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.int32)
-    return float((np.abs(a - np.array(background)).sum(-1) > tol).mean())
-
-
 def wait_until(pred: Callable[[], bool], timeout: float = 20.0, interval: float = 0.05) -> bool:
     """Poll ``pred`` until it is true (True) or ``timeout`` seconds pass (False)."""
     t_end = time.monotonic() + timeout

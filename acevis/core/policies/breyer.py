@@ -63,10 +63,10 @@ class BreyerIG(PolicyBase):
         cands = []
         for i in range(len(poses)):
             extras = {"gain": float(gains[i]), "cost": float(costs[i]), "utility": float(utility[i])}
-            img = ig.gain_images[i] if getattr(ig, "gain_images", None) is not None else None
+            img = ig.gain_images[i] if ig.gain_images is not None else None
             cands.append(
                 CandidateView(poses[i], float(gains[i]), bool(reachable[i]), quality_map=None,
-                              imagined_depth=(ig.depth_images[i] if getattr(ig, "depth_images", None) is not None else None),
+                              imagined_depth=(ig.depth_images[i] if ig.depth_images is not None else None),
                               extras={**extras, **({"gain_image": img} if img is not None else {})})
             )
         info = {"max_gain": float(gains[reachable].max())}
