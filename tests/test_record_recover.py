@@ -136,11 +136,16 @@ def test_bad_paths_are_one_line_errors(tmp_path, capsys):
     (tmp_path / "junk.rrd").write_bytes(b"not an rrd at all, just text\n")
     (tmp_path / "header.rrd").write_bytes(b"RRF2\x00\x29\x00\x00\x01\x02\x00\x00")
     (tmp_path / "folder").mkdir()
+    import sqlite3
+
+    with sqlite3.connect(tmp_path / "session.db3") as db:
+        db.execute("create table messages (x)")
     cases = [([str(tmp_path / "missing")], 2, "no such file or folder"),
              ([str(tmp_path / "folder")], 2, "a folder without episode.mcap or episode.rrd"),
              ([str(tmp_path / "empty.mcap")], 1, "the file is empty"),
              ([str(tmp_path / "junk.rrd")], 1, "neither an MCAP nor an RRD file"),
-             ([str(tmp_path / "header.rrd")], 1, "nothing to recover: no complete frame")]
+             ([str(tmp_path / "header.rrd")], 1, "nothing to recover: no complete frame"),
+             ([str(tmp_path / "session.db3")], 1, "a sqlite3 bag")]
     for argv, code, words in cases:
         assert cli(["recover", *argv]) == code, argv
         err = capsys.readouterr().err.strip()

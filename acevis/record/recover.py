@@ -111,6 +111,9 @@ def file_kind(path: Path) -> str:
         return "rrd"
     if len(head) < 8 and path.suffix in (".mcap", ".rrd"):
         return path.suffix[1:]
+    if head.startswith(b"SQLite f"):
+        raise RecoverError(f"{path}: a sqlite3 bag, not MCAP or RRD: acevis reads what sqlite can; to repair it "
+                           f"use sqlite itself (sqlite3 {path.name} .recover | sqlite3 fixed.db3)")
     raise RecoverError(f"{path}: neither an MCAP nor an RRD file (it starts with {head[:8]!r})")
 
 
@@ -162,10 +165,13 @@ def mcap_prefix(path: str | Path) -> McapPrefix:
 def damage_notes(path: str | Path, count_topic: str) -> list[str]:
     """One line per damaged MCAP of a bag (``path``: an ``.mcap`` or a rosbag2 folder): how many
     messages on ``count_topic`` were read and how many bytes (from where) are dropped. Undamaged
-    files give nothing."""
+    files and files that are not MCAP (sqlite3 bags) give nothing."""
     path = Path(path)
     notes = []
     for f in [path] if path.is_file() else sorted(path.glob("*.mcap")):
+        with open(f, "rb") as fh:
+            if not fh.read(8).startswith(b"\x89MCAP"):
+                continue  # a sqlite3 bag (.db3): its reader says what it could not read
         pre = mcap_prefix(f)
         if pre.complete:
             continue
