@@ -11,7 +11,9 @@ Public API (heavy backends are imported on first use)::
     src = BagSource("session.mcap", bbox)         # a recorded ROS 2 session as a Source
     write_bag("sim.mcap", observations)           # observations as a ROS 2 bag (MCAP)
 
-Layouts (topics, frames, entity paths, timelines): :mod:`acevis.record.layout`.
+Layouts (topics, frames, entity paths, timelines): :mod:`acevis.record.layout`. What the sinks
+write is built by the pure encoders of :mod:`acevis.record.encoding` (record -> messages), in the
+colours of :mod:`acevis.record.palette` (the web app uses the same).
 """
 
 from __future__ import annotations
