@@ -30,7 +30,9 @@ from acevis.config import positive_int as _positive_int
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from acevis.config import add_config_arguments
     from acevis.core.loop import LoopConfig
+    from acevis.eval.runner import EVAL_SOURCE_KINDS
     from acevis.eval.spec import DEFAULT_SEED_BASE
+    from acevis.sources import describe_sources
 
     p.add_argument("--policies", default=None, metavar="A,B,...",
                    help="comma-separated policy names (see `acevis policies`)")
@@ -59,9 +61,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run at most N of the missing episodes, then stop (the rest on a later rerun)")
     p.add_argument("--retry-errors", action="store_true",
                    help="rerun episodes recorded with outcome 'error' (they count as done otherwise)")
-    p.add_argument("--source", default="sim", metavar="sim|MODULE:FACTORY",
-                   help="'sim' (the SAPIEN scene, default) or an importable zero-argument factory returning a "
-                        "Source (e.g. mypkg.scenes:make_source); it must be importable in the workers")
+    p.add_argument("--source", default="sim", metavar="SPEC",
+                   help="where episodes run (default sim): " + describe_sources(EVAL_SOURCE_KINDS).replace("%", "%%")
+                        + "; e.g. mypkg.scenes:make_source, importable in the workers")
     p.add_argument("--table-only", default=None, metavar="DIR",
                    help="only recompute DIR/table.md, table.csv and plots from DIR/episodes.csv")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -81,19 +83,11 @@ def _err(msg: str) -> int:
 
 
 def _import_factory(text: str) -> Any:
-    """``MODULE:ATTR`` -> the object (a zero-argument Source factory)."""
-    import importlib
+    """``MODULE:ATTR`` -> the callable (kept for viewer/rerun_episode.py until it calls
+    :func:`acevis.sources.parse_source`; raises :class:`acevis.sources.SourceSpecError`, a ValueError)."""
+    from acevis.sources import import_callable, parse_source
 
-    if ":" not in text:
-        raise ValueError(f"--source must be 'sim' or MODULE:FACTORY, got {text!r}")
-    mod, attr = text.split(":", 1)
-    try:
-        obj = getattr(importlib.import_module(mod), attr)
-    except (ImportError, AttributeError) as e:
-        raise ValueError(f"--source {text!r}: cannot import it ({e})") from e
-    if not callable(obj):
-        raise ValueError(f"--source {text!r} is not callable")
-    return obj
+    return import_callable(parse_source(text, ("factory",)).arg)
 
 
 def command_line(args: argparse.Namespace) -> list[str]:
@@ -156,19 +150,20 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as e:
         return _err(str(e))
     loop = config_from_args(LoopConfig, args)
+    from acevis.eval.runner import EVAL_SOURCE_KINDS
+    from acevis.sources import SourceSpecError, parse_source
+
+    try:
+        source = parse_source(args.source, EVAL_SOURCE_KINDS)
+    except SourceSpecError as e:
+        return _err(f"--source: {e}")
     sim: dict[str, Any] | None = None
-    source_factory = None
-    if args.source == "sim":
+    if source.kind == "sim":
         try:
             from acevis.sim.config import SimConfig
         except ModuleNotFoundError:
             return _err("the SAPIEN layer (acevis.sim) is not available; install acevis[sim]")
         sim = config_to_dict(config_from_args(SimConfig, args, prefix="sim-"))
-    else:
-        try:
-            source_factory = _import_factory(args.source)
-        except ValueError as e:
-            return _err(str(e))
     try:
         cfg = EvalConfig(policies=names, episodes=args.episodes, seed_base=args.seed_base, workers=args.workers,
                          ray=args.ray, log=args.log, log_format=args.log_format, loop=loop, source=args.source, source_config=sim,
@@ -180,7 +175,8 @@ def main(args: argparse.Namespace) -> int:
 
     prepare_out_dir(args.out)  # a file or an uncreatable path: one line (ConfigError), before any work
     try:
-        res = evaluate(cfg, args.out, source_factory=source_factory, progress=not (args.no_progress or args.quiet),
+        factory = None if source.kind == "sim" else source.factory()  # sim: from cfg.source_config
+        res = evaluate(cfg, args.out, source_factory=factory, progress=not (args.no_progress or args.quiet),
                        max_new=args.max_new, command=command_line(args))
     except (ResumeMismatchError, RecordingUnavailableError, PolicySetupError) as e:
         return _err(str(e))

@@ -19,7 +19,7 @@ from acevis.eval.metrics import Interval, PolicySummary, mean_t, summarize, wils
 from acevis.eval.report import Report, write_report
 from acevis.eval.runner import EvalResult, ResumeMismatchError, evaluate, resolve_policy_configs
 from acevis.eval.spec import DEFAULT_SEED_BASE, EvalConfig
-from acevis.eval.worker import EpisodeTask, EpisodeWorker, SimSourceFactory, WorkerSpec
+from acevis.eval.worker import EpisodeTask, EpisodeWorker, WorkerSpec
 
 __all__ = [
     "DEFAULT_SEED_BASE",
@@ -31,7 +31,6 @@ __all__ = [
     "PolicySummary",
     "Report",
     "ResumeMismatchError",
-    "SimSourceFactory",
     "WorkerSpec",
     "evaluate",
     "mean_t",

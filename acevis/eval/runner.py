@@ -26,14 +26,11 @@ from typing import Any
 from acevis.eval.metrics import SINGLE_VIEW_POLICIES
 from acevis.eval.spec import EvalConfig, identity_differences
 from acevis.eval.store import COLUMNS, EpisodeStore, read_rows
-from acevis.eval.worker import (
-    EpisodeTask,
-    PolicyFactory,
-    SimSourceFactory,
-    SourceFactory,
-    WorkerSpec,
-    default_policy_factory,
-)
+from acevis.eval.worker import EpisodeTask, PolicyFactory, WorkerSpec, default_policy_factory
+from acevis.sources import SourceFactory, parse_source
+
+EVAL_SOURCE_KINDS = ("sim", "factory")
+"""The source kinds an evaluation runs on (a recorded bag is one scene, whatever the seed)."""
 
 
 class ResumeMismatchError(RuntimeError):
@@ -91,6 +88,20 @@ def resolve_policy_configs(names: Sequence[str], policy_args: Sequence[str] = ()
         over = parse_policy_args(n, per[n])
         out[n] = dataclasses.replace(spec.config_cls(), **over)
     return out
+
+
+def _source_factory(cfg: EvalConfig) -> SourceFactory:
+    """The workers' source factory from ``cfg.source`` (the registry's spec, :mod:`acevis.sources`);
+    for ``sim`` the SimConfig comes from ``cfg.source_config``, which is then the resolved one."""
+    spec = parse_source(cfg.source, EVAL_SOURCE_KINDS)
+    if spec.kind != "sim":
+        return spec.factory()
+    from acevis.config import config_to_dict
+    from acevis.sim.config import SimConfig
+
+    sim_cfg = SimConfig(**cfg.source_config) if cfg.source_config else SimConfig()
+    cfg.source_config = config_to_dict(sim_cfg)
+    return spec.factory(sim_cfg)
 
 
 def _hardware() -> dict[str, Any]:
@@ -186,8 +197,8 @@ def evaluate(
 ) -> EvalResult:
     """Run (or continue) the evaluation ``cfg`` into ``out_dir``.
 
-    ``source_factory``: picklable zero-argument callable giving a Source per worker (default the
-    SAPIEN scene from ``cfg.source_config``). ``policy_factory``: picklable ``(name, config) ->
+    ``source_factory``: picklable zero-argument callable giving a Source per worker (default:
+    ``cfg.source`` through :func:`acevis.sources.parse_source`; ``sim`` with ``cfg.source_config``). ``policy_factory``: picklable ``(name, config) ->
     Policy``. ``max_new``: run at most this many of the missing episodes (then stop cleanly).
     A KeyboardInterrupt (Ctrl-C, or SIGTERM: with ``handle_sigterm`` and called from the main
     thread, SIGTERM is turned into one for the duration of the call) stops the workers, keeps
@@ -214,13 +225,7 @@ def evaluate(
             single_view.append(name)
         del pol
     if source_factory is None:
-        if cfg.source != "sim":
-            raise ValueError(f"EvalConfig.source {cfg.source!r} needs a source_factory")
-        from acevis.sim.config import SimConfig
-
-        sim_cfg = SimConfig(**cfg.source_config) if cfg.source_config else SimConfig()
-        cfg.source_config = config_to_dict(sim_cfg)
-        source_factory = SimSourceFactory(sim_cfg)
+        source_factory = _source_factory(cfg)
     if cfg.log != "none":
         from acevis.eval.recording import check_recording_available
 

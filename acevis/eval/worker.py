@@ -1,7 +1,7 @@
 """Running one (policy, seed) episode on a worker-local source: the unit of batch evaluation.
 
 A worker (a local process, a Ray actor, or the parent itself with ``--workers 0``) builds its
-source once from a picklable factory and keeps it, and its policies, for many episodes.
+source once from a picklable factory (:mod:`acevis.sources`) and keeps it, and its policies, for many episodes.
 :meth:`EpisodeWorker.run` runs an episode with :func:`acevis.core.loop.run_episode`, then the
 *budget trials* (the outcome the episode would have had with a smaller view budget, see
 :mod:`acevis.eval.metrics`), optionally records it, and returns one ``episodes.csv`` row.
@@ -25,9 +25,8 @@ import numpy as np
 from acevis.core.loop import EpisodeResult, LoopConfig
 from acevis.core.protocols import ListSink
 from acevis.core.records import EpisodeSetup, GraspOutcome
+from acevis.sources import SimSourceFactory, SourceFactory  # noqa: F401 - SimSourceFactory: viewer/rerun_episode imports it here
 
-SourceFactory = Callable[[], Any]
-"""A picklable zero-argument callable returning a :class:`acevis.core.protocols.Source`."""
 PolicyFactory = Callable[[str, Any], Any]
 """A picklable ``(policy name, config dataclass) -> Policy``."""
 
@@ -50,19 +49,6 @@ class EpisodeTask:
 
     def describe(self) -> str:
         return f"{self.policy} seed {self.seed}"
-
-
-@dataclass
-class SimSourceFactory:
-    """Builds the SAPIEN source from a :class:`acevis.sim.config.SimConfig` (picklable)."""
-
-    config: Any = None
-
-    def __call__(self) -> Any:
-        from acevis.sim import SimSource
-        from acevis.sim.config import SimConfig
-
-        return SimSource(self.config if self.config is not None else SimConfig())
 
 
 def default_policy_factory(name: str, config: Any) -> Any:
