@@ -241,11 +241,13 @@ class ViewerApp:
         pts = scene_points(ep)
         if self.compare.active:
             pts = np.concatenate([pts, scene_points(self.compare.episode) + self.compare.scene_offset()])
-        f = frame_scene(ep.start.setup.target_bbox.center if not self.compare.active else pts.mean(0), pts)
+        centre = ep.start.setup.target_bbox.center if not self.compare.active else pts.mean(0)
+        f = frame_scene(centre, pts, fov_y=float(self.server.initial_camera.fov), panel=0.25)
         self.server.initial_camera.position, self.server.initial_camera.look_at = f.position, f.look_at
         for client in self.server.get_clients().values():
-            client.camera.position, client.camera.look_at = f.position, f.look_at
-            client.camera.up_direction = f.up
+            cam = client.camera
+            f = frame_scene(centre, pts, fov_y=float(cam.fov), aspect=float(cam.aspect or 1.4), panel=0.25)
+            cam.position, cam.look_at, cam.up_direction = f.position, f.look_at, f.up
 
     def set_step(self, i: int, from_slider: bool = False, new_episode: bool = False) -> None:
         """Show step ``i`` (clamped) of the current episode."""

@@ -43,22 +43,18 @@ class PrefixedScene:
     def configure_default_lights(self, *_a: Any, **_k: Any) -> None:
         pass
 
+    def configure_environment_map(self, *_a: Any, **_k: Any) -> None:
+        pass
+
     def add_grid(self, *_a: Any, **_k: Any) -> None:
         return None  # one ground grid is enough
 
 
-class _InitialCamera:
-    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    look_at: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-
 class _PrefixedServer:
-    """What :class:`SceneLayers` reads of a server: ``scene`` (prefixed) and ``initial_camera``
-    (the second episode leaves the main camera alone)."""
+    """What :class:`SceneLayers` reads of a server: its ``scene``, here prefixed."""
 
     def __init__(self, server: Any, prefix: str) -> None:
         self.scene = PrefixedScene(server.scene, prefix)
-        self.initial_camera = _InitialCamera()
 
 
 class CompareView:
@@ -143,8 +139,7 @@ class CompareView:
     def close(self) -> None:
         """Remove the second episode from the scene."""
         self.episode = None
-        for name in self.layers.roots:
-            self.layers._clear(name)
+        self.layers.clear()
         self.root.visible = False
         if self._label is not None:
             self._label.remove()

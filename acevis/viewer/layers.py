@@ -1,6 +1,7 @@
 """The 3D scene: one toggleable layer per kind of thing an episode holds, redrawn per step.
 
-Every layer lives under its own root node ``/<layer>`` (a frame without axes); toggling a layer
+Only ``server.scene`` is used, so the layers can draw into a prefixed scene (the comparison,
+:mod:`acevis.viewer.compare`). Every layer lives under its own root node ``/<layer>`` (a frame without axes); toggling a layer
 sets that root's visibility, so hidden layers still update and reappear in sync. Geometry derived
 from a step (TSDF mesh, voxels, fused cloud) is cached per (episode, step), so scrubbing back and
 forth only re-sends it. :attr:`SceneLayers.drawn` says what each layer currently shows (counts,
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.core.geometry import Bbox
 from acevis.core.records import StepRecord
 from acevis.record.encoding import SURFACE_BAND, surface_mesh, surface_voxels
 from acevis.viewer import colormaps as cm
@@ -99,8 +101,11 @@ class SceneLayers:
         self.episode_key: str | None = None
         self.step_index: int | None = None
         self.scene.set_up_direction("+z")
-        # no shadows: they cost a second render pass, which a software-rendered page (no GPU) feels
+        # no shadows: they cost a second render pass, which a software-rendered page (no GPU) feels;
+        # no environment map: image-based lighting of every pixel made each frame of the sample
+        # scene cost seconds under SwiftShader (the page re-renders once a second even when idle)
         self.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.scene.configure_environment_map(None)
         self.scene.add_grid("/ground", width=1.0, height=1.0, cell_size=0.05, section_size=0.25,
                             plane="xy", position=(0.45, 0.0, 0.0), shadow_opacity=0.0)
 
@@ -135,20 +140,34 @@ class SceneLayers:
             if ep.start is None:
                 return
             setup = ep.start.setup
+            outlined = 0
             for i, obj in enumerate(setup.scene):
                 q, t = pose_to_viser(obj.T_world_obj)
+                name = f"/objects/{i:02d}_{_safe(obj.name)}"
+                if is_backdrop(obj.vertices):
+                    # the table: a translucent mesh over the whole view costs a software-rendered
+                    # page seconds per frame; its outline says as much
+                    lo, hi = obj.vertices.min(0), obj.vertices.max(0)
+                    self._keep("objects", self.scene.add_line_segments(
+                        name, bbox_segments(Bbox(tuple(lo), tuple(np.maximum(hi, lo + 1e-4)))), cm.OBJECT_RGB, thickness=0.001, wxyz=q, position=t))
+                    outlined += 1
+                    continue
                 color = cm.TARGET_RGB if obj.is_target else cm.OBJECT_RGB
                 self._keep("objects", self.scene.add_mesh_simple(
-                    f"/objects/{i:02d}_{_safe(obj.name)}", obj.vertices, obj.faces, color=color,
+                    name, obj.vertices, obj.faces, color=color,
                     opacity=0.55 if obj.is_target else 0.35, wxyz=q, position=t, cast_shadow=False,
                     receive_shadow=False))
-            self.drawn["objects"] = {"count": len(setup.scene)}
+            self.drawn["objects"] = {"count": len(setup.scene), "outlined": outlined}
             self._keep("bbox", self.scene.add_line_segments(
                 "/bbox/target", bbox_segments(setup.target_bbox), cm.TARGET_RGB, thickness=0.0015))
             self.drawn["bbox"] = {"lower": list(setup.target_bbox.lower), "upper": list(setup.target_bbox.upper)}
-            c = setup.target_bbox.center
-            self.server.initial_camera.position = (c[0] - 0.45, c[1] - 0.35, c[2] + 0.45)
-            self.server.initial_camera.look_at = tuple(c)
+
+    def clear(self) -> None:
+        """Remove everything this object drew (its layer roots stay)."""
+        with self._lock:
+            for name in LAYER_NAMES:
+                self._clear(name)
+            self.episode_key, self.step_index = None, None
 
     # -- step-level layers ----------------------------------------------------------------------
     def show_step(self, ep: ViewerEpisode, i: int, selected: int | None = None) -> None:
@@ -313,6 +332,16 @@ class SceneLayers:
             "/executed/label", f"executed: {end.outcome.value.replace('_', ' ')}",
             position=gr.center - gr.approach * 0.09, font_screen_scale=0.8))
         self.drawn["executed"]["quality"] = float(gr.quality)
+
+
+BACKDROP_EXTENT = 0.4
+"""Scene objects wider than this (metres) are the backdrop (the table): drawn as an outline."""
+
+
+def is_backdrop(vertices: NDArray[np.floating]) -> bool:
+    """Whether an object with ``vertices`` (V, 3) is the backdrop (see :data:`BACKDROP_EXTENT`)."""
+    v = np.asarray(vertices)
+    return bool(len(v)) and float((v.max(0) - v.min(0))[:2].max()) > BACKDROP_EXTENT
 
 
 def _click_cb(fn: Callable[[int], None], k: int) -> Callable[[Any], None]:

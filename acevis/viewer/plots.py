@@ -70,6 +70,19 @@ def episode_series(ep: Any) -> EpisodeSeries:
                          n_grasps, n_good, score_unit(ep.start.policy if ep.start is not None else None))
 
 
+def value_range(*arrays: NDArray[np.float64], floor: float | None = None) -> tuple[float, float]:
+    """A y range over the finite values of ``arrays`` with 8 % headroom (so the top tick and the
+    marker are not clipped); (0, 1) when none is finite. ``floor`` fixes the lower end."""
+    v = np.concatenate([np.asarray(a, np.float64).ravel() for a in arrays]) if arrays else np.zeros(0)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return (0.0, 1.0)
+    lo = float(v.min()) if floor is None else floor
+    hi = float(v.max())
+    span = hi - lo if hi > lo else max(abs(hi), 1.0)
+    return (lo - (0.0 if floor is not None else 0.08 * span), hi + 0.08 * span)
+
+
 def _marker(values: NDArray[np.float64], current: int) -> NDArray[np.float64]:
     out = np.full(len(values), np.nan)
     if 0 <= current < len(values):
@@ -135,7 +148,13 @@ class PlotPanel:
             padding=(14, 8, 0, 0))
         self.text = gui.add_markdown("")
         self.series: EpisodeSeries | None = None
+        self._ranges: dict[int, tuple[float, float]] = {}
         self.data: tuple[NDArray[np.float64], ...] = ()
+
+    def _set_range(self, plot: Any, yr: tuple[float, float]) -> None:
+        if self._ranges.get(id(plot)) != yr:  # only what changed goes to the browser
+            self._ranges[id(plot)] = yr
+            plot.scales = {"x": self._up.Scale(time=False), "y": self._up.Scale(auto=False, range=yr)}
 
     def show(self, ep: Any, current: int) -> None:
         """Fill the charts for ``ep`` and mark step ``current``."""
@@ -147,9 +166,13 @@ class PlotPanel:
         chosen = s.chosen / s.score_scale
         self.data = _two((s.x, s.best_quality, np.full_like(s.x, s.q_max), chosen, _marker(s.best_quality, current)))
         self.quality.data = self.data
+        # NaN (a step without candidates) breaks uPlot's own auto range: the ranges are set here
+        self._set_range(self.candidates, value_range(s.cand_min, s.cand_max, s.chosen))
         self.candidates.data = _two((s.x, s.cand_max, s.cand_median, s.cand_min, s.chosen, _marker(s.chosen, current)))
         first = s.stage_ms[STAGES[-1]]
+        self._set_range(self.stages, value_range(*s.stage_ms.values(), floor=0.0))
         self.stages.data = _two((s.x,) + tuple(s.stage_ms[k] for k in STAGES) + (_marker(first, current),))
+        self._set_range(self.grasps, value_range(s.n_grasps, s.n_good, floor=0.0))
         self.grasps.data = _two((s.x, s.n_grasps, s.n_good, _marker(s.n_grasps, current)))
         rec = ep.steps[current]
         scaled = (f" · chosen score ÷ {s.score_scale:.4g} on the quality chart ({s.unit})" if s.score_scale != 1.0

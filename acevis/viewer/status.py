@@ -103,18 +103,19 @@ class Framing:
 
 
 def frame_scene(centre: NDArray[np.floating], points: NDArray[np.floating], fov_y: float = np.deg2rad(50.0),
-                aspect: float = 900 / 800, direction: NDArray[np.floating] | None = None,
-                margin: float = 1.25) -> Framing:
+                aspect: float = 1.4, direction: NDArray[np.floating] | None = None,
+                margin: float = 1.08, panel: float = 0.0) -> Framing:
     """A camera that looks at ``centre`` from ``direction`` (default: front-left, 35 degrees up)
     far enough that every point of ``points`` (N, 3) (the TSDF cube, the episode's cameras)
     lies inside a ``fov_y`` x ``aspect`` view with ``margin``, and no point is nearer than 10 cm
-    to the eye (a camera drawn at the eye covers the page)."""
+    to the eye (a camera drawn at the eye covers the page). ``panel``: the share of the view's
+    width on the right that the control panel covers; the scene is framed in the rest."""
     c = np.asarray(centre, np.float64)
     d = np.asarray(direction if direction is not None else [-0.55, -0.65, 0.52], np.float64)
     d /= np.linalg.norm(d)
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     half = np.tan(0.5 * fov_y) / margin
-    half_x = half * aspect
+    half_x = half * aspect * (1.0 - panel)
     up = np.array([0.0, 0.0, 1.0])
     right = np.cross(-d, up)
     right /= np.linalg.norm(right)
@@ -125,8 +126,9 @@ def frame_scene(centre: NDArray[np.floating], points: NDArray[np.floating], fov_
     # each point needs (dist - along) * half >= its offset from the axis
     need = np.maximum(x / half_x, y / half) + along
     dist = float(max(np.max(need) if len(pts) else 0.3, 0.3, np.max(along, initial=0.0) + 0.1))
-    eye = c + dist * d
-    return Framing(tuple(float(v) for v in eye), tuple(float(v) for v in c))  # type: ignore[arg-type]
+    shift = right * (panel * np.tan(0.5 * fov_y) * aspect * dist)  # centre the scene left of the panel
+    eye, target = c + dist * d + shift, c + shift
+    return Framing(tuple(float(v) for v in eye), tuple(float(v) for v in target))  # type: ignore[arg-type]
 
 
 def scene_points(ep: Any) -> NDArray[np.float64]:
