@@ -60,6 +60,30 @@ def test_batched_equals_sequential(sphere_scene, small_camera):
     np.testing.assert_array_equal(seq.weight.numpy(), bat.weight.numpy())
 
 
+def test_fusing_single_view_volumes_equals_integrating_the_frames_together(sphere_scene, small_camera):
+    center, radius, bbox, render = sphere_scene
+    poses = np.stack([look_at([0.25, -0.1, 0.30], center), look_at([0.6, 0.25, 0.35], center),
+                      look_at([0.4, 0.4, 0.45], center)])
+    depths = np.stack([render(small_camera, T) for T in poses])
+    T = task_frame_for_bbox(bbox)
+    singles = []
+    for d, P in zip(depths, poses, strict=True):
+        v = TSDFVolume(T)
+        v.integrate(d, small_camera, P)
+        singles.append((v.tsdf, v.weight))
+    together = TSDFVolume(T)
+    together.integrate(depths, small_camera, poses)
+    fused = TSDFVolume.fuse(T, singles)
+    np.testing.assert_allclose(fused.tsdf.numpy(), together.tsdf.numpy(), atol=1e-5)
+    np.testing.assert_array_equal(fused.weight.numpy(), together.weight.numpy())
+    assert (fused.weight.numpy() == 0).any() and (fused.tsdf.numpy()[fused.weight.numpy() == 0] == 1).all()
+    one = TSDFVolume.fuse(T, singles[:1])
+    np.testing.assert_array_equal(one.tsdf.numpy(), singles[0][0].numpy())
+    assert one.tsdf is not singles[0][0]
+    with pytest.raises(ValueError, match="no grids"):
+        TSDFVolume.fuse(T, [])
+
+
 def test_surface_lies_on_the_sphere(sphere_scene, small_camera):
     center, radius, bbox, render = sphere_scene
     vol = TSDFVolume(task_frame_for_bbox(bbox))

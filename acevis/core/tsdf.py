@@ -176,6 +176,26 @@ class TSDFVolume:
         self.tsdf.fill_(1.0)
         self.weight.zero_()
 
+    @classmethod
+    def fuse(cls, T_world_task: NDArray[np.floating], grids: list[tuple[torch.Tensor, torch.Tensor]]) -> TSDFVolume:
+        """The volume whose observations are those of several volumes over the same cube:
+        ``grids`` = ``[(tsdf, weight), ...]`` ``(R, R, R)`` each (e.g. ``(vol.tsdf, vol.weight)`` of
+        single-view volumes). The weight-averaged sum :meth:`integrate` computes for a batch of the
+        same frames, so a view rendered once serves every fused combination it is part of; one
+        grid gives a copy of it. Unobserved voxels keep tsdf 1, weight 0."""
+        if not grids:
+            raise ValueError("TSDFVolume.fuse: no grids to fuse")
+        R = int(grids[0][0].shape[0])
+        vol = cls(T_world_task, resolution=R)
+        if len(grids) == 1:
+            vol.tsdf, vol.weight = grids[0][0].clone(), grids[0][1].clone()
+            return vol
+        wsum = torch.stack([w for _, w in grids]).sum(0)
+        tsum = torch.stack([t * w for t, w in grids]).sum(0)
+        vol.weight = wsum
+        vol.tsdf = torch.where(wsum > 0, tsum / wsum.clamp(min=1.0), torch.ones_like(wsum))
+        return vol
+
     def voxel_centres(self, world: bool = False) -> NDArray[np.float64]:
         """Voxel centres ``(R^3, 3)`` in C order of ``[i, j, k]``, task frame (or world)."""
         c = self._centres_task.cpu().numpy().astype(np.float64)

@@ -216,14 +216,13 @@ class SceneLabeller:
 
     def _pair(self, rec: SceneRecord, singles: list, T_world_task: NDArray, rng: np.random.Generator) -> None:
         """Input TSDFs and samples. Views 0..G-1 are grasp views (labelled), G.. observation-only.
-        A fused TSDF is the weight-averaged sum of single-view ones (what TSDFVolume.integrate
+        A fused TSDF is :meth:`TSDFVolume.fuse` of single-view ones (what TSDFVolume.integrate
         computes for a batch), so each view is rendered and integrated once."""
         cfg = self.cfg
         G, nv = cfg.grasp_views, len(singles)
         obs_index: dict[int, int] = {}  # rendered view -> index in rec views (-1 for observation-only)
         for vi in range(nv):
-            vol = TSDFVolume(T_world_task)
-            vol.tsdf, vol.weight = singles[vi]
+            vol = TSDFVolume.fuse(T_world_task, [singles[vi]])
             rec.tsdf_grids.append(vol.network_input()[0].numpy())
             rec.tsdf_views.append([vi] if vi < G else [])
             obs_index[vi] = len(rec.tsdf_grids) - 1
@@ -235,11 +234,7 @@ class SceneLabeller:
         for _ in range(cfg.multi_tsdfs if nv > 1 else 0):
             k = int(rng.integers(2, min(4, nv) + 1))
             fused = sorted(int(x) for x in rng.choice(nv, size=k, replace=False))
-            wsum = torch.stack([singles[j][1] for j in fused]).sum(0)
-            tsum = torch.stack([singles[j][0] * singles[j][1] for j in fused]).sum(0)
-            vol = TSDFVolume(T_world_task)
-            vol.weight = wsum
-            vol.tsdf = torch.where(wsum > 0, tsum / wsum.clamp(min=1.0), torch.ones_like(wsum))
+            vol = TSDFVolume.fuse(T_world_task, [singles[j] for j in fused])
             ti = len(rec.tsdf_grids)
             rec.tsdf_grids.append(vol.network_input()[0].numpy())
             rec.tsdf_views.append([j for j in fused if j < G])
