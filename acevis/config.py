@@ -3,7 +3,9 @@
 A config is a dataclass whose fields carry a docstring-like ``help`` in their metadata
 (``field(default=..., metadata={"help": "..."})``) or a plain string literal right under them
 (picked up from the source). :func:`add_config_arguments` turns the fields into ``--prefix-name``
-options and :func:`config_from_args` builds the dataclass back.
+options and :func:`config_from_args` builds the dataclass back; :func:`parse_assignments` reads
+``KEY=VALUE`` strings (``--policy-arg``) against the same fields. Both convert text with the one
+parser of typed values, :func:`parse_value`.
 """
 
 from __future__ import annotations
@@ -13,7 +15,9 @@ import ast
 import dataclasses
 import inspect
 import textwrap
+import types
 import typing
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -105,8 +109,82 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def _parse_tuple(text: str, elem: type) -> tuple:
-    return tuple(elem(v) for v in text.replace(" ", "").split(",") if v)
+_TRUE = ("1", "true", "yes", "on")
+_FALSE = ("0", "false", "no", "off")
+
+
+def _type_name(typ: Any) -> str:
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false"}.get(
+        typ, getattr(typ, "__name__", str(typ)))
+
+
+def parse_value(typ: Any, text: str) -> Any:
+    """``text`` as a value of the config field type ``typ``: bool (1/true/yes/on, 0/false/no/off),
+    int, float, str, ``tuple[X, ...]`` (comma-separated, spaces ignored), ``Literal[...]`` (one of
+    its choices), ``X | None`` ("none" is None). Raises ValueError saying what was expected."""
+    origin, args = typing.get_origin(typ), typing.get_args(typ)
+    if typ is bool:
+        low = text.strip().lower()
+        if low not in _TRUE + _FALSE:
+            raise ValueError(f"expected true or false, got {text!r}")
+        return low in _TRUE
+    if origin is tuple:
+        elem = args[0]
+        try:
+            return tuple(elem(v) for v in text.replace(" ", "").split(",") if v)
+        except ValueError:
+            raise ValueError(f"expected comma-separated values, each {_type_name(elem)}, got {text!r}") from None
+    if origin is typing.Literal:
+        if text not in args:
+            raise ValueError(f"expected one of {', '.join(map(str, args))}, got {text!r}")
+        return text
+    if origin in (typing.Union, types.UnionType) and type(None) in args:
+        inner = [a for a in args if a is not type(None)]
+        if text.strip().lower() == "none":
+            return None
+        if len(inner) == 1:
+            return parse_value(inner[0], text)
+    if typ in (int, float, str):
+        try:
+            return typ(text)
+        except ValueError:
+            raise ValueError(f"expected {_type_name(typ)}, got {text!r}") from None
+    raise ValueError(f"a {getattr(typ, '__name__', typ)} cannot be given as text")
+
+
+def text_parser(typ: Any) -> Callable[[str], Any]:
+    """argparse ``type=`` for a field of type ``typ``: :func:`parse_value`, its error as argparse's one line."""
+
+    def parse(text: str) -> Any:
+        try:
+            return parse_value(typ, text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    parse.__name__ = getattr(typ, "__name__", "value")
+    return parse
+
+
+def parse_assignments(cls: type, pairs: Sequence[str], owner: str | None = None) -> dict[str, Any]:
+    """``KEY=VALUE`` strings -> ``{field: value}`` typed by the dataclass ``cls``'s fields (``-`` in a
+    key reads as ``_``; values through :func:`parse_value`). Raises :class:`ConfigError` naming
+    ``owner`` (default the class name), the field and the value; the caller adds its flag's name."""
+    owner = owner or cls.__name__
+    hints = typing.get_type_hints(cls)
+    names = sorted(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise ConfigError(f"expected KEY=VALUE, got {pair!r}")
+        key, value = pair.split("=", 1)
+        key = key.strip().replace("-", "_")
+        if key not in names:
+            raise ConfigError(f"{owner} has no parameter {key!r}; it has {names}")
+        try:
+            out[key] = parse_value(hints[key], value)
+        except ValueError as e:
+            raise ConfigError(f"{owner} parameter {key!r}: {e}") from None
+    return out
 
 
 def add_config_arguments(parser: argparse.ArgumentParser | Any, cls: type, prefix: str = "",
@@ -133,11 +211,11 @@ def add_config_arguments(parser: argparse.ArgumentParser | Any, cls: type, prefi
             group.add_argument(opt, dest=dest, action=argparse.BooleanOptionalAction, default=default,
                                help=f"{help_} (default: {default})")
         elif origin is tuple:
-            elem = typing.get_args(typ)[0]
-            group.add_argument(opt, dest=dest, default=default, type=lambda s, e=elem: _parse_tuple(s, e),
+            group.add_argument(opt, dest=dest, default=default, type=text_parser(typ),
                                metavar="A,B,...", help=f"{help_} (default: {','.join(map(str, default))})")
         elif typ in (int, float, str):
-            group.add_argument(opt, dest=dest, type=typ, default=default, help=f"{help_} (default: {default})")
+            group.add_argument(opt, dest=dest, type=text_parser(typ), default=default,
+                               help=f"{help_} (default: {default})")
         elif origin is typing.Literal:
             choices = typing.get_args(typ)
             group.add_argument(opt, dest=dest, choices=choices, default=default, help=f"{help_} (default: {default})")

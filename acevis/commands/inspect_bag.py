@@ -81,6 +81,10 @@ def main(args: argparse.Namespace) -> int:
     topics = dataclasses.replace(BagTopics(), **over, camera_frame_required=bool(args.camera_frame))
     try:
         bbox = Bbox.parse(args.bbox) if args.bbox else None
+    except ValueError as e:
+        print(f"acevis inspect-bag: --bbox: {e}", file=sys.stderr)
+        return 2
+    try:
         rep = inspect_bag(args.path, topics, bbox=bbox, tf_tolerance_s=tol)
     except (BagError, ValueError) as e:
         print(f"acevis inspect-bag: {e}", file=sys.stderr)

@@ -1,7 +1,8 @@
 """Run one closed-loop episode and record everything it thought.
 
-The source is the SAPIEN Panda scene (default) or a recorded ROS 2 bag (`--source bag:PATH`,
-which needs `--bbox`). The episode is written to OUT/episode.rrd (Rerun) and OUT/episode.mcap
+The source (`--source`, the kinds of :mod:`acevis.sources`) is the SAPIEN Panda scene (default),
+a recorded ROS 2 bag (`bag:PATH`; `--bbox` unless the bag stores one) or an importable factory
+(`MODULE:FACTORY`). The episode is written to OUT/episode.rrd (Rerun) and OUT/episode.mcap
 (Foxglove/MCAP), plus OUT/config.json (the resolved configuration), and a one-line summary is
 printed. Policy parameters appear below once a policy is chosen:
 `acevis run --policy breyer-ig --help`.
@@ -9,6 +10,7 @@ printed. Policy parameters appear below once a policy is chosen:
 examples:
   acevis run --policy breyer-ig --seed 0 --out out/ep0
   acevis run --policy top-view --seed 3 --no-mcap
+  acevis run --policy breyer-ig --policy-arg n_azimuth=6     (the same as --n-azimuth 6)
   acevis run --source bag:recordings/session.mcap --bbox 0.45,-0.05,0.0,0.55,0.05,0.1
 """
 
@@ -19,7 +21,10 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from acevis.sources import SourceSpec
 
 DEFAULT_POLICY = "breyer-ig"
 
@@ -38,6 +43,7 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     from acevis.config import add_config_arguments, non_negative_int
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import get_spec, policy_specs
+    from acevis.sources import describe_sources
     from acevis.viewer.access import port_number
 
     specs = policy_specs()
@@ -45,12 +51,16 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
                    help=f"NBV policy (default {DEFAULT_POLICY}): " + ", ".join(specs))
     p.add_argument("--seed", type=non_negative_int, default=0, help="scene seed >= 0 (same seed, same scene; default 0)")
     p.add_argument("--out", default=None, help="output folder (default out/<policy>-seed<seed>)")
-    p.add_argument("--source", default="sim", help="'sim' (SAPIEN Panda scene) or 'bag:PATH' (ROS 2 bag: MCAP or sqlite3)")
+    p.add_argument("--source", default="sim", metavar="SPEC",
+                   help="where the episode runs (default sim): " + describe_sources().replace("%", "%%"))
     p.add_argument("--rrd", action=argparse.BooleanOptionalAction, default=True, help="write episode.rrd (Rerun)")
     p.add_argument("--mcap", action=argparse.BooleanOptionalAction, default=True, help="write episode.mcap")
     p.add_argument("--view", action="store_true", help="stream the episode live into the Viser app")
     p.add_argument("--port", type=port_number, default=8080, help="viewer port with --view (default 8080)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    p.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
+                   help="a policy parameter, as in eval and export-bag (repeatable; applied after the policy's "
+                        "own options below), e.g. n_azimuth=6")
     bag = p.add_argument_group("recorded session (--source bag:PATH)")
     bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres); default: the one stored in the bag")
     bag.add_argument("--depth-topic", default=None, help="depth topic: sensor_msgs/Image, or CompressedImage in "
@@ -77,38 +87,40 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
         add_config_arguments(p, spec.config_cls, title=f"policy {name}")
 
 
-def build_source(args: argparse.Namespace) -> Any:
-    """The SAPIEN scene or a recorded bag, from the parsed options."""
-    from acevis.config import config_from_args
+def build_source(args: argparse.Namespace, spec: SourceSpec | None = None) -> Any:
+    """The source of ``--source`` (``spec``: it parsed already) with its options: the SAPIEN
+    scene's --sim-* options, a bag's --bbox/--*-topic/--*-frame/--tf-tolerance/--allow-truncated."""
+    import dataclasses
 
-    if args.source == "sim":
-        from acevis.sim import SimSource
+    from acevis.config import ConfigError, config_from_args
+    from acevis.sources import BagOptions, parse_source
+
+    spec = spec or parse_source(args.source)
+    if spec.kind == "sim":
         from acevis.sim.config import SimConfig
 
-        return SimSource(config_from_args(SimConfig, args, prefix="sim-"))
-    if args.source.startswith("bag:"):
-        from acevis.core.geometry import Bbox
-        from acevis.record.bag_source import BagSource, BagTopics
+        return spec.factory(config_from_args(SimConfig, args, prefix="sim-"))()
+    if spec.kind != "bag":
+        return spec.factory()()
+    from acevis.core.geometry import Bbox
+    from acevis.record.bag import BagTopics
 
-        path = Path(args.source[4:])
-        if not path.exists():
-            raise SystemExit(f"acevis run: bag file not found: {path}")
-        topics = BagTopics()
-        over = {k: getattr(args, k) for k in ("depth_topic", "info_topic", "camera_frame", "base_frame") if getattr(args, k)}
-        import dataclasses
-
-        topics = dataclasses.replace(topics, **over, camera_frame_required=bool(args.camera_frame))
-        allow = bool(getattr(args, "allow_truncated", False))
-        try:
-            source = BagSource(path, Bbox.parse(args.bbox) if args.bbox else None, topics, allow_truncated=allow,
-                               tf_tolerance_s=getattr(args, "tf_tolerance", 0.05))
-        except ValueError as e:
-            msg = str(e).replace("Pass allow_truncated=True to use them", "Pass --allow-truncated to use them")
-            raise SystemExit(f"acevis run: {msg}".replace("(mcap recover)", "(acevis recover PATH)")) from e
-        if allow:
-            warn_truncated_bag(path, source.depth_topic)
-        return source
-    raise SystemExit(f"acevis run: --source must be 'sim' or 'bag:PATH', got {args.source!r}")
+    try:
+        bbox = Bbox.parse(args.bbox) if args.bbox else None
+    except ValueError as e:
+        raise ConfigError(f"--bbox: {e}") from e
+    over = {k: getattr(args, k) for k in ("depth_topic", "info_topic", "camera_frame", "base_frame") if getattr(args, k)}
+    topics = dataclasses.replace(BagTopics(), **over, camera_frame_required=bool(args.camera_frame))
+    options = BagOptions(target_bbox=bbox, topics=topics, tf_tolerance_s=args.tf_tolerance,
+                         allow_truncated=args.allow_truncated)
+    try:
+        source = spec.factory(options)()
+    except ValueError as e:
+        msg = str(e).replace("Pass allow_truncated=True to use them", "Pass --allow-truncated to use them")
+        raise SystemExit(f"acevis run: {msg}".replace("(mcap recover)", "(acevis recover PATH)")) from e
+    if args.allow_truncated:
+        warn_truncated_bag(Path(spec.arg), source.depth_topic)
+    return source
 
 
 def warn_truncated_bag(path: Path, depth_topic: str, prog: str = "acevis run") -> list[str]:
@@ -124,11 +136,12 @@ def warn_truncated_bag(path: Path, depth_topic: str, prog: str = "acevis run") -
 def main(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from acevis.config import config_from_args, config_to_dict, prepare_out_dir
+    from acevis.config import ConfigError, config_from_args, config_to_dict, prepare_out_dir
     from acevis.core.loop import LoopConfig, run_episode
-    from acevis.core.policies import UnknownPolicyError, get_spec, make_policy
+    from acevis.core.policies import UnknownPolicyError, get_spec, make_policy, parse_policy_args
     from acevis.core.protocols import UnreachableViewError
     from acevis.provenance import provenance
+    from acevis.sources import SourceSpecError, parse_source
 
     console = Console(stderr=True, quiet=args.quiet)
     try:
@@ -136,8 +149,18 @@ def main(args: argparse.Namespace) -> int:
     except UnknownPolicyError as e:
         print(f"acevis run: {e}", file=sys.stderr)
         return 2
+    try:
+        source_spec = parse_source(args.source)
+    except SourceSpecError as e:
+        print(f"acevis run: --source: {e}", file=sys.stderr)
+        return 2
     loop_cfg = config_from_args(LoopConfig, args)
-    policy_cfg = config_from_args(spec.config_cls, args)
+    try:
+        over = parse_policy_args(args.policy, args.policy_arg)
+    except ConfigError as e:
+        print(f"acevis run: --policy-arg: {e}", file=sys.stderr)
+        return 2
+    policy_cfg = config_from_args(spec.config_cls, args, **over)
     out = prepare_out_dir(args.out or f"out/{args.policy}-seed{args.seed}")
     t0 = time.perf_counter()
     from acevis.core.model.checkpoint import CheckpointError
@@ -148,7 +171,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"acevis run: policy {args.policy}: {e}", file=sys.stderr)
         return 2
     with console.status("starting the source ..."):
-        source = build_source(args)
+        source = build_source(args, source_spec)
     run_config = {
         "command": "run",
         "policy": args.policy,

@@ -121,7 +121,7 @@ def main(args: argparse.Namespace) -> int:
         try:
             bbox = Bbox.parse(args.bbox)
         except ValueError as e:
-            print(f"acevis view: {e}", file=sys.stderr)
+            print(f"acevis view: --bbox: {e}", file=sys.stderr)
             return 2
     episodes, failed = [], []
     for p in paths:

@@ -191,13 +191,14 @@ class Bbox:
 
     @staticmethod
     def parse(text: str) -> Bbox:
-        """Parse ``"x0,y0,z0,x1,y1,z1"`` (metres, world frame)."""
+        """Parse ``"x0,y0,z0,x1,y1,z1"`` (metres, world frame); ValueError says what is wrong (the
+        caller names where the text came from: a command-line option, a file's metadata)."""
         try:
             vals = [float(v) for v in text.replace(" ", "").split(",")]
         except ValueError as e:
-            raise ValueError(f"--bbox expects six comma-separated numbers x0,y0,z0,x1,y1,z1, got {text!r}") from e
+            raise ValueError(f"a bbox is six comma-separated numbers x0,y0,z0,x1,y1,z1, got {text!r}") from e
         if len(vals) != 6:
-            raise ValueError(f"--bbox expects six numbers x0,y0,z0,x1,y1,z1, got {len(vals)} in {text!r}")
+            raise ValueError(f"a bbox is six numbers x0,y0,z0,x1,y1,z1, got {len(vals)} in {text!r}")
         return Bbox.from_arrays(vals[:3], vals[3:])
 
     @property

@@ -261,14 +261,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{p.prog}: {args.dst} exists; name a new folder", file=sys.stderr)
         return 2
     try:
-        out = convert_bag(
-            args.src,
-            args.dst,
-            storage=args.storage,
-            depth_format=args.depth_format,
-            target_bbox=Bbox.parse(args.bbox) if args.bbox else None,
-        )
-    except ValueError as e:  # BagError, DepthCodecError, a bad --bbox
+        bbox = Bbox.parse(args.bbox) if args.bbox else None
+    except ValueError as e:
+        print(f"{p.prog}: --bbox: {e}", file=sys.stderr)
+        return 2
+    try:
+        out = convert_bag(args.src, args.dst, storage=args.storage, depth_format=args.depth_format, target_bbox=bbox)
+    except ValueError as e:  # BagError, DepthCodecError
         print(f"{p.prog}: {e}", file=sys.stderr)
         return 2
     size = sum(f.stat().st_size for f in out.iterdir())

@@ -152,7 +152,10 @@ class BagSource:
     def _bbox_from_metadata(self) -> Bbox:
         md = self.metadata.get("acevis", {})
         if "target_bbox" in md:
-            return Bbox.parse(md["target_bbox"])
+            try:
+                return Bbox.parse(md["target_bbox"])
+            except ValueError as e:
+                raise BagError(f"{self.path}: the target_bbox in the bag's acevis metadata: {e}") from e
         raise BagError(
             f"{self.path}: no target bbox given and none stored in the bag; pass "
             f"--bbox x0,y0,z0,x1,y1,z1 (metres, in {self.topics.base_frame})"

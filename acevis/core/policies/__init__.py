@@ -95,35 +95,9 @@ def make_policy(name: str, config: Any | None = None, **overrides: Any) -> Any:
 
 
 def parse_policy_args(name: str, pairs: list[str]) -> dict[str, Any]:
-    """Parse ``KEY=VALUE`` strings against the policy's config types (for ``--policy-arg``)."""
-    import typing
+    """``KEY=VALUE`` strings typed by policy ``name``'s config fields (what ``--policy-arg`` gives):
+    :func:`acevis.config.parse_assignments`. Raises UnknownPolicyError, or ConfigError naming the
+    policy, the parameter and the value."""
+    from acevis.config import parse_assignments
 
-    spec = get_spec(name)
-    hints = typing.get_type_hints(spec.config_cls)
-    fields = {f.name: f for f in dataclasses.fields(spec.config_cls)}
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        if "=" not in pair:
-            raise ValueError(f"--policy-arg expects KEY=VALUE, got {pair!r}")
-        key, value = pair.split("=", 1)
-        key = key.strip().replace("-", "_")
-        if key not in fields:
-            raise ValueError(f"policy {name!r} has no parameter {key!r}; it has {sorted(fields)}")
-        typ = hints[key]
-        origin = typing.get_origin(typ)
-        try:
-            if typ is bool:
-                if value.lower() not in ("1", "true", "yes", "on", "0", "false", "no", "off"):
-                    raise ValueError("expected true or false")
-                out[key] = value.lower() in ("1", "true", "yes", "on")
-            elif origin is tuple:
-                elem = typing.get_args(typ)[0]
-                out[key] = tuple(elem(v) for v in value.split(",") if v)
-            elif typ in (int, float, str):
-                out[key] = typ(value)
-            else:
-                out[key] = value
-        except ValueError as e:
-            kind = getattr(typ, "__name__", str(typ))
-            raise ValueError(f"policy {name!r} parameter {key!r}: {value!r} is not a valid {kind} ({e})") from None
-    return out
+    return parse_assignments(get_spec(name).config_cls, pairs, owner=f"policy {name!r}")

@@ -97,7 +97,7 @@ def load_variant_model(variant: str, checkpoint: str = "", device: str = "cpu") 
     if not path.is_file():
         hint = "" if checkpoint else (
             f" (no {variant} checkpoint is shipped: train one with `acevis train` using the {variant} model flags "
-            f"{VARIANT_FLAGS[variant]}, then pass --checkpoint PATH or put it at {path})"
+            f"{VARIANT_FLAGS[variant]}, then set the policy's checkpoint parameter to its path or put it at {path})"
         )
         raise CheckpointError(f"{variant}: checkpoint {path}: no such file{hint}")
     st = path.stat()
