@@ -60,7 +60,7 @@ def test_make_sinks_options(tmp_path):
 
 
 def test_export_session_writes_a_replayable_bag(tmp_path):
-    from acevis.commands.export_bag import export_session
+    from acevis.record.export import export_session
 
     policy = make_policy("fixed-traj", n_views=3)
     policy.detector = Centre()
