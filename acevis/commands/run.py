@@ -160,7 +160,7 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"acevis run: --policy-arg: {e}", file=sys.stderr)
         return 2
-    policy_cfg = config_from_args(spec.config_cls, args, **over)
+    policy_cfg: Any = config_from_args(spec.config_cls, args, **over)
     out = prepare_out_dir(args.out or f"out/{args.policy}-seed{args.seed}")
     t0 = time.perf_counter()
     from acevis.core.model.checkpoint import CheckpointError
