@@ -39,7 +39,8 @@ def test_sim_evaluation_with_every_episode_recorded(tmp_path):
         assert len(ep.steps) == int(r["n_views"]) and ep.end is not None
         assert ep.end.outcome.value == r["outcome"] and ep.start.policy == r["policy"]
         assert ep.start.config["seed"] == int(r["seed"]) and ep.start.config["command"] == "eval"
-    assert (tmp_path / "table.md").read_text().count("| initial-view | 2 |") == 1
+    main_table = (tmp_path / "table.md").read_text().split("## k-views")[0]
+    assert main_table.count("| initial-view | 2 |") == 1
 
 
 @pytest.mark.sim
