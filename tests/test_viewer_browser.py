@@ -1,6 +1,9 @@
-"""The viewer end to end in real headless Chromium (Debian's /usr/bin/chromium via Playwright):
-the page connects, the step slider changes the scene, "imagine" answers with a quality map and a
-score, and `acevis view` with no path opens the sample recording."""
+"""The viewer end to end in real headless Chromium (Debian's /usr/bin/chromium via Playwright): the
+page connects and is framed, the step slider changes the scene and agrees with the status line,
+"imagine" answers and its result is cleared on the next step, the browser-camera query draws
+nothing at the eye, "score all" shows a one-line-header table and recolours the frustums, the
+legends and plots are there, live mode's slider follows the run, and `acevis view` with no path
+opens the sample recording."""
 
 from __future__ import annotations
 
@@ -17,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from browser import (
+    ImaginingTestPolicy,
+    SceneSpheres,
     chromium_available,
     chromium_page,
     dismiss_notifications,
@@ -28,6 +33,7 @@ from browser import (
     wait_until,
 )
 
+from acevis.viewer.headless import click
 from acevis.viewer.shapes import viser_to_pose
 
 pytestmark = [
@@ -53,69 +59,214 @@ def wait_for_render(page, min_share: float = 0.02, timeout: float = 20.0) -> byt
     return shot
 
 
+SLIDER_JS = """(label) => {
+  for (const s of document.querySelectorAll('[role=slider]')) {
+    let e = s;
+    for (let k = 0; k < 8 && e; k++) {
+      e = e.parentElement;
+      const t = e ? e.textContent.trim() : '';
+      if (e && e.querySelectorAll('[role=slider]').length === 1 && t.startsWith(label)
+          && !/[A-Za-z]/.test(t.charAt(label.length)) && e.offsetParent !== null)
+        return Number(s.getAttribute('aria-valuenow'));
+    }
+  }
+  return null;
+}"""
+
+
+def slider_value(page, label: str = "step") -> int | None:
+    """The value of the visible slider labelled ``label`` (None: no such slider on the page)."""
+    return page.evaluate(SLIDER_JS, label)
+
+
+def shown(page, text, exact: bool = False):
+    """The first *visible* element with ``text`` (a string or a regex): other tabs hold hidden copies."""
+    return page.get_by_text(text, exact=exact).locator("visible=true").first
+
+
+def page_text(page) -> str:
+    return page.locator("body").inner_text()
+
+
 @pytest.fixture(scope="module")
 def app():
     from acevis.viewer.app import ViewerApp
+    from acevis.viewer.scoring import InformationGainScorer
 
-    a = ViewerApp([viewer_episode(t_max=3)], port=free_port(), scorers=[untrained_model_scorer()])
+    a = ViewerApp([viewer_episode(t_max=3)], port=free_port(), scorers=[untrained_model_scorer(),
+                  InformationGainScorer()])
     yield a
     a.close()
 
 
-def test_page_connects_and_the_step_slider_changes_the_scene(app):
+def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
+    from acevis.viewer.status import frame_scene, scene_points
+
     app.set_step(0)
     with chromium_page(app.url) as page:
         assert app.wait_for_client(30), "the browser never connected"
-        page.get_by_text("test episode").first.wait_for(timeout=15000)
+        shown(page, "test episode").wait_for(timeout=15000)
         dismiss_notifications(page)
+        app.frame(app.episode)
         shot0 = wait_for_render(page)
         stats0 = image_stats(shot0)
         assert stats0["non_background"] > 0.02 and stats0["std"] > 10, stats0
+        # framed: the browser camera looks from where frame_scene says, every camera in view
+        cam = next(iter(app.server.get_clients().values())).camera
+        want = frame_scene(app.episode.start.setup.target_bbox.center, scene_points(app.episode),
+                           fov_y=float(cam.fov), aspect=float(cam.aspect), panel=0.25)
+        assert wait_until(lambda: np.allclose(cam.position, want.position, atol=1e-3), 20), (cam.position, want)
         assert app.layers.drawn["cameras"]["count"] == 1
+        shown(page, re.compile(r"step 0 of 0–2 · best quality \d\.\d{3}")).wait_for(timeout=20000)
 
         slider = page.get_by_role("slider").first
         slider.focus()
         slider.press("End")  # keyboard on the Mantine slider, as a user would
-        assert wait_until(lambda: app.shown is not None and app.shown[1] == 2, 10), f"step {app.state.step}"
+        assert wait_until(lambda: app.shown is not None and app.shown[1] == 2, 20), f"step {app.state.step}"
         assert app.layers.drawn["cameras"]["count"] == 3
         assert app.layers.drawn["candidates"]["count"] == 0
         assert app.server.scene.get_handle_by_name("/executed/gripper") is not None
-        page.get_by_text("step 2 of 2").first.wait_for(timeout=10000)
+        shown(page, re.compile(r"step 2 of 0–2 · best quality .* max_views")).wait_for(timeout=20000)
+        assert slider_value(page) == 2  # the slider and the status line agree
         time.sleep(1.0)  # let WebGL draw the new frame
         shot2 = scene_shot(page)
-        stats2 = image_stats(shot2)
-        assert stats2["non_background"] > 0.02, stats2
+        assert image_stats(shot2)["non_background"] > 0.02
         diff = np.abs(pixels(shot2) - pixels(shot0)).sum(-1)
         assert (diff > 30).mean() > 0.002, "the scene looks the same at step 0 and step 2"
 
         slider.press("Home")
-        assert wait_until(lambda: app.shown is not None and app.shown[1] == 0, 10)
+        assert wait_until(lambda: app.shown is not None and app.shown[1] == 0, 20)
         assert app.layers.drawn["candidates"]["count"] == 16
+        # the legends of the Views tab and the Layers tab, with units
+        for label in ("depth colours", "quality colours", "candidate score"):
+            shown(page, label, exact=True).wait_for(timeout=20000)
+        shown(page, re.compile(r"m \(both depth images")).wait_for(timeout=20000)
+        click(page.get_by_role("tab", name="Layers"))
+        for label in ("grasp colours", "voxel colours"):
+            shown(page, label, exact=True).wait_for(timeout=20000)
 
 
-def test_clicking_imagine_returns_a_quality_map_and_a_score(app):
+def test_imagine_answers_and_the_result_is_cleared_on_the_next_step(app):
     app.set_step(1)
     app.imagine.last_query = None
     with chromium_page(app.url) as page:
         assert app.wait_for_client(30)
-        page.get_by_role("tab", name="Imagine").click()
+        click(page.get_by_role("tab", name="Imagine"))
         button = page.get_by_role("button", name="imagine", exact=True)
         button.wait_for(timeout=15000)
-        t0 = time.perf_counter()
-        button.click()
-        assert wait_until(lambda: app.imagine.last_query is not None, 10), "imagine never answered"
-        page.get_by_text(re.compile(r"score 0\.\d+ \(max imagined quality\)")).first.wait_for(timeout=10000)
-        dt = time.perf_counter() - t0
-        res = app.imagine.last_query
-        v = res.views[0]
+        click(button)
+        assert wait_until(lambda: app.imagine.last_query is not None, 30), "imagine never answered"
+        shown(page, re.compile(r"score 0\.\d+ \(max imagined quality\)")).wait_for(timeout=30000)
+        shown(page, "test episode · step 1").wait_for(timeout=20000)  # the result names where
+        v = app.imagine.last_query.views[0]
         assert v.quality_map is not None and np.isfinite(v.quality_map).any()
         assert 0.0 <= v.score <= 1.0 and v.best_grasp is not None
         gizmo = viser_to_pose(app.imagine.gizmo.wxyz, app.imagine.gizmo.position)
         np.testing.assert_allclose(app.imagine.query_T, gizmo, atol=1e-6)  # scored where the gizmo is
-        assert dt > 0  # the latency is measured in `acevis bench --only viewer`, never asserted here
-        # the quality map image the panel shows is the colour-mapped map (not the placeholder)
-        shown = app.imagine.quality_img.image
-        assert shown.shape[0] >= 180 and not np.all(shown == shown[0, 0])
+        qimg = app.imagine.quality_img.image
+        assert qimg.shape[0] >= 180 and not np.all(qimg == qimg[0, 0])
+        shown(page, re.compile(r"zoomed to the target")).wait_for(timeout=20000)
+
+        slider = page.get_by_role("slider").first
+        slider.focus()
+        slider.press("ArrowLeft")  # to step 0, in the page
+        shown(page, re.compile(r"the result for test episode · step 1 was cleared")).wait_for(timeout=30000)
+        assert app.server.scene.get_handle_by_name("/query/best_grasp") is None
+
+
+def test_the_browser_camera_query_draws_nothing_at_the_eye(app):
+    app.set_step(0)
+    with chromium_page(app.url) as page:
+        assert app.wait_for_client(30)
+        dismiss_notifications(page)
+        client = next(iter(app.server.get_clients().values()))
+        c = app.episode.start.setup.target_bbox.center
+        client.camera.position = tuple(c + np.array([-0.05, -0.25, 0.2]))
+        client.camera.look_at = tuple(c)
+        click(page.get_by_role("tab", name="Imagine"))
+        click(page.get_by_role("button", name="use my browser camera"))
+        assert wait_until(lambda: app.imagine.query_from == "browser", 30)
+        T_eye = viser_to_pose(client.camera.wxyz, client.camera.position)
+        np.testing.assert_allclose(app.imagine.query_T, T_eye, atol=1e-6)
+        assert app.imagine.gizmo.visible is False and app.imagine.frustum.visible is False
+        shown(page, re.compile(r"query: your browser's view")).wait_for(timeout=60000)
+        time.sleep(1.0)
+        a = pixels(scene_shot(page))
+        yellow = (a[..., 0] > 200) & (a[..., 1] > 180) & (a[..., 2] < 90)
+        assert yellow.mean() < 0.02, f"{yellow.mean():.1%} of the view is the query camera's yellow"
+        app.set_step(1)  # a later step: the query is its chosen view again, the gizmo back
+        assert app.imagine.query_from == "chosen" and app.imagine.gizmo.visible is True
+
+
+def test_score_all_shows_a_readable_table_and_recolours_the_frustums(app):
+    app.set_step(0)
+    before = tuple(app.server.scene.get_handle_by_name("/candidates/view_03").color)
+    with chromium_page(app.url, width=1400, height=900) as page:
+        assert app.wait_for_client(30)
+        click(page.get_by_role("tab", name="Imagine"))
+        click(page.get_by_role("button", name="score all candidates"))
+        page.locator("table th", has_text="re-scored").first.wait_for(timeout=120000)
+        heads = page.locator("table th")
+        assert heads.count() >= 6
+        for i in range(heads.count()):  # every header on one line
+            box = heads.nth(i).bounding_box()
+            lh = float(page.evaluate("(e) => parseFloat(getComputedStyle(e).fontSize)", heads.nth(i).element_handle()))
+            assert box["height"] < 2.2 * lh, (heads.nth(i).inner_text(), box, lh)
+        rows = page.locator("table tbody tr")
+        assert rows.count() == 16
+        text = page_text(page)
+        assert "test episode · step 0" in text and "breyer-ig" in text
+    assert app.layers.drawn["candidates"]["coloured_by"] == "ace-nbv"
+    res = app.imagine.last_rescore
+    after = tuple(app.server.scene.get_handle_by_name("/candidates/view_03").color)
+    if res.rows[3].reachable and 3 != res.chosen:
+        assert after != before or np.isclose(res.rows[3].scores["ace-nbv"], res.rows[3].recorded)
+
+
+def test_the_plot_tab_has_one_axis_charts_and_marks_the_step(app):
+    app.set_step(1)
+    with chromium_page(app.url) as page:
+        assert app.wait_for_client(30)
+        click(page.get_by_role("tab", name="Plot"))
+        for title in ("quality over the episode", "candidate scores (reachable views)", "time per stage (ms)",
+                      "grasps per step"):
+            shown(page, title, exact=True).wait_for(timeout=30000)
+        assert page.locator(".uplot").count() >= 4
+        shown(page, re.compile(r"step 1: best quality \d\.\d{3}, \d+ grasps")).wait_for(timeout=30000)
+    marker = app.plot.data[-1]
+    assert np.isfinite(marker[1]) and np.isnan(marker[0]) and np.isnan(marker[2])  # the shown step only
+
+
+def test_live_mode_slider_and_step_text_agree():
+    from acevis.core.loop import LoopConfig, run_episode
+    from acevis.core.protocols import MultiSink
+    from acevis.viewer.live import LiveViewer
+
+    live = LiveViewer(port=free_port(), scorers=[untrained_model_scorer()], hold=False)
+    try:
+        with chromium_page(live.url) as page:
+            assert live.app.wait_for_client(30)
+            seen: list[tuple[int, int, str]] = []
+
+            def on_step(rec):  # the loop waits here: what the page shows after each new step
+                assert live.wait_idle(30)
+                want = re.compile(rf"step {rec.step} of 0–{rec.step}")
+                shown(page, want).wait_for(timeout=60000)
+                # one step: no slider (nothing to slide); then the slider shows the newest step
+                want_value = rec.step if rec.step > 0 else None
+                assert wait_until(lambda: slider_value(page) == want_value, 30), (rec.step, slider_value(page))
+                seen.append((rec.step, slider_value(page), live.app.playback.step_text.content))
+
+            run_episode(SceneSpheres(), ImaginingTestPolicy(), 2, MultiSink([live]),
+                        LoopConfig(t_max=3, q_max=1.01, q_min=0.0), on_step=on_step)
+            assert live.wait_idle(30)
+            shown(page, re.compile(r"step 2 of 0–2 · best quality .* max_views")).wait_for(timeout=60000)
+            assert slider_value(page) == 2
+            assert page.get_by_text(re.compile(r"live · test-imagine · seed 2")).count() >= 1
+        assert [(s, v) for s, v, _ in seen] == [(0, None), (1, 1), (2, 2)], seen
+        assert "live, more to come" in seen[0][2]
+    finally:
+        live.close()
 
 
 def _read_url(proc: subprocess.Popen, timeout: float) -> tuple[str | None, list[str]]:
@@ -142,16 +293,15 @@ def test_the_sample_recording_opens_with_no_path_given():
 
     repo = Path(__file__).resolve().parents[1]
     assert [p for p in sample_recordings(repo / "recordings") if not is_bag(p)], "recordings/ ships a sample episode"
-    cwd = repo
     port = free_port()
     exe = shutil.which("acevis", path=str(Path(sys.executable).parent)) or "acevis"
-    proc = subprocess.Popen([exe, "view", "--port", str(port), "--no-model"], cwd=cwd, text=True,
+    proc = subprocess.Popen([exe, "view", "--port", str(port), "--no-model"], cwd=repo, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         url, lines = _read_url(proc, 60)
         assert url == f"http://127.0.0.1:{port}", f"no URL printed: {lines} / {proc.poll()}"
         with chromium_page(url) as page:
-            page.get_by_text(re.compile(r"\.mcap · ")).first.wait_for(timeout=20000)
+            shown(page, "sim-episode · ace-nbv · seed 3").wait_for(timeout=30000)  # named by its folder
             dismiss_notifications(page)
             shot = wait_for_render(page)
             assert image_stats(shot)["non_background"] > 0.02

@@ -1,9 +1,14 @@
-"""Viewer latency: "imagine" click to result in headless Chromium, and loading a 10-step recording.
+"""Viewer latency: "imagine" click to result in headless Chromium (:mod:`acevis.bench.viewer_browser`:
+warm and first-click, split into page, websocket, server and paint), the server's own costs
+(step changes, imagine, score all candidates, the policy replay behind re-scoring), and loading a
+10-step recording.
 
 The recording is a 10-view SAPIEN episode (breyer-ig with the stop rule off, 640x480 depth)
 written with the real McapSink into a temporary folder, or ``opts.extra["recording"]`` (or the
-environment variable ``ACEVIS_BENCH_VIEWER_RECORDING``) when given. The model is the shipped checkpoint when it loads, else the same network with random
-weights (same cost; the note says which).
+environment variable ``ACEVIS_BENCH_VIEWER_RECORDING``) when given. The model is the shipped
+checkpoint when it loads, else the same network with random weights (same cost; the note says
+which). The machine's state is reported with the numbers: the 1-minute load average, the CPU
+model and the fp32 matmul GFLOP/s of the same run (compare ratios across machines, not times).
 """
 
 from __future__ import annotations
@@ -58,11 +63,14 @@ def _scorer() -> tuple[Any, str]:
 def run(opts: BenchOptions) -> list[BenchResult]:
     import os
 
+    from acevis.bench.model import _matmul_gflops
     from acevis.viewer.app import ViewerApp
     from acevis.viewer.episodes import load_recording
 
     out: list[BenchResult] = [BenchResult(AREA, "machine load average at start (1 min)", os.getloadavg()[0], "",
-                                          f"{os.cpu_count()} cores: numbers scale with contention")]
+                                          f"{os.cpu_count()} cores ({_cpu_model()}): numbers scale with contention"),
+                              BenchResult(AREA, "fp32 1024^2 matmul, this run", _matmul_gflops(3), "GFLOP/s",
+                                          "torch's default threads: the machine's speed right now")]
     n_steps = 10
     with tempfile.TemporaryDirectory(prefix="acevis-bench-viewer-") as tmp:
         given = opts.extra.get("recording") or os.environ.get("ACEVIS_BENCH_VIEWER_RECORDING")
@@ -97,7 +105,10 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                                    "ms", "median over steps"))
             out.append(BenchResult(AREA, "step change, revisit (cached)", 1e3 * float(np.median(warm)), "ms"))
             out.extend(_imagine_server(app, ep, which, reps))
-            out.extend(_imagine_browser(app, which, 2 if opts.quick else 5))
+            from acevis.bench.viewer_browser import imagine_in_browser
+
+            out.extend(imagine_in_browser(app, which, 3 if opts.quick else 8))
+            out.append(BenchResult(AREA, "machine load average at the end (1 min)", os.getloadavg()[0], ""))
         finally:
             app.close()
     return out
@@ -125,6 +136,13 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
     t = time.perf_counter()
     scorer.score(("bench", "all"), rec, ep.start.setup.target_bbox, poses)
     all_views = time.perf_counter() - t
+    planned = [s.step for s in ep.steps if s.candidates]
+    app.set_step(planned[min(2, len(planned) - 1)] if planned else 0)
+    t = time.perf_counter()
+    res = panel.score_candidates()  # what "score all candidates" runs (the policy replay, if it needs one)
+    rescore_s = time.perf_counter() - t
+    rescore_note = (f"{ep.start.policy} recording, step {app.state.step}: {res.method}; "
+                    f"max |re-scored - recorded| {res.max_abs_difference:.3g}") if res is not None and res.rows else "no candidates"
 
     def stats(x: list[float]) -> str:
         return f"p90 {1e3 * float(np.percentile(x, 90)):.0f} ms over {len(x)}; {which}"
@@ -135,39 +153,15 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
         BenchResult(AREA, "imagine one view, again on that step (decode + images)",
                     1e3 * statistics.median(again), "ms", stats(again)),
         BenchResult(AREA, f"score all {len(poses)} candidates of a step (one batch)", 1e3 * all_views, "ms", which),
+        BenchResult(AREA, "score all candidates (the button: re-scored + other scorers)", rescore_s, "s", rescore_note),
     ]
 
 
-def _imagine_browser(app: Any, which: str, reps: int) -> list[BenchResult]:
-    from acevis.viewer.headless import BrowserUnavailable, check_browser, chromium_page, click
-
+def _cpu_model() -> str:
     try:
-        check_browser()
-    except BrowserUnavailable as e:
-        return [BenchResult(AREA, "imagine click to result in the browser", float("nan"), "ms", f"skipped: {e}")]
-    to_server, server, total = [], [], []
-    with chromium_page(app.url) as page:
-        app.wait_for_client(60)
-        click(page.get_by_role("tab", name="Imagine"))
-        button = page.get_by_role("button", name="imagine", exact=True)
-        button.wait_for(timeout=60000)
-        result = page.get_by_text("(max imagined quality)").first
-        for r in range(reps):
-            app.set_step(r % max(app.episode.n_steps, 1))  # a new step each time: encode included
-            app.imagine.result.content = ""
-            page.wait_for_timeout(1500)  # let the browser finish drawing the new step
-            t = time.perf_counter()
-            click(button)
-            result.wait_for(timeout=60000)
-            total.append(time.perf_counter() - t)
-            stamps = app.imagine.last_timing
-            to_server.append(stamps["received"] - t)
-            server.append(stamps["shown"] - stamps["received"])
-    note = f"median of {reps}, a new step each (TSDF encoded); {which}"
-    return [
-        BenchResult(AREA, "imagine: click -> server callback (browser, websocket)", 1e3 * statistics.median(to_server),
-                    "ms", "headless Chromium, software WebGL"),
-        BenchResult(AREA, "imagine: server callback -> results sent (model + images)", 1e3 * statistics.median(server),
-                    "ms", note),
-        BenchResult(AREA, "imagine: click -> result text shown in the page", 1e3 * statistics.median(total), "ms", note),
-    ]
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"

@@ -60,10 +60,11 @@ class PlaybackPanel:
                                            hint="jump to each new step as the running episode produces it")
 
     def set_range(self, n_steps: int) -> None:
-        """Steps 0..n-1; a one-step episode keeps the slider at 0 (disabled)."""
+        """Steps 0..n-1; with one step there is nothing to slide: the slider is hidden (a slider
+        0..1 would promise a step that does not exist; the status line says "step 0 of 0–0")."""
         n = max(int(n_steps), 1)
         self.step.max = max(n - 1, 1)
-        self.step.disabled = n <= 1
+        self.step.visible = n > 1
         self.step.marks = tuple((i, str(i)) for i in range(n)) if n <= 12 else None
 
     def set_playing(self, playing: bool) -> None:

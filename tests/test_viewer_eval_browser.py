@@ -1,0 +1,132 @@
+"""Browsing an evaluation in real headless Chromium: `acevis view EVAL_DIR` shows the table; typing a
+filter narrows the rows, a click on a recorded row replays it, a click on an unrecorded row
+re-runs it with logging and replays that, and two policies on one seed open side by side with
+linked step sliders."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from browser import chromium_available, chromium_page, free_port, untrained_model_scorer, wait_until
+from test_eval_fixtures import SeededSource, policy_factory
+
+from acevis.core.loop import LoopConfig
+from acevis.eval.runner import evaluate
+from acevis.eval.spec import EvalConfig
+from acevis.viewer.headless import click
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not chromium_available(), reason="needs /usr/bin/chromium and playwright (make setup-browser)"),
+]
+
+
+@pytest.fixture(scope="module")
+def eval_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    cfg = EvalConfig(policies=["fixed-traj", "breyer-ig"], episodes=4, workers=0, loop=LoopConfig(t_max=3),
+                     log="failures", source="test_eval_fixtures:SeededSource")
+    evaluate(cfg, out, source_factory=SeededSource, policy_factory=policy_factory, progress=False)
+    return out
+
+
+def shown(page, text):
+    """The first *visible* element with ``text`` (a string or a regex)."""
+    return page.get_by_text(text).locator("visible=true").first
+
+
+def row_buttons(page, policy: str = ""):
+    return page.get_by_role("button", name=re.compile(rf"^{re.escape(policy)}.* · (▶ replay|↻ re-run & replay)$"))
+
+
+def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
+    from acevis.viewer.app import ViewerApp
+    from acevis.viewer.evaluation import EvalFolder
+
+    folder = EvalFolder(eval_dir)
+    app = ViewerApp([], port=free_port(), scorers=[untrained_model_scorer()], warm_up=False, evaluation=folder,
+                    eval_factories={"policy_factory": policy_factory})
+    panel = app.evaluation.panel
+    try:
+        with chromium_page(app.url, width=1400, height=900) as page:
+            assert app.wait_for_client(30)
+            shown(page, "8 of 8 episodes match").wait_for(timeout=60000)
+            assert row_buttons(page).count() == 8
+            box = page.locator("input.mantine-TextInput-input:visible").first  # the filter (not a number input)
+            box.fill("fixed-traj failures")
+            box.press("Enter")
+            want = [r for r in folder.rows if r.policy == "fixed-traj" and r.outcome == "failure"]
+            shown(page, f"{len(want)} of 8 episodes match").wait_for(timeout=60000)
+            assert wait_until(lambda: row_buttons(page).count() == len(want), 30)
+
+            row = next(r for r in folder.rows if r.recording is not None)  # a recorded row: replayed
+            box.fill(str(row.seed))
+            box.press("Enter")
+            shown(page, re.compile(r"\d of 8 episodes match")).wait_for(timeout=60000)
+            click(row_buttons(page, row.policy).first)
+            assert wait_until(lambda: app.episode is not None and app.episode.start.setup.seed == row.seed, 120), \
+                panel.last_action
+            shown(page, re.compile(rf"{row.policy} · seed {row.seed} · {row.outcome}")).wait_for(timeout=60000)
+
+            other = folder.same_seed(row)[0]
+            page.get_by_role("button", name="compare side by side").wait_for(timeout=30000)
+            click(page.get_by_role("button", name="compare side by side"))
+            assert wait_until(lambda: app.compare.active, 300), panel.last_action  # may re-run `other` first
+            assert app.compare.episode.start.policy == other.policy and other.recording is not None
+            click(page.get_by_role("tab", name="Compare"))
+            shown(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}")).wait_for(timeout=60000)
+            main = page.get_by_role("slider").first
+            main.focus()
+            main.press("End")  # the main slider in the page: the compared episode follows
+            last = app.episode.n_steps - 1
+            assert wait_until(lambda: app.state.step == last, 30)
+            assert wait_until(lambda: app.compare.step == min(last, app.compare.episode.n_steps - 1), 30)
+
+            fresh = next((r for r in folder.rows if r.recording is None), None)  # an unrecorded row: re-run
+            if fresh is not None:
+                click(page.get_by_role("tab", name="Evaluation"))
+                box.fill(f"{fresh.policy} {fresh.seed}")
+                box.press("Enter")
+                shown(page, "1 of 8 episodes match").wait_for(timeout=60000)
+                click(row_buttons(page, fresh.policy).first)
+                assert wait_until(lambda: app.episode is not None and app.episode.start.policy == fresh.policy
+                                  and app.episode.start.setup.seed == fresh.seed, 300), panel.last_action
+                assert fresh.recording is not None and fresh.recording.is_file()
+                shown(page, re.compile(r"re-run reproduced the evaluation's episode")).wait_for(timeout=60000)
+    finally:
+        app.close()
+
+
+def test_acevis_view_on_an_eval_folder_opens_the_table(eval_dir):
+    port = free_port()
+    exe = shutil.which("acevis", path=str(Path(sys.executable).parent)) or "acevis"
+    proc = subprocess.Popen([exe, "view", str(eval_dir), "--port", str(port), "--no-model"], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        url = None
+        for line in proc.stdout:  # type: ignore[union-attr]
+            m = re.search(r"acevis viewer at (http://\S+?):? ", line)
+            if m:
+                url = m.group(1)
+                break
+        assert url is not None, proc.stderr.read() if proc.stderr else ""
+        with chromium_page(url) as page:
+            shown(page, "8 of 8 episodes match").wait_for(timeout=60000)
+            assert row_buttons(page).count() == 8
+            shown(page, "pick an episode in the Evaluation tab").wait_for(timeout=30000)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(90)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    err = proc.stderr.read() if proc.stderr else ""
+    assert "8 episodes of fixed-traj, breyer-ig" in " ".join(err.split()), err  # rich wraps the line
