@@ -30,6 +30,8 @@ class PrefixedScene:
 
     def __getattr__(self, name: str) -> Any:
         attr = getattr(self._scene, name)
+        if name.startswith("add_light"):
+            return lambda *_a, **_k: None  # the main scene's lights light both episodes
         if name.startswith("add_") or name == "get_handle_by_name":
             def prefixed(node: str, *args: Any, **kwargs: Any) -> Any:
                 return attr(self.prefix + node, *args, **kwargs)

@@ -106,6 +106,11 @@ class SceneLayers:
         # scene cost seconds under SwiftShader (the page re-renders once a second even when idle)
         self.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.scene.configure_environment_map(None)
+        # ... and a cheap sky/ground light in its place (three.js' hemisphere light points along its
+        # +y: turned to the world's +z)
+        h = float(np.sqrt(0.5))
+        self.scene.add_light_hemisphere("/lights/sky", sky_color=(255, 255, 255), ground_color=(110, 110, 120),
+                                        intensity=1.6, wxyz=(h, h, 0.0, 0.0))
         self.scene.add_grid("/ground", width=1.0, height=1.0, cell_size=0.05, section_size=0.25,
                             plane="xy", position=(0.45, 0.0, 0.0), shadow_opacity=0.0)
 

@@ -110,25 +110,34 @@ def frame_scene(centre: NDArray[np.floating], points: NDArray[np.floating], fov_
     lies inside a ``fov_y`` x ``aspect`` view with ``margin``, and no point is nearer than 10 cm
     to the eye (a camera drawn at the eye covers the page). ``panel``: the share of the view's
     width on the right that the control panel covers; the scene is framed in the rest."""
+    from acevis.core.geometry import look_at
+
     c = np.asarray(centre, np.float64)
     d = np.asarray(direction if direction is not None else [-0.55, -0.65, 0.52], np.float64)
     d /= np.linalg.norm(d)
     pts = np.asarray(points, np.float64).reshape(-1, 3)
-    half = np.tan(0.5 * fov_y) / margin
-    half_x = half * aspect * (1.0 - panel)
-    up = np.array([0.0, 0.0, 1.0])
-    right = np.cross(-d, up)
+    tan_y, tan_x = np.tan(0.5 * fov_y), np.tan(0.5 * fov_y) * aspect
+    right = np.cross(-d, np.array([0.0, 0.0, 1.0]))
     right /= np.linalg.norm(right)
-    cam_up = np.cross(right, -d)
-    rel = pts - c
-    along = rel @ d  # towards the eye
-    x, y = np.abs(rel @ right), np.abs(rel @ cam_up)
-    # each point needs (dist - along) * half >= its offset from the axis
-    need = np.maximum(x / half_x, y / half) + along
-    dist = float(max(np.max(need) if len(pts) else 0.3, 0.3, np.max(along, initial=0.0) + 0.1))
-    shift = right * (panel * np.tan(0.5 * fov_y) * aspect * dist)  # centre the scene left of the panel
-    eye, target = c + dist * d + shift, c + shift
-    return Framing(tuple(float(v) for v in eye), tuple(float(v) for v in target))  # type: ignore[arg-type]
+    # the optical axis is turned right so that the centre shows at u = -panel (mid-way in the free part)
+    theta = np.arctan(panel * tan_x)
+    axis = np.cos(theta) * -d + np.sin(theta) * right
+
+    def fits(dist: float) -> bool:
+        eye = c + dist * d
+        T = look_at(eye, eye + axis)
+        cam = (pts - eye) @ T[:3, :3]  # camera frame: x right, y down, z forward
+        z = cam[:, 2]
+        if len(pts) and np.any(z < 0.1):
+            return False
+        u, v = cam[:, 0] / z / tan_x, cam[:, 1] / z / tan_y
+        return bool(np.all(u >= -1 / margin) and np.all(u <= (1 - 2 * panel) / margin) and np.all(np.abs(v) <= 1 / margin))
+
+    dist = 0.3
+    while not fits(dist) and dist < 20.0:
+        dist *= 1.04
+    eye = c + dist * d
+    return Framing(tuple(float(v) for v in eye), tuple(float(v) for v in eye + dist * axis))  # type: ignore[arg-type]
 
 
 def scene_points(ep: Any) -> NDArray[np.float64]:
