@@ -118,8 +118,8 @@ def test_the_evaluation_tab_opens_rows_and_compares_two_policies(eval_dir):
         page = panel.page
         assert page.total == 4 and all(r.policy == recorded.policy for r in page.rows)
         shown = [b.label for b in panel.buttons if b.visible]
-        assert len(shown) == 4 and all(lbl.startswith(f"{recorded.policy} · ") for lbl in shown)
-        assert any(lbl.endswith("▶ replay") for lbl in shown)
+        assert len(shown) == 4 and all(lbl[2:].startswith(f"{recorded.policy} · ") for lbl in shown)
+        assert any(lbl.startswith("▶ ") for lbl in shown)  # ▶ replays, ↻ re-runs first
         row = next(r for r in page.rows if r.recording is not None)
         panel.click(row, wait=True)
         assert app.episode is not None and app.episode.start.setup.seed == row.seed, panel.last_action

@@ -43,7 +43,7 @@ def shown(page, text):
 
 
 def row_buttons(page, policy: str = ""):
-    return page.get_by_role("button", name=re.compile(rf"^{re.escape(policy)}.* · (▶ replay|↻ re-run & replay)$"))
+    return page.get_by_role("button", name=re.compile(rf"^[▶↻] {re.escape(policy)}.* · (\d+\.\d s|–)$"))
 
 
 def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):

@@ -26,22 +26,30 @@ def row_label(r: EvalRow) -> str:
     """A row button's text: the table's columns in order, then what a click does."""
     q = "–" if np.isnan(r.best_quality) else f"{r.best_quality:.3f}"
     t = "–" if np.isnan(r.episode_time) else f"{r.episode_time:.1f} s"
-    act = "▶ replay" if r.recording is not None else "↻ re-run & replay"
-    return f"{r.policy} · {r.seed} · {r.outcome} · {r.n_views} views · q {q} · {t} · {act}"
+    act = "▶" if r.recording is not None else "↻"
+    return f"{act} {r.policy} · {r.seed} · {r.outcome} · {r.n_views}v · q {q} · {t}"
 
 
-def summary_markdown(folder: EvalFolder) -> str:
-    """Per policy: episodes, success rate and recorded episodes."""
-    lines = [f"**{folder.path}** · {len(folder.rows)} episodes · {len(folder.policies)} policies",
-             "| policy | N | success | failure | aborted | recorded |", "|---|---:|---:|---:|---:|---:|"]
+def summary_html(folder: EvalFolder) -> str:
+    """Per policy: episodes, success rate, failures, aborts and recorded episodes (one line each)."""
+    import html
+
     counts = folder.counts()
+    cell = 'style="padding:1px 6px;text-align:right"'
+    heads = ("policy", "N", "SR", "failed", "aborted", "recorded")
+    rows = []
     for p in folder.policies:
         c = counts.get(p, {})
         n = sum(c.values())
         rec = sum(1 for r in folder.rows if r.policy == p and r.recording is not None)
-        lines.append(f"| {p} | {n} | {c.get('success', 0)} ({100 * c.get('success', 0) / max(n, 1):.0f} %) | "
-                     f"{c.get('failure', 0)} | {c.get('aborted', 0)} | {rec} |")
-    return "\n".join(lines)
+        vals = (p, str(n), f"{100 * c.get('success', 0) / max(n, 1):.0f} %", str(c.get("failure", 0)),
+                str(c.get("aborted", 0)), str(rec))
+        rows.append("<tr>" + "".join(f"<td {cell}>{html.escape(v)}</td>" for v in vals) + "</tr>")
+    return (f"<div><b>{html.escape(str(folder.path))}</b> · {len(folder.rows)} episodes · "
+            f"{len(folder.policies)} policies</div><div style=\"overflow-x:auto\"><table style=\"border-collapse:"
+            f"collapse;white-space:nowrap;font-size:12px;font-variant-numeric:tabular-nums\"><thead><tr>"
+            + "".join(f"<th {cell}>{h}</th>" for h in heads) + "</tr></thead><tbody>" + "".join(rows)
+            + "</tbody></table></div>")
 
 
 class EvalPanel:
@@ -62,14 +70,15 @@ class EvalPanel:
         self.page: Page | None = None
         self.selected: EvalRow | None = None
         self.last_action = ""
-        gui.add_markdown(summary_markdown(folder))
+        gui.add_html(summary_html(folder))
         self.filter = gui.add_text("filter", initial_value="", hint='e.g. "ace-nbv failures", "views>=3 aborted", '
                                    '"1000003", "recorded"')
         self.sort = gui.add_dropdown("sort by", tuple(SORT_KEYS), initial_value="seed")
         self.descending = gui.add_checkbox("descending", initial_value=False)
         self.status = gui.add_markdown("")
         with gui.add_folder("episodes", expand_by_default=True):
-            gui.add_markdown("policy · seed · outcome · #views · best quality · episode time · click to")
+            gui.add_markdown("▶ replay · ↻ re-run with logging, then replay  \npolicy · seed · outcome · #views (v) · "
+                             "best quality · episode time")
             self.buttons = [gui.add_button(f"row {i}", visible=False) for i in range(page_size)]
             self.prev = gui.add_button("previous page", icon="chevron-left")
             self.next = gui.add_button("next page", icon="chevron-right")

@@ -148,13 +148,18 @@ class PlotPanel:
             padding=(14, 8, 0, 0))
         self.text = gui.add_markdown("")
         self.series: EpisodeSeries | None = None
-        self._ranges: dict[int, tuple[float, float]] = {}
+        self._ranges: dict[int, tuple[tuple[float, float], tuple[float, float]]] = {}
+        self._n_steps = 2
         self.data: tuple[NDArray[np.float64], ...] = ()
 
     def _set_range(self, plot: Any, yr: tuple[float, float]) -> None:
-        if self._ranges.get(id(plot)) != yr:  # only what changed goes to the browser
-            self._ranges[id(plot)] = yr
-            plot.scales = {"x": self._up.Scale(time=False), "y": self._up.Scale(auto=False, range=yr)}
+        """Set ``plot``'s y range and the x range of the episode (a little room beyond the first and
+        last step, so the shown-step marker is not cut at the edge)."""
+        xr = (-0.15, max(self._n_steps - 1, 1) + 0.15)
+        if self._ranges.get(id(plot)) != (xr, yr):  # only what changed goes to the browser
+            self._ranges[id(plot)] = (xr, yr)
+            plot.scales = {"x": self._up.Scale(time=False, auto=False, range=xr),
+                           "y": self._up.Scale(auto=False, range=yr)}
 
     def show(self, ep: Any, current: int) -> None:
         """Fill the charts for ``ep`` and mark step ``current``."""
@@ -163,6 +168,8 @@ class PlotPanel:
         s = episode_series(ep)
         self.series = s
         current = min(max(int(current), 0), len(s.x) - 1)
+        self._n_steps = len(s.x)
+        self._set_range(self.quality, (0.0, 1.05))
         chosen = s.chosen / s.score_scale
         self.data = _two((s.x, s.best_quality, np.full_like(s.x, s.q_max), chosen, _marker(s.best_quality, current)))
         self.quality.data = self.data

@@ -1,11 +1,16 @@
 """Screenshots of the viewer for the README, taken in headless Chromium like the end-to-end tests.
 
-    python -m acevis.viewer.screenshots [PATH ...] [--out docs/images] [--step N]
+    python -m acevis.viewer.screenshots [PATH ...] [--out docs/images] [--step N] [--eval DIR]
 
-PATH defaults to the bundled sample recording. Writes ``viewer_replay.png`` (a step with its
-candidate views, the selected view's depth/imagined depth/quality map), ``viewer_imagine.png``
-(the query camera and what the scorer imagines from it, plus the candidates re-scored) and
-``viewer_episode.png`` (the last step with the executed grasp, the plot over steps).
+PATH defaults to the bundled sample recording, scored with the shipped model. Writes
+``viewer_replay.png`` (a step with its candidate views and legends, the chosen view's depth,
+imagined depth and quality map), ``viewer_imagine.png`` (a query camera on a view the policy did
+not choose and what the model imagines from it; the candidates re-scored, their frustums
+recoloured), ``viewer_rescore.png`` (the re-scoring table: recorded, re-scored with the
+recording's own config, difference, information gain), ``viewer_episode.png`` (the last step with
+the executed grasp, the Plot tab) and, with an evaluation folder (default
+``docs/results/table1`` when it exists), ``viewer_eval.png`` (its table filtered to "ace-nbv
+failures").
 """
 
 from __future__ import annotations
@@ -25,7 +30,6 @@ def _settle(page: Any, timeout: float = 15.0) -> bytes:
 
     from PIL import Image
 
-
     def arr(png: bytes) -> np.ndarray:
         return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.int16)
 
@@ -40,16 +44,16 @@ def _settle(page: Any, timeout: float = 15.0) -> bytes:
     return prev
 
 
-def _look(app: Any, eye: np.ndarray, target: np.ndarray) -> None:
-    for client in app.server.get_clients().values():
-        client.camera.position = tuple(float(v) for v in eye)
-        client.camera.look_at = tuple(float(v) for v in target)
-        client.camera.up_direction = (0.0, 0.0, 1.0)
+def _scroll_to(page: Any, text: str) -> None:
+    """Scroll the control panel so that the visible element with ``text`` is at its top."""
+    page.get_by_text(text).locator("visible=true").first.evaluate("e => e.scrollIntoView({block: 'start'})")
+    time.sleep(0.5)
 
 
 def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height: int = 1100) -> list[Path]:
-    """Drive ``app`` (a :class:`~acevis.viewer.app.ViewerApp` with an episode) through the three
-    README views and write them under ``out``; returns the files written."""
+    """Drive ``app`` (a :class:`~acevis.viewer.app.ViewerApp` with an episode, and an evaluation
+    when ``viewer_eval.png`` is wanted) through the README views and write them under ``out``;
+    returns the files written."""
     from acevis.viewer.headless import chromium_page, click, dismiss_notifications, wait_until
 
     ep = app.episode
@@ -58,22 +62,25 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
     planned = [s.step for s in ep.steps if s.candidates]
     i = step if step is not None else (planned[0] if planned else 0)
     out.mkdir(parents=True, exist_ok=True)
-    c = ep.start.setup.target_bbox.center if ep.start is not None else np.zeros(3)
-    written = []
+    written: list[Path] = []
+
+    def shot(name: str) -> None:
+        written.append(out / name)
+        written[-1].write_bytes(_settle(page))
+
     with chromium_page(app.url, width, height) as page:
         if not app.wait_for_client(60):
             raise SystemExit("screenshots: the browser did not connect")
-        page.get_by_text(ep.label).first.wait_for(timeout=30000)
+        page.get_by_text(ep.label).first.wait_for(timeout=60000)
         dismiss_notifications(page)
-        _look(app, c + np.array([0.08, -0.62, 0.48]), c + np.array([-0.06, 0.0, 0.03]))
+        app.frame(ep)
 
         app.set_step(i)
         rec = app.record
         if rec.chosen is not None:
             app.select_candidate(rec.chosen)
         click(page.get_by_role("tab", name="Views"))
-        written.append(out / "viewer_replay.png")
-        written[-1].write_bytes(_settle(page))
+        shot("viewer_replay.png")
 
         click(page.get_by_role("tab", name="Imagine"))
         if rec.candidates:
@@ -82,17 +89,29 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
             app.imagine.set_query(rec.candidates[k].T_world_cam)
         app.imagine.last_query = None
         click(page.get_by_role("button", name="imagine", exact=True))
-        wait_until(lambda: app.imagine.last_query is not None, 30)
+        wait_until(lambda: app.imagine.last_query is not None, 60)
         click(page.get_by_role("button", name="score all candidates"))
-        wait_until(lambda: app.imagine.last_rescore is not None, 60)
-        time.sleep(0.5)
-        written.append(out / "viewer_imagine.png")
-        written[-1].write_bytes(_settle(page))
+        wait_until(lambda: app.imagine.last_rescore is not None, 300)
+        time.sleep(1.0)
+        _scroll_to(page, "imagined depth (query)")
+        shot("viewer_imagine.png")
+        if app.imagine.last_rescore is not None and app.imagine.last_rescore.rows:
+            _scroll_to(page, "score all candidates")
+            shot("viewer_rescore.png")
 
         app.set_step(ep.n_steps - 1)
         click(page.get_by_role("tab", name="Plot"))
-        written.append(out / "viewer_episode.png")
-        written[-1].write_bytes(_settle(page))
+        shot("viewer_episode.png")
+
+        if app.evaluation is not None:
+            click(page.get_by_role("tab", name="Evaluation"))
+            box = page.locator("input.mantine-TextInput-input:visible").first
+            box.fill("ace-nbv failures")
+            box.press("Enter")
+            page.get_by_text("episodes match").locator("visible=true").first.wait_for(timeout=60000)
+            time.sleep(1.0)
+            _scroll_to(page, "filter")
+            shot("viewer_eval.png")
     return written
 
 
@@ -103,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="docs/images", help="folder for the PNGs (default docs/images)")
     p.add_argument("--step", type=int, default=None, help="step for the replay shot (default: the first that plans)")
     p.add_argument("--checkpoint", default=None, help="ACE-NBV checkpoint for the imagine shot (default: the shipped one)")
+    p.add_argument("--eval", default="docs/results/table1", help="an evaluation folder for viewer_eval.png "
+                   "(default docs/results/table1; '' for none)")
     p.add_argument("--width", type=int, default=1600)
     p.add_argument("--height", type=int, default=1100)
     args = p.parse_args(argv)
@@ -110,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     from acevis.commands.view import resolve_paths
     from acevis.viewer.app import ViewerApp
     from acevis.viewer.episodes import RecordingError, open_path
+    from acevis.viewer.evaluation import EvalFolder, is_eval_folder
     from acevis.viewer.scoring import default_scorers
 
     paths, note = resolve_paths(args.paths)
@@ -124,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     scorers, notes = default_scorers(args.checkpoint)
     for n in notes:
         print(f"note: {n}", file=sys.stderr)
-    app = ViewerApp(episodes, port=0, scorers=scorers, notes=notes)
+    evaluation = EvalFolder(args.eval) if args.eval and is_eval_folder(args.eval) else None
+    app = ViewerApp(episodes, port=0, scorers=scorers, notes=notes, evaluation=evaluation)
     try:
         files = take(app, Path(args.out), args.step, args.width, args.height)
     finally:
