@@ -211,12 +211,15 @@ class ViewsPanel:
 
 
 ELSEWHERE = (
-    "**In Rerun** (`rerun episode.rrd`, or `rerun episode.mcap`): every step's stage timings and "
-    "candidate scores as time series, each candidate's imagined depth and quality map and breyer-ig's "
-    "information-gain image as images. **Here**: the same per-step timings, candidate scores and "
-    "grasp counts (Plot tab), each candidate's maps (Views tab, pick a candidate), the recorded "
-    "configuration (below), and what only the web app does: imagining from any view and re-scoring "
-    "the candidates (Imagine tab).")
+    "**Where to look.** Both apps: the 3D scene, every step's stage timings, candidate scores, grasp "
+    "counts and best quality over the steps (Rerun: the time-series views; here: the Plot tab), the "
+    "recorded configuration (Rerun: the `/episode` document; here: below), the chosen view's imagined "
+    "depth and quality map. **Only in Rerun** (`rerun episode.rrd`): every candidate's imagined depth "
+    "and quality map side by side over time, when the run was recorded with candidate images "
+    "(RerunSink candidate_images=True). **Only here**: any candidate's maps on demand (Views tab: pick "
+    "a candidate), breyer-ig's per-ray information-gain image (Views tab, a breyer-ig candidate: "
+    "Rerun does not log it), imagining from any view and re-scoring the candidates with the "
+    "recording's own policy and config (Imagine tab).")
 
 
 class SummaryPanel:
