@@ -100,7 +100,7 @@ def app():
 
 
 def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
-    from acevis.viewer.status import frame_scene, scene_points
+    from acevis.viewer.framing import frame_scene, scene_points
 
     app.set_step(0)
     with chromium_page(app.url) as page:

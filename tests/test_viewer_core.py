@@ -14,6 +14,7 @@ from browser import (
     free_port,
     untrained_model_scorer,
     viewer_episode,
+    wait_until,
     write_recording,
 )
 
@@ -249,7 +250,7 @@ def test_imagine_scores_the_query_view(app, episode):
     assert v.score == pytest.approx(float(np.nanmax(v.quality_map)), abs=1e-6)
     assert v.best_grasp is not None and v.best_grasp.quality == pytest.approx(v.score)
     assert "score" in app.imagine.result.content and "test episode · step 1" in app.imagine.result.content
-    assert app.server.scene.get_handle_by_name("/query/best_grasp") is not None
+    assert wait_until(lambda: app.server.scene.get_handle_by_name("/query/best_grasp") is not None, 10)
 
 
 def test_a_result_is_cleared_when_the_step_changes_naming_where_it_came_from(app, episode):

@@ -117,7 +117,7 @@ def test_the_step_status_says_continue_stop_and_aborted():
 
 def test_framing_keeps_every_camera_in_view_and_away_from_the_eye():
     from acevis.core.geometry import look_at
-    from acevis.viewer.status import frame_scene, scene_points
+    from acevis.viewer.framing import frame_scene, scene_points
 
     ep = viewer_episode(t_max=3)
     pts = scene_points(ep)

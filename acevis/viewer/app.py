@@ -20,7 +20,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.viewer.background import Background
 from acevis.viewer.episodes import ViewerEpisode
+from acevis.viewer.framing import apply_framing, scene_points
 from acevis.viewer.imagine_panel import ImaginePanel, StepContext
 from acevis.viewer.layers import SceneLayers
 from acevis.viewer.panels import (
@@ -34,7 +36,7 @@ from acevis.viewer.panels import (
 )
 from acevis.viewer.plots import PlotPanel
 from acevis.viewer.scoring import ViewScorer
-from acevis.viewer.status import frame_scene, scene_points, step_status, unique_label
+from acevis.viewer.status import step_status, unique_label
 
 
 @contextlib.contextmanager
@@ -91,7 +93,6 @@ class ViewerApp:
         self._stop = threading.Event()
         self._drawing = False
         self._closed = False
-        self._warm = warm_up
         self.last_draw_seconds = 0.0
         self.shown: tuple[Any, int, int | None] | None = None
         """(episode key, step, selected candidate) of the last completed redraw."""
@@ -133,20 +134,13 @@ class ViewerApp:
             self.layer_panel = LayersPanel(gui, self.layers, max_grasps)
         self.tabs = tabs
         self._wire()
-        self._prepare_wanted = threading.Event()
-        self._player = threading.Thread(target=self._play_loop, name="acevis-viewer-play", daemon=True)
-        self._player.start()
-        self._preparer = threading.Thread(target=self._prepare_loop, name="acevis-viewer-prepare", daemon=True)
-        self._preparer.start()
+        self.background: Background | None = None
         if self.episodes:
             self.set_episode(0)
         else:
             self.status.content = ("pick an episode in the Evaluation tab" if evaluation is not None
                                    else "no episode loaded yet: waiting for a run")
-        self._warm_thread: threading.Thread | None = None
-        if warm_up:
-            self._warm_thread = threading.Thread(target=self.warm_up, name="acevis-viewer-warm-up", daemon=True)
-            self._warm_thread.start()
+        self.background = Background(self, warm_up)  # after the first step is shown: it warms up on it
 
     # -- properties -----------------------------------------------------------------------------
     @property
@@ -241,13 +235,7 @@ class ViewerApp:
         pts = scene_points(ep)
         if self.compare.active:
             pts = np.concatenate([pts, scene_points(self.compare.episode) + self.compare.scene_offset()])
-        centre = ep.start.setup.target_bbox.center if not self.compare.active else pts.mean(0)
-        f = frame_scene(centre, pts, fov_y=float(self.server.initial_camera.fov), panel=0.25)
-        self.server.initial_camera.position, self.server.initial_camera.look_at = f.position, f.look_at
-        for client in self.server.get_clients().values():
-            cam = client.camera
-            f = frame_scene(centre, pts, fov_y=float(cam.fov), aspect=float(cam.aspect or 1.4), panel=0.25)
-            cam.position, cam.look_at, cam.up_direction = f.position, f.look_at, f.up
+        apply_framing(self.server, ep.start.setup.target_bbox.center if not self.compare.active else pts.mean(0), pts)
 
     def set_step(self, i: int, from_slider: bool = False, new_episode: bool = False) -> None:
         """Show step ``i`` (clamped) of the current episode."""
@@ -266,7 +254,8 @@ class ViewerApp:
             if changed:
                 self.imagine.step_changed(new_episode)
                 self.compare.follow(i)
-                self._prepare_wanted.set()
+                if self.background is not None:
+                    self.background.step_shown()
 
     def select_candidate(self, k: int | None) -> None:
         """Outline candidate ``k`` (None: back to the chosen view) and show its images."""
@@ -301,23 +290,11 @@ class ViewerApp:
             self._draw()
 
     def _apply_recolour(self, rec: Any) -> tuple[NDArray[np.float64], str] | None:
-        from acevis.viewer import colormaps as cm
-
         ctx = self._step_context()
         if self.recoloured is None or ctx is None or self.recoloured[0] != ctx.key:
             return None
         _, scores, what = self.recoloured
-        reach = np.array([c.reachable for c in rec.candidates], bool)
-        if len(scores) != len(reach):
-            return None
-        lo, hi = cm.score_range(scores, reach)
-        colors = cm.score_colors(scores, reach, lo, hi)
-        for k in range(len(reach)):
-            h = self.server.scene.get_handle_by_name(f"/candidates/view_{k:02d}")
-            if h is not None and k != rec.chosen:
-                h.color = tuple(int(v) for v in colors[k])
-        self.layers.drawn["candidates"]["coloured_by"] = what
-        return scores, what
+        return (scores, what) if self.layers.recolour_candidates(rec, scores, what) else None
 
     def _draw(self) -> None:
         ep, rec = self.episode, self.record
@@ -344,51 +321,6 @@ class ViewerApp:
         self.status.content = f"**{ep.label}**{warn}"
         self.last_draw_seconds = time.perf_counter() - t0
         self.shown = (ep.key, rec.step, sel)
-
-    def _play_loop(self) -> None:
-        while not self._stop.is_set():
-            fps = float(self.playback.fps.value) if self.state.playing else 4.0
-            self._stop.wait(1.0 / max(fps, 0.1))
-            if not self.state.playing:
-                continue
-            ep = self.episode
-            if ep is None:
-                continue
-            if self.state.step >= ep.n_steps - 1:
-                if not ep.live:
-                    self.set_playing(False)
-                continue
-            self.set_step(self.state.step + 1)
-
-    def _prepare_loop(self) -> None:
-        """Encode the shown step's TSDF soon after it is shown (so "imagine" is warm)."""
-        while not self._stop.is_set():
-            if not self._prepare_wanted.wait(0.5):
-                continue
-            self._prepare_wanted.clear()
-            if not self._warm:
-                continue
-            self._stop.wait(0.3)  # let a scrub settle first
-            if self._prepare_wanted.is_set():
-                continue
-            try:
-                self.imagine.prepare()
-            except Exception:  # reported when the user clicks
-                pass
-
-    def warm_up(self) -> None:
-        """Score the shown step's camera view once with every scorer (fills the feature cache and
-        torch's kernels); errors are ignored here and reported when the user clicks."""
-        ctx = self._step_context()
-        if ctx is None:
-            return
-        for s in self.imagine.scorers:
-            if self._stop.is_set():
-                return
-            try:
-                s.score(ctx.key, ctx.record, ctx.bbox, ctx.record.observation.T_world_cam[None], start=ctx.start)
-            except Exception:
-                pass
 
     # -- more episodes --------------------------------------------------------------------------
     def add_episode(self, ep: ViewerEpisode, show: bool = True) -> int:
@@ -452,10 +384,8 @@ class ViewerApp:
             return
         self._stop.set()
         self._closed = True
-        self._player.join(timeout=2.0)
-        self._preparer.join(timeout=2.0)
-        if self._warm_thread is not None:  # a daemon: it must not hold up Ctrl-C for long
-            self._warm_thread.join(timeout=2.0)
+        if self.background is not None:
+            self.background.close()
         with _quiet(not self._verbose):  # "(viser) Server stopped"
             self.server.stop()
 

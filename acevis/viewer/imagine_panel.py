@@ -32,6 +32,9 @@ from acevis.viewer.rescore import Rescore, rescore_html, rescore_step, rescore_s
 from acevis.viewer.scoring import ScoreResult, ViewResult, ViewScorer
 from acevis.viewer.shapes import frustum_params, gripper_mesh, pose_to_viser, viser_to_pose
 
+GRASP_DELAY_S = 0.15
+"""How long after the result text the best grasp joins the 3D scene (see :meth:`ImaginePanel._show_query`)."""
+
 
 @dataclass
 class StepContext:
@@ -69,6 +72,8 @@ class ImaginePanel:
         self.context = context
         self.recolour = recolour or (lambda _s, _w: None)
         self._lock = threading.Lock()
+        self._pending: Callable[[], Any] | None = None
+        self._scene_lock = threading.Lock()
         self.last_query: ScoreResult | None = None
         self.last_rescore: Rescore | None = None
         self.query_T: NDArray[np.float64] | None = None
@@ -191,9 +196,10 @@ class ImaginePanel:
                 self.summary.content = f"*the scores for {was} were cleared: click **score all candidates***"
                 self.table.content = ""
                 self.last_rescore = None
-            self._remove("/query/best_grasp")
+            with self._scene_lock:
+                self._remove("/query/best_grasp")
+                self.shown_key = None
             self.recolour(None, "")
-            self.shown_key = None
         if new_episode or self.query_from == "browser" or self.query_T is None:
             self.reset_query()
 
@@ -221,18 +227,26 @@ class ImaginePanel:
         return self.scorers[0]
 
     def _run_safely(self, fn: Callable[[], Any]) -> None:
-        if not self._lock.acquire(blocking=False):
-            return  # one query at a time; a click while busy is dropped
-        try:
+        """Run ``fn`` (imagine, score all) with its errors shown in the panel, one at a time: a
+        request while one runs is kept and run next (the latest one wins), never dropped."""
+        with self._lock:
+            if self.busy:
+                self._pending = fn
+                return
             self.busy = True
-            self.last_timing = {"received": time.perf_counter()}
-            fn()
-            self.last_timing["shown"] = time.perf_counter()
-        except Exception as e:  # show the problem in the panel rather than in a server log
-            self.result.content = f"**failed:** {type(e).__name__}: {e}"
-        finally:
-            self.busy = False
-            self._lock.release()
+        while True:
+            try:
+                self.last_timing = {"received": time.perf_counter()}
+                fn()
+                self.last_timing["shown"] = time.perf_counter()
+            except Exception as e:  # show the problem in the panel rather than in a server log
+                self.result.content = f"**failed:** {type(e).__name__}: {e}"
+            with self._lock:
+                nxt, self._pending = self._pending, None
+                if nxt is None:
+                    self.busy = False
+                    return
+            fn = nxt
 
     def imagine(self) -> ScoreResult | None:
         """Score the query view with the selected scorer and show the result (text, images, the
@@ -273,14 +287,25 @@ class ImaginePanel:
             self.depth_img.image = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
             self.depth_text.content = "no imagined depth from this scorer"
         self._show_map(v)
-        if v.best_grasp is not None:
-            g = v.best_grasp
-            verts, faces = gripper_mesh(g.pose, g.width)
-            color = tuple(int(c) for c in cm.quality_colors(np.array([g.quality]))[0])
-            self.scene.add_mesh_simple("/query/best_grasp", verts, faces, color=color, cast_shadow=False,
-                                       receive_shadow=False)
-        else:
-            self._remove("/query/best_grasp")
+        # the gripper last, a moment later: a change to the 3D scene makes the page render a WebGL
+        # frame (on a software-rendered page, hundreds of ms) before it paints the text above
+        key = ctx.key
+        timer = threading.Timer(GRASP_DELAY_S, self._show_grasp, (v, key))
+        timer.daemon = True
+        timer.start()
+
+    def _show_grasp(self, v: ViewResult, key: Any) -> None:
+        with self._scene_lock:
+            if self.shown_key != key:  # the step changed meanwhile: the result was cleared
+                return
+            if v.best_grasp is not None:
+                g = v.best_grasp
+                verts, faces = gripper_mesh(g.pose, g.width)
+                color = tuple(int(c) for c in cm.quality_colors(np.array([g.quality]))[0])
+                self.scene.add_mesh_simple("/query/best_grasp", verts, faces, color=color, cast_shadow=False,
+                                           receive_shadow=False)
+            else:
+                self._remove("/query/best_grasp")
 
     def _show_map(self, v: ViewResult) -> None:
         if v.quality_map is None:
@@ -329,7 +354,8 @@ class ImaginePanel:
             return self.last_rescore
         self.summary.content = f"scoring the {len(rec.candidates)} candidates of {ctx.where} ..."
         replay, why = (None, "") if ctx.start.policy == "breyer-ig" else self.replay_for(ctx)
-        res = rescore_step(ctx.label, ctx.start, rec, ctx.bbox, self.scorers, replay, why, bool(self.with_ig.value))
+        res = rescore_step(ctx.label, ctx.start, rec, ctx.bbox, self.scorers, replay, why, bool(self.with_ig.value),
+                           key=ctx.key)
         self.last_rescore = res
         self.summary.content = rescore_summary(res)
         self.table.content = rescore_html(res)

@@ -294,6 +294,21 @@ class SceneLayers:
         self.drawn["candidates"] = {"count": len(cands), "chosen": rec.chosen, "selected": selected,
                                     "score_range": (lo, hi)}
 
+    def recolour_candidates(self, rec: StepRecord, scores: NDArray[np.float64], what: str) -> bool:
+        """Colour the drawn candidate frustums of ``rec`` by ``scores`` (K,) instead of the recorded
+        scores (the chosen one stays magenta); False when the counts differ (nothing changed)."""
+        reach = np.array([c.reachable for c in rec.candidates], bool)
+        if len(scores) != len(reach) or not len(reach):
+            return False
+        lo, hi = cm.score_range(scores, reach)
+        colors = cm.score_colors(scores, reach, lo, hi)
+        for k in range(len(reach)):
+            h = self.scene.get_handle_by_name(f"/candidates/view_{k:02d}")
+            if h is not None and k != rec.chosen:
+                h.color = tuple(int(v) for v in colors[k])
+        self.drawn["candidates"].update(coloured_by=what, score_range=(lo, hi))
+        return True
+
     def _draw_grasps(self, rec: StepRecord) -> None:
         self._clear("grasps")
         self._clear("best_grasp")

@@ -90,17 +90,21 @@ def best_reachable(rows: list[RescoreRow], key: Callable[[RescoreRow], float]) -
 
 
 def rescore_step(label: str, start: EpisodeStart, rec: StepRecord, bbox: Any, scorers: list[ViewScorer],
-                 replay: Any | None, replay_error: str = "", others: bool = True) -> Rescore:
+                 replay: Any | None, replay_error: str = "", others: bool = True, key: Any = None) -> Rescore:
     """Score every candidate of ``rec`` (see module docstring). ``replay``: the episode's
     :class:`~acevis.viewer.replay.PolicyReplay` (None: not available, ``replay_error`` says why);
-    ``others``: add a column per other scorer."""
+    ``others``: add a column per other scorer; ``key``: the step's key in the scorers' caches."""
     policy = start.policy
     poses = np.stack([c.T_world_cam for c in rec.candidates])
-    key = (label, rec.step)
+    key = key if key is not None else (label, rec.step)
     seconds: dict[str, float] = {}
     notes: list[str] = []
     rescored = np.full(len(poses), np.nan)
-    own = next((s for s in scorers if s.name == policy and policy == "breyer-ig"), None)
+    own: Any = None
+    if policy == "breyer-ig":  # deterministic: the viewer's scorer with the recorded downsample is the policy's
+        from acevis.viewer.scoring import InformationGainScorer
+
+        own = next((s for s in scorers if s.name == policy), None) or InformationGainScorer()
     if own is not None:
         res = own.score(key, rec, bbox, poses, start=start)
         rescored, seconds["re-scored"] = res.scores, res.seconds

@@ -1,17 +1,14 @@
 """What the status lines say: the step, its best quality against the stopping threshold, the
-outcome when the episode ended there, episode labels, and the initial camera framing.
+outcome when the episode ended there, and episode labels.
 
 Pure functions of the records (no viser): the app and the tests call the same ones.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from acevis.core.records import EpisodeEnd, EpisodeStart, StepRecord, StopReason
 
@@ -91,68 +88,3 @@ def unique_label(label: str, taken: list[str]) -> str:
     while f"{label} ({k})" in taken:
         k += 1
     return f"{label} ({k})"
-
-
-@dataclass
-class Framing:
-    """A browser camera: ``position`` looking at ``look_at`` with +z up (world, metres)."""
-
-    position: tuple[float, float, float]
-    look_at: tuple[float, float, float]
-    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
-
-
-def frame_scene(centre: NDArray[np.floating], points: NDArray[np.floating], fov_y: float = np.deg2rad(50.0),
-                aspect: float = 1.4, direction: NDArray[np.floating] | None = None,
-                margin: float = 1.08, panel: float = 0.0) -> Framing:
-    """A camera that looks at ``centre`` from ``direction`` (default: front-left, 35 degrees up)
-    far enough that every point of ``points`` (N, 3) (the TSDF cube, the episode's cameras)
-    lies inside a ``fov_y`` x ``aspect`` view with ``margin``, and no point is nearer than 10 cm
-    to the eye (a camera drawn at the eye covers the page). ``panel``: the share of the view's
-    width on the right that the control panel covers; the scene is framed in the rest."""
-    from acevis.core.geometry import look_at
-
-    c = np.asarray(centre, np.float64)
-    d = np.asarray(direction if direction is not None else [-0.55, -0.65, 0.52], np.float64)
-    d /= np.linalg.norm(d)
-    pts = np.asarray(points, np.float64).reshape(-1, 3)
-    tan_y, tan_x = np.tan(0.5 * fov_y), np.tan(0.5 * fov_y) * aspect
-    right = np.cross(-d, np.array([0.0, 0.0, 1.0]))
-    right /= np.linalg.norm(right)
-    # the optical axis is turned right so that the centre shows at u = -panel (mid-way in the free part)
-    theta = np.arctan(panel * tan_x)
-    axis = np.cos(theta) * -d + np.sin(theta) * right
-
-    def fits(dist: float) -> bool:
-        eye = c + dist * d
-        T = look_at(eye, eye + axis)
-        cam = (pts - eye) @ T[:3, :3]  # camera frame: x right, y down, z forward
-        z = cam[:, 2]
-        if len(pts) and np.any(z < 0.1):
-            return False
-        u, v = cam[:, 0] / z / tan_x, cam[:, 1] / z / tan_y
-        return bool(np.all(u >= -1 / margin) and np.all(u <= (1 - 2 * panel) / margin) and np.all(np.abs(v) <= 1 / margin))
-
-    dist = 0.3
-    while not fits(dist) and dist < 20.0:
-        dist *= 1.04
-    eye = c + dist * d
-    return Framing(tuple(float(v) for v in eye), tuple(float(v) for v in eye + dist * axis))  # type: ignore[arg-type]
-
-
-def scene_points(ep: Any) -> NDArray[np.float64]:
-    """What the framing must show of an episode: the TSDF cube's corners and every camera position."""
-    pts: list[NDArray[np.float64]] = []
-    if ep.steps:
-        snap = ep.steps[0].tsdf
-        corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], np.float64) * snap.size
-        pts.append(corners @ snap.T_world_task[:3, :3].T + snap.T_world_task[:3, 3])
-        pts.append(np.stack([s.observation.T_world_cam[:3, 3] for s in ep.steps]))
-        for s in ep.steps:
-            if s.candidates:
-                pts.append(np.stack([c.T_world_cam[:3, 3] for c in s.candidates]))
-    elif ep.start is not None:
-        b = ep.start.setup.target_bbox
-        pts.append(np.stack([b.lo, b.hi]))
-        pts.append(ep.start.setup.T_world_cam0[None, :3, 3])
-    return np.concatenate(pts) if pts else np.zeros((0, 3))
