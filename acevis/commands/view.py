@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
+
+from acevis.viewer.paths import resolve_paths
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,24 +54,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     bag.add_argument("--allow-truncated", action="store_true",
                      help="replay the frames before the damage of a truncated or corrupt bag (warns how much is "
                      "dropped); without it such a bag is refused (repair it with `acevis recover PATH`)")
-
-
-def resolve_paths(paths: list[str]) -> tuple[list[Path], str]:
-    """The files to open and a note about where they came from ("" when given)."""
-    if paths:
-        return [Path(p) for p in paths], ""
-    from acevis.viewer import episodes
-
-    found = episodes.sample_recordings()
-    samples = [p for p in found if not episodes.is_bag(p)]
-    if not samples:
-        return [], ("no PATH given and no sample episode is bundled (recordings/ holds no acevis episode"
-                    + (f"; it has the recorded session {found[0]}: `acevis view {found[0]}` replays it" if found else "")
-                    + "): pass a recording, e.g. `acevis view out/ep0/episode.mcap` "
-                    "(write one with `acevis run --out out/ep0`)")
-    bags = [p for p in found if episodes.is_bag(p)]
-    more = f" (the recorded session: `acevis view {bags[0]}`)" if bags else ""
-    return samples[:1], f"no PATH given: opening the sample recording {samples[0]}{more}"
 
 
 def main(args: argparse.Namespace) -> int:

@@ -128,10 +128,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--height", type=int, default=1100)
     args = p.parse_args(argv)
 
-    from acevis.commands.view import resolve_paths
     from acevis.viewer.app import ViewerApp
     from acevis.viewer.episodes import RecordingError, open_path
     from acevis.viewer.evaluation import EvalFolder, is_eval_folder
+    from acevis.viewer.paths import resolve_paths
     from acevis.viewer.scoring import default_scorers
 
     paths, note = resolve_paths(args.paths)
