@@ -106,7 +106,7 @@ def target_crop(values: NDArray[np.floating], margin: int = 2, min_size: int = 8
     pixels and with the map's aspect ratio; the whole map when nothing is finite."""
     v = np.asarray(values)
     h, w = v.shape[:2]
-    ok = np.isfinite(v) if v.ndim == 2 else np.isfinite(v).all(-1)
+    ok = np.asarray(np.isfinite(v) if v.ndim == 2 else np.isfinite(v).all(-1), dtype=bool)
     if not ok.any():
         return Crop(0, h, 0, w, h, w)
     rows, cols = np.flatnonzero(ok.any(1)), np.flatnonzero(ok.any(0))

@@ -104,7 +104,7 @@ class PlotPanel:
         import viser.uplot as up
 
         self._up = up
-        dot = {"show": True, "size": 11.0, "width": 2.0, "fill": "#000000"}
+        dot = up.Series_Points(show=True, size=11.0, width=2.0, fill="#000000")
         x = np.array([0.0, 1.0])
         z = np.zeros(2)
 

@@ -129,6 +129,13 @@ def rescore_step(label: str, start: EpisodeStart, rec: StepRecord, bbox: Any, sc
     return Rescore(label, rec.step, policy, rows, rec.chosen, method, notes, seconds, units)
 
 
+def _score_of(name: str) -> Callable[[RescoreRow], float]:
+    def key(r: RescoreRow) -> float:
+        return r.scores.get(name, float("nan"))
+
+    return key
+
+
 def _cell(v: float, digits: int = 4) -> str:
     return "–" if not np.isfinite(v) else f"{v:.{digits}g}"
 
@@ -138,7 +145,8 @@ def rescore_html(res: Rescore) -> str:
     the panel; marks the recorded choice and each column's pick."""
     names = list(res.units)
     picks = {"re-scored": best_reachable(res.rows, lambda r: r.rescored)}
-    picks |= {n: best_reachable(res.rows, lambda r, n=n: r.scores.get(n, np.nan)) for n in names}
+    for n in names:
+        picks[n] = best_reachable(res.rows, _score_of(n))
     heads = ["view", "recorded", "re-scored", "Δ"] + names + ["picked by"]
     th = "".join(f'<th style="padding:1px 6px;text-align:right">{html.escape(h)}</th>' for h in heads)
     body = []
