@@ -119,6 +119,7 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
     several steps; a fresh cache key each time makes it encode the TSDF like a first click."""
     panel = app.imagine
     scorer = panel.scorers[0]
+    warm, app.background.warm = app.background.warm, False  # no background encode racing these timings
     new, again = [], []
     for r in range(3 * reps):
         i = r % ep.n_steps
@@ -134,13 +135,14 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
     rec = ep.steps[ep.n_steps // 2]
     poses = np.stack([c.T_world_cam for c in rec.candidates]) if rec.candidates else rec.observation.T_world_cam[None]
     t = time.perf_counter()
-    scorer.score(("bench", "all"), rec, ep.start.setup.target_bbox, poses)
+    scorer.score(("bench", "all"), rec, ep.start.setup.target_bbox, poses, images=False)
     all_views = time.perf_counter() - t
     planned = [s.step for s in ep.steps if s.candidates]
     app.set_step(planned[min(2, len(planned) - 1)] if planned else 0)
     t = time.perf_counter()
     res = panel.score_candidates()  # what "score all candidates" runs (the policy replay, if it needs one)
     rescore_s = time.perf_counter() - t
+    app.background.warm = warm
     rescore_note = (f"{ep.start.policy} recording, step {app.state.step}: {res.method}; "
                     f"max |re-scored - recorded| {res.max_abs_difference:.3g}") if res is not None and res.rows else "no candidates"
 
@@ -152,7 +154,8 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
                     1e3 * statistics.median(new), "ms", stats(new)),
         BenchResult(AREA, "imagine one view, again on that step (decode + images)",
                     1e3 * statistics.median(again), "ms", stats(again)),
-        BenchResult(AREA, f"score all {len(poses)} candidates of a step (one batch)", 1e3 * all_views, "ms", which),
+        BenchResult(AREA, f"model scores of all {len(poses)} candidates of a step (one batch, no maps)", 1e3 * all_views,
+                    "ms", f"TSDF encoded; {which}"),
         BenchResult(AREA, "score all candidates (the button: re-scored + other scorers)", rescore_s, "s", rescore_note),
     ]
 

@@ -106,7 +106,7 @@ def rescore_step(label: str, start: EpisodeStart, rec: StepRecord, bbox: Any, sc
 
         own = next((s for s in scorers if s.name == policy), None) or InformationGainScorer()
     if own is not None:
-        res = own.score(key, rec, bbox, poses, start=start)
+        res = own.score(key, rec, bbox, poses, start=start, images=False)
         rescored, seconds["re-scored"] = res.scores, res.seconds
         method = f"information gain with the recorded downsample {own.settings(start)['downsample']}"  # type: ignore[attr-defined]
     elif replay is not None:
@@ -122,7 +122,7 @@ def rescore_step(label: str, start: EpisodeStart, rec: StepRecord, bbox: Any, sc
     for s in scorers if others else []:
         if s.name == policy:
             continue
-        r = s.score(key, rec, bbox, poses, start=start)
+        r = s.score(key, rec, bbox, poses, start=start, images=False)  # the table needs the scores only
         seconds[s.name], units[s.name], other[s.name] = r.seconds, s.unit, r.scores
     rows = [RescoreRow(k, bool(c.reachable), float(c.score), float(rescored[k]),
                        {n: float(v[k]) for n, v in other.items()}) for k, c in enumerate(rec.candidates)]

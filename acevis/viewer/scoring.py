@@ -82,11 +82,12 @@ class ViewScorer(Protocol):
     """What the score means: "max imagined quality" or "voxels"."""
 
     def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating],
-              start: EpisodeStart | None = None) -> ScoreResult:
+              start: EpisodeStart | None = None, images: bool = True) -> ScoreResult:
         """Score views ``T_world_cam`` (K, 4, 4) (OpenCV axes) on ``rec``'s TSDF for the target in
         ``bbox``; ``step_key`` identifies the step in caches (e.g. (episode id, step)). ``start``:
         the recording's first message; a scorer of the recording's own policy takes its settings
-        from the recorded config (see :func:`recorded_policy_config`)."""
+        from the recorded config (see :func:`recorded_policy_config`). ``images``: also the
+        imagined depth (and images) of each view; off, only what the scores need (score all)."""
         ...
 
 
@@ -165,7 +166,7 @@ class ModelScorer:
 
     @torch.no_grad()
     def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating],
-              start: EpisodeStart | None = None) -> ScoreResult:
+              start: EpisodeStart | None = None, images: bool = True) -> ScoreResult:
         from acevis.core.imagine import imagine
 
         T = _poses(T_world_cam)
@@ -176,7 +177,7 @@ class ModelScorer:
             t1 = time.perf_counter()
             gen = torch.Generator().manual_seed(self.seed + int(rec.step))
             im = imagine(self.model, feats, bbox, T, rec.observation.intrinsics, n_centres=opts["n_centres"],
-                         depth_hw=self.map_hw, map_hw=self.map_hw, generator=gen,
+                         depth_hw=self.map_hw if images else None, map_hw=self.map_hw, generator=gen,
                          centre_sampling=opts["centre_sampling"])  # type: ignore[arg-type]
         views = []
         for k in range(len(T)):
@@ -210,7 +211,7 @@ class InformationGainScorer:
         return {"downsample": int(recorded_policy_config(start, ("breyer-ig",)).get("downsample", self.downsample))}
 
     def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating],
-              start: EpisodeStart | None = None) -> ScoreResult:
+              start: EpisodeStart | None = None, images: bool = True) -> ScoreResult:
         from acevis.core.information_gain import information_gain
 
         T = _poses(T_world_cam)
@@ -218,7 +219,7 @@ class InformationGainScorer:
         t0 = time.perf_counter()
         intr: CameraIntrinsics = rec.observation.intrinsics
         small = intr.scaled(max(1, intr.width // ds), max(1, intr.height // ds))
-        ig = information_gain(rec.tsdf, bbox, T, small, return_images=True, render_depth=True)
+        ig = information_gain(rec.tsdf, bbox, T, small, return_images=images, render_depth=images)
         gains = np.asarray(ig.gain, np.float64)
         views = []
         for k in range(len(T)):
