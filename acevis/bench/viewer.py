@@ -121,6 +121,7 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
     scorer = panel.scorers[0]
     warm, app.background.warm = app.background.warm, False  # no background encode racing these timings
     new, again = [], []
+    stages: list[dict[str, float]] = []
     for r in range(3 * reps):
         i = r % ep.n_steps
         app.set_step(i)
@@ -132,6 +133,8 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
         t = time.perf_counter()
         panel.imagine()
         again.append(time.perf_counter() - t)
+        if panel.last_query is not None:
+            stages.append(dict(panel.last_query.timings))
     rec = ep.steps[ep.n_steps // 2]
     poses = np.stack([c.T_world_cam for c in rec.candidates]) if rec.candidates else rec.observation.T_world_cam[None]
     t = time.perf_counter()
@@ -146,6 +149,9 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
     rescore_note = (f"{ep.start.policy} recording, step {app.state.step}: {res.method}; "
                     f"max |re-scored - recorded| {res.max_abs_difference:.3g}") if res is not None and res.rows else "no candidates"
 
+    parts = {k: 1e3 * statistics.median(st.get(k, 0.0) for st in stages)
+             for k in ("grasps", "quality_maps", "depth")} if stages else {}
+
     def stats(x: list[float]) -> str:
         return f"p90 {1e3 * float(np.percentile(x, 90)):.0f} ms over {len(x)}; {which}"
 
@@ -154,6 +160,8 @@ def _imagine_server(app: Any, ep: Any, which: str, reps: int) -> list[BenchResul
                     1e3 * statistics.median(new), "ms", stats(new)),
         BenchResult(AREA, "imagine one view, again on that step (decode + images)",
                     1e3 * statistics.median(again), "ms", stats(again)),
+        BenchResult(AREA, "  where that goes (model stages, median)", sum(parts.values()) if parts else float("nan"),
+                    "ms", ", ".join(f"{k} {v:.0f} ms" for k, v in parts.items()) or "no result"),
         BenchResult(AREA, f"model scores of all {len(poses)} candidates of a step (one batch, no maps)", 1e3 * all_views,
                     "ms", f"TSDF encoded; {which}"),
         BenchResult(AREA, "score all candidates (the button: re-scored + other scorers)", rescore_s, "s", rescore_note),
