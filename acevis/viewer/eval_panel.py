@@ -67,6 +67,8 @@ class EvalPanel:
         self.page_size = page_size
         self._open, self._rerun, self._compare = open_row, rerun, compare
         self._busy = threading.Lock()
+        self._worker: threading.Thread | None = None
+        self._pending: Callable[[], None] | None = None
         self.page: Page | None = None
         self.selected: EvalRow | None = None
         self.last_action = ""
@@ -141,23 +143,33 @@ class EvalPanel:
         self._in_background(lambda: self._do_open(row), wait)
 
     def _in_background(self, fn: Callable[[], None], wait: bool = False) -> None:
-        if not self._busy.acquire(blocking=False):
-            self.status.content += "  \n*busy with the previous click: try again when it is done*"
-            return
+        """Run ``fn`` on a worker thread; a click while one runs is kept and run next (the latest
+        wins), never dropped. ``wait``: block until the queue is done (tests)."""
+        with self._busy:
+            if self._worker is not None and self._worker.is_alive():
+                self._pending = fn
+                if wait:
+                    worker = self._worker
+                else:
+                    return
+            else:
+                worker = threading.Thread(target=self._drain, args=(fn,), name="acevis-eval-click", daemon=True)
+                self._worker = worker
+                worker.start()
+        if wait:
+            worker.join()
 
-        def run() -> None:
+    def _drain(self, fn: Callable[[], None] | None) -> None:
+        while fn is not None:
             try:
                 fn()
             except Exception as e:  # shown in the panel, not lost in a server log
                 self.last_action = f"failed: {type(e).__name__}: {e}"
                 self.details.content += f"  \n**{self.last_action}**"
-            finally:
-                self._busy.release()
-
-        t = threading.Thread(target=run, name="acevis-eval-click", daemon=True)
-        t.start()
-        if wait:
-            t.join()
+            with self._busy:
+                fn, self._pending = self._pending, None
+                if fn is None:
+                    self._worker = None
 
     def _ensure_recording(self, row: EvalRow) -> None:
         if row.recording is None:
