@@ -66,22 +66,12 @@ class BagFixture:
 
 def make_bag(tmp: Path, compression: str = "none") -> BagFixture:
     """Five views of the sphere scene (whole-millimetre depth) as a ROS 2 bag, several chunks."""
-    import conftest
+    from record_fixtures import sphere_bag_views
 
-    from acevis.core.geometry import Bbox, CameraIntrinsics, look_at
-    from acevis.core.records import Observation
-    from acevis.core.views import circle_views
     from acevis.record.bag import write_bag
 
-    center, radius = np.array([0.5, 0.0, 0.04]), 0.04
-    bbox = Bbox.from_arrays(center - radius, center + radius)
-    intr = CameraIntrinsics.from_fov(160, 120, 42.5)
-    poses = np.concatenate([circle_views(bbox, 4), look_at([0.5, 0.0, 0.4], center)[None]])
-    obs = []
-    for k, T in enumerate(poses):
-        d = conftest.render_sphere_on_plane(intr, T, center, radius)
-        obs.append(Observation((np.round(d.astype(np.float64) * 1000.0) / 1000.0).astype(np.float32), intr, T,
-                               stamp=0.4 * k))
+    bbox, obs = sphere_bag_views()
+    poses = np.stack([o.T_world_cam for o in obs])
     path = write_bag(tmp / f"bag-{compression}.mcap", obs, target_bbox=bbox, compression=compression,
                      chunk_size=20_000)
     return BagFixture(path, bbox, [o.depth for o in obs], poses)

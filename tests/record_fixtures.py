@@ -168,3 +168,21 @@ def assert_same(a, b, where: str = "record") -> None:
         assert isinstance(b, float) and (a == b or (math.isnan(a) and math.isnan(b))), f"{where}: {a!r} != {b!r}"
     else:
         assert type(a) is type(b) and a == b, f"{where}: {a!r} != {b!r}"
+
+
+def sphere_bag_views() -> tuple[Bbox, list[Observation]]:
+    """Five 160x120 views around the 4 cm sphere (four on a circle, one from above), depth
+    quantised to whole millimetres (what a 16UC1 bag stores), stamps 0.4 s apart: the frames the
+    bag tests write."""
+    from acevis.core.views import circle_views
+
+    center, radius = np.array([0.5, 0.0, 0.04]), 0.04
+    bbox = Bbox.from_arrays(center - radius, center + radius)
+    intr = CameraIntrinsics.from_fov(160, 120, 42.5)
+    poses = np.concatenate([circle_views(bbox, 4), look_at([0.5, 0.0, 0.4], center)[None]])
+    obs = []
+    for k, T in enumerate(poses):
+        d = render_sphere_on_plane(intr, T, center, radius)
+        obs.append(Observation((np.round(d.astype(np.float64) * 1000.0) / 1000.0).astype(np.float32), intr, T,
+                               stamp=0.4 * k))
+    return bbox, obs

@@ -7,11 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acevis.core.geometry import CameraIntrinsics, look_at, task_frame_for_bbox
+from acevis.core.geometry import look_at, task_frame_for_bbox
 from acevis.core.protocols import Source, UnreachableViewError
-from acevis.core.records import GraspOutcome, Observation
+from acevis.core.records import GraspOutcome
 from acevis.core.tsdf import TSDFVolume
-from acevis.core.views import circle_views
 from acevis.record.bag import MSGDEFS, BagTopics, camera_info_msg, depth_image_msg, write_bag
 from acevis.record.bag_source import BagError, BagSource
 from acevis.record.tf_buffer import TFBuffer, TransformLookupError
@@ -21,20 +20,9 @@ from acevis.record.transforms import matrix_to_quaternion, quaternion_to_matrix
 @pytest.fixture(scope="module")
 def views(tmp_path_factory):
     """Five views around the sphere scene (exact depth, quantised to whole millimetres)."""
-    import conftest
+    from record_fixtures import sphere_bag_views
 
-    center, radius = np.array([0.5, 0.0, 0.04]), 0.04
-    from acevis.core.geometry import Bbox
-
-    bbox = Bbox.from_arrays(center - radius, center + radius)
-    intr = CameraIntrinsics.from_fov(160, 120, 42.5)
-    poses = np.concatenate([circle_views(bbox, 4), look_at([0.5, 0.0, 0.4], center)[None]])
-    obs = []
-    for k, T in enumerate(poses):
-        d = conftest.render_sphere_on_plane(intr, T, center, radius)
-        d = (np.round(d.astype(np.float64) * 1000.0) / 1000.0).astype(np.float32)
-        obs.append(Observation(d, intr, T, stamp=0.4 * k))
-    return bbox, obs
+    return sphere_bag_views()
 
 
 def _tsdf(src: BagSource) -> np.ndarray:
