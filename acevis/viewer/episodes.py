@@ -170,18 +170,18 @@ def load_bag(path: str | Path, bbox: Any = None, policy: str = "breyer-ig", seed
     from acevis.core.loop import LoopConfig, run_episode
     from acevis.core.policies import make_policy
     from acevis.core.protocols import ListSink
+    from acevis.sources import BagOptions, parse_source
 
     try:
-        from acevis.record.bag_source import BagSource
-
-        source = BagSource(p, bbox, allow_truncated=allow_truncated)
+        spec = parse_source(f"bag:{p}", ("bag",))
+        source = spec.factory(BagOptions(target_bbox=bbox, allow_truncated=allow_truncated))()
     except Exception as e:
         msg = str(e)
         raise RecordingError(p, msg[len(f"{p}: "):] if msg.startswith(f"{p}: ") else f"{type(e).__name__}: {msg}") from e
     sink = ListSink()
     try:
         run_episode(source, make_policy(policy), seed, sink, LoopConfig(execute=True),
-                    run_config={"command": "view --bag", "policy": policy, "source": f"bag:{p}"}, on_step=on_step)
+                    run_config={"command": "view --bag", "policy": policy, "source": spec.text}, on_step=on_step)
     except Exception as e:
         raise RecordingError(p, f"the engine failed on this session ({type(e).__name__}: {e})") from e
     finally:
