@@ -104,6 +104,33 @@ def _source_factory(cfg: EvalConfig) -> SourceFactory:
     return spec.factory(sim_cfg)
 
 
+def make_worker_spec(cfg: EvalConfig, out_dir: str | Path, source_factory: SourceFactory | None = None,
+                     policy_factory: PolicyFactory = default_policy_factory, command: str = "eval") -> WorkerSpec:
+    """What the workers of ``cfg`` need to run its episodes into ``out_dir``: the source factory
+    (``source_factory``; None: ``cfg.source`` through the registry), each policy's config (built by
+    ``policy_factory`` in the worker), the loop, the logging and the run config each recording's
+    EpisodeStart holds (``command`` names what ran it). :func:`evaluate` and the web app's re-run of
+    one episode (:mod:`acevis.viewer.rerun_episode`) both build their workers here."""
+    from acevis.config import config_to_dict
+
+    return WorkerSpec(
+        source_factory=source_factory if source_factory is not None else _source_factory(cfg),
+        policy_configs=dict(cfg.policy_configs),
+        loop=cfg.loop,
+        out_dir=str(out_dir),
+        log=cfg.log,
+        log_format=cfg.log_format,
+        policy_factory=policy_factory,
+        run_configs={
+            p: {"command": command, "policy": p, "loop": config_to_dict(cfg.loop),
+                "policy_config": config_to_dict(cfg.policy_configs[p]), "source": cfg.source,
+                "sim": cfg.source_config, "eval_dir": str(out_dir)}
+            for p in cfg.policies
+        },
+        torch_threads=cfg.torch_threads,
+    )
+
+
 def _hardware() -> dict[str, Any]:
     info: dict[str, Any] = {"host": platform.node(), "machine": platform.machine(), "cpus": os.cpu_count()}
     try:
@@ -204,8 +231,6 @@ def evaluate(
     thread, SIGTERM is turned into one for the duration of the call) stops the workers, keeps
     every finished row, writes the table and returns with ``interrupted=True``.
     """
-    from acevis.config import config_to_dict
-
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -295,22 +320,7 @@ def evaluate(
     save_config()
 
     # --- run ------------------------------------------------------------------------------
-    spec = WorkerSpec(
-        source_factory=source_factory,
-        policy_configs=dict(cfg.policy_configs),
-        loop=cfg.loop,
-        out_dir=str(out),
-        log=cfg.log,
-        log_format=cfg.log_format,
-        policy_factory=policy_factory,
-        run_configs={
-            p: {"command": "eval", "policy": p, "loop": config_to_dict(cfg.loop),
-                "policy_config": config_to_dict(cfg.policy_configs[p]), "source": cfg.source,
-                "sim": cfg.source_config, "eval_dir": str(out)}
-            for p in cfg.policies
-        },
-        torch_threads=cfg.torch_threads,
-    )
+    spec = make_worker_spec(cfg, out, source_factory, policy_factory)
     result = EvalResult(out, [], len(rows), len(missing), skipped=missing[len(todo):])
     bar = _Progress(len(todo), rows, merged["policies"], progress)
     executor = None
