@@ -82,14 +82,6 @@ def _err(msg: str) -> int:
     return 2
 
 
-def _import_factory(text: str) -> Any:
-    """``MODULE:ATTR`` -> the callable (kept for viewer/rerun_episode.py until it calls
-    :func:`acevis.sources.parse_source`; raises :class:`acevis.sources.SourceSpecError`, a ValueError)."""
-    from acevis.sources import import_callable, parse_source
-
-    return import_callable(parse_source(text, ("factory",)).arg)
-
-
 def command_line(args: argparse.Namespace) -> list[str]:
     """The ``acevis eval`` command that reproduces ``args`` (every option that is not at its default)."""
     parser = argparse.ArgumentParser(add_help=False)

@@ -25,7 +25,7 @@ import numpy as np
 from acevis.core.loop import EpisodeResult, LoopConfig
 from acevis.core.protocols import ListSink
 from acevis.core.records import EpisodeSetup, GraspOutcome
-from acevis.sources import SimSourceFactory, SourceFactory  # noqa: F401 - SimSourceFactory: viewer/rerun_episode imports it here
+from acevis.sources import SourceFactory
 
 PolicyFactory = Callable[[str, Any], Any]
 """A picklable ``(policy name, config dataclass) -> Policy``."""

@@ -40,11 +40,13 @@ class RerunResult:
 def worker_spec(folder: EvalFolder, policy: str, source_factory: Any = None, policy_factory: Any = None) -> Any:
     """The :class:`~acevis.eval.worker.WorkerSpec` of ``folder``'s evaluation for ``policy``, logging
     every episode as MCAP into the folder (``source_factory``/``policy_factory``: as
-    :func:`acevis.eval.runner.evaluate` takes them; default: from config.json)."""
-    from acevis.config import config_to_dict
+    :func:`acevis.eval.runner.evaluate` takes them; default: from config.json). Built by
+    :func:`acevis.eval.runner.make_worker_spec`, as the evaluation's own workers are."""
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import UnknownPolicyError, get_spec
-    from acevis.eval.worker import WorkerSpec, default_policy_factory
+    from acevis.eval.runner import make_worker_spec
+    from acevis.eval.spec import EvalConfig
+    from acevis.eval.worker import default_policy_factory
     from acevis.viewer.replay import ReplayUnavailable, config_from_record
 
     ident = folder.config.get("identity")
@@ -58,30 +60,31 @@ def worker_spec(folder: EvalFolder, policy: str, source_factory: Any = None, pol
         loop, _ = config_from_record(LoopConfig, ident.get("loop") or {})
     except (UnknownPolicyError, ReplayUnavailable) as e:
         raise RerunError(f"{policy}: {e}") from e
+    source, source_config = str(ident.get("source", "sim")), ident.get("source_config")
     if source_factory is None:
-        source_factory = _source_factory(str(ident.get("source", "sim")), ident.get("source_config"))
-    return WorkerSpec(
-        source_factory=source_factory, policy_configs={policy: cfg}, loop=loop, out_dir=str(folder.path),
-        log="all", log_format="mcap", policy_factory=policy_factory or default_policy_factory,
-        run_configs={policy: {"command": "view: re-run of an eval episode", "policy": policy,
-                              "loop": config_to_dict(loop), "policy_config": config_to_dict(cfg),
-                              "source": ident.get("source"), "sim": ident.get("source_config"),
-                              "eval_dir": str(folder.path)}})
+        source_factory = _source_factory(source, source_config)
+    run = EvalConfig(policies=[policy], loop=loop, source=source, source_config=source_config,
+                     policy_configs={policy: cfg}, log="all", log_format="mcap")
+    return make_worker_spec(run, folder.path, source_factory, policy_factory or default_policy_factory,
+                            command="view: re-run of an eval episode")
 
 
 def _source_factory(source: str, source_config: dict[str, Any] | None) -> Any:
-    if source == "sim":
-        from acevis.eval.worker import SimSourceFactory
-        from acevis.sim.config import SimConfig
-        from acevis.viewer.replay import config_from_record
-
-        return SimSourceFactory(config_from_record(SimConfig, source_config or {})[0])
-    from acevis.commands.evaluate import _import_factory
+    """The evaluation's source, rebuilt from its recorded spec through the source registry (a
+    recorded SimConfig is read leniently: fields added or removed since are noted, not refused)."""
+    from acevis.eval.runner import EVAL_SOURCE_KINDS
+    from acevis.sources import SourceSpecError, parse_source
 
     try:
-        return _import_factory(source)
-    except ValueError as e:
+        spec = parse_source(source, EVAL_SOURCE_KINDS)
+    except SourceSpecError as e:
         raise RerunError(f"the evaluation's source {source!r} cannot be rebuilt here: {e}") from e
+    if spec.kind != "sim":
+        return spec.factory()
+    from acevis.sim.config import SimConfig
+    from acevis.viewer.replay import config_from_record
+
+    return spec.factory(config_from_record(SimConfig, source_config or {})[0])
 
 
 def rerun(folder: EvalFolder, row: EvalRow, source_factory: Any = None, policy_factory: Any = None) -> RerunResult:
