@@ -7,7 +7,6 @@ reads up to its last finished step; :class:`Episode` then has ``end=None`` and `
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -244,15 +243,6 @@ def _resolve(by_topic: dict[str, list[RawMessage]], ref: dict[str, Any], path: P
         raise RecordFormatError(f"{path}: step {step} refers to message {i} on {ref['topic']}, "
                                 f"which holds {len(msgs)} messages")
     return msgs[i]
-
-
-def iter_decoded(path: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, Any]]:
-    """``(topic, log_time, decoded protobuf message)`` for every protobuf message (file order)."""
-    scan = scan_mcap(path, topics)
-    decode = _decoder_for(scan)
-    for m in scan.messages:
-        if m.encoding == "protobuf":
-            yield m.topic, m.log_time, decode(m)
 
 
 def recover(src: str | Path, dst: str | Path) -> Path:
