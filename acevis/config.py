@@ -67,6 +67,21 @@ non_negative_int = int_at_least(0)
 positive_int = int_at_least(1)
 
 
+def parse_bbox(text: str, option: str = "--bbox") -> Any:
+    """The command-line option ``option``'s target box, ``x0,y0,z0,x1,y1,z1`` in metres (base
+    frame), as a :class:`acevis.core.geometry.Bbox`; :class:`ConfigError`, one line naming the
+    option and the value, when it is not six numbers or not a box (upper <= lower on an axis)."""
+    from acevis.core.geometry import Bbox
+
+    try:
+        return Bbox.parse(text)
+    except ValueError as e:
+        msg = " ".join(str(e).split())
+        if repr(text) not in msg:
+            msg = f"{msg} (got {text!r})"
+        raise ConfigError(f"{option}: {msg}") from e
+
+
 def prepare_out_dir(path: str | Any, what: str = "--out") -> Any:
     """Create the output folder ``path`` (a Path is returned); :class:`ConfigError` names the path
     when it is a file or cannot be created."""

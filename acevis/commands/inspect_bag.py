@@ -60,7 +60,7 @@ def main(args: argparse.Namespace) -> int:
     import dataclasses
     import math
 
-    from acevis.core.geometry import Bbox
+    from acevis.config import ConfigError, parse_bbox
     from acevis.record.bag import BagTopics
     from acevis.record.bag_inspect import format_report, inspect_bag
     from acevis.record.bag_reader import BagError
@@ -80,9 +80,9 @@ def main(args: argparse.Namespace) -> int:
     }
     topics = dataclasses.replace(BagTopics(), **over, camera_frame_required=bool(args.camera_frame))
     try:
-        bbox = Bbox.parse(args.bbox) if args.bbox else None
-    except ValueError as e:
-        print(f"acevis inspect-bag: --bbox: {e}", file=sys.stderr)
+        bbox = parse_bbox(args.bbox) if args.bbox else None
+    except ConfigError as e:
+        print(f"acevis inspect-bag: {e}", file=sys.stderr)
         return 2
     try:
         rep = inspect_bag(args.path, topics, bbox=bbox, tf_tolerance_s=tol)

@@ -92,7 +92,7 @@ def build_source(args: argparse.Namespace, spec: SourceSpec | None = None) -> An
     scene's --sim-* options, a bag's --bbox/--*-topic/--*-frame/--tf-tolerance/--allow-truncated."""
     import dataclasses
 
-    from acevis.config import ConfigError, config_from_args
+    from acevis.config import config_from_args, parse_bbox
     from acevis.sources import BagOptions, parse_source
 
     spec = spec or parse_source(args.source)
@@ -102,13 +102,9 @@ def build_source(args: argparse.Namespace, spec: SourceSpec | None = None) -> An
         return spec.factory(config_from_args(SimConfig, args, prefix="sim-"))()
     if spec.kind != "bag":
         return spec.factory()()
-    from acevis.core.geometry import Bbox
     from acevis.record.bag import BagTopics
 
-    try:
-        bbox = Bbox.parse(args.bbox) if args.bbox else None
-    except ValueError as e:
-        raise ConfigError(f"--bbox: {e}") from e
+    bbox = parse_bbox(args.bbox) if args.bbox else None
     over = {k: getattr(args, k) for k in ("depth_topic", "info_topic", "camera_frame", "base_frame") if getattr(args, k)}
     topics = dataclasses.replace(BagTopics(), **over, camera_frame_required=bool(args.camera_frame))
     options = BagOptions(target_bbox=bbox, topics=topics, tf_tolerance_s=args.tf_tolerance,

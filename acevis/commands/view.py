@@ -99,12 +99,12 @@ def main(args: argparse.Namespace) -> int:
         console.print(note)
     bbox = None
     if args.bbox:
-        from acevis.core.geometry import Bbox
+        from acevis.config import ConfigError, parse_bbox
 
         try:
-            bbox = Bbox.parse(args.bbox)
-        except ValueError as e:
-            print(f"acevis view: --bbox: {e}", file=sys.stderr)
+            bbox = parse_bbox(args.bbox)
+        except ConfigError as e:
+            print(f"acevis view: {e}", file=sys.stderr)
             return 2
     episodes, failed = [], []
     for p in paths:
