@@ -240,3 +240,16 @@ def task_frame_for_bbox(bbox: Bbox, size: float = 0.30, below: float = 0.05) -> 
     c = bbox.center
     origin = np.array([c[0] - size / 2.0, c[1] - size / 2.0, bbox.lo[2] - below])
     return translation_pose(origin)
+
+
+def vertex_normals(vertices: NDArray[np.floating], faces: NDArray[np.integer]) -> NDArray[np.float32]:
+    """Area-weighted unit vertex normals (V, 3) float32 of a triangle mesh: vertices (V, 3), faces
+    (F, 3) indices (the simulator's render bodies and the recordings' meshes use this one)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return n.astype(np.float32)

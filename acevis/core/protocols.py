@@ -42,7 +42,11 @@ class ExecutionResult:
 
 @runtime_checkable
 class Source(Protocol):
-    """Something that can be observed from camera poses: the SAPIEN scene or a recorded session."""
+    """Something that can be observed from camera poses: the SAPIEN scene or a recorded session.
+
+    Optional: a source with a wrist camera on an arm may say where it is mounted, as a
+    ``T_hand_cam`` (4, 4) attribute (``SimSource`` does; a bag export then records it).
+    """
 
     name: str
 

@@ -41,10 +41,10 @@ def validate_depth(depth: NDArray | torch.Tensor, intrinsics: CameraIntrinsics, 
     d = torch.as_tensor(depth)
     if not torch.is_floating_point(d):
         raise DepthImageError(f"{name}: expected float metres, got dtype {d.dtype} (convert mm with / 1000)")
-    n_bad = int((~torch.isfinite(d)).sum())
-    if n_bad:
+    if not bool(torch.isfinite(d).all()):
+        n_bad = int((~torch.isfinite(d)).sum())
         raise DepthImageError(f"{name}: {n_bad} pixels are NaN or inf; mark missing returns with 0")
-    if bool((d < 0).any()):
+    if d.numel() and float(d.min()) < 0:
         raise DepthImageError(f"{name}: {int((d < 0).sum())} pixels are negative (min {float(d.min()):.3f} m)")
     warn_implausible_depth(d, name)
 
@@ -59,8 +59,13 @@ def warn_implausible_depth(depth: torch.Tensor, name: str = "depth") -> None:
     millimetres passed as metres (median ~500 "m") or a wrong scale give a silently empty TSDF."""
     import logging
 
-    valid = depth[depth > 0]
-    if valid.numel() == 0 or name in _warned_depth:
+    if name in _warned_depth:
+        return
+    sub = depth[..., ::4, ::4] if depth.ndim >= 2 else depth  # the median of every 16th pixel says as much
+    valid = sub[sub > 0]
+    if valid.numel() == 0:
+        valid = depth[depth > 0]
+    if valid.numel() == 0:
         return
     med = float(valid.float().median())
     lo, hi = PLAUSIBLE_DEPTH_M

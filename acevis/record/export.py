@@ -40,12 +40,10 @@ class ExportResult:
 
 
 def hand_camera_mount(source: Source) -> NDArray[np.float64] | None:
-    """``T_hand_cam`` (4, 4): the wrist camera's mount on the hand when ``source`` has an arm (the
-    SAPIEN Panda: ``SimSource.world.robot.T_hand_cam``), else None (the bag then takes
-    :data:`acevis.record.bag.T_HAND_CAMERA_DEFAULT`). The one place this reaches into the sim; it
-    becomes ``source.T_hand_cam`` once SimSource offers that property."""
-    robot = getattr(getattr(source, "world", None), "robot", None)
-    mount = getattr(robot, "T_hand_cam", None)
+    """``T_hand_cam`` (4, 4): the wrist camera's mount on the hand when ``source`` has an arm and
+    says where its camera sits (``SimSource.T_hand_cam``), else None (the bag then takes
+    :data:`acevis.record.bag.T_HAND_CAMERA_DEFAULT`)."""
+    mount = getattr(source, "T_hand_cam", None)
     return None if mount is None else np.asarray(mount, dtype=np.float64)
 
 

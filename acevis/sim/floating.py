@@ -140,12 +140,18 @@ class FloatingHand:
         for j, v in zip(self.joints[:6], q6, strict=True):
             j.set_drive_target(float(v))
 
+    def set_position_targets(self, xyz: NDArray[np.floating]) -> None:
+        """Drive targets of the three translation joints only (the rotation targets stay)."""
+        for j, v in zip(self.joints[:3], xyz, strict=True):
+            j.set_drive_target(float(v))
+
     def set_width_target(self, width: float) -> None:
         for j in self.joints[6:]:
             j.set_drive_target(float(np.clip(width / 2, 0.0, 0.04)))
 
     def width(self) -> float:
-        return float(np.sum(self.articulation.get_qpos()[6:8]))
+        q = self.articulation.get_qpos()
+        return float(q[6] + q[7])
 
     def park(self) -> None:
         self.teleport(np.array([0.0, 0.0, PARK_Z, 0.0, 0.0, 0.0]), W_MAX)
@@ -210,9 +216,9 @@ class FloatingHandTrials:
         return TrialResults(success, outcomes, reasons, widths, lifted, time.perf_counter() - t0)
 
     def _step(self, n: int = 1) -> None:
-        scene = self.world.scene
+        step = self.world.scene.physx_system.step
         for _ in range(n):
-            scene.step()
+            step()
 
     def _close(self, hand: FloatingHand, dt: float) -> None:
         """Step while the fingers close: ``close_time``, or (early_exit) until they stop moving."""
@@ -245,8 +251,8 @@ class FloatingHandTrials:
             return False, "collision_pregrasp", hand.width(), None
         # approach along the grasp's +z
         n_app = max(1, int(np.ceil(cfg.pregrasp_distance / tm.approach_speed / dt)))
-        for k in range(1, n_app + 1):
-            hand.set_targets(q_pre + (q_grasp - q_pre) * (k / n_app))
+        for k in range(1, n_app + 1):  # the rotation targets are q_pre's (set by teleport) throughout
+            hand.set_position_targets((q_pre + (q_grasp - q_pre) * (k / n_app))[:3])
             self._step(1)
             if k % tm.contact_check_every == 0 or k == n_app:
                 if touching_pairs(w.scene, hand.ids):
@@ -257,10 +263,9 @@ class FloatingHandTrials:
         if tm.early_exit and hand.width() < CLOSED_EMPTY_WIDTH:
             return False, "closed_empty", hand.width(), None
         n_lift = max(1, int(np.ceil(cfg.lift_height / tm.lift_speed / dt)))
+        hand.set_position_targets(q_grasp[:3])  # x, y (and the rotations) stay q_grasp's while z rises
         for k in range(1, n_lift + 1):
-            q = q_grasp.copy()
-            q[2] += cfg.lift_height * k / n_lift
-            hand.set_targets(q)
+            hand.joints[2].set_drive_target(float(q_grasp[2] + cfg.lift_height * k / n_lift))
             self._step(1)
         self._step(max(1, int(round(tm.hold_time / dt))))
         width = hand.width()

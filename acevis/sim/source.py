@@ -180,6 +180,11 @@ class SimSource:
     def recorded_views(self) -> NDArray[np.float64] | None:
         return None
 
+    @property
+    def T_hand_cam(self) -> NDArray[np.float64]:
+        """The wrist camera's mount on the Panda hand (4, 4): ``T_world_cam = T_world_hand @ T_hand_cam``."""
+        return np.array(self.world.T_hand_cam, dtype=np.float64)
+
     # ------------------------------------------------------------------ grasping
     def execute(self, grasp: Grasp) -> ExecutionResult:
         """Execute a world-frame grasp on the target with the arm (physics); once per episode."""

@@ -25,7 +25,6 @@ Usage::
 from __future__ import annotations
 
 import logging
-import warnings
 import weakref
 from collections.abc import Collection
 from dataclasses import dataclass, field
@@ -41,14 +40,13 @@ from acevis.sim.config import SimConfig
 from acevis.sim.engine import RENDER_FIX_HINT, Engine, get_engine, new_physics_scene
 from acevis.sim.noise import DepthNoise
 from acevis.sim.poses import from_sapien, rpy_deg_pose, to_sapien
-from acevis.sim.render_raycast import MeshInstance, RaycastDepthRenderer
+from acevis.sim.render_bodies import OBJECT_LABEL0, TABLE_LABEL, RenderBodies
+from acevis.sim.render_raycast import MeshInstance
 from acevis.sim.robot import HOME_QPOS, PandaArm
-from acevis.sim.shapes import ShapeSpec, box_mesh, vertex_normals
+from acevis.sim.shapes import ShapeSpec, box_mesh
 
 log = logging.getLogger(__name__)
 
-TABLE_LABEL = 1
-OBJECT_LABEL0 = 2
 TABLE_HALF = (0.65, 0.6, 0.025)
 """Table box half extents (m); its top is the plane z = 0."""
 TABLE_CENTER = (0.45, 0.0, -0.025)
@@ -122,7 +120,6 @@ class SimWorld:
 
         self._sapien = sapien
         self.engine: Engine = get_engine()
-        self.renderer_name = self._pick_renderer()
         self.closed: bool = False
         self.T_hand_cam = rpy_deg_pose(self.config.camera_mount_xyz, self.config.camera_mount_rpy)
         self.objects: list[SimObject] = []
@@ -133,35 +130,17 @@ class SimWorld:
         self.noise = DepthNoise(self.config.noise_sigma, self.config.noise_sigma_z2, self.config.noise_dropout)
         self.noise_rng = np.random.default_rng(0)
         self._table_mesh = box_mesh(np.array(TABLE_HALF))
-        self._render_scene: Any = self.engine.render_scene
-        self._table_render = None
-        self._vulkan = None
-        self._raycast: RaycastDepthRenderer | None = None
-        if self.renderer_name == "vulkan":
-            from acevis.sim.render_vulkan import VulkanDepthRenderer
-
-            self._vulkan = VulkanDepthRenderer(self._render_scene)
-            self._table_render = self._add_render_entity("table", *self._table_mesh, (0.6, 0.5, 0.4), T_WORLD_TABLE)
-        else:
-            self._raycast = RaycastDepthRenderer()
-        self._entity_ids = np.zeros(0, dtype=np.int64)
-        self._entity_labels = np.zeros(0, dtype=np.int32)
+        self.bodies = RenderBodies(self.engine, self.config.renderer, self._table_mesh, T_WORLD_TABLE)
+        """The render side: render bodies in the process's render scene and the depth renderer."""
         self._new_physics()
-        self._reindex()
+        self.bodies.reindex(self.objects)
         _ACTIVE = weakref.ref(self)
 
     # ------------------------------------------------------------------ construction
-    def _pick_renderer(self) -> str:
-        want = self.config.renderer
-        if want == "raycast":
-            return "raycast"
-        if self.engine.can_render:
-            return "vulkan"
-        if want == "vulkan":
-            raise RuntimeError(f"SimConfig.renderer='vulkan' but {self.engine.render_error}")
-        warnings.warn(f"acevis.sim: falling back to the open3d ray-casting depth renderer: "
-                      f"{self.engine.render_error}", RuntimeWarning, stacklevel=3)
-        return "raycast"
+    @property
+    def renderer_name(self) -> str:
+        """The depth renderer in use: 'vulkan' or 'raycast' (no Vulkan device)."""
+        return self.bodies.name
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -172,23 +151,6 @@ class SimWorld:
     def sim_time(self) -> float:
         """Simulated seconds since the last reset."""
         return self.sim_steps * self.config.timestep
-
-    def _add_render_entity(self, name: str, vertices: NDArray, faces: NDArray, color: tuple[float, ...],
-                           T_world: NDArray[np.float64]) -> tuple[Any, Any]:
-        sapien = self._sapien
-        mat = sapien.render.RenderMaterial(base_color=[*color, 1.0])
-        shape = sapien.render.RenderShapeTriangleMesh(
-            np.asarray(vertices, dtype=np.float32), np.asarray(faces, dtype=np.uint32),
-            vertex_normals(vertices, faces), np.zeros((len(vertices), 2), dtype=np.float32), mat,
-        )
-        rb = sapien.render.RenderBodyComponent()
-        rb.attach(shape)
-        entity = sapien.Entity()
-        entity.set_name(name)
-        entity.add_component(rb)
-        entity.set_pose(to_sapien(T_world))
-        self._render_scene.add_entity(entity)
-        return entity, rb
 
     def _new_physics(self) -> None:
         """A fresh physics scene with the table and the robot at home."""
@@ -221,34 +183,17 @@ class SimWorld:
         entity.set_pose(to_sapien(T0))
         self.scene.add_entity(entity)
         obj = SimObject(placed.name, label, placed.shape, entity, body)
-        if self._vulkan is not None:
-            hue = (label * 0.618) % 1.0
-            obj.render_entity, obj.render_body = self._add_render_entity(
-                placed.name, placed.shape.vertices, placed.shape.faces, (0.3 + 0.6 * hue, 0.4, 0.9 - 0.6 * hue), T0)
+        self.bodies.add(obj, T0)
         return obj
-
-    def _remove(self, obj: SimObject) -> None:
-        if obj.render_entity is not None:
-            self._render_scene.remove_entity(obj.render_entity)
-            obj.render_entity = obj.render_body = None
 
     # ------------------------------------------------------------------ episodes
     def clear(self) -> None:
         """Remove every clutter object (render bodies; the physics scene goes at the next reset)."""
         for obj in self.objects:
-            self._remove(obj)
+            self.bodies.remove(obj)
             self.scene.remove_entity(obj.entity)
         self.objects = []
-        self._reindex()
-
-    def _reindex(self) -> None:
-        pairs = []
-        if self._table_render is not None:
-            pairs.append((self._table_render[0].per_scene_id, TABLE_LABEL))
-        pairs += [(o.render_entity.per_scene_id, o.label) for o in self.objects if o.render_entity is not None]
-        pairs.sort()
-        self._entity_ids = np.array([p[0] for p in pairs], dtype=np.int64)
-        self._entity_labels = np.array([p[1] for p in pairs], dtype=np.int32)
+        self.bodies.reindex(self.objects)
 
     def reset(self, seed: int, attempt: int = 0) -> list[SimObject]:
         """A new packed scene for ``(seed, attempt)``: fresh physics, the robot at home, 4-8 random
@@ -271,7 +216,7 @@ class SimWorld:
         if len(set(names)) != len(names) or "table" in names:
             raise ValueError(f"load_layout: object names must be unique and not 'table', got {names}")
         for obj in self.objects:
-            self._remove(obj)
+            self.bodies.remove(obj)
         self.objects = []
         self._new_physics()
         self.robot.set_qpos(HOME_QPOS, 0.08)
@@ -282,7 +227,7 @@ class SimWorld:
             self.settle()
         if drop_outside:
             self._drop_outside()
-        self._reindex()
+        self.bodies.reindex(self.objects)
         return self.objects
 
     def settle(self, max_steps: int | None = None, check_every: int = 12, min_steps: int = 48) -> int:
@@ -313,7 +258,7 @@ class SimWorld:
                 keep.append(o)
             else:
                 log.debug("dropping %s: left the workspace (at %s)", o.name, np.round(p, 3))
-                self._remove(o)
+                self.bodies.remove(o)
                 self.scene.remove_entity(o.entity)
         self.objects = keep
 
@@ -375,14 +320,7 @@ class SimWorld:
     def mesh_instances(self, only: Collection[str] | None = None) -> list[MeshInstance]:
         """The table and objects (or just those named in ``only``) as meshes at their current poses,
         for :class:`~acevis.sim.render_raycast.RaycastDepthRenderer` or any other consumer."""
-        v, f = self._table_mesh
-        out = []
-        if only is None or "table" in only:
-            out.append(MeshInstance(TABLE_LABEL, v, f, T_WORLD_TABLE))
-        for o in self.objects:
-            if only is None or o.name in only:
-                out.append(MeshInstance(o.label, o.shape.vertices, o.shape.faces, o.T_world_obj))
-        return out
+        return self.bodies.mesh_instances(self.objects, only)
 
     def render(self, T_world_cam: NDArray[np.floating], intrinsics: CameraIntrinsics | None = None,
                noise: bool | None = None, only: Collection[str] | None = None,
@@ -398,40 +336,12 @@ class SimWorld:
             raise ValueError(f"render: T_world_cam must be a finite (4, 4) pose, got shape {T.shape}")
         intr = intrinsics or self.intrinsics
         cfg = self.config
-        if self._vulkan is not None:
-            hidden = []
-            for o in self.objects:
-                o.render_entity.set_pose(o.entity.get_pose())
-                if only is not None and o.name not in only:
-                    hidden.append(o.render_body)
-            if only is not None and "table" not in only and self._table_render is not None:
-                hidden.append(self._table_render[1])
-            for rb in hidden:
-                rb.visibility = 0.0
-            try:
-                depth, ids = self._vulkan.render(T, intr, cfg.near, cfg.far, segmentation)
-            finally:
-                for rb in hidden:
-                    rb.visibility = 1.0
-            labels = self._ids_to_labels(ids) if ids is not None else np.zeros(depth.shape, np.int32)
-        else:
-            assert self._raycast is not None
-            depth, labels = self._raycast.render(T, intr, cfg.near, cfg.far, self.mesh_instances(only))
-            if not segmentation:
-                labels = np.zeros(depth.shape, np.int32)
+        depth, labels = self.bodies.render(T, intr, cfg.near, cfg.far, self.objects, only, segmentation)
         use_noise = cfg.noise if noise is None else noise
         if use_noise:
             depth = self.noise.apply(depth, self.noise_rng)
         return DepthFrame(depth, labels, self.label_names(), T, intr, noisy=bool(use_noise),
                           info={"renderer": self.renderer_name})
-
-    def _ids_to_labels(self, ids: NDArray[np.int32]) -> NDArray[np.int32]:
-        if not len(self._entity_ids):
-            return np.zeros_like(ids)
-        flat = ids.ravel().astype(np.int64)
-        pos = np.clip(np.searchsorted(self._entity_ids, flat), 0, len(self._entity_ids) - 1)
-        match = self._entity_ids[pos] == flat
-        return np.where(match, self._entity_labels[pos], 0).reshape(ids.shape).astype(np.int32)
 
     def render_depth(self, T_world_cam: NDArray[np.floating], intrinsics: CameraIntrinsics | None = None,
                      noise: bool | None = None) -> NDArray[np.float32]:
@@ -443,16 +353,8 @@ class SimWorld:
         """Remove this world's render bodies and cameras from the shared render scene (idempotent)."""
         if self.closed:
             return
-        for obj in self.objects:
-            self._remove(obj)
+        self.bodies.close(self.objects)
         self.objects = []
-        if self._vulkan is not None:
-            self._vulkan.close()
-        if self._table_render is not None:
-            self._render_scene.remove_entity(self._table_render[0])
-            self._table_render = None
-        if self._raycast is not None:
-            self._raycast.close()
         self.scene = None
         self.closed = True
 

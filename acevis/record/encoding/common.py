@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.core.geometry import vertex_normals
 from acevis.core.tsdf import TSDFSnapshot
 
 SURFACE_BAND = 0.5
@@ -71,11 +72,3 @@ def surface_voxels(tsdf: TSDFSnapshot) -> tuple[NDArray[np.float32], NDArray[np.
     tsdf values (N,) float32, in the same order."""
     mask = (tsdf.weight > 0) & (np.abs(tsdf.tsdf) < SURFACE_BAND)
     return surface_points(tsdf), np.asarray(tsdf.tsdf[mask], np.float32)
-
-
-def vertex_normals(vertices: NDArray[np.floating], faces: NDArray[np.integer]) -> NDArray[np.float32]:
-    """Area-weighted unit vertex normals (V, 3) float32 of a triangle mesh (the simulator's meshes
-    use the same function)."""
-    from acevis.sim.shapes import vertex_normals as normals  # pure numpy; the one copy
-
-    return normals(vertices, faces)

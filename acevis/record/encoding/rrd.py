@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from acevis.core.geometry import CameraIntrinsics
+from acevis.core.geometry import CameraIntrinsics, vertex_normals
 from acevis.core.records import EpisodeEnd, EpisodeStart, StepRecord
 from acevis.record import layout as L
 from acevis.record.draw import gripper_segments
@@ -22,7 +22,6 @@ from acevis.record.encoding.common import (
     encode_depth_png,
     surface_mesh,
     surface_points,
-    vertex_normals,
 )
 from acevis.record.palette import (
     BEST_GRASP_RGB,
