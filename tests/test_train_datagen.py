@@ -126,6 +126,12 @@ def test_datagen_and_train_commands(tmp_path, capsys):
                "--threads", "1", "--quiet", "--export", str(exp)])
     assert rc == 0
     assert load_model(exp).checkpoint_meta["step"] == 2
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    assert [r["step"] for r in rows] == [2]
+    from PIL import Image  # the curves of what was measured, as a picture beside the checkpoints
+
+    with Image.open(run / "training_curves.png") as im:
+        assert im.format == "PNG" and im.size[0] > 1000 and im.size[1] > 200
 
 
 def test_strided_intrinsics_is_exact():

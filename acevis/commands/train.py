@@ -53,6 +53,9 @@ def main(args: argparse.Namespace) -> int:
           f"{tr.steps_per_epoch} steps per epoch, model {tr.model.count_parameters()} parameters")
     metrics = tr.run()
     print(json.dumps({k: v for k, v in metrics.items() if k != "by_type"}, indent=1))
+    curves = _plot_curves(Path(args.out))
+    if curves is not None:
+        print(f"train: curves in {curves}")
     if args.export:
         src = Path(args.out) / "best.pt"
         dst = Path(args.export)
@@ -64,6 +67,21 @@ def main(args: argparse.Namespace) -> int:
         sidecar.write_text(f"{digest}  {dst.name}\n")
         print(f"train: exported {src} -> {dst}")
     return 0
+
+
+def _plot_curves(out: Path) -> Path | None:
+    """``out/training_curves.png`` from ``out/metrics.jsonl`` (None when no validation ran, or
+    without matplotlib, which comes with the eval and viewer extras)."""
+    metrics = out / "metrics.jsonl"
+    if not metrics.is_file() or not metrics.read_text().strip():
+        return None
+    try:
+        from acevis.train.plots import plot_history
+
+        return plot_history(metrics, out / "training_curves.png", title=f"ACE-NBV training: {out.name}")
+    except ImportError as e:
+        print(f"train: no training_curves.png ({e}; pip install 'acevis[eval]')")
+        return None
 
 
 def _evaluate(args: argparse.Namespace, cfg: TrainConfig) -> int:

@@ -7,7 +7,8 @@ from pathlib import Path
 
 
 def plot_history(metrics_jsonl: str | Path, out_png: str | Path, title: str = "ACE-NBV training") -> Path:
-    """Validation AUC / precision at q > 0.9 / accuracy and depth L1 (cm) against training steps."""
+    """Training loss terms, validation AUC / precision at q > 0.9 / accuracy and depth L1 (cm)
+    against training steps (``acevis train`` writes it as ``OUT/training_curves.png``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -15,18 +16,26 @@ def plot_history(metrics_jsonl: str | Path, out_png: str | Path, title: str = "A
 
     rows = [json.loads(line) for line in Path(metrics_jsonl).read_text().splitlines() if line.strip()]
     steps = [r["step"] for r in rows]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.4))
+    fig, (t, a, b) = plt.subplots(1, 3, figsize=(15, 3.4))
+    for key in ("loss", "quality", "rotation", "width", "depth"):
+        t.plot(steps, [r.get("train", {}).get(key, float("nan")) for r in rows], marker="o", ms=3,
+               lw=1.6 if key == "loss" else 0.9, label="total" if key == "loss" else key)
+    t.set_xlabel("training step")
+    t.set_yscale("log")
+    t.grid(alpha=0.3)
+    t.legend(fontsize=8)
+    t.set_title("training loss (epoch mean)")
     for key, label in (("auc", "AUC"), ("precision_at_0.9", "precision at q > 0.9"), ("accuracy", "accuracy")):
-        a.plot(steps, [r.get(key, float("nan")) for r in rows], label=label)
+        a.plot(steps, [r.get(key, float("nan")) for r in rows], marker="o", ms=3, label=label)
     bal = [r.get("balanced", {}).get("auc", float("nan")) for r in rows]
-    a.plot(steps, bal, "--", label="AUC (balanced)")
+    a.plot(steps, bal, "--", marker="o", ms=3, label="AUC (balanced)")
     a.set_xlabel("training step")
     a.set_ylim(0.4, 1.0)
     a.grid(alpha=0.3)
     a.legend(fontsize=8)
     a.set_title("grasp quality, held-out scenes")
     for key, label in (("depth_l1_unseen_target_m", "unseen views"), ("depth_l1_seen_target_m", "seen views")):
-        b.plot(steps, [100 * r.get(key, float("nan")) for r in rows], label=label)
+        b.plot(steps, [100 * r.get(key, float("nan")) for r in rows], marker="o", ms=3, label=label)
     b.axhline(1.0, color="k", lw=0.8, ls=":", label="target 1 cm")
     b.set_xlabel("training step")
     b.set_ylabel("depth L1 in the target bbox (cm)")
