@@ -106,18 +106,6 @@ def sniff(path: Path) -> str:
     return "mcap"
 
 
-def _reader() -> Callable[[Path], Any]:
-    """``acevis.record.open`` when the record layer exports it, else its MCAP reader."""
-    import acevis.record as record
-
-    opener = getattr(record, "open", None)
-    if opener is not None:
-        return opener
-    from acevis.record.mcap_reader import read_episode
-
-    return read_episode
-
-
 def load_recording(path: str | Path) -> ViewerEpisode:
     """Open an acevis episode recording (``.mcap``, or a run folder holding ``episode.mcap``).
 
@@ -135,8 +123,10 @@ def load_recording(path: str | Path) -> ViewerEpisode:
             p, "it is a recorded session (ROS 2 bag), not an acevis episode: replay it with load_bag() "
             "or open_path() (what `acevis view` does), or run "
             f"`acevis run --source bag:{p} --bbox x0,y0,z0,x1,y1,z1` and open the episode.mcap it writes")
+    from acevis.record.mcap_reader import read_episode
+
     try:
-        ep = _reader()(p)
+        ep = read_episode(p)
     except RecordingError:
         raise
     except Exception as e:
@@ -147,11 +137,11 @@ def load_recording(path: str | Path) -> ViewerEpisode:
     if not steps:
         raise RecordingError(p, "the episode has no steps (was the run killed before its first view?)")
     problem = ""
-    if getattr(ep, "corrupt", False):
+    if ep.corrupt:
         problem = f"the recording is corrupt ({ep.problem}): showing the {len(steps)} steps before the damage"
-    elif getattr(ep, "truncated", False):
-        problem = f"the recording is incomplete ({getattr(ep, 'problem', '') or 'no footer'}): showing its {len(steps)} steps"
-    return ViewerEpisode(episode_label(ep.start, p), ep.start, steps, getattr(ep, "end", None), path=p,
+    elif ep.truncated:
+        problem = f"the recording is incomplete ({ep.problem or 'no footer'}): showing its {len(steps)} steps"
+    return ViewerEpisode(episode_label(ep.start, p), ep.start, steps, ep.end, path=p,
                          problem=problem)
 
 
