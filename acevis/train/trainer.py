@@ -165,9 +165,9 @@ class Trainer:
         return torch.optim.lr_scheduler.ReduceLROnPlateau(self.opt, mode="max", factor=0.5,
                                                           patience=self.cfg.lr_patience, min_lr=mins)
 
-    def _load_data(self) -> None:
+    def _load_data(self, rng_state: np.random.Generator | None = None) -> None:
+        """(Re)load the shards; ``rng_state``: the training batch sampler's generator to keep (a reload)."""
         cfg = self.cfg
-        rng_state = getattr(getattr(self, "builder", None), "rng", None)
         self.ds = GraspDataset.load(self.data_dir, cfg.max_shards or None)
         self._shards = [p.name for p in shard_paths(self.data_dir)][: cfg.max_shards or None]
         self.data_hash = dataset_hash(self.data_dir)
@@ -272,7 +272,7 @@ class Trainer:
         stop = False
         while self.epoch < cfg.epochs and not stop:
             if cfg.reload_data and [p.name for p in shard_paths(self.data_dir)][: cfg.max_shards or None] != self._shards:
-                self._load_data()
+                self._load_data(self.builder.rng)
                 if self.show_progress:
                     print(f"train: reloaded {self.data_dir}: {self.ds.summary()}")
             spe = self.steps_per_epoch
