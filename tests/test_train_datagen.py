@@ -183,3 +183,31 @@ def test_train_smoke_on_synthetic_data(tmp_path):
     assert (tr2.epoch, tr2.step) == (1, 2)
     tr2.run()
     assert tr2.step == 4 and len((tmp_path / "r" / "metrics.jsonl").read_text().splitlines()) == 2
+
+
+def test_reload_data_picks_up_new_shards_and_keeps_the_sampling_stream(tmp_path):
+    """``--reload-data``: a shard written while training runs joins at the next epoch (more
+    samples, same split of the old scenes), and the batch sampler keeps its generator."""
+    from acevis.train.dataset import write_shard
+    from acevis.train.synthetic import synthetic_shard
+    from acevis.train.trainer import TrainConfig, Trainer
+
+    a, meta = synthetic_shard(list(range(6)))
+    write_shard(tmp_path / "d" / "shard_00000.npz", a, meta)
+    cfg = TrainConfig(epochs=1, max_steps_per_epoch=1, batch_size=16, grasps_per_sample=8, rays_per_sample=16,
+                      val_fraction=0.34, val_rays=16, threads=1, reload_data=True)
+    tr = Trainer(tmp_path / "d", tmp_path / "r", cfg, show_progress=False)
+    def val_seeds(t):
+        return set(t.ds.scene_seed[t.ds.sample_scene()[t.val_idx]].tolist())
+
+    n0, val0 = tr.ds.n_samples, val_seeds(tr)
+    tr.run()
+    rng = tr.builder.rng
+    b, meta_b = synthetic_shard(list(range(6, 12)))
+    write_shard(tmp_path / "d" / "shard_00001.npz", b, meta_b)
+    tr.cfg = TrainConfig(**{**cfg.__dict__, "epochs": 2})
+    tr.run()
+    assert tr.step == 2 and tr._shards == ["shard_00000.npz", "shard_00001.npz"]
+    assert tr.ds.n_samples > n0
+    assert tr.builder.rng is rng
+    assert val0 and val0 <= val_seeds(tr)
