@@ -92,6 +92,37 @@ def test_triplane_sampling_equals_grid_sample_values_and_gradients():
     np.testing.assert_allclose(g_ours.numpy(), g_ref.numpy(), atol=1e-4)
 
 
+def test_triplane_sampling_backward_passes_gradcheck_for_planes_and_points():
+    """The sparse-matmul backward of the tri-plane sampling (planes) and the bilinear weights'
+    gradient (points) against finite differences, in float64."""
+    from acevis.core.model.encoder import sample_triplane
+
+    g = torch.Generator().manual_seed(5)
+    planes = torch.randn(2, 3, 4, 6, 6, generator=g, dtype=torch.float64, requires_grad=True)
+    pts = ((torch.rand(2, 9, 3, generator=g, dtype=torch.float64) - 0.5) * 0.9).requires_grad_(True)
+    assert torch.autograd.gradcheck(sample_triplane, (planes, pts))
+
+
+def test_axis_means_equal_torch_means_with_their_gradients():
+    """The encoder's fused plane means: values and gradients of f.mean(4), f.mean(3), f.mean(2),
+    also when only some of the planes are used."""
+    from acevis.core.model.encoder import axis_means
+
+    g = torch.Generator().manual_seed(6)
+    f = torch.randn(2, 3, 4, 5, 6, generator=g, dtype=torch.float64, requires_grad=True)
+    ours, ref = axis_means(f), (f.mean(4), f.mean(3), f.mean(2))
+    for a, b in zip(ours, ref, strict=True):
+        assert a.shape == b.shape and torch.equal(a, b)
+    w = [torch.randn(t.shape, generator=g, dtype=torch.float64) for t in ref]
+    (g_ours,) = torch.autograd.grad(sum((a * b).sum() for a, b in zip(ours, w, strict=True)), f)
+    (g_ref,) = torch.autograd.grad(sum((a * b).sum() for a, b in zip(ref, w, strict=True)), f)
+    torch.testing.assert_close(g_ours, g_ref)
+    (g_one,) = torch.autograd.grad((axis_means(f)[1] * w[1]).sum(), f)
+    (g_one_ref,) = torch.autograd.grad((f.mean(3) * w[1]).sum(), f)
+    torch.testing.assert_close(g_one, g_one_ref)
+    assert torch.autograd.gradcheck(axis_means, (f,))
+
+
 def test_reference_axes_match_core_grasp():
     v = np.random.default_rng(0).normal(size=(200, 3))
     v[:5] = [[1, 0, 0], [0, 0, -1], [0.95, 0.1, -0.2], [0, 1, 0], [-1, 0, 0]]

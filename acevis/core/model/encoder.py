@@ -67,6 +67,41 @@ class UNet2D(nn.Module):
         return self.out(x)
 
 
+class _AxisMeans(torch.autograd.Function):
+    """``(f.mean(4), f.mean(3), f.mean(2))`` of ``f (B, C, X, Y, Z)`` with one fused backward: the
+    three broadcast gradients are summed in one pass instead of three expanded divisions and two
+    additions over the 5-D tensor (~4x faster on CPU; the same values)."""
+
+    @staticmethod
+    def forward(ctx, f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # type: ignore[override]
+        ctx.shape = f.shape
+        return f.mean(dim=4), f.mean(dim=3), f.mean(dim=2)
+
+    @staticmethod
+    def backward(ctx, g_xy: torch.Tensor | None, g_xz: torch.Tensor | None,  # type: ignore[override]
+                 g_yz: torch.Tensor | None) -> torch.Tensor:
+        B, C, X, Y, Z = ctx.shape
+        parts = []
+        if g_xy is not None:
+            parts.append((g_xy / Z).unsqueeze(4))
+        if g_xz is not None:
+            parts.append((g_xz / Y).unsqueeze(3))
+        if g_yz is not None:
+            parts.append((g_yz / X).unsqueeze(2))
+        if not parts:
+            return None  # type: ignore[return-value]
+        out = (parts[0] + parts[1]) if len(parts) > 1 else parts[0].expand(B, C, X, Y, Z).clone()
+        if len(parts) > 2:
+            out.add_(parts[2])
+        return out.expand(B, C, X, Y, Z) if out.shape != ctx.shape else out
+
+
+def axis_means(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Means of ``f (B, C, X, Y, Z)`` along z, y and x: the xy ``(B, C, X, Y)``, xz ``(B, C, X, Z)``
+    and yz ``(B, C, Y, Z)`` planes (differentiable; see :class:`_AxisMeans`)."""
+    return _AxisMeans.apply(f)  # type: ignore[no-any-return]
+
+
 class TriPlaneEncoder(nn.Module):
     """Conv3d(1 -> C) on the TSDF, mean onto the xy/xz/yz planes, one U-Net shared by the planes.
 
@@ -86,9 +121,7 @@ class TriPlaneEncoder(nn.Module):
             raise ValueError(f"TriPlaneEncoder: expected a (B, 1, R, R, R) grid, got {tuple(grid.shape)}")
         f = F.relu(self.conv_in(grid))  # (B, C, X, Y, Z)
         B, C, R = f.shape[0], f.shape[1], f.shape[2]
-        xy = f.mean(dim=4)  # (B, C, X, Y)
-        xz = f.mean(dim=3)  # (B, C, X, Z)
-        yz = f.mean(dim=2)  # (B, C, Y, Z)
+        xy, xz, yz = axis_means(f)  # (B, C, X, Y), (B, C, X, Z), (B, C, Y, Z)
         planes = torch.stack([xy, xz, yz], 1).reshape(B * 3, C, R, R)
         planes = self.unet(planes)
         return planes.reshape(B, 3, C, R, R)
@@ -135,6 +168,32 @@ def _bilinear_bags(points: torch.Tensor, R: int) -> tuple[torch.Tensor, torch.Te
     return idx, w
 
 
+class _WeightedBags(torch.autograd.Function):
+    """``F.embedding_bag(idx, table, per_sample_weights=w, mode="sum")`` whose backward w.r.t.
+    ``table`` is one sparse (table rows x bags) @ dense product instead of embedding_bag's dense
+    backward (a sort and a row-by-row accumulation: ~1.8x slower on CPU for the depth branch's
+    150k bags); the same gradient up to float summation order."""
+
+    @staticmethod
+    def forward(ctx, table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        ctx.save_for_backward(table, idx, w)
+        return F.embedding_bag(idx, table, per_sample_weights=w, mode="sum")
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor | None, None, torch.Tensor | None]:  # type: ignore[override]
+        table, idx, w = ctx.saved_tensors
+        g_table = g_w = None
+        if ctx.needs_input_grad[0]:
+            n_bags, k = idx.shape
+            bags = torch.arange(n_bags, device=g.device).repeat_interleave(k)
+            wt = torch.sparse_coo_tensor(torch.stack([idx.reshape(-1).long(), bags]), w.reshape(-1),
+                                         size=(table.shape[0], n_bags), check_invariants=False)
+            g_table = torch.sparse.mm(wt, g.contiguous())
+        if ctx.needs_input_grad[2]:
+            g_w = (table[idx.long()] * g[:, None, :]).sum(-1)
+        return g_table, None, g_w
+
+
 def sample_triplane(planes: torch.Tensor, points: torch.Tensor, table: torch.Tensor | None = None) -> torch.Tensor:
     """Point features ``(B, N, 3, C)`` (channels-last: xy, xz, yz plane samples of each point).
 
@@ -154,5 +213,9 @@ def sample_triplane(planes: torch.Tensor, points: torch.Tensor, table: torch.Ten
     parts = []
     for i in range(0, max(N, 1), _POINTS_PER_SLICE):
         idx, w = _bilinear_bags(points[:, i : i + _POINTS_PER_SLICE], R)
-        parts.append(F.embedding_bag(idx, table, per_sample_weights=w, mode="sum").view(B, -1, 3, C))
+        if torch.is_grad_enabled() and (table.requires_grad or w.requires_grad):
+            bags = _WeightedBags.apply(table, idx, w)
+        else:
+            bags = F.embedding_bag(idx, table, per_sample_weights=w, mode="sum")
+        parts.append(bags.view(B, -1, 3, C))
     return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
