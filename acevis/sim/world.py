@@ -127,6 +127,8 @@ class SimWorld:
         self.sim_steps = 0
         self.generation = 0
         """Counts physics scenes: +1 at every reset (helpers that add bodies check it)."""
+        self._robot_detached_generation = -1
+        """The generation whose physics scene the arm was taken out of (:meth:`detach_robot`)."""
         self.noise = DepthNoise(self.config.noise_sigma, self.config.noise_sigma_z2, self.config.noise_dropout)
         self.noise_rng = np.random.default_rng(0)
         self._table_mesh = box_mesh(np.array(TABLE_HALF))
@@ -292,7 +294,7 @@ class SimWorld:
         """Take the arm out of the current physics scene until the next reset (floating-hand
         labelling: a parked but simulated arm costs ~60 us of every physics step). The arm's
         methods must not be used again before :meth:`reset`."""
-        if getattr(self, "_robot_detached_generation", -1) == self.generation:
+        if self._robot_detached_generation == self.generation:
             return
         for link in self.robot.articulation.links:
             self.scene.remove_entity(link.entity)
