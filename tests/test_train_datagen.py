@@ -211,3 +211,34 @@ def test_reload_data_picks_up_new_shards_and_keeps_the_sampling_stream(tmp_path)
     assert tr.ds.n_samples > n0
     assert tr.builder.rng is rng
     assert val0 and val0 <= val_seeds(tr)
+
+
+def test_init_from_starts_a_new_run_from_a_checkpoints_weights(tmp_path):
+    """``--init-from``: a fresh run (step 0) whose weights are the checkpoint's, without its
+    calibration; a checkpoint of another architecture is refused naming the field."""
+    import torch
+
+    from acevis.core.model.calibration import QualityCalibration
+    from acevis.core.model.checkpoint import load_checkpoint
+    from acevis.train.dataset import write_shard
+    from acevis.train.synthetic import synthetic_shard
+    from acevis.train.trainer import TrainConfig, Trainer
+
+    a, meta = synthetic_shard(list(range(6)))
+    write_shard(tmp_path / "d" / "shard_00000.npz", a, meta)
+    cfg = TrainConfig(epochs=1, max_steps_per_epoch=2, batch_size=16, grasps_per_sample=8, rays_per_sample=16,
+                      val_fraction=0.34, val_rays=16, threads=1)
+    Trainer(tmp_path / "d", tmp_path / "a", cfg, show_progress=False).run()
+    src = load_checkpoint(tmp_path / "a" / "last.pt")
+    fresh = Trainer(tmp_path / "d", tmp_path / "fresh", cfg, show_progress=False)
+    ft = Trainer(tmp_path / "d", tmp_path / "b", TrainConfig(**{**cfg.__dict__, "init_from": str(tmp_path / "a" / "last.pt")}),
+                 show_progress=False)
+    assert ft.step == 0 and ft.epoch == 0
+    sd = ft.model.state_dict()
+    assert all(torch.equal(sd[k], src["state_dict"][k]) for k in sd)
+    assert not all(torch.equal(sd[k], fresh.model.state_dict()[k]) for k in sd)
+    assert ft.model.calibration == QualityCalibration()
+    with pytest.raises(ValueError, match="use_nvs"):
+        Trainer(tmp_path / "d", tmp_path / "c", TrainConfig(**{**cfg.__dict__, "use_nvs": False,
+                                                               "init_from": str(tmp_path / "a" / "last.pt")}),
+                show_progress=False)

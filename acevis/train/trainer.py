@@ -99,6 +99,9 @@ class TrainConfig:
     """Use only the first N shards (0 = all)."""
     reload_data: bool = False
     """Reload the data directory before every epoch (train while ``acevis datagen`` still writes shards)."""
+    init_from: str = ""
+    """Start a new run from this checkpoint's weights (fine-tuning, e.g. the shipped model on new
+    data): step 0, a fresh optimizer, no calibration; its architecture must match the flags above."""
 
     @property
     def batch_samples(self) -> int:
@@ -151,10 +154,24 @@ class Trainer:
             if old and old != self.data_hash:
                 print(f"train: resuming on changed data (was {old[:12]}..., now {self.data_hash[:12]}...)")
         else:
-            self.model = ACENBVModel(mcfg).to(self.device)
+            self.model = (self._initial_weights(mcfg) if cfg.init_from else ACENBVModel(mcfg)).to(self.device)
             self.opt = self._make_opt()
             self.sched = self._make_sched()
         self.weights = LossWeights(cfg.w_quality, cfg.w_rotation, cfg.w_width, cfg.w_depth)
+
+    def _initial_weights(self, mcfg: ModelConfig) -> ACENBVModel:
+        """The model of ``cfg.init_from`` (raises ValueError naming the differing field when its
+        architecture is not the one these options ask for), calibration dropped."""
+        from acevis.core.model.calibration import QualityCalibration
+
+        path = Path(self.cfg.init_from)
+        model = model_from_checkpoint(load_checkpoint(path), path)
+        mine, theirs = mcfg.to_dict(), model.cfg.to_dict()
+        diff = {k: (theirs.get(k), v) for k, v in mine.items() if theirs.get(k) != v}
+        if diff:
+            raise ValueError(f"train: --init-from {path}: its model config differs from this run's {diff} (checkpoint, run)")
+        model.calibration = QualityCalibration()
+        return model
 
     def _make_sched(self) -> torch.optim.lr_scheduler.ReduceLROnPlateau | None:
         if self.cfg.lr_schedule == "constant":
