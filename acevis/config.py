@@ -18,7 +18,10 @@ import textwrap
 import types
 import typing
 from collections.abc import Callable, Sequence
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
+
+if TYPE_CHECKING:
+    from acevis.core.geometry import Bbox
 
 T = TypeVar("T")
 
@@ -67,7 +70,7 @@ non_negative_int = int_at_least(0)
 positive_int = int_at_least(1)
 
 
-def parse_bbox(text: str, option: str = "--bbox") -> Any:
+def parse_bbox(text: str, option: str = "--bbox") -> Bbox:
     """The command-line option ``option``'s target box, ``x0,y0,z0,x1,y1,z1`` in metres (base
     frame), as a :class:`acevis.core.geometry.Bbox`; :class:`ConfigError`, one line naming the
     option and the value, when it is not six numbers or not a box (upper <= lower on an axis)."""

@@ -70,7 +70,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _plot_curves(out: Path) -> Path | None:
-    """``out/training_curves.png`` from ``out/metrics.jsonl`` (None when no validation ran, or
+    """``out/training_curves.png`` from ``out/metrics.jsonl`` (None when no epoch finished, or
     without matplotlib, which comes with the eval and viewer extras)."""
     metrics = out / "metrics.jsonl"
     if not metrics.is_file() or not metrics.read_text().strip():

@@ -79,21 +79,15 @@ class _AxisMeans(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_xy: torch.Tensor | None, g_xz: torch.Tensor | None,  # type: ignore[override]
-                 g_yz: torch.Tensor | None) -> torch.Tensor:
+                 g_yz: torch.Tensor | None) -> torch.Tensor | None:
         B, C, X, Y, Z = ctx.shape
-        parts = []
-        if g_xy is not None:
-            parts.append((g_xy / Z).unsqueeze(4))
-        if g_xz is not None:
-            parts.append((g_xz / Y).unsqueeze(3))
-        if g_yz is not None:
-            parts.append((g_yz / X).unsqueeze(2))
-        if not parts:
-            return None  # type: ignore[return-value]
-        out = (parts[0] + parts[1]) if len(parts) > 1 else parts[0].expand(B, C, X, Y, Z).clone()
-        if len(parts) > 2:
-            out.add_(parts[2])
-        return out.expand(B, C, X, Y, Z) if out.shape != ctx.shape else out
+        out: torch.Tensor | None = None
+        for g, dim, n in ((g_xy, 4, Z), (g_xz, 3, Y), (g_yz, 2, X)):
+            if g is None:
+                continue
+            part = (g / n).unsqueeze(dim)
+            out = part if out is None else (out.add_(part) if out.shape == ctx.shape else out + part)
+        return None if out is None else out.expand(ctx.shape).contiguous()
 
 
 def axis_means(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -213,9 +207,5 @@ def sample_triplane(planes: torch.Tensor, points: torch.Tensor, table: torch.Ten
     parts = []
     for i in range(0, max(N, 1), _POINTS_PER_SLICE):
         idx, w = _bilinear_bags(points[:, i : i + _POINTS_PER_SLICE], R)
-        if torch.is_grad_enabled() and (table.requires_grad or w.requires_grad):
-            bags = _WeightedBags.apply(table, idx, w)
-        else:
-            bags = F.embedding_bag(idx, table, per_sample_weights=w, mode="sum")
-        parts.append(bags.view(B, -1, 3, C))
+        parts.append(_WeightedBags.apply(table, idx, w).view(B, -1, 3, C))
     return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
