@@ -177,6 +177,8 @@ def test_train_smoke_on_synthetic_data(tmp_path):
     for k in ("auc", "accuracy", "precision_at_0.9", "depth_l1_unseen_target_m", "by_type"):
         assert k in met
     assert np.isfinite(met["depth_l1_unseen_target_m"]) and met["depth_l1_unseen_target_m"] > 0
+    assert met["top1_groups"] == met["val_samples"] and 0.0 <= met["top1"] <= met["top1_oracle"] <= 1.0
+    assert sum(v["top1_groups"] for v in met["by_type"].values()) == met["top1_groups"]
     lines = (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 1 and json.loads(lines[0])["step"] == 2
     tr2 = Trainer(tmp_path / "d", tmp_path / "r", TrainConfig(**{**cfg.__dict__, "epochs": 2}), resume=True, show_progress=False)

@@ -62,3 +62,19 @@ def test_auc_matches_pairwise_definition():
     assert abs(roc_auc(s, y) - brute) < 1e-12
     m = classification_metrics(np.array([0.95, 0.92, 0.2, 0.6]), np.array([1, 0, 0, 1]))
     assert m["precision_at_0.9"] == 0.5 and m["n_at_0.9"] == 2 and m["accuracy"] == 0.75 and m["auc"] == 0.75
+
+
+def test_top1_success_takes_the_label_of_each_groups_best_grasp():
+    from acevis.train.metrics import top1_success
+
+    q = np.array([0.2, 0.9, 0.5, 0.7, 0.7, 0.1, 0.3])
+    y = np.array([1, 0, 1, 1, 0, 0, 0])
+    g = np.array([5, 5, 5, 2, 2, 9, 9])  # groups need not be sorted or contiguous ids
+    m = top1_success(q, y, g)
+    # group 5: best q 0.9 -> label 0; group 2: tie 0.7/0.7 -> the first (label 1); group 9: best 0.3 -> 0
+    assert m["top1"] == 1 / 3 and m["top1_groups"] == 3
+    assert m["top1_oracle"] == 2 / 3  # groups 5 and 2 have a positive
+    assert abs(m["top1_mean_q"] - (0.9 + 0.7 + 0.3) / 3) < 1e-12
+    perm = np.random.default_rng(0).permutation(len(q))
+    assert top1_success(q[perm], y[perm], g[perm])["top1_oracle"] == m["top1_oracle"]
+    assert np.isnan(top1_success(q[:0], y[:0], g[:0])["top1"])

@@ -102,4 +102,6 @@ def _evaluate(args: argparse.Namespace, cfg: TrainConfig) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.json").write_text(json.dumps(m, indent=1))
     print(json.dumps({k: v for k, v in m.items() if k not in ("by_type", "data_summary")}, indent=1))
+    print("top-1 success by pair type (label of the highest-quality grasp per sample; oracle = any positive): "
+          + ", ".join(f"{k} {v['top1']:.3f} (oracle {v['top1_oracle']:.3f}, {v['top1_groups']} samples)" for k, v in m["by_type"].items()))
     return 0

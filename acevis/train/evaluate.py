@@ -11,7 +11,7 @@ import torch
 from acevis.core.model import ACENBVModel
 from acevis.train.batch import BatchBuilder
 from acevis.train.dataset import PAIR_TYPES, GraspDataset
-from acevis.train.metrics import classification_metrics
+from acevis.train.metrics import classification_metrics, top1_success
 
 
 @torch.no_grad()
@@ -46,11 +46,14 @@ def predict_samples(model: ACENBVModel, ds: GraspDataset, idx: np.ndarray, batch
 
 
 def summarise(p: dict[str, Any]) -> dict[str, Any]:
-    """Metrics of :func:`predict_samples` output: classification overall, per pair type and on a
-    class-balanced resample; depth L1 (m) on seen / unseen views."""
+    """Metrics of :func:`predict_samples` output: classification and top-1 success
+    (:func:`acevis.train.metrics.top1_success`, per sample) overall and per pair type,
+    classification on a class-balanced resample; depth L1 (m) on seen / unseen views."""
     q, y, t = p["q"], p["y"], p["ptype"]
-    out: dict[str, Any] = classification_metrics(q, y)
-    out["by_type"] = {PAIR_TYPES[k]: classification_metrics(q[t == k], y[t == k]) for k in range(len(PAIR_TYPES)) if (t == k).any()}
+    s = p["sample"]
+    out: dict[str, Any] = classification_metrics(q, y) | top1_success(q, y, s)
+    out["by_type"] = {PAIR_TYPES[k]: classification_metrics(q[t == k], y[t == k]) | top1_success(q[t == k], y[t == k], s[t == k])
+                      for k in range(len(PAIR_TYPES)) if (t == k).any()}
     pos, neg = np.flatnonzero(y > 0.5), np.flatnonzero(y <= 0.5)
     if len(pos) and len(neg):
         rng = np.random.default_rng(0)

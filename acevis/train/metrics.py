@@ -43,3 +43,23 @@ def classification_metrics(q: NDArray[np.floating], labels: NDArray[np.integer],
         "precision_at_0.9": float((hi & y).sum() / hi.sum()) if hi.any() else float("nan"),
         "n_at_0.9": int(hi.sum()),
     }
+
+
+def top1_success(q: NDArray[np.floating], labels: NDArray[np.integer], group: NDArray[np.integer]) -> dict[str, float]:
+    """What a detector that executes its highest-quality grasp would get: per ``group`` (a sample:
+    one observation and grasp view with its labelled centres), the label of the grasp with the
+    highest ``q``; ``top1`` is their mean, ``top1_oracle`` the share of groups with any positive
+    (the ceiling), ``top1_mean_q`` the mean top quality (compare with ``top1`` for calibration).
+    NaN for no groups. Ties go to the first grasp in the input order."""
+    q = np.asarray(q, np.float64)
+    y = np.asarray(labels).astype(bool)
+    g = np.asarray(group)
+    if len(q) == 0:
+        return {"top1": float("nan"), "top1_oracle": float("nan"), "top1_mean_q": float("nan"), "top1_groups": 0}
+    order = np.lexsort((np.arange(len(q)), -q, g))  # by group, then q descending, then input order
+    first = np.r_[True, g[order][1:] != g[order][:-1]]
+    top = order[first]
+    starts = np.flatnonzero(first)
+    any_pos = np.logical_or.reduceat(y[order], starts)
+    return {"top1": float(y[top].mean()), "top1_oracle": float(any_pos.mean()), "top1_mean_q": float(q[top].mean()),
+            "top1_groups": int(len(top))}

@@ -323,6 +323,6 @@ class Trainer:
             self._save(metrics)
             if self.show_progress:
                 print(f"epoch {self.epoch}: " + ", ".join(
-                    f"{k}={metrics[k]:.3f}" for k in ("auc", "accuracy", "precision", "recall", "precision_at_0.9",
+                    f"{k}={metrics[k]:.3f}" for k in ("auc", "accuracy", "precision", "recall", "precision_at_0.9", "top1",
                                                        "depth_l1_unseen_target_m") if isinstance(metrics.get(k), float)))
         return metrics
