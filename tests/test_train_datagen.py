@@ -114,6 +114,7 @@ def test_datagen_and_train_commands(tmp_path, capsys):
     """``acevis datagen`` then ``acevis train --export`` end to end through the CLI."""
     from acevis.cli import main
     from acevis.core.model import load_model
+    from acevis.train.dataset import PAIR_TYPES
 
     data, run, exp = tmp_path / "d", tmp_path / "r", tmp_path / "w" / "m.pt"
     rc = main(["datagen", "--out", str(data), "--scenes", "1", "--seed", "11", "--scenes-per-shard", "1",
@@ -132,6 +133,13 @@ def test_datagen_and_train_commands(tmp_path, capsys):
 
     with Image.open(run / "training_curves.png") as im:
         assert im.format == "PNG" and im.size[0] > 1000 and im.size[1] > 200
+    # held-out metrics of a checkpoint (every scene held out here), top-1 success per pair type included
+    rc = main(["train", "--data", str(data), "--out", str(tmp_path / "e"), "--evaluate", str(exp), "--val-fraction", "1",
+               "--max-shards", "1", "--val-rays", "8"])
+    assert rc == 0 and "top-1 success by pair type" in capsys.readouterr().out
+    ev = json.loads((tmp_path / "e" / "eval.json").read_text())
+    assert ev["top1_groups"] == ev["val_samples"] > 0 and 0.0 <= ev["top1"] <= ev["top1_oracle"] <= 1.0
+    assert ev["max_shards"] == 1 and set(ev["by_type"]) <= set(PAIR_TYPES)
 
 
 def test_strided_intrinsics_is_exact():

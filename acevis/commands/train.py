@@ -92,11 +92,14 @@ def _evaluate(args: argparse.Namespace, cfg: TrainConfig) -> int:
     from acevis.train.evaluate import validation_metrics
 
     model = load_model(args.evaluate)
-    ds = GraspDataset.load(args.data)
+    ds = GraspDataset.load(args.data, cfg.max_shards or None)  # --max-shards fixes the held-out set while shards are added
     _, val = ds.split_by_scene(cfg.val_fraction, cfg.seed)
+    if len(val) == 0:
+        raise SystemExit(f"acevis train --evaluate: no held-out samples in {args.data} (--val-fraction {cfg.val_fraction})")
     t0 = time.perf_counter()
     m = validation_metrics(model, ds, val, max_rays=cfg.val_rays)
     m.update(checkpoint=str(args.evaluate), checkpoint_hash=model.checkpoint_hash, data_hash=dataset_hash(args.data),
+             max_shards=cfg.max_shards,
              data_summary=ds.summary(), seconds=time.perf_counter() - t0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
