@@ -19,12 +19,15 @@ def sphere_views(
 
     ``polar_deg`` are angles from the vertical (0 = straight above, looking down); azimuths are
     ``offset + k * 360 / n_azimuth`` degrees about world +z, measured from +x. Poses are ordered
-    polar-major.
+    polar-major. A polar angle of 0 gives one pose (its azimuths are one point of the sphere), so
+    the shape is ``(n_tilted * n_azimuth + n_zero, 4, 4)``.
     """
     center = np.asarray(center, dtype=np.float64)
-    theta = np.deg2rad(np.asarray(polar_deg, dtype=np.float64))
+    theta = np.deg2rad(np.asarray(polar_deg, dtype=np.float64).reshape(-1))
     phi = np.deg2rad(azimuth_offset_deg + np.arange(n_azimuth) * 360.0 / n_azimuth)
     th, ph = np.meshgrid(theta, phi, indexing="ij")
+    keep = (th > 0) | (np.arange(n_azimuth)[None] == 0)  # the pole once
+    th, ph = th[keep], ph[keep]
     offs = radius * np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1).reshape(-1, 3)
     return look_at(center + offs, np.broadcast_to(center, offs.shape))
 
@@ -37,7 +40,8 @@ def breyer_candidate_views(
 ) -> NDArray[np.float64]:
     """The NBV candidate set of Breyer et al.: a sphere centred on the bbox centre with radius
     ``0.5 * bbox height + distance``, polar angles ``polar_deg`` x ``n_azimuth`` azimuths,
-    looking at the centre. Shape ``(len(polar_deg) * n_azimuth, 4, 4)``."""
+    looking at the centre. Shape ``(len(polar_deg) * n_azimuth, 4, 4)`` (a polar angle of 0, the
+    top-down view of the top-view baseline, adds one pose: :func:`sphere_views`)."""
     radius = 0.5 * float(bbox.size[2]) + distance
     return sphere_views(bbox.center, radius, polar_deg, n_azimuth)
 
