@@ -57,9 +57,9 @@ def top1_success(q: NDArray[np.floating], labels: NDArray[np.integer], group: ND
     if len(q) == 0:
         return {"top1": float("nan"), "top1_oracle": float("nan"), "top1_mean_q": float("nan"), "top1_groups": 0}
     order = np.lexsort((np.arange(len(q)), -q, g))  # by group, then q descending, then input order
-    first = np.r_[True, g[order][1:] != g[order][:-1]]
+    g_sorted = g[order]
+    first = np.r_[True, g_sorted[1:] != g_sorted[:-1]]
     top = order[first]
-    starts = np.flatnonzero(first)
-    any_pos = np.logical_or.reduceat(y[order], starts)
+    any_pos = np.logical_or.reduceat(y[order], np.flatnonzero(first))
     return {"top1": float(y[top].mean()), "top1_oracle": float(any_pos.mean()), "top1_mean_q": float(q[top].mean()),
             "top1_groups": int(len(top))}
