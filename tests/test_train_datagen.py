@@ -51,6 +51,49 @@ def test_rejection_boxes_lie_inside_the_panda_collision_hulls():
     assert np.all(finger.equations[:, :3] @ c.T + finger.equations[:, 3:4] <= 0), "finger box leaves finger.obj's hull"
 
 
+def _reject_view_brute_force(centres, view, angles, obstacles, target, boxes):
+    """Every surface point tested in every grasp frame (no pre-filtering): the reference."""
+    from acevis.core.grasp import rotation_from_view_angle
+
+    R = rotation_from_view_angle(np.broadcast_to(view, (len(angles), 3)), angles)  # (A, 3, 3) grasp -> world
+
+    def inside(pts, lo, hi):  # (C, A) any point of pts inside the box in the grasp frame
+        q = np.einsum("aji,cnj->cani", R, pts[None] - centres[:, None])  # R^T (p - c): (C, A, N, 3)
+        return ((q >= lo) & (q <= hi)).all(-1).any(-1)
+
+    coll = np.zeros((len(centres), len(angles)), bool)
+    for lo, hi in (*boxes.fingers, boxes.palm):
+        coll |= inside(obstacles, lo, hi)
+    return coll, ~inside(target, *boxes.closing)
+
+
+def test_reject_view_matches_testing_every_point_in_every_grasp_frame():
+    """The pre-filters of reject_view (z slab, cylinder, per-box ring, early stop) drop no point
+    that a full test would find: same collisions and empties on random clutter, far from the
+    table so that only the boxes decide."""
+    from acevis.sim.hand import SIM_GRIPPER
+    from acevis.train.geometric import RejectionBoxes, reject_view
+
+    rng = np.random.default_rng(3)
+    boxes = RejectionBoxes.for_gripper(SIM_GRIPPER, 0.05)
+    blobs = rng.uniform([-0.1, -0.1, 0.5], [0.1, 0.1, 0.6], (12, 3))
+    obstacles = (blobs[:, None] + rng.normal(0, 0.02, (12, 300, 3))).reshape(-1, 3)
+    target = obstacles[:300]
+    n_coll = n_empty = 0
+    for _ in range(4):
+        view = rng.normal(size=3)
+        view = view / np.linalg.norm(view)
+        centres = rng.uniform([-0.1, -0.1, 0.5], [0.1, 0.1, 0.6], (40, 3))
+        centres[:8] = target[rng.choice(300, 8)] + rng.normal(0, 0.005, (8, 3))
+        angles = rng.uniform(0, np.pi / 6) + np.arange(6) * np.pi / 6
+        coll, empty = reject_view(centres, view, angles, obstacles, target, boxes, table_z=-1.0)
+        ref_coll, ref_empty = _reject_view_brute_force(centres, view, angles, obstacles, target, boxes)
+        np.testing.assert_array_equal(coll, ref_coll)
+        np.testing.assert_array_equal(empty, ref_empty)
+        n_coll, n_empty = n_coll + coll.sum(), n_empty + (~empty).sum()
+    assert 0 < n_coll < 4 * 40 * 6 and 0 < n_empty < 4 * 40 * 6  # both outcomes occur
+
+
 def tiny_config(**kw):
     from acevis.train.datagen import DatagenConfig
 
