@@ -5,6 +5,7 @@ reported beside it, so numbers from different machines can be compared."""
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import time
@@ -33,11 +34,14 @@ def run(opts: BenchOptions) -> list[BenchResult]:
         cfgp = DatagenConfig(scenes=n2, seed=910000, scenes_per_shard=1)
         par = run_datagen(cfgp, Path(tmp) / "par", workers=cores, show_progress=False)
         size = sum(p.stat().st_size for p in (Path(tmp) / "par").glob("shard_*.npz"))
+        shard_s = sum(float(s.get("seconds", 0.0)) for s in json.loads((Path(tmp) / "par" / "manifest.json").read_text())["shards"])
     out += [
         BenchResult(AREA, f"labels/s, 1 worker ({n1} scenes, incl. start-up)", one["labels"] / wall1, "labels/s",
                     f"{one['labels']} labels, {one['physics_trials']} trials; matmul {mm:.0f} GFLOP/s (1 thread)"),
         BenchResult(AREA, f"labels/s, {cores} workers ({n2} scenes)", par["labels_per_s"], "labels/s",
                     f"target >= 150; {par['labels'] / max(par['physics_trials'], 1):.2f} labels per physics trial"),
+        BenchResult(AREA, f"labels/s, {cores} workers, steady state", par["labels"] / max(shard_s, 1e-9) * cores, "labels/s",
+                    "the shards' own seconds: no worker start-up, what a long run approaches"),
         BenchResult(AREA, "training pairs (observation x labelled view) per second", par["samples"] * cfgp.centres_per_view
                     / par["seconds"], "labels/s", "every labelled grasp seen from each of its observations"),
         BenchResult(AREA, "physics trials per second", par["physics_trials_per_s"], "trials/s", f"{cores} workers"),
