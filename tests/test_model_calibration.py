@@ -97,3 +97,94 @@ def test_checkpoint_round_trip_and_every_consumer_sees_calibrated_qualities(tmp_
     torch.save(obj, tmp_path / "bad.pt")
     with pytest.raises(CheckpointError, match="calibration"):
         load_model(tmp_path / "bad.pt")
+
+
+def _view_dependent(n=6000, seed=0):
+    """Raw qualities whose success probability is sigmoid(0.8 * logit + 0.5 - 2 * tilt): the same
+    raw quality is worth less on a tilted view."""
+    rng = np.random.default_rng(seed)
+    logit = rng.normal(1.0, 1.5, n)
+    tilt = np.radians(rng.choice([0.0, 15.0, 30.0], n))
+    y = (rng.uniform(size=n) < 1 / (1 + np.exp(-(0.8 * logit + 0.5 - 2.0 * tilt)))).astype(float)
+    return 1 / (1 + np.exp(-logit)), y, tilt
+
+
+def test_platt_with_the_view_term_recovers_it_and_calibrates_every_view():
+    q, y, tilt = _view_dependent()
+    cal = fit_platt(q, y, tilt)
+    assert cal.a == pytest.approx(0.8, abs=0.1) and cal.b == pytest.approx(0.5, abs=0.15)
+    assert cal.c == pytest.approx(-2.0, abs=0.35) and cal.has_view_term
+    plain = fit_platt(q, y)
+    assert plain.c == 0.0 and not plain.has_view_term
+    q2, y2, t2 = _view_dependent(seed=1)
+    for d in (0.0, 30.0):  # per view: the view term's mean matches the success rate, the plain map's does not
+        m = np.isclose(t2, np.radians(d))
+        assert abs(cal.apply_numpy(q2[m], t2[m]).mean() - y2[m].mean()) < 0.03
+    top, tilted = np.isclose(t2, 0.0), np.isclose(t2, np.radians(30.0))
+    err_plain = [plain.apply_numpy(q2[m]).mean() - y2[m].mean() for m in (top, tilted)]
+    assert err_plain[0] < -0.04 and err_plain[1] > 0.04  # under-confident top-down, over-confident tilted
+    with pytest.raises(ValueError, match="view term"):
+        cal.apply_numpy(q2)
+
+
+def test_the_view_term_follows_the_grasp_view_through_the_model_and_the_checkpoint(tmp_path):
+    from acevis.core.model.calibration import view_tilt
+    from acevis.core.model.checkpoint import load_model, save_checkpoint
+
+    v = torch.tensor([[0.0, 0.0, -1.0], [0.0, np.sin(np.pi / 6), -np.cos(np.pi / 6)], [1.0, 0.0, 0.0]], dtype=torch.float32)
+    np.testing.assert_allclose(view_tilt(v).numpy(), [0.0, np.pi / 6, np.pi / 2], atol=1e-6)
+    torch.manual_seed(0)
+    m = ACENBVModel().eval()
+    m.calibration = QualityCalibration("platt", a=0.7, b=0.2, c=-1.5)
+    save_checkpoint(tmp_path / "view.pt", m)
+    m = load_model(tmp_path / "view.pt")
+    assert m.calibration.c == -1.5
+    planes = m.encode(torch.rand(1, 1, 40, 40, 40) * 2 - 1)
+    centres = torch.rand(1, 6, 3) - 0.5
+    views = v[:2].repeat(3, 1)[None]  # alternately top-down and 30 degrees
+    with torch.no_grad():
+        out = m.predict_grasps(planes, centres, views)
+    expect = torch.sigmoid(0.7 * out["q_logit"] + 0.2 - 1.5 * view_tilt(views))
+    torch.testing.assert_close(out["quality"], expect)
+    assert not torch.allclose(out["quality"], torch.sigmoid(0.7 * out["q_logit"] + 0.2))
+
+
+def test_fit_report_tabulates_both_maps_per_view():
+    from acevis.train.calibrate import CalibrateConfig, fit_report, sample_tilts
+
+    q, y, tilt = _view_dependent(n=3000, seed=3)
+    rows = [{"seed": i // 4, "set": i % 4, "n_views": 2, "view_tilt_deg": f"{np.degrees(t):.2f}", "raw_quality": f"{qq:.6f}",
+             "hand_success": int(s), "hand_reason": "", "arm_success": int(s), "arm_outcome": ""}
+            for i, (qq, s, t) in enumerate(zip(q, y, tilt, strict=True))]
+    cal, rep = fit_report(rows, CalibrateConfig())
+    assert rep["view_term"] and cal.c < -1.0 and rep["view_term_c_per_rad"] == cal.c
+    assert rep["test_log_loss_calibrated"] < rep["test_log_loss_calibrated_without_view_term"]
+    views = {b["tilt_deg"]: b for b in rep["by_view_test"]}
+    assert set(views) == {0.0, 15.0, 30.0} and sum(b["n"] for b in views.values()) == rep["test_samples"]
+    for b in views.values():
+        assert abs(b["mean_q_calibrated"] - b["success"]) < 0.05
+    assert views[0.0]["mean_q_without_view_term"] < views[0.0]["success"] - 0.03
+    # samples without the tilt column (collected before the view term): the plain map
+    for r in rows:
+        r.pop("view_tilt_deg")
+    assert sample_tilts(rows) is None
+    cal2, rep2 = fit_report(rows, CalibrateConfig())
+    assert cal2.c == 0.0 and not rep2["view_term"] and "by_view_test" not in rep2
+
+
+def test_observation_sets_end_on_every_ring():
+    from acevis.core.geometry import Bbox
+    from acevis.core.views import breyer_candidate_views
+    from acevis.train.calibrate import CalibrateConfig, _sets, view_tilt_deg
+
+    bbox = Bbox(np.array([0.4, -0.05, 0.0]), np.array([0.5, 0.05, 0.1]))
+    rings = [breyer_candidate_views(bbox, polar_deg=(p,)) for p in (0.0, 15.0, 30.0)]
+    T0 = breyer_candidate_views(bbox, polar_deg=(30.0,), n_azimuth=1)[0]
+    cfg = CalibrateConfig(observation_sets=600)
+    sets = _sets(np.random.default_rng(0), T0, rings, cfg)
+    assert all(np.array_equal(s[0], T0) and 1 <= len(s) <= cfg.max_views for s in sets)
+    multi = [s for s in sets if len(s) > 1]
+    last = np.round([view_tilt_deg(s[-1]) for s in multi])
+    shares = [np.mean(last == d) for d in (0.0, 15.0, 30.0)]
+    assert all(0.25 < sh < 0.42 for sh in shares), shares  # each ring ends about a third of the sets
+    assert all(len({tuple(T.ravel()) for T in s[1:]}) == len(s) - 1 for s in multi)  # distinct views

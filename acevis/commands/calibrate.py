@@ -2,7 +2,8 @@
 
 On held-out SAPIEN scenes the model detector proposes grasps from 1-3 fused noisy views, and the
 best grasp (the one the loop executes) is tried with the floating hand and with the Panda arm.
-A Platt (or isotonic) map from the raw quality to the arm's success is fitted on half the scenes
+A Platt map from the raw quality and the grasp view's tilt (or an isotonic map of the raw quality)
+to the arm's success is fitted on half the scenes
 and measured on the other half (ECE, log loss, reliability diagram), then refitted on all and
 stored in the checkpoint; every consumer (detector, planner, web app, acevis.core.imagine) then
 uses it. Samples are appended to OUT/samples.csv per scene: rerun the same command to resume.
@@ -41,4 +42,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"calibrate: {rep['samples']} executed grasps on {rep['scenes']} scenes, arm success {rep['success_rate']:.1%}; "
           f"held-out ECE {rep['test_ece_raw']:.3f} raw -> {rep['test_ece_calibrated']:.3f} calibrated ({rep['method']})"
           + (f"; wrote {rep['written_to']}" if rep.get("written_to") else ""))
+    for b in rep.get("by_view_test", []):
+        print(f"  grasp view {b['tilt_deg']:4.0f} deg from straight down: n {b['n']:4d}, success {b['success']:.1%}, "
+              f"mean q {b['mean_q_calibrated']:.3f} (without the view term {b['mean_q_without_view_term']:.3f})")
     return 0

@@ -2,15 +2,17 @@
 
 Collect: on held-out scenes (seeds no training or evaluation run uses) the SAPIEN source picks the
 target as an evaluation does; per scene ``observation_sets`` observations are fused as the loop
-fuses them (the initial view, then 0 .. ``max_views - 1`` candidate views of the policies'
-candidate set, noisy 640x480 depth), the model detector (grasp view = the latest view) proposes
+fuses them (the initial view, then 0 .. ``max_views - 1`` candidate views on the rings
+``polar_deg``, the last from a ring drawn uniformly, top-down included; noisy 640x480 depth), the
+model detector (grasp view = the latest view, its tilt recorded) proposes
 grasps with the centres the policies use, and **the best grasp** -- the one the loop would
 execute -- is tried in physics twice: with the floating hand (the training labels' protocol) and
 with the Panda arm (what ``acevis eval`` counts). Samples are appended per scene to
 ``OUT/samples.csv``, so a killed run resumes.
 
-Fit: :mod:`acevis.core.model.calibration` on the arm outcome, on half the scenes (even seeds),
-measured on the other half; then refit on all and written into the checkpoint.
+Fit: :mod:`acevis.core.model.calibration` on the arm outcome (Platt with the view term by default),
+on half the scenes (even seeds), measured on the other half (also per grasp-view tilt, against the
+plain map); then refit on all and written into the checkpoint.
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ from acevis.core.model.calibration import (
     log_loss,
 )
 
-FIELDS = ("seed", "set", "n_views", "raw_quality", "hand_success", "hand_reason", "arm_success", "arm_outcome")
+FIELDS = ("seed", "set", "n_views", "view_tilt_deg", "raw_quality", "hand_success", "hand_reason", "arm_success",
+          "arm_outcome")
 
 
 @dataclass
@@ -48,6 +51,12 @@ class CalibrateConfig:
     """Observation sets per scene (each gives one executed grasp)."""
     max_views: int = 3
     """Most views fused in one set (the initial view first, then random candidate views)."""
+    polar_deg: tuple[float, ...] = (0.0, 15.0, 30.0)
+    """Rings of the candidate views (degrees from straight down; 0 = the top-down view): the last
+    view of a multi-view set, whose direction the grasps approach along, comes from a ring drawn
+    uniformly, so every approach the policies use is represented."""
+    view_term: bool = True
+    """Platt: fit the view term (the grasp view's tilt from straight down) as well."""
     n_centres: int = 512
     """Grasp centres of the detector (the policies' default)."""
     centre_sampling: str = "auto"
@@ -60,13 +69,30 @@ class CalibrateConfig:
     """Equal-width bins of the ECE and the reliability diagram."""
 
 
-def _sets(rng: np.random.Generator, T0: np.ndarray, candidates: np.ndarray, cfg: CalibrateConfig) -> list[list[np.ndarray]]:
+def _sets(rng: np.random.Generator, T0: np.ndarray, rings: list[np.ndarray], cfg: CalibrateConfig) -> list[list[np.ndarray]]:
+    """Observation sets: the initial view, then ``k - 1`` (k uniform in 1..max_views) distinct
+    candidate views, the last one from a ring drawn uniformly among the non-empty ``rings``
+    (each ``(K_r, 4, 4)`` reachable poses)."""
+    pool = [T for r in rings for T in r]
+    rings = [r for r in rings if len(r)]
     out = []
     for _ in range(cfg.observation_sets):
         k = int(rng.integers(1, cfg.max_views + 1))
-        pick: list[int] = rng.choice(len(candidates), size=min(k - 1, len(candidates)), replace=False).tolist() if k > 1 else []
-        out.append([T0] + [candidates[int(i)] for i in pick])
+        if k == 1 or not rings:
+            out.append([T0])
+            continue
+        ring = rings[int(rng.integers(len(rings)))]
+        last = ring[int(rng.integers(len(ring)))]
+        others = [T for T in pool if not np.array_equal(T, last)]
+        pick = rng.choice(len(others), size=min(k - 2, len(others)), replace=False).tolist() if k > 2 else []
+        out.append([T0] + [others[int(i)] for i in pick] + [last])
     return out
+
+
+def view_tilt_deg(T_world_cam: np.ndarray) -> float:
+    """Angle of a camera's optical axis from straight down (degrees)."""
+    z = np.asarray(T_world_cam, np.float64)[:3, 2]
+    return float(np.degrees(np.arccos(np.clip(-z[2] / np.linalg.norm(z), -1.0, 1.0))))
 
 
 def collect(model: Any, cfg: CalibrateConfig, out: Path, show_progress: bool = True) -> list[dict[str, Any]]:
@@ -87,13 +113,21 @@ def collect(model: Any, cfg: CalibrateConfig, out: Path, show_progress: bool = T
     path = out / "samples.csv"
     rows = read_samples(path)
     done = {int(r["seed"]) for r in rows}
+    seeds = [cfg.seed + i for i in range(cfg.scenes) if cfg.seed + i not in done]
+    if not seeds:  # everything collected: only the fit is left
+        return rows
+    if path.is_file():
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), [])
+        if header and tuple(header) != FIELDS:
+            raise ValueError(f"calibrate: {path} has the columns {header}, this version writes {list(FIELDS)}; use "
+                             "another --out (with every scene of --scenes collected, the old samples are only refitted)")
     saved_cal, model.calibration = model.calibration, QualityCalibration()  # collect raw qualities
     src = SimSource(SimConfig())
     trials = FloatingHandTrials(src.world)
     det = ModelGraspDetector(model=model, n_centres=cfg.n_centres, centre_sampling=cfg.centre_sampling)  # type: ignore[arg-type]
     cfg.centre_sampling = det.centre_sampling
     new_file = not path.is_file()
-    seeds = [cfg.seed + i for i in range(cfg.scenes) if cfg.seed + i not in done]
     bar = tqdm(seeds, desc="calibration scenes", unit="scene", disable=not show_progress, dynamic_ncols=True)
     try:
         with open(path, "a", newline="") as f:
@@ -110,11 +144,13 @@ def collect(model: Any, cfg: CalibrateConfig, out: Path, show_progress: bool = T
                 target = src.target.name if src.target is not None else None
                 rng = np.random.default_rng(np.random.SeedSequence([seed, 0xCA1B]))
                 gen = torch.Generator().manual_seed(seed)
-                res = src.resolve_views(breyer_candidate_views(setup.target_bbox))
-                cands = res.T_world_cam[np.asarray(res.reachable, bool)]
+                rings = []
+                for polar in cfg.polar_deg:
+                    res = src.resolve_views(breyer_candidate_views(setup.target_bbox, polar_deg=(float(polar),)))
+                    rings.append(np.asarray(res.T_world_cam)[np.asarray(res.reachable, bool)])
                 trials.hand  # noqa: B018 -- the hand joins this scene first: a saved state must hold every body
                 state = w.save_state()
-                for si, views in enumerate(_sets(rng, setup.T_world_cam0, cands, cfg)):
+                for si, views in enumerate(_sets(rng, setup.T_world_cam0, rings, cfg)):
                     vol = TSDFVolume(task_frame_for_bbox(setup.target_bbox))
                     for T in views:
                         vol.integrate(w.render_depth(T, noise=True), w.intrinsics, T)
@@ -127,7 +163,8 @@ def collect(model: Any, cfg: CalibrateConfig, out: Path, show_progress: bool = T
                     w.restore_state(state)
                     arm = src.executor.execute(best, target)
                     w.restore_state(state)
-                    row = {"seed": seed, "set": si, "n_views": len(views), "raw_quality": f"{best.quality:.6f}",
+                    row = {"seed": seed, "set": si, "n_views": len(views), "view_tilt_deg": f"{view_tilt_deg(views[-1]):.2f}",
+                           "raw_quality": f"{best.quality:.6f}",
                            "hand_success": int(hand.success[0]), "hand_reason": hand.reasons[0],
                            "arm_success": int(arm.outcome is GraspOutcome.SUCCESS), "arm_outcome": arm.outcome.value}
                     wr.writerow(row)
@@ -147,31 +184,56 @@ def read_samples(path: Path) -> list[dict[str, Any]]:
         return list(csv.DictReader(f))
 
 
-def _fit(q: np.ndarray, y: np.ndarray, method: str) -> QualityCalibration:
+def _fit(q: np.ndarray, y: np.ndarray, method: str, tilt: np.ndarray | None = None) -> QualityCalibration:
     if method == "platt":
-        return fit_platt(q, y)
+        return fit_platt(q, y, tilt)
     if method == "isotonic":
         return fit_isotonic(q, y)
     raise ValueError(f"calibrate: --method must be platt or isotonic, got {method!r}")
 
 
+def sample_tilts(rows: list[dict[str, Any]]) -> np.ndarray | None:
+    """The grasp views' tilts (radians) of every sample, or None when a sample lacks one (samples
+    collected before the view term)."""
+    vals = [r.get("view_tilt_deg") for r in rows]
+    if any(v in (None, "") for v in vals):
+        return None
+    return np.radians(np.array([float(v) for v in vals]))
+
+
+def by_view(q_raw: np.ndarray, y: np.ndarray, tilt: np.ndarray, calibrated: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    """Per grasp-view tilt (rounded to 5 degrees): n, success rate, mean raw quality and the mean
+    of each map in ``calibrated`` (a map is right for a view when its mean matches the rate)."""
+    deg = 5 * np.round(np.degrees(tilt) / 5)
+    out = []
+    for d in np.unique(deg):
+        m = deg == d
+        out.append({"tilt_deg": float(d), "n": int(m.sum()), "success": float(y[m].mean()), "mean_q_raw": float(q_raw[m].mean()),
+                    **{f"mean_q_{k}": float(v[m].mean()) for k, v in calibrated.items()}})
+    return out
+
+
 def fit_report(rows: list[dict[str, Any]], cfg: CalibrateConfig, outcome: str = "arm_success") -> tuple[QualityCalibration, dict[str, Any]]:
     """Fit on even seeds, measure on odd ones, then refit on all; the report holds ECE, log loss and
-    reliability tables before and after, on the held-out half."""
+    reliability tables before and after, on the held-out half. With the view term (Platt, samples
+    that record their grasp view's tilt) it also fits the plain map, for comparison, and tabulates
+    both per view tilt (``by_view_test``)."""
     if len(rows) < 40:
         raise ValueError(f"calibrate: {len(rows)} samples are too few to fit a calibration (want >= 40)")
     seed = np.array([int(r["seed"]) for r in rows])
     q = np.array([float(r["raw_quality"]) for r in rows])
     y = np.array([int(r[outcome]) for r in rows], dtype=np.float64)
+    tilt = sample_tilts(rows) if (cfg.view_term and cfg.method == "platt") else None
     fit_m, test_m = seed % 2 == 0, seed % 2 == 1
-    half = _fit(q[fit_m], y[fit_m], cfg.method)
-    q_test_cal = half.apply_numpy(q[test_m])
+    half = _fit(q[fit_m], y[fit_m], cfg.method, None if tilt is None else tilt[fit_m])
+    q_test_cal = half.apply_numpy(q[test_m], None if tilt is None else tilt[test_m])
     ece_raw, table_raw = expected_calibration_error(q[test_m], y[test_m], cfg.bins)
     ece_cal, table_cal = expected_calibration_error(q_test_cal, y[test_m], cfg.bins)
-    final = _fit(q, y, cfg.method)
-    ece_all, table_all = expected_calibration_error(final.apply_numpy(q), y, cfg.bins)
+    final = _fit(q, y, cfg.method, tilt)
+    ece_all, table_all = expected_calibration_error(final.apply_numpy(q, tilt), y, cfg.bins)
     report = {
         "samples": len(rows), "scenes": len(set(seed.tolist())), "outcome": outcome, "method": cfg.method,
+        "view_term": tilt is not None, "view_term_c_per_rad": final.c,
         "success_rate": float(y.mean()), "mean_raw_quality": float(q.mean()),
         "hand_success_rate": float(np.mean([int(r["hand_success"]) for r in rows])),
         "fit_samples": int(fit_m.sum()), "test_samples": int(test_m.sum()),
@@ -181,7 +243,14 @@ def fit_report(rows: list[dict[str, Any]], cfg: CalibrateConfig, outcome: str = 
         "reliability_test_raw": table_raw, "reliability_test_calibrated": table_cal, "reliability_all_final": table_all,
         "config": asdict(cfg),
     }
-    final.info = {k: v for k, v in report.items() if not k.startswith("reliability")}
+    if tilt is not None:
+        plain = _fit(q[fit_m], y[fit_m], cfg.method)
+        q_test_plain = plain.apply_numpy(q[test_m])
+        report.update(test_ece_calibrated_without_view_term=expected_calibration_error(q_test_plain, y[test_m], cfg.bins)[0],
+                      test_log_loss_calibrated_without_view_term=log_loss(q_test_plain, y[test_m]),
+                      by_view_test=by_view(q[test_m], y[test_m], tilt[test_m],
+                                           {"calibrated": q_test_cal, "without_view_term": q_test_plain}))
+    final.info = {k: v for k, v in report.items() if not k.startswith("reliability") and k != "by_view_test"}
     return final, report
 
 

@@ -8,8 +8,15 @@ stored in the checkpoint (``"calibration"``, plain JSON) and applied by
 :meth:`acevis.core.model.network.ACENBVModel.predict_grasps`, so every consumer (detector,
 planner, web app, :mod:`acevis.core.imagine`) sees calibrated qualities.
 
-Methods: ``identity`` (sigmoid of the logit), ``platt`` (sigmoid(a * logit + b)), ``isotonic``
-(a monotone piecewise-linear map of the raw quality, knots ``xs -> ys``).
+Methods: ``identity`` (sigmoid of the logit), ``platt`` (sigmoid(a * logit + b + c * tilt)),
+``isotonic`` (a monotone piecewise-linear map of the raw quality, knots ``xs -> ys``).
+
+The view term ``c * tilt`` (Platt only; ``c = 0`` without it): ``tilt`` is the grasp view's angle
+from straight down in radians (:func:`view_tilt`). The raw head is not equally reliable for every
+approach: with the shipped weights, top-down grasps succeeded 90 % of the time at a calibrated
+0.76 on average, tilted ones ~5 points above theirs, so one map for all views misranks a top-down
+view against a tilted one. Within one view the term is a constant: the ranking of its grasps, and
+so which grasp a detector returns, does not change.
 """
 
 from __future__ import annotations
@@ -31,6 +38,8 @@ class QualityCalibration:
     method: Method = "identity"
     a: float = 1.0
     b: float = 0.0
+    c: float = 0.0
+    """Platt: logit offset per radian of the grasp view's tilt from straight down (0: no view term)."""
     xs: list[float] = field(default_factory=list)
     ys: list[float] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
@@ -46,10 +55,20 @@ class QualityCalibration:
     def is_identity(self) -> bool:
         return self.method == "identity"
 
-    def apply(self, logit: torch.Tensor) -> torch.Tensor:
-        """Calibrated quality (same shape as ``logit``) in [0, 1]."""
+    @property
+    def has_view_term(self) -> bool:
+        return self.method == "platt" and self.c != 0.0
+
+    def apply(self, logit: torch.Tensor, tilt: torch.Tensor | None = None) -> torch.Tensor:
+        """Calibrated quality (same shape as ``logit``) in [0, 1]; ``tilt`` (broadcastable to
+        ``logit``, radians, :func:`view_tilt`) is required when the map has a view term."""
         if self.method == "platt":
-            return torch.sigmoid(self.a * logit + self.b)
+            z = self.a * logit + self.b
+            if self.has_view_term:
+                if tilt is None:
+                    raise ValueError("calibration: this map has a view term (c != 0): pass the grasp views' tilt")
+                z = z + self.c * tilt
+            return torch.sigmoid(z)
         q = torch.sigmoid(logit)
         if self.method == "isotonic":
             xs = torch.as_tensor(self.xs, dtype=q.dtype, device=q.device)
@@ -61,10 +80,11 @@ class QualityCalibration:
             return y0 + t * (y1 - y0)
         return q
 
-    def apply_numpy(self, raw_quality: NDArray[np.floating]) -> NDArray[np.float64]:
-        """Calibrated quality of raw (sigmoid) qualities."""
+    def apply_numpy(self, raw_quality: NDArray[np.floating], tilt: NDArray[np.floating] | float | None = None) -> NDArray[np.float64]:
+        """Calibrated quality of raw (sigmoid) qualities (``tilt`` radians, as :meth:`apply`)."""
         q = np.clip(np.asarray(raw_quality, np.float64), 1e-7, 1 - 1e-7)
-        return self.apply(torch.from_numpy(np.log(q / (1 - q)))).numpy()
+        t = None if tilt is None else torch.as_tensor(np.asarray(tilt, np.float64))
+        return self.apply(torch.from_numpy(np.log(q / (1 - q))), t).numpy()
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -75,10 +95,18 @@ class QualityCalibration:
             return QualityCalibration()
         try:
             return QualityCalibration(method=d.get("method", "identity"), a=float(d.get("a", 1.0)), b=float(d.get("b", 0.0)),
+                                      c=float(d.get("c", 0.0)),
                                       xs=[float(x) for x in d.get("xs", [])], ys=[float(y) for y in d.get("ys", [])],
                                       info=dict(d.get("info", {})))
         except (TypeError, ValueError, AttributeError) as e:
             raise ValueError(f"calibration: cannot read {str(d)[:80]!r}: {e}") from e
+
+
+def view_tilt(views: torch.Tensor) -> torch.Tensor:
+    """Angle (radians) of approach directions ``views (..., 3)`` (world or task frame: both have
+    +z up) from straight down: 0 for a top-down grasp, pi/2 for a horizontal one. Shape ``(...)``."""
+    down = -views[..., 2] / views.norm(dim=-1).clamp(min=1e-12)
+    return torch.arccos(down.clamp(-1.0, 1.0))
 
 
 # ---------------------------------------------------------------------------------------------- fitting
@@ -87,22 +115,25 @@ def _logit(q: NDArray) -> NDArray[np.float64]:
     return np.log(q / (1 - q))
 
 
-def fit_platt(raw_quality: NDArray, success: NDArray, iters: int = 100) -> QualityCalibration:
-    """Platt scaling on the logit: Newton's method with backtracking on the log loss."""
+def fit_platt(raw_quality: NDArray, success: NDArray, tilt: NDArray | None = None, iters: int = 100) -> QualityCalibration:
+    """Platt scaling on the logit (and, given ``tilt`` radians per sample, the view term): Newton's
+    method with backtracking on the log loss."""
     x = _logit(raw_quality)
     y = np.asarray(success, np.float64)
-    X = np.stack([x, np.ones_like(x)], 1)
+    cols = [x, np.ones_like(x)] + ([] if tilt is None else [np.asarray(tilt, np.float64)])
+    X = np.stack(cols, 1)
 
     def loss(w: NDArray) -> float:
         z = X @ w
         return float(np.mean(np.logaddexp(0.0, z) - y * z))
 
-    w = np.array([1.0, 0.0])
+    w = np.zeros(X.shape[1])
+    w[0] = 1.0
     cur = loss(w)
     for _ in range(iters):
         p = 0.5 * (1 + np.tanh(0.5 * (X @ w)))
         g = X.T @ (p - y) / len(y)
-        H = (X * (p * (1 - p))[:, None]).T @ X / len(y) + 1e-9 * np.eye(2)
+        H = (X * (p * (1 - p))[:, None]).T @ X / len(y) + 1e-9 * np.eye(X.shape[1])
         step = np.linalg.solve(H, g)
         t = 1.0
         while t > 1e-6:
@@ -114,7 +145,7 @@ def fit_platt(raw_quality: NDArray, success: NDArray, iters: int = 100) -> Quali
         cur = min(cur, new)
         if done:
             break
-    return QualityCalibration("platt", a=float(w[0]), b=float(w[1]))
+    return QualityCalibration("platt", a=float(w[0]), b=float(w[1]), c=float(w[2]) if len(w) > 2 else 0.0)
 
 
 def fit_isotonic(raw_quality: NDArray, success: NDArray, min_per_knot: int = 20) -> QualityCalibration:

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from acevis.core.model.calibration import QualityCalibration
+from acevis.core.model.calibration import QualityCalibration, view_tilt
 from acevis.core.model.config import ModelConfig
 from acevis.core.model.encoder import TriPlaneEncoder, sample_triplane
 from acevis.core.model.grasp_decoder import GraspDecoder
@@ -74,8 +74,9 @@ class ACENBVModel(nn.Module):
         ``width (B, M)`` metres."""
         out = self.grasp_decoder(planes, centres, views)
         out["quality_raw"] = torch.sigmoid(out["q_logit"])
-        out["quality"] = out["quality_raw"] if (self.training or self.calibration.is_identity) \
-            else self.calibration.apply(out["q_logit"])
+        cal = self.calibration
+        out["quality"] = out["quality_raw"] if (self.training or cal.is_identity) \
+            else cal.apply(out["q_logit"], view_tilt(views) if cal.has_view_term else None)
         out["angle"] = 0.5 * torch.atan2(out["rot"][..., 1], out["rot"][..., 0])
         return out
 
