@@ -255,13 +255,17 @@ def fit_report(rows: list[dict[str, Any]], cfg: CalibrateConfig, outcome: str = 
 
 
 def reliability_plot(report: dict[str, Any], path: Path) -> None:
-    """Reliability diagram (held-out half): mean quality vs success rate per bin, raw and calibrated."""
+    """Reliability diagram (held-out half): mean quality vs success rate per bin, raw and calibrated;
+    with the view term a second panel per grasp-view tilt: success rate beside the mean quality of
+    each map."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(4.6, 4.2), dpi=120)
+    views = report.get("by_view_test") or []
+    fig, axes = plt.subplots(1, 2 if views else 1, figsize=(9.2 if views else 4.6, 4.2), dpi=120, squeeze=False)
+    ax = axes[0, 0]
     ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="perfectly calibrated")
     for key, label, colour in (("reliability_test_raw", f"raw (ECE {report['test_ece_raw']:.3f})", "tab:red"),
                                ("reliability_test_calibrated", f"calibrated (ECE {report['test_ece_calibrated']:.3f})", "tab:blue")):
@@ -276,6 +280,18 @@ def reliability_plot(report: dict[str, Any], path: Path) -> None:
     ax.set_ylim(0, 1.02)
     ax.set_title(f"held-out scenes, {report['test_samples']} grasps", fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
+    if views:
+        ax = axes[0, 1]
+        x = np.arange(len(views))
+        bars = (("success", "success rate", "0.3"), ("mean_q_calibrated", "mean q, with the view term", "tab:blue"),
+                ("mean_q_without_view_term", "mean q, one map for all views", "tab:orange"))
+        for k, (key, label, colour) in enumerate(bars):
+            ax.bar(x + (k - 1) * 0.27, [b[key] for b in views], 0.27, color=colour, label=label)
+        ax.set_xticks(x, [f"{b['tilt_deg']:.0f} deg\nn={b['n']}" for b in views])
+        ax.set_xlabel("grasp view: angle from straight down")
+        ax.set_ylim(0, 1.02)
+        ax.set_title("held-out grasps per view", fontsize=9)
+        ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
