@@ -188,3 +188,39 @@ def test_observation_sets_end_on_every_ring():
     shares = [np.mean(last == d) for d in (0.0, 15.0, 30.0)]
     assert all(0.25 < sh < 0.42 for sh in shares), shares  # each ring ends about a third of the sets
     assert all(len({tuple(T.ravel()) for T in s[1:]}) == len(s) - 1 for s in multi)  # distinct views
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_collect_writes_every_column_resumes_and_refuses_an_old_layout(tmp_path):
+    """``acevis calibrate``'s collection on one SAPIEN scene: one row per executed grasp with the
+    grasp view's tilt, physics outcomes of the hand and the arm; a rerun collects nothing more; a
+    samples.csv of another layout with scenes still to collect is refused naming the file."""
+    import csv
+
+    from acevis.core.records import GraspOutcome
+    from acevis.train.calibrate import FIELDS, CalibrateConfig, collect
+
+    torch.manual_seed(0)
+    model = ACENBVModel().eval()
+    cfg = CalibrateConfig(scenes=1, seed=500000, observation_sets=3, n_centres=64, centre_sampling="surface")
+    rows = collect(model, cfg, tmp_path / "c", show_progress=False)
+    with open(tmp_path / "c" / "samples.csv", newline="") as f:
+        assert tuple(next(csv.reader(f))) == FIELDS
+    assert 1 <= len(rows) <= 3 and all(int(r["seed"]) == 500000 for r in rows)
+    for r in rows:
+        tilt = float(r["view_tilt_deg"])
+        assert any(abs(tilt - d) < 2.0 for d in (0.0, 15.0, 30.0)), tilt  # a ring's or the initial view's
+        assert r["hand_success"] in ("0", "1", 0, 1) and r["arm_outcome"] in {o.value for o in GraspOutcome}
+        assert 0.0 <= float(r["raw_quality"]) <= 1.0
+    assert model.calibration.is_identity  # restored after collecting raw qualities
+    again = collect(model, cfg, tmp_path / "c", show_progress=False)
+    def key(r):
+        return str(r["seed"]), str(r["set"]), r["raw_quality"]
+
+    assert [key(r) for r in again] == [key(r) for r in rows]
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "samples.csv").write_text("seed,set,n_views,raw_quality\n")
+    with pytest.raises(ValueError, match="samples.csv has the columns"):
+        collect(model, cfg, old, show_progress=False)
