@@ -68,6 +68,14 @@ def low_quality_policy_factory(name: str, cfg):  # type: ignore[no-untyped-def]
     return p
 
 
+def fading_policy_factory(name: str, cfg):  # type: ignore[no-untyped-def]
+    """Qualities that fall as more is observed (0.93 after the first view, ~0.81 after four): the
+    first view's grasp stays the best one seen."""
+    p = make_policy(name, cfg)
+    p.detector = ObservedDetector(base=0.95, gain=-0.5)
+    return p
+
+
 class BarrierSource(SeededSource):
     """A SeededSource whose construction waits until ``n`` of them exist (in any process), so
     that every worker of a pool is known to take part. ``folder``: a shared empty directory."""

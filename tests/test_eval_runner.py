@@ -13,7 +13,13 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from test_eval_fixtures import BarrierSource, SeededSource, low_quality_policy_factory, policy_factory
+from test_eval_fixtures import (
+    BarrierSource,
+    SeededSource,
+    fading_policy_factory,
+    low_quality_policy_factory,
+    policy_factory,
+)
 
 from acevis.core.loop import LoopConfig, run_episode
 from acevis.eval import EvalConfig, ResumeMismatchError, evaluate
@@ -112,6 +118,26 @@ def test_budget_outcomes_equal_reruns_with_a_smaller_view_budget(tmp_path):
             assert res.end.outcome.value == budget[k - 1], (r["seed"], k)
             outcomes.add(budget[k - 1])
     assert "aborted" in outcomes and "success" in outcomes  # the check covered both branches
+
+
+def test_best_seen_budget_outcomes_follow_the_best_seen_rule(tmp_path):
+    """With --execute-grasp best-seen the budget-k grasp is best-seen's over steps 1..k (not view
+    k's own best): the recorded outcome is again what the loop gives with T_max = k."""
+    loop = LoopConfig(t_max=4, execute_grasp="best-seen")
+    c = EvalConfig(policies=["fixed-traj"], episodes=4, workers=0, loop=loop, source="test_eval_fixtures:SeededSource")
+    run(c, tmp_path, factory=fading_policy_factory)
+    outcomes, differs = set(), 0
+    for r in read_rows(tmp_path / "episodes.csv"):
+        budget = r["budget_outcomes"].split(";")
+        for k in range(1, 5):
+            res = run_episode(SeededSource(), fading_policy_factory("fixed-traj", None), int(r["seed"]),
+                              config=LoopConfig(t_max=k, execute_grasp="best-seen"))
+            assert res.end.outcome.value == budget[k - 1], (r["seed"], k)
+            latest = run_episode(SeededSource(), fading_policy_factory("fixed-traj", None), int(r["seed"]),
+                                 config=LoopConfig(t_max=k))
+            differs += latest.end.outcome.value != budget[k - 1]
+            outcomes.add(budget[k - 1])
+    assert "success" in outcomes and differs > 0  # the rule matters on these scenes
 
 
 def test_episode_errors_are_recorded_and_can_be_retried(tmp_path):

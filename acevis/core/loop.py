@@ -225,9 +225,7 @@ def run_episode(
         grasps = policy.detect(ctx)
         ctx.grasps = grasps
         if cfg.execute_grasp == "best-seen" and len(grasps):
-            top = grasps.sorted().select(np.arange(min(cfg.pool_per_step, len(grasps))))
-            top.extras = {"step": np.full(len(top), step)}
-            pool.append(top)
+            pool.append(step_pool(grasps, step, cfg.pool_per_step))
         t3 = time.perf_counter()
         timings.update(observe=t1 - t0, integrate=t2 - t1, detect=t3 - t2)
         best_i, best_q = _best(grasps)
@@ -272,13 +270,9 @@ def run_episode(
     best_grasp: Grasp | None = grasps[best_i] if best_i is not None else None
     end_info: dict[str, Any] = {}
     if cfg.execute_grasp == "best-seen" and pool:
-        seen = _concat(pool)
-        rescored = policy.rescore(ctx, seen) if hasattr(policy, "rescore") else seen.sorted()
-        if len(rescored):
-            src = int(rescored.extras["index"][0]) if "index" in rescored.extras else 0
-            end_info = {"executed_from_step": int(seen.extras["step"][src]), "latest_best_quality": float(best_q),
-                        "best_seen_quality": float(rescored.qualities[0])}
-            best_grasp = rescored[0]
+        seen_best, seen_info = best_seen_grasp(policy, ctx, pool)
+        if seen_best is not None:
+            best_grasp, end_info = seen_best, dict(seen_info, latest_best_quality=float(best_q))
     execution: ExecutionResult | None = None
     if best_grasp is None or best_grasp.quality < cfg.q_min:
         outcome = GraspOutcome.ABORTED
@@ -304,6 +298,25 @@ def run_episode(
     if sinks is not None:
         sinks.end(end)
     return EpisodeResult(start, steps, end, execution)
+
+
+def step_pool(grasps: GraspSet, step: int, keep: int) -> GraspSet:
+    """best-seen: the ``keep`` best grasps of ``step`` (``extras["step"]`` tags them)."""
+    top = grasps.sorted().select(np.arange(min(keep, len(grasps))))
+    top.extras = {"step": np.full(len(top), step)}
+    return top
+
+
+def best_seen_grasp(policy: Policy, ctx: StepContext, pool: list[GraspSet]) -> tuple[Grasp | None, dict[str, Any]]:
+    """best-seen's choice: the pooled grasps of every step so far judged again on ``ctx``'s TSDF by
+    the policy (:meth:`PolicyBase.rescore`), the best of them with the step it came from; ``None``
+    when the re-check keeps none (the caller then executes the latest step's best)."""
+    seen = _concat(pool)
+    rescored = policy.rescore(ctx, seen) if hasattr(policy, "rescore") else seen.sorted()
+    if not len(rescored):
+        return None, {}
+    src = int(rescored.extras["index"][0]) if "index" in rescored.extras else 0
+    return rescored[0], {"executed_from_step": int(seen.extras["step"][src]), "best_seen_quality": float(rescored.qualities[0])}
 
 
 def _concat(sets: list[GraspSet]) -> GraspSet:

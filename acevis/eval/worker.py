@@ -168,7 +168,7 @@ class EpisodeWorker:
         if buffer is not None and buffer.starts and (self.spec.log == "all" or not success):
             recording = str(rec_dir)
             self._replay(buffer, rec_dir)
-        budget = self._budget_outcomes(result, task.seed) if result is not None else []
+        budget = self._budget_outcomes(result, task.seed, policy) if result is not None else []
         row = self._row(task, result, budget, error, recording)
         row["wall_time"] = time.perf_counter() - t0
         row["cpu_time"] = time.process_time() - c0
@@ -186,15 +186,16 @@ class EpisodeWorker:
         finally:
             sinks.close()
 
-    def _budget_outcomes(self, result: EpisodeResult, seed: int) -> list[str]:
+    def _budget_outcomes(self, result: EpisodeResult, seed: int, policy: Any = None) -> list[str]:
         """Outcome under a view budget T_max = k, k = 1..loop.t_max.
 
         For k >= the views the episode took, it is the episode's own outcome (the loop had
         stopped by then). For smaller k the loop would have stopped after view k and executed
-        that step's best grasp if its quality reached q_min (else aborted): everything up to view
-        k is identical, so that grasp is executed on a fresh reset of the same seed (the scene is
-        deterministic) after moving the camera through views 1..k again. Identical grasps are
-        executed once.
+        the grasp its rule picks there if its quality reached q_min (else aborted): that step's
+        best grasp, or with ``execute_grasp = best-seen`` the best of steps 1..k's pooled grasps
+        re-checked by ``policy`` on view k's TSDF. Everything up to view k is identical, so that
+        grasp is executed on a fresh reset of the same seed (the scene is deterministic) after
+        moving the camera through views 1..k again. Identical grasps are executed once.
         """
         cfg = self.spec.loop
         n = len(result.steps)
@@ -210,6 +211,8 @@ class EpisodeWorker:
                 continue
             rec = result.steps[k - 1]
             g = rec.grasps[rec.best_grasp] if rec.best_grasp is not None else None
+            if cfg.execute_grasp == "best-seen" and policy is not None:
+                g = self._best_seen_at(result, k, policy, seed) or g
             if g is None or g.quality < cfg.q_min:
                 out.append(GraspOutcome.ABORTED.value)
                 continue
@@ -226,6 +229,22 @@ class EpisodeWorker:
                     done[key] = "error"
             out.append(done[key])
         return out
+
+    def _best_seen_at(self, result: EpisodeResult, k: int, policy: Any, seed: int) -> Any:
+        """best-seen's grasp had the loop stopped after view k (None: the re-check kept none)."""
+        import torch
+
+        from acevis.core.loop import StepContext, best_seen_grasp, step_pool
+
+        steps = result.steps[:k]
+        pool = [step_pool(s.grasps, s.step, self.spec.loop.pool_per_step) for s in steps if len(s.grasps)]
+        if not pool:
+            return None
+        rec = steps[-1]
+        ctx = StepContext(rec.step, result.start.setup, rec.tsdf.to_volume(self.spec.loop.device), rec.observation,
+                          rec.grasps, [s.observation.T_world_cam for s in steps], self.source,
+                          torch.Generator().manual_seed(int(seed)))
+        return best_seen_grasp(policy, ctx, pool)[0]
 
     def _replay_views(self, poses: list[Any]) -> None:
         """Put the camera (the arm) through the episode's first views again, so the grasp starts
