@@ -83,6 +83,29 @@ def test_the_loop_stops_on_the_current_quality_before_imagining():
     assert res.steps[0].candidates == []
 
 
+def test_stop_on_no_gain_stops_when_no_candidate_is_imagined_better_than_the_current_grasp():
+    class Fixed:  # one grasp of a set quality at the target centre
+        def __init__(self, q):  # type: ignore[no-untyped-def]
+            self.q = q
+
+        def detect(self, *a):  # type: ignore[no-untyped-def]
+            return GraspSet(np.array([[0.5, 0, 0.03]]), np.eye(3)[None], np.array([0.04]), np.array([self.q]))
+
+    def episode(q, **kw):  # type: ignore[no-untyped-def]
+        p = AceNBV(AceNBVConfig(**SMALL, **kw), model=model())
+        p.detector, p.cfg.detector = Fixed(q), "geometric"
+        return run_episode(AnalyticSource(), p, seed=0, config=LoopConfig(t_max=3, q_max=0.999, q_min=0.0))
+
+    res = episode(0.9, stop_on_no_gain=True)  # an untrained model imagines ~0.5: nothing beats 0.9
+    best_imagined = max(c.score for c in res.steps[0].candidates if c.reachable)
+    assert best_imagined <= 0.9
+    assert res.end.n_views == 1 and res.steps[0].stop_reason.value == "no_gain"
+    assert res.steps[0].info["current_best_quality"] == pytest.approx(0.9)
+    assert res.end.executed_grasp is not None and res.end.executed_grasp.quality == pytest.approx(0.9)
+    assert episode(0.9).end.n_views == 3  # the paper's rule goes on to T_max
+    assert episode(0.0, stop_on_no_gain=True).end.n_views == 3  # a better view is imagined: it goes on
+
+
 def test_visited_views_are_not_chosen_again():
     poses = np.stack([np.eye(4), np.eye(4)])
     poses[1, :3, 3] = [0.2, 0, 0]

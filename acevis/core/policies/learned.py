@@ -165,6 +165,9 @@ class AceNBVConfig(LearnedPolicyConfig):
     """Imagine unreachable candidates too (logged for inspection; never chosen)."""
     min_score: float = 0.0
     """Stop (no_gain) when the best reachable imagined quality is below this (0: never)."""
+    stop_on_no_gain: bool = False
+    """Stop (no_gain) when no allowed candidate's imagined best quality exceeds the current view's
+    best grasp (calibrated qualities make the two comparable): the loop then executes that grasp."""
 
 
 class _LearnedBase(PolicyBase):
@@ -266,6 +269,9 @@ class AceNBV(_LearnedBase):
             return Plan(cands, None, StopReason.NO_CANDIDATES, info)
         if cfg.min_score > 0 and scores[chosen] < cfg.min_score:
             return Plan(cands, None, StopReason.NO_GAIN, info)
+        current = float(ctx.grasps.qualities.max()) if len(ctx.grasps) else 0.0
+        if cfg.stop_on_no_gain and scores[chosen] <= current:
+            return Plan(cands, None, StopReason.NO_GAIN, dict(info, current_best_quality=current))
         return Plan(cands, chosen, info=info)
 
 
