@@ -33,7 +33,7 @@ def test_shards_round_trip_and_concatenate(data_dir):
     np.testing.assert_allclose(ds.grid(0), sc.tsdf_grids[0], atol=0.5 / 255 + 1e-6)
     assert (ds.grid(0) > 0).sum() == (sc.tsdf_grids[0] > 0).sum()  # near-surface voxels stay nonzero
     s = ds.summary()
-    assert s["scenes"] == 5 and s["tsdfs"] == 10 and s["views"] == 15 and s["samples"] == 20
+    assert s["scenes"] == s["targets"] == 5 and s["tsdfs"] == 10 and s["views"] == 15 and s["samples"] == 20
     b, _ = read_shard(data_dir / "shard_00001.npz")
     # global indices of the second shard are offset by the first one's counts
     assert ds.sample_tsdf[12] == b["sample_tsdf"][0] + len(a["tsdf_grid"])

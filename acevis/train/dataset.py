@@ -301,8 +301,8 @@ class GraspDataset:
     def summary(self) -> dict[str, Any]:
         lab = self.grasp_label
         types = np.bincount(self.sample_type, minlength=len(PAIR_TYPES))
-        return {
-            "scenes": int(len(self.scene_seed)), "tsdfs": int(len(self.tsdf_grid)), "views": int(len(self.view_T_task_cam)),
+        return {  # a record is one labelled target: datagen v2 labels 2 per scene
+            "scenes": int(len(np.unique(self.scene_seed))), "targets": int(len(self.scene_seed)), "tsdfs": int(len(self.tsdf_grid)), "views": int(len(self.view_T_task_cam)),
             "grasps": int(len(lab)), "positives": int(lab.sum()), "positive_rate": float(lab.mean()) if len(lab) else 0.0,
             "samples": int(self.n_samples), **{PAIR_TYPES[i]: int(types[i]) for i in range(len(PAIR_TYPES))},
         }
