@@ -40,8 +40,8 @@ def breyer_candidate_views(
 ) -> NDArray[np.float64]:
     """The NBV candidate set of Breyer et al.: a sphere centred on the bbox centre with radius
     ``0.5 * bbox height + distance``, polar angles ``polar_deg`` x ``n_azimuth`` azimuths,
-    looking at the centre. Shape ``(len(polar_deg) * n_azimuth, 4, 4)`` (a polar angle of 0, the
-    top-down view of the top-view baseline, adds one pose: :func:`sphere_views`)."""
+    looking at the centre. Shape ``(n_azimuth, 4, 4)`` per nonzero polar angle; a polar angle of 0
+    (the top-down view of the top-view baseline) adds one pose (:func:`sphere_views`)."""
     radius = 0.5 * float(bbox.size[2]) + distance
     return sphere_views(bbox.center, radius, polar_deg, n_azimuth)
 

@@ -212,7 +212,8 @@ class EpisodeWorker:
             rec = result.steps[k - 1]
             g = rec.grasps[rec.best_grasp] if rec.best_grasp is not None else None
             if cfg.execute_grasp == "best-seen" and policy is not None:
-                g = self._best_seen_at(result, k, policy, seed) or g
+                seen = self._best_seen_at(result, k, policy, seed)
+                g = seen if seen is not None else g
             if g is None or g.quality < cfg.q_min:
                 out.append(GraspOutcome.ABORTED.value)
                 continue

@@ -90,9 +90,10 @@ def _sets(rng: np.random.Generator, T0: np.ndarray, rings: list[np.ndarray], cfg
 
 
 def view_tilt_deg(T_world_cam: np.ndarray) -> float:
-    """Angle of a camera's optical axis from straight down (degrees)."""
-    z = np.asarray(T_world_cam, np.float64)[:3, 2]
-    return float(np.degrees(np.arccos(np.clip(-z[2] / np.linalg.norm(z), -1.0, 1.0))))
+    """Angle of a camera's optical axis from straight down (degrees): :func:`view_tilt` of it."""
+    from acevis.core.model.calibration import view_tilt
+
+    return float(np.degrees(view_tilt(torch.as_tensor(np.asarray(T_world_cam, np.float64)[:3, 2])).item()))
 
 
 def collect(model: Any, cfg: CalibrateConfig, out: Path, show_progress: bool = True) -> list[dict[str, Any]]:

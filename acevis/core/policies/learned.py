@@ -269,9 +269,10 @@ class AceNBV(_LearnedBase):
             return Plan(cands, None, StopReason.NO_CANDIDATES, info)
         if cfg.min_score > 0 and scores[chosen] < cfg.min_score:
             return Plan(cands, None, StopReason.NO_GAIN, info)
-        current = float(ctx.grasps.qualities.max()) if len(ctx.grasps) else 0.0
-        if cfg.stop_on_no_gain and scores[chosen] <= current:
-            return Plan(cands, None, StopReason.NO_GAIN, dict(info, current_best_quality=current))
+        if cfg.stop_on_no_gain:
+            current = float(ctx.grasps.qualities.max()) if len(ctx.grasps) else 0.0
+            if scores[chosen] <= current:
+                return Plan(cands, None, StopReason.NO_GAIN, dict(info, current_best_quality=current))
         return Plan(cands, chosen, info=info)
 
 
