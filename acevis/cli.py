@@ -14,6 +14,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("acevis.commands.run", "run one closed-loop episode (SAPIEN scene or recorded bag), write .rrd/.mcap"),
     "eval": ("acevis.commands.evaluate", "batch-evaluate policies over seeded scenes: table, CSV, plots"),
+    "compare": ("acevis.commands.compare", "compare evaluation runs paired on shared seeds; re-read them at other q_min"),
     "view": ("acevis.commands.view", "open recordings in the Viser web app; query imagined affordances"),
     "datagen": ("acevis.commands.datagen", "generate ground-truth grasp data in SAPIEN for training"),
     "train": ("acevis.commands.train", "train the ACE-NBV model on generated data"),

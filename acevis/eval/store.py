@@ -33,6 +33,7 @@ COLUMNS: tuple[str, ...] = (
     "wall_time",
     "cpu_time",
     "budget_outcomes",
+    "budget_quality",
     "step_best_quality",
     "step_chosen_score",
     "step_n_reachable",
@@ -59,7 +60,8 @@ wall_time: seconds the worker spent on the task (episode + budget trials + loggi
 cpu_time: CPU seconds of the worker process for the task (all its threads: the recording
 writers included);
 budget_outcomes: the outcome the episode would have had with a view budget T_max = k, for
-k = 1..T_max (see :mod:`acevis.eval.metrics`); step_best_quality: best current quality per
+k = 1..T_max (see :mod:`acevis.eval.metrics`); budget_quality: the quality of the grasp each of
+those budgets picked ('' where none; see :mod:`acevis.eval.thresholds`); step_best_quality: best current quality per
 step; step_chosen_score: score of the chosen next view per step ('' where the loop stopped);
 step_n_reachable: reachable candidate views per step; step_plan_time: detect + plan seconds per
 step; scene_hash: a hash of the scene (target bbox and object poses) for seeding checks;

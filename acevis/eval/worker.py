@@ -168,8 +168,9 @@ class EpisodeWorker:
         if buffer is not None and buffer.starts and (self.spec.log == "all" or not success):
             recording = str(rec_dir)
             self._replay(buffer, rec_dir)
-        budget = self._budget_outcomes(result, task.seed, policy) if result is not None else []
+        budget, budget_q = self._budget_outcomes(result, task.seed, policy) if result is not None else ([], [])
         row = self._row(task, result, budget, error, recording)
+        row["budget_quality"] = budget_q
         row["wall_time"] = time.perf_counter() - t0
         row["cpu_time"] = time.process_time() - c0
         return row
@@ -186,8 +187,10 @@ class EpisodeWorker:
         finally:
             sinks.close()
 
-    def _budget_outcomes(self, result: EpisodeResult, seed: int, policy: Any = None) -> list[str]:
-        """Outcome under a view budget T_max = k, k = 1..loop.t_max.
+    def _budget_outcomes(self, result: EpisodeResult, seed: int, policy: Any = None) -> tuple[list[str], list[float | None]]:
+        """Outcome under a view budget T_max = k, k = 1..loop.t_max, and the quality of the grasp
+        that budget's rule picked (None where it picked none): what lets
+        :mod:`acevis.eval.thresholds` re-apply a higher q_min later without re-running.
 
         For k >= the views the episode took, it is the episode's own outcome (the loop had
         stopped by then). For smaller k the loop would have stopped after view k and executed
@@ -201,19 +204,23 @@ class EpisodeWorker:
         n = len(result.steps)
         final = result.end.outcome.value
         executed = result.end.executed_grasp
+        final_q = float(executed.quality) if executed is not None else result.end.info.get("best_quality")
         done: dict[bytes, str] = {}
         if executed is not None:
             done[_grasp_key(executed)] = final
         out: list[str] = []
+        qualities: list[float | None] = []
         for k in range(1, max(1, cfg.t_max) + 1):
             if k >= n:
                 out.append(final)
+                qualities.append(final_q)
                 continue
             rec = result.steps[k - 1]
             g = rec.grasps[rec.best_grasp] if rec.best_grasp is not None else None
             if cfg.execute_grasp == "best-seen" and policy is not None:
                 seen = self._best_seen_at(result, k, policy, seed)
                 g = seen if seen is not None else g
+            qualities.append(float(g.quality) if g is not None else None)
             if g is None or g.quality < cfg.q_min:
                 out.append(GraspOutcome.ABORTED.value)
                 continue
@@ -229,7 +236,7 @@ class EpisodeWorker:
                 except Exception:
                     done[key] = "error"
             out.append(done[key])
-        return out
+        return out, qualities
 
     def _best_seen_at(self, result: EpisodeResult, k: int, policy: Any, seed: int) -> Any:
         """best-seen's grasp had the loop stopped after view k (None: the re-check kept none)."""

@@ -68,6 +68,8 @@ class PolicyBase:
 
     def __init__(self, detector: GraspDetector) -> None:
         self.detector = detector
+        # the learned detector's checkpoint (recorded with every episode; '' for model-free ones)
+        self.checkpoint_hash = str(getattr(detector, "checkpoint_hash", "") or "")
         self.source: Source | None = None
         self.setup: EpisodeSetup | None = None
 

@@ -1,0 +1,135 @@
+"""Compare evaluation runs on their shared seeds, and re-read them at higher q_min thresholds.
+
+Each DIR is an `acevis eval` output folder (episodes.csv + config.json). Every (DIR, policy) is a
+run; the first one (or --reference) is compared with each other run *paired*, on the seeds both
+ran with the same scene (exact McNemar test), so two settings of one policy (another checkpoint,
+--q-max, a policy argument) are compared as sharply as two policies of one folder. Seeds whose
+scene differs between two runs (another --seed-base or scene generator) are left out of that
+pair, with a warning.
+
+--q-min Q1,Q2,... shows each run as if it had used these thresholds, without re-running: q_min only
+decides whether the chosen grasp is executed or the episode aborted, so a run made with
+--q-min 0 answers every threshold exactly (see acevis/eval/thresholds.py). Values below a run's
+own q_min are shown as '-'.
+
+Prints markdown (a sweep table, then per threshold the Table-1 numbers, the failure breakdown and
+the paired tests); --out FILE writes it too.
+
+examples:
+  acevis compare out/eval                                 the policies of one folder, first as reference
+  acevis compare runs/top runs/ace --q-min 0,0.7,0.8,0.9  two folders at four thresholds
+  acevis compare runs/a runs/b --reference b/ace-nbv --out compare.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dirs", nargs="+", metavar="DIR", help="acevis eval output folders")
+    p.add_argument("--policies", default=None, metavar="A,B,...", help="only these policies of each folder")
+    p.add_argument("--q-min", default=None, metavar="Q1,Q2,...",
+                   help="thresholds to re-read the runs at (default: each run's own q_min)")
+    p.add_argument("--reference", default=None, metavar="LABEL",
+                   help="the run the others are paired with (a label as printed; default the first run)")
+    p.add_argument("--out", default=None, metavar="FILE", help="also write the markdown here")
+
+
+def _q_list(text: str) -> list[float]:
+    try:
+        qs = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"--q-min: expected comma-separated numbers in [0, 1], got {text!r}") from None
+    bad = [q for q in qs if not 0.0 <= q <= 1.0]
+    if not qs or bad:
+        raise ValueError(f"--q-min: expected comma-separated numbers in [0, 1], got {text!r}")
+    return qs
+
+
+def main(args: argparse.Namespace) -> int:
+    from acevis.eval.runs import RunError, load_runs
+    from acevis.eval.thresholds import sweep_table
+
+    try:
+        wanted = [s.strip() for s in args.policies.split(",") if s.strip()] if args.policies else None
+        runs = load_runs([Path(d) for d in args.dirs], wanted)
+        q_mins = _q_list(args.q_min) if args.q_min else sorted({r.q_min for r in runs})
+        ref = args.reference or runs[0].label
+        labels = [r.label for r in runs]
+        if ref not in labels:
+            raise RunError(f"--reference {ref!r} is not one of the runs: {', '.join(labels)}")
+    except (RunError, ValueError) as e:
+        print(f"acevis compare: error: {e}", file=sys.stderr)
+        return 2
+    for w in _scene_warnings(runs, ref):
+        print(f"acevis compare: warning: {w}", file=sys.stderr)
+    md = [f"# Comparison of {len(runs)} run(s), paired with {ref}\n",
+          "SR (AR) if each run had used q_min (`-`: below the run's own q_min, unknown)\n",
+          sweep_table([(r.label, r.rows, r.q_min, r.execute_grasp) for r in runs], q_mins)]
+    for q in q_mins:
+        md.append(_section(runs, ref, q))
+    text = "\n".join(md)
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    return 0
+
+
+def _scene_warnings(runs: list[Any], ref: str) -> list[str]:
+    from acevis.eval.runs import scene_mismatches
+
+    by = {r.label: r for r in runs}
+    out = []
+    ref_ck = by[ref].checkpoints
+    for r in runs:
+        if r.label == ref:
+            continue
+        bad = scene_mismatches(by[ref], r)
+        if bad:
+            out.append(f"{r.label} and {ref} have different scenes on {len(bad)} shared seed(s) "
+                       f"(e.g. {bad[0]}): those seeds are left out of their paired test")
+        if ref_ck and r.checkpoints and r.checkpoints != ref_ck:
+            out.append(f"{r.label} and {ref} used different checkpoints ({', '.join(h[:10] for h in sorted(r.checkpoints))} "
+                       f"vs {', '.join(h[:10] for h in sorted(ref_ck))}): the same q_min may not mean the same "
+                       "success probability in both")
+    return out
+
+
+def _section(runs: list[Any], ref: str, q: float) -> str:
+    from acevis.eval.comparisons import failure_table, paired_table
+    from acevis.eval.metrics import Interval, summarize
+    from acevis.eval.report import k_views_table, markdown_table
+    from acevis.eval.runs import paired_rows
+    from acevis.eval.thresholds import rethreshold
+
+    rows: list[dict[str, Any]] = []
+    summaries = []
+    inexact = []
+    for r in runs:
+        if q < r.q_min - 1e-12:
+            continue
+        new, exact = rethreshold(r.rows, q, r.q_min, r.execute_grasp)
+        labelled = [dict(x, policy=r.label) for x in new]
+        s = summarize(labelled, r.t_max, [r.label], [r.label] if r.single_view else [])[0]
+        if not exact:
+            from dataclasses import replace
+
+            s = replace(s, sr2=Interval.na(), k_views_sr=[Interval.na()] * len(s.k_views_sr))
+            inexact.append(r.label)
+        summaries.append(s)
+        rows += labelled
+    names = [s.policy for s in summaries]
+    out = [f"## q_min = {q:g}\n", markdown_table(summaries), "\n### k-views SR\n", k_views_table(summaries)]
+    if inexact:
+        out.append(f"\nk-views SR N/A for {', '.join(inexact)}: their budget grasps' qualities were not "
+                   "recorded (best-seen runs from before the budget_quality column).\n")
+    out += ["\n### Why episodes did not succeed\n", failure_table(rows, names)]
+    paired = paired_table(paired_rows(runs, rows, ref), ref, names) if ref in names else ""
+    if paired:
+        out += [f"\n### {ref} against each run, paired on shared seeds and scenes (exact McNemar)\n", paired]
+    return "\n".join(out)

@@ -1,0 +1,112 @@
+"""Re-reading runs at a higher q_min (exact against real re-runs) and `acevis compare` across folders."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+from test_eval_fixtures import SeededSource, fading_policy_factory, low_quality_policy_factory
+
+from acevis.cli import main as cli_main
+from acevis.core.loop import LoopConfig
+from acevis.eval import EvalConfig, evaluate
+from acevis.eval.runs import load_runs, paired_rows
+from acevis.eval.store import read_rows
+from acevis.eval.thresholds import ThresholdError, budget_qualities, rethreshold
+
+
+def _eval(out, q_min, execute_grasp="latest", factory=low_quality_policy_factory, episodes=6, policies=("fixed-traj",)):
+    loop = LoopConfig(t_max=4, q_min=q_min, execute_grasp=execute_grasp)
+    c = EvalConfig(policies=list(policies), episodes=episodes, workers=0, loop=loop,
+                   source="test_eval_fixtures:SeededSource")
+    evaluate(c, out, source_factory=SeededSource, policy_factory=factory, progress=False, report=False)
+    return read_rows(out / "episodes.csv")
+
+
+def _by_seed(rows):
+    return {r["seed"]: r for r in rows}
+
+
+@pytest.mark.parametrize("rule,factory", [("latest", low_quality_policy_factory), ("best-seen", fading_policy_factory)])
+def test_rethresholded_run_equals_a_run_with_that_q_min(tmp_path, rule, factory):
+    """A q_min 0 run read at q gives, episode by episode and budget by budget, what a run made with
+    q_min = q records."""
+    base = _eval(tmp_path / "q0", 0.0, rule, factory)
+    qs = sorted(float(r["executed_quality"]) for r in base if r["executed_quality"])
+    q = qs[len(qs) // 2]  # a threshold that aborts some episodes and keeps others
+    again = _by_seed(_eval(tmp_path / "q", q, rule, factory))
+    new, exact = rethreshold(base, q, 0.0, rule)
+    assert exact
+    flipped = 0
+    for r in new:
+        want = again[r["seed"]]
+        assert r["outcome"] == want["outcome"] and r["budget_outcomes"] == want["budget_outcomes"], r["seed"]
+        flipped += r["outcome"] != _by_seed(base)[r["seed"]]["outcome"]
+    assert flipped > 0 and any(r["outcome"] == "success" for r in new)  # both branches were checked
+
+
+def test_latest_rule_falls_back_to_step_qualities_and_best_seen_does_not():
+    row = {"outcome": "success", "executed_quality": "0.9", "n_views": "3", "budget_outcomes": "success;failure;success;success",
+           "step_best_quality": "0.5;0.8;0.9", "budget_quality": ""}
+    assert budget_qualities(row, "latest") == [0.5, 0.8, 0.9, 0.9]
+    assert budget_qualities(row, "best-seen") is None
+    new, exact = rethreshold([row], 0.85, 0.0, "latest")
+    assert exact and new[0]["budget_outcomes"] == "aborted;aborted;success;success" and new[0]["outcome"] == "success"
+    new, exact = rethreshold([row], 0.95, 0.0, "best-seen")
+    assert not exact and new[0]["outcome"] == "aborted" and new[0]["budget_outcomes"] == row["budget_outcomes"]
+
+
+def test_a_threshold_below_the_runs_own_is_refused():
+    with pytest.raises(ThresholdError, match="below the q_min the run used"):
+        rethreshold([], 0.5, 0.9)
+
+
+def test_compare_pairs_two_folders_on_their_shared_scenes(tmp_path, capsys):
+    _eval(tmp_path / "a", 0.0, episodes=6)
+    _eval(tmp_path / "b", 0.0, "best-seen", fading_policy_factory, episodes=4)
+    assert cli_main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--q-min", "0,0.5", "--out",
+                     str(tmp_path / "cmp.md")]) == 0
+    text = (tmp_path / "cmp.md").read_text()
+    assert capsys.readouterr().out.strip() == text.strip()  # printed and written alike
+    runs = load_runs([tmp_path / "a", tmp_path / "b"])
+    assert [r.label for r in runs] == ["a/fixed-traj", "b/fixed-traj"]
+    a, b = (_by_seed(r.rows) for r in runs)
+    shared = sorted(set(a) & set(b))
+    only_a = sum(a[s]["outcome"] == "success" and b[s]["outcome"] != "success" for s in shared)
+    only_b = sum(b[s]["outcome"] == "success" and a[s]["outcome"] != "success" for s in shared)
+    paired = text[text.index("paired on shared seeds and scenes"):]  # the first one: q_min 0
+    line = next(x for x in paired.splitlines() if x.startswith("| b/fixed-traj |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[1] == str(len(shared)) == "4" and cells[3] == str(only_a) and cells[4] == str(only_b)
+    assert "## q_min = 0.5" in text and "| a/fixed-traj | 6 |" in text
+
+
+def test_compare_leaves_out_seeds_whose_scene_differs(tmp_path, capsys):
+    _eval(tmp_path / "a", 0.0, episodes=3)
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    rows = (tmp_path / "b" / "episodes.csv").read_text().splitlines()
+    h = read_rows(tmp_path / "b" / "episodes.csv")[0]["scene_hash"]
+    rows[1] = rows[1].replace(h, "0" * len(h))  # seed 1000000 "ran on another scene"
+    (tmp_path / "b" / "episodes.csv").write_text("\n".join(rows) + "\n")
+    runs = load_runs([tmp_path / "a", tmp_path / "b"])
+    labelled = [dict(x, policy=r.label) for r in runs for x in r.rows]
+    kept = paired_rows(runs, labelled, "a/fixed-traj")
+    assert len(kept) == 5 and all(not (x["policy"] == "b/fixed-traj" and x["seed"] == "1000000") for x in kept)
+    assert cli_main(["compare", str(tmp_path / "a"), str(tmp_path / "b")]) == 0
+    err = capsys.readouterr().err
+    assert "different scenes on 1 shared seed(s) (e.g. 1000000)" in err
+
+
+def test_compare_errors_name_the_folder_and_the_value(tmp_path, capsys):
+    assert cli_main(["compare", str(tmp_path / "nothing")]) == 2
+    assert f"{tmp_path / 'nothing' / 'episodes.csv'} does not exist" in capsys.readouterr().err
+    _eval(tmp_path / "a", 0.5, episodes=2)
+    assert cli_main(["compare", str(tmp_path / "a"), "--q-min", "0.7,x"]) == 2
+    assert "--q-min: expected comma-separated numbers in [0, 1], got '0.7,x'" in capsys.readouterr().err
+    assert cli_main(["compare", str(tmp_path / "a"), "--q-min", "0.2,0.7"]) == 0
+    out = capsys.readouterr().out
+    sweep = next(x for x in out.splitlines() if x.startswith("| fixed-traj | 2 |"))
+    assert sweep.split("|")[3].strip() == "-"  # 0.2 is below the run's own q_min 0.5
+    saved = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert saved["identity"]["loop"]["q_min"] == 0.5
