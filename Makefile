@@ -5,7 +5,7 @@ OUT ?= out/demo
 POLICY ?= ace-nbv
 SEED ?= 3
 
-.PHONY: setup setup-browser demo test test-fast bench lint check-libs clean
+.PHONY: setup setup-browser demo test test-fast bench reproduce lint check-libs clean
 
 setup:
 	bash scripts/setup.sh
@@ -24,6 +24,9 @@ test-fast: setup
 
 bench: setup
 	$(ACEVIS) bench
+
+reproduce: setup
+	bash scripts/reproduce_table1.sh
 
 check-libs: setup
 	$(PY) scripts/check_system_libs.py .venv

@@ -192,7 +192,7 @@ def test_observation_sets_end_on_every_ring():
 
 @pytest.mark.sim
 @pytest.mark.slow
-def test_collect_writes_every_column_resumes_and_refuses_an_old_layout(tmp_path):
+def test_collect_writes_every_column_resumes_and_refuses_an_old_layout(tmp_path, capsys):
     """``acevis calibrate``'s collection on one SAPIEN scene: one row per executed grasp with the
     grasp view's tilt, physics outcomes of the hand and the arm; a rerun collects nothing more; a
     samples.csv of another layout with scenes still to collect is refused naming the file."""
@@ -219,6 +219,18 @@ def test_collect_writes_every_column_resumes_and_refuses_an_old_layout(tmp_path)
         return str(r["seed"]), str(r["set"]), r["raw_quality"]
 
     assert [key(r) for r in again] == [key(r) for r in rows]
+    # the command on these few samples: one line naming the problem, the samples kept
+    from acevis.cli import main as cli_main
+    from acevis.core.model.checkpoint import save_checkpoint
+
+    save_checkpoint(tmp_path / "m.pt", model)
+    before = (tmp_path / "c" / "samples.csv").read_text()
+    assert cli_main(["calibrate", "--checkpoint", str(tmp_path / "m.pt"), "--scenes", "1", "--seed", "500000",
+                     "--observation-sets", "3", "--n-centres", "64", "--centre-sampling", "surface",
+                     "--out", str(tmp_path / "c"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "too few to fit a calibration" in err[0] and "samples.csv" in err[0]
+    assert (tmp_path / "c" / "samples.csv").read_text() == before
     old = tmp_path / "old"
     old.mkdir()
     (old / "samples.csv").write_text("seed,set,n_views,raw_quality\n")

@@ -295,3 +295,21 @@ def test_init_from_starts_a_new_run_from_a_checkpoints_weights(tmp_path):
         Trainer(tmp_path / "d", tmp_path / "c", TrainConfig(**{**cfg.__dict__, "use_nvs": False,
                                                                "init_from": str(tmp_path / "a" / "last.pt")}),
                 show_progress=False)
+
+
+def test_a_resumed_run_that_reached_max_steps_trains_no_further(tmp_path):
+    """Rerunning a finished `acevis train --resume --max-steps N` (a pipeline's rerun) changes nothing."""
+    from acevis.train.dataset import write_shard
+    from acevis.train.synthetic import synthetic_shard
+    from acevis.train.trainer import TrainConfig, Trainer
+
+    a, meta = synthetic_shard(list(range(6)))
+    write_shard(tmp_path / "d" / "shard_00000.npz", a, meta)
+    cfg = TrainConfig(epochs=100, max_steps=3, max_steps_per_epoch=2, batch_size=16, grasps_per_sample=8,
+                      rays_per_sample=16, val_fraction=0.34, val_rays=16, threads=1)
+    Trainer(tmp_path / "d", tmp_path / "r", cfg, show_progress=False).run()
+    before = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()}
+    tr = Trainer(tmp_path / "d", tmp_path / "r", cfg, resume=True, show_progress=False)
+    assert tr.step == 3
+    tr.run()
+    assert tr.step == 3 and {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()} == before

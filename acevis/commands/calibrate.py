@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,10 +34,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from acevis.config import config_from_args
+    from acevis.core.model.checkpoint import CheckpointError
     from acevis.train.calibrate import CalibrateConfig, run_calibration
 
     cfg = config_from_args(CalibrateConfig, args)
-    rep = run_calibration(args.checkpoint, cfg, args.out, args.write, show_progress=not args.quiet)
+    try:
+        rep = run_calibration(args.checkpoint, cfg, args.out, args.write, show_progress=not args.quiet)
+    except (ValueError, CheckpointError) as e:  # too few samples, a foreign samples.csv, a bad checkpoint
+        print(f"acevis calibrate: error: {e} (the samples so far are kept in {args.out}/samples.csv)", file=sys.stderr)
+        return 2
     short = {k: v for k, v in rep.items() if not k.startswith("reliability") and k != "config"}
     print(json.dumps(short, indent=1))
     print(f"calibrate: {rep['samples']} executed grasps on {rep['scenes']} scenes, arm success {rep['success_rate']:.1%}; "

@@ -287,6 +287,10 @@ class Trainer:
         metrics: dict[str, Any] = {}
         t_start = time.perf_counter() - self.elapsed
         stop = False
+        if (cfg.max_steps and self.step >= cfg.max_steps) or (cfg.time_budget_h and self.elapsed > cfg.time_budget_h * 3600):
+            stop = True  # a resumed run that already spent its budget: nothing to do (reruns are no-ops)
+            if self.show_progress:
+                print(f"train: {self.out} is done (step {self.step}, {self.elapsed / 3600:.2f} h): nothing to train")
         while self.epoch < cfg.epochs and not stop:
             if cfg.reload_data and [p.name for p in shard_paths(self.data_dir)][: cfg.max_shards or None] != self._shards:
                 self._load_data(self.builder.rng)
