@@ -9,24 +9,26 @@
 # Stages (all outputs under OUT, default runs/reproduce; the data under DATA):
 #   1. acevis datagen   SCENES labelled scenes (seeds SEED..) into DATA
 #   2. acevis train     each model (full, no-geo-ray, no-nvs) fine-tuned from its shipped v1
-#                       weights for STEPS steps on DATA, up to JOBS at once, 1 thread each
+#                       weights for STEPS steps on DATA, TRAIN_JOBS at once (default all 3: on 2
+#                       cores that beats 2 + 1), 1 thread each
 #   3. acevis calibrate each model on CAL_SCENES held-out scenes (view term): OUT/<variant>.pt
 #   4. acevis eval      the 8 policies on EPISODES scenes, learned detector for every policy:
 #                       OUT/table1/ (table.md, episodes.csv, plots). Run with --q-min 0 by
 #                       default, so `acevis compare OUT/table1 --q-min 0,0.9` reads it at any q_min.
-# Settings (environment): SCENES=3000 SEED=100000 DATA=data/ace_v2 STEPS=4000 CAL_SCENES=300
-# EPISODES=400 JOBS=2 OUT=runs/reproduce CANDIDATE_POLAR=0,15,30 (the rings of candidate views of
+# Settings (environment): SCENES=2500 SEED=100000 DATA=data/ace_v2 STEPS=4000 CAL_SCENES=300
+# EPISODES=400 JOBS=2 TRAIN_JOBS=3 OUT=runs/reproduce CANDIDATE_POLAR=0,15,30 (the rings of candidate views of
 # every NBV policy; fixed-traj keeps its 30 deg circle) EVAL_ARGS="..." (the loop options, below).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-SCENES=${SCENES:-3000}
+SCENES=${SCENES:-2500}
 SEED=${SEED:-100000}
 DATA=${DATA:-data/ace_v2}
 STEPS=${STEPS:-4000}
 CAL_SCENES=${CAL_SCENES:-300}
 EPISODES=${EPISODES:-400}
 JOBS=${JOBS:-2}
+TRAIN_JOBS=${TRAIN_JOBS:-3}
 OUT=${OUT:-runs/reproduce}
 CANDIDATE_POLAR=${CANDIDATE_POLAR:-0,15,30}
 EVAL_ARGS=${EVAL_ARGS:---q-max 0.9 --q-min 0 --policy-arg stop_on_no_gain=true}
@@ -52,7 +54,7 @@ mkdir -p "$OUT"
 say "1/4 datagen: $SCENES scenes from seed $SEED into $DATA"
 run "$ACEVIS" datagen --scenes "$SCENES" --seed "$SEED" --out "$DATA" --workers "$JOBS"
 
-say "2/4 train: ${VARIANTS[*]} fine-tuned from the shipped weights, $STEPS steps each, $JOBS at a time"
+say "2/4 train: ${VARIANTS[*]} fine-tuned from the shipped weights, $STEPS steps each, $TRAIN_JOBS at a time"
 running=0
 for v in "${VARIANTS[@]}"; do
     # shellcheck disable=SC2046
@@ -60,7 +62,7 @@ for v in "${VARIANTS[@]}"; do
         --max-steps "$STEPS" --epochs 100000 --grasps-per-sample 32 --rays-per-sample 64 --lr-schedule plateau \
         --lr-patience 3 --max-steps-per-epoch 300 --threads 1 --quiet > "$OUT/train_$v.log" 2>&1 &
     running=$((running + 1))
-    if [ "$running" -ge "$JOBS" ]; then
+    if [ "$running" -ge "$TRAIN_JOBS" ]; then
         wait -n || fail "a training run failed: see $OUT/train_*.log"
         running=$((running - 1))
     fi
