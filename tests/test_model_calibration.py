@@ -9,6 +9,9 @@ import torch
 from acevis.core.model import ACENBVModel
 from acevis.core.model.calibration import (
     QualityCalibration,
+    ece_interval,
+    ece_noise_floor,
+    ece_weighted,
     expected_calibration_error,
     fit_isotonic,
     fit_platt,
@@ -43,6 +46,51 @@ def test_isotonic_is_monotone_and_calibrated():
     assert expected_calibration_error(cal.apply_numpy(q2), y2)[0] < 0.04
     grid = cal.apply_numpy(np.linspace(0.01, 0.99, 50))
     assert np.all(np.diff(grid) >= -1e-12)
+
+
+def test_weighted_ece_equals_the_ece_of_the_repeated_samples():
+    q, y = _overconfident(n=300)
+    w = np.random.default_rng(3).integers(0, 4, size=(2, 300))
+    for row in w:
+        rep = np.repeat(np.arange(300), row)
+        assert ece_weighted(q, y, row)[0] == pytest.approx(expected_calibration_error(q[rep], y[rep])[0], abs=1e-12)
+    assert ece_weighted(q, y, np.ones(300))[0] == pytest.approx(expected_calibration_error(q, y)[0], abs=1e-12)
+
+
+def test_the_noise_floor_is_what_perfect_calibration_shows_and_shrinks_with_more_samples():
+    rng = np.random.default_rng(4)
+    q = rng.uniform(0.3, 0.95, 4000)
+    y = (rng.uniform(size=4000) < q).astype(float)  # perfectly calibrated
+    mean_small, p95_small = ece_noise_floor(q[:400])
+    mean_big, _ = ece_noise_floor(q)
+    assert mean_big < 0.6 * mean_small  # ~ 1 / sqrt(N)
+    assert expected_calibration_error(q[:400], y[:400])[0] < p95_small
+    assert expected_calibration_error(np.clip(q[:400] + 0.1, 0, 1), y[:400])[0] > p95_small  # 10 points off: seen
+
+
+def test_the_scene_bootstrap_interval_covers_the_ece_and_widens_when_a_scenes_grasps_go_together():
+    q, y = _overconfident(n=1200)
+    cal = fit_platt(q, y).apply_numpy(q)
+    lo, hi = ece_interval(cal, y, np.arange(1200))
+    assert lo <= expected_calibration_error(cal, y)[0] <= hi
+    scene = np.arange(1200) // 20
+    y_scene = y[scene * 20]  # every grasp of a scene shares its first grasp's outcome
+    lo_s, hi_s = ece_interval(cal, y_scene, scene)
+    lo_i, hi_i = ece_interval(cal, y_scene, np.arange(1200))  # the same data wrongly taken as independent
+    assert hi_s - lo_s > 1.5 * (hi_i - lo_i)
+
+
+def test_cross_validated_qualities_come_from_maps_fitted_without_their_scenes():
+    from acevis.train.calibrate import crossval_qualities
+
+    q, y = _overconfident(n=1000)
+    seed = np.arange(1000) // 4 + 500000
+    tilt = np.radians(np.random.default_rng(5).choice([0.0, 15.0, 30.0], 1000))
+    cv = crossval_qualities(q, y, seed, "platt", tilt)
+    m = seed % 5 == 2
+    held = fit_platt(q[~m], y[~m], tilt[~m]).apply_numpy(q[m], tilt[m])
+    assert np.allclose(cv[m], held) and not np.allclose(cv[m], fit_platt(q, y, tilt).apply_numpy(q[m], tilt[m]))
+    assert expected_calibration_error(cv, y)[0] < ece_noise_floor(cv)[1]  # the true map is Platt: at the floor
 
 
 def test_ece_by_hand():

@@ -48,6 +48,12 @@ def main(args: argparse.Namespace) -> int:
     print(f"calibrate: {rep['samples']} executed grasps on {rep['scenes']} scenes, arm success {rep['success_rate']:.1%}; "
           f"held-out ECE {rep['test_ece_raw']:.3f} raw -> {rep['test_ece_calibrated']:.3f} calibrated ({rep['method']})"
           + (f"; wrote {rep['written_to']}" if rep.get("written_to") else ""))
+    if "cv_ece_calibrated" in rep:
+        lo, hi = rep["cv_ece_calibrated_ci95"]
+        print(f"  cross-validated ({rep['cv_folds']} folds by scene, all {rep['samples']} grasps): ECE {rep['cv_ece_raw']:.3f} "
+              f"raw -> {rep['cv_ece_calibrated']:.3f} [{lo:.3f}, {hi:.3f}] calibrated; a perfectly calibrated model "
+              f"would show {rep['cv_ece_perfectly_calibrated_mean']:.3f} on as many grasps "
+              f"(95 % of draws below {rep['cv_ece_perfectly_calibrated_p95']:.3f})")
     for b in rep.get("by_view_test", []):
         print(f"  grasp view {b['tilt_deg']:4.0f} deg from straight down: n {b['n']:4d}, success {b['success']:.1%}, "
               f"mean q {b['mean_q_calibrated']:.3f} (without the view term {b['mean_q_without_view_term']:.3f})")

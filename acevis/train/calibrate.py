@@ -29,6 +29,8 @@ import torch
 
 from acevis.core.model.calibration import (
     QualityCalibration,
+    ece_interval,
+    ece_noise_floor,
     expected_calibration_error,
     fit_isotonic,
     fit_platt,
@@ -214,9 +216,28 @@ def by_view(q_raw: np.ndarray, y: np.ndarray, tilt: np.ndarray, calibrated: dict
     return out
 
 
+CV_FOLDS = 5
+"""Folds of the cross-validated measurement in :func:`fit_report` (by scene seed)."""
+
+
+def crossval_qualities(q: np.ndarray, y: np.ndarray, seed: np.ndarray, method: str,
+                       tilt: np.ndarray | None = None, folds: int = CV_FOLDS) -> np.ndarray:
+    """Out-of-fold calibrated qualities ``(N,)``: the samples of the scenes with ``seed % folds ==
+    k`` mapped by a calibration fitted on all other scenes."""
+    out = np.empty_like(q, dtype=np.float64)
+    fold = seed % folds
+    for k in np.unique(fold):
+        m = fold == k
+        cal = _fit(q[~m], y[~m], method, None if tilt is None else tilt[~m])
+        out[m] = cal.apply_numpy(q[m], None if tilt is None else tilt[m])
+    return out
+
+
 def fit_report(rows: list[dict[str, Any]], cfg: CalibrateConfig, outcome: str = "arm_success") -> tuple[QualityCalibration, dict[str, Any]]:
     """Fit on even seeds, measure on odd ones, then refit on all; the report holds ECE, log loss and
-    reliability tables before and after, on the held-out half. With the view term (Platt, samples
+    reliability tables before and after, on the held-out half, and (``cv_*``) the same measured on
+    every sample by 5-fold cross-validation over scenes, with a scene-bootstrap 95 % interval and
+    the ECE a perfectly calibrated model would show on as many samples (the noise floor). With the view term (Platt, samples
     that record their grasp view's tilt) it also fits the plain map, for comparison, and tabulates
     both per view tilt (``by_view_test``)."""
     if len(rows) < 40:
@@ -244,6 +265,15 @@ def fit_report(rows: list[dict[str, Any]], cfg: CalibrateConfig, outcome: str = 
         "reliability_test_raw": table_raw, "reliability_test_calibrated": table_cal, "reliability_all_final": table_all,
         "config": asdict(cfg),
     }
+    # every sample held out once: 5 folds by scene, each predicted by a map fitted on the others
+    q_cv = crossval_qualities(q, y, seed, cfg.method, tilt)
+    floor = ece_noise_floor(q_cv, cfg.bins)
+    report.update(cv_folds=CV_FOLDS, cv_ece_raw=expected_calibration_error(q, y, cfg.bins)[0],
+                  cv_ece_calibrated=expected_calibration_error(q_cv, y, cfg.bins)[0],
+                  reliability_cv_calibrated=expected_calibration_error(q_cv, y, cfg.bins)[1],
+                  cv_ece_calibrated_ci95=ece_interval(q_cv, y, seed, cfg.bins),
+                  cv_ece_perfectly_calibrated_mean=floor[0], cv_ece_perfectly_calibrated_p95=floor[1],
+                  cv_log_loss_calibrated=log_loss(q_cv, y))
     if tilt is not None:
         plain = _fit(q[fit_m], y[fit_m], cfg.method)
         q_test_plain = plain.apply_numpy(q[test_m])
@@ -268,8 +298,12 @@ def reliability_plot(report: dict[str, Any], path: Path) -> None:
     fig, axes = plt.subplots(1, 2 if views else 1, figsize=(9.2 if views else 4.6, 4.2), dpi=120, squeeze=False)
     ax = axes[0, 0]
     ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="perfectly calibrated")
-    for key, label, colour in (("reliability_test_raw", f"raw (ECE {report['test_ece_raw']:.3f})", "tab:red"),
-                               ("reliability_test_calibrated", f"calibrated (ECE {report['test_ece_calibrated']:.3f})", "tab:blue")):
+    series = [("reliability_test_raw", f"raw (ECE {report['test_ece_raw']:.3f})", "tab:red"),
+              ("reliability_test_calibrated", f"calibrated (ECE {report['test_ece_calibrated']:.3f})", "tab:blue")]
+    if "reliability_cv_calibrated" in report:
+        series.append(("reliability_cv_calibrated", f"calibrated, 5-fold CV on all {report['samples']} "
+                       f"(ECE {report['cv_ece_calibrated']:.3f})", "tab:green"))
+    for key, label, colour in series:
         t = report[key]
         ax.plot([b["mean_q"] for b in t], [b["success"] for b in t], "o-", color=colour, label=label)
         for b in t:
@@ -279,7 +313,8 @@ def reliability_plot(report: dict[str, Any], path: Path) -> None:
     ax.set_ylabel(f"success rate ({report['outcome'].replace('_', ' ')})")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.02)
-    ax.set_title(f"held-out scenes, {report['test_samples']} grasps", fontsize=9)
+    ax.set_title(f"held-out scenes: odd seeds ({report['test_samples']} grasps)"
+                 + (", or every grasp by cross-validation" if "reliability_cv_calibrated" in report else ""), fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
     if views:
         ax = axes[0, 1]
