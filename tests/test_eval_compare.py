@@ -46,6 +46,18 @@ def test_rethresholded_run_equals_a_run_with_that_q_min(tmp_path, rule, factory)
     assert flipped > 0 and any(r["outcome"] == "success" for r in new)  # both branches were checked
 
 
+def test_the_sweep_aborts_more_and_succeeds_less_as_q_min_rises(tmp_path):
+    from acevis.eval.thresholds import sweep_rates
+
+    rows = _eval(tmp_path / "q0", 0.0)
+    pts = sweep_rates(rows, 0.0, "latest", [0.0, 0.3, 0.6, 0.9, 0.99])
+    sr = [p[1].value for p in pts]
+    ar = [p[2].value for p in pts]
+    assert sr == sorted(sr, reverse=True) and ar == sorted(ar) and ar[0] == 0.0 and ar[-1] > 0.0
+    assert all(p[1].lo <= p[1].value <= p[1].hi for p in pts)
+    assert sweep_rates(rows, 0.5, "latest", [0.3, 0.6]) == [sweep_rates(rows, 0.5, "latest", [0.6])[0]]
+
+
 def test_latest_rule_falls_back_to_step_qualities_and_best_seen_does_not():
     row = {"outcome": "success", "executed_quality": "0.9", "n_views": "3", "budget_outcomes": "success;failure;success;success",
            "step_best_quality": "0.5;0.8;0.9", "budget_quality": ""}
@@ -66,9 +78,13 @@ def test_compare_pairs_two_folders_on_their_shared_scenes(tmp_path, capsys):
     _eval(tmp_path / "a", 0.0, episodes=6)
     _eval(tmp_path / "b", 0.0, "best-seen", fading_policy_factory, episodes=4)
     assert cli_main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--q-min", "0,0.5", "--out",
-                     str(tmp_path / "cmp.md")]) == 0
+                     str(tmp_path / "cmp.md"), "--plot", str(tmp_path / "sweep.png")]) == 0
     text = (tmp_path / "cmp.md").read_text()
-    assert capsys.readouterr().out.strip() == text.strip()  # printed and written alike
+    assert capsys.readouterr().out.startswith(text.strip())  # printed and written alike
+    import matplotlib.image
+
+    img = matplotlib.image.imread(tmp_path / "sweep.png")
+    assert img.shape[0] > 300 and img.shape[1] > 500 and img[..., :3].std() > 0.05  # a drawn figure
     runs = load_runs([tmp_path / "a", tmp_path / "b"])
     assert [r.label for r in runs] == ["a/fixed-traj", "b/fixed-traj"]
     a, b = (_by_seed(r.rows) for r in runs)

@@ -13,11 +13,12 @@ decides whether the chosen grasp is executed or the episode aborted, so a run ma
 own q_min are shown as '-'.
 
 Prints markdown (a sweep table, then per threshold the Table-1 numbers, the failure breakdown and
-the paired tests); --out FILE writes it too.
+the paired tests); --out FILE writes it too; --plot FILE.png draws SR and AR against q_min.
 
 examples:
   acevis compare out/eval                                 the policies of one folder, first as reference
   acevis compare runs/top runs/ace --q-min 0,0.7,0.8,0.9  two folders at four thresholds
+  acevis compare runs/top runs/ace --plot sweep.png       SR and AR against q_min, one line per run
   acevis compare runs/a runs/b --reference b/ace-nbv --out compare.md
 """
 
@@ -37,6 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference", default=None, metavar="LABEL",
                    help="the run the others are paired with (a label as printed; default the first run)")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the markdown here")
+    p.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="draw SR and AR of every run against q_min (from each run's own q_min to 0.98)")
 
 
 def _q_list(text: str) -> list[float]:
@@ -52,7 +55,7 @@ def _q_list(text: str) -> list[float]:
 
 def main(args: argparse.Namespace) -> int:
     from acevis.eval.runs import RunError, load_runs
-    from acevis.eval.thresholds import sweep_table
+    from acevis.eval.thresholds import plot_sweep, sweep_table
 
     try:
         wanted = [s.strip() for s in args.policies.split(",") if s.strip()] if args.policies else None
@@ -77,6 +80,10 @@ def main(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(text)
+    if args.plot:
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_sweep([(r.label, r.rows, r.q_min, r.execute_grasp) for r in runs], args.plot)
+        print(f"\nacevis compare: SR/AR against q_min in {args.plot}")
     return 0
 
 

@@ -68,7 +68,8 @@ def wilson(k: int, n: int, z: float = Z95) -> Interval:
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return Interval(p, max(0.0, centre - half), min(1.0, centre + half))
+    # clamped so that the interval holds p exactly (at p = 0 or 1 rounding can put a bound past it)
+    return Interval(p, min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half)))
 
 
 def mean_t(x: Sequence[float] | np.ndarray) -> Interval:

@@ -17,7 +17,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 from typing import Any
+
+from acevis.eval.metrics import Interval, wilson
 
 ABORTED = "aborted"
 _EXECUTED = frozenset({"success", "failure", "not_executable"})
@@ -81,6 +84,55 @@ def rethreshold(rows: Iterable[dict[str, Any]], q_min: float, run_q_min: float,
                     ABORTED if o in _EXECUTED and not qs[k] >= q_min else o for k, o in enumerate(outcomes))
         out.append(r)
     return out, exact
+
+
+def sweep_rates(rows: Sequence[dict[str, Any]], run_q_min: float, execute_grasp: str,
+                q_mins: Sequence[float]) -> list[tuple[float, Interval, Interval]]:
+    """``(q_min, SR, AR)`` with Wilson intervals for every ``q_min >= run_q_min`` (errors left out)."""
+    ok = [r for r in rows if r.get("outcome") != "error"]
+    out = []
+    for q in q_mins:
+        if q < run_q_min - 1e-12:
+            continue
+        new, _ = rethreshold(ok, q, run_q_min, execute_grasp)
+        out.append((float(q), wilson(sum(r["outcome"] == "success" for r in new), len(new)),
+                    wilson(sum(r["outcome"] == ABORTED for r in new), len(new))))
+    return out
+
+
+def plot_sweep(runs: Sequence[tuple[str, list[dict[str, Any]], float, str]], path: str | Path,
+               q_mins: Sequence[float] | None = None) -> None:
+    """SR (solid, 95 % band) and AR (dashed) against q_min, one colour per run
+    ``(label, rows, run_q_min, execute_grasp)``; PNG at ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    grid = list(q_mins) if q_mins is not None else [float(x) for x in np.round(np.linspace(0.0, 0.98, 50), 4)]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for k, (label, rows, run_q, rule) in enumerate(runs):
+        pts = sweep_rates(rows, run_q, rule, grid)
+        if not pts:
+            continue
+        colour = f"C{k % 10}"
+        q = np.array([p[0] for p in pts])
+        sr = np.array([[p[1].value, p[1].lo, p[1].hi] for p in pts]) * 100
+        ar = np.array([p[2].value for p in pts]) * 100
+        ax.plot(q, sr[:, 0], color=colour, label=f"{label}: SR")
+        ax.fill_between(q, sr[:, 1], sr[:, 2], color=colour, alpha=0.15, lw=0)
+        ax.plot(q, ar, color=colour, ls="--", lw=1, label=f"{label}: aborted")
+    ax.set_xlabel("q_min (execute the chosen grasp only if its quality reaches it)")
+    ax.set_ylabel("% of episodes (SR with its 95 % Wilson band)")
+    ax.set_xlim(min(grid), max(grid))
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center left")
+    ax.set_title("Success and abort rate against the execution threshold", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def sweep_table(runs: Sequence[tuple[str, list[dict[str, Any]], float, str]], q_mins: Sequence[float]) -> str:
