@@ -74,6 +74,35 @@ def test_top_view_looks_straight_down():
     np.testing.assert_allclose(z, [0, 0, -1], atol=1e-9)
 
 
+class WorkspaceSource(AnalyticSource):
+    """The analytic scene with a workspace centre, as the SAPIEN source reports it."""
+
+    def reset(self, seed: int):  # type: ignore[no-untyped-def]
+        setup = super().reset(seed)
+        setup.info["workspace_center"] = [0.4, 0.05, 0.0]
+        return setup
+
+
+def test_top_view_is_above_the_workspace_centre_or_the_target():
+    """The paper's top-view looks down on the workspace centre; over=target above the target; a
+    source without a workspace centre gets the target view and one warning."""
+    res = run_episode(WorkspaceSource(), policy_with("top-view", [0.5]), seed=0)
+    T = res.steps[0].observation.T_world_cam
+    np.testing.assert_allclose(T[:3, 3], [0.4, 0.05, 0.5], atol=1e-9)
+    src = WorkspaceSource()
+    res = run_episode(src, policy_with("top-view", [0.5], over="target", height=0.25), seed=0)
+    c = src.reset(0).target_bbox.center
+    np.testing.assert_allclose(res.steps[0].observation.T_world_cam[:3, 3], c + [0, 0, 0.25], atol=1e-9)
+    pol = policy_with("top-view", [0.5])
+    with pytest.warns(UserWarning, match="no workspace centre") as caught:
+        for seed in (0, 1):
+            res = run_episode(AnalyticSource(), pol, seed=seed)
+    assert len(caught) == 1
+    np.testing.assert_allclose(res.steps[0].observation.T_world_cam[:3, 3], c + [0, 0, 0.3], atol=1e-9)
+    with pytest.raises(ValueError, match="over must be 'workspace' or 'target'"):
+        make_policy("top-view", over="table")
+
+
 def test_fixed_trajectory_takes_all_four_views_even_with_good_grasps():
     src = AnalyticSource()
     res = run_episode(src, policy_with("fixed-traj", [0.99]), seed=0)

@@ -52,6 +52,12 @@ def top_view(bbox: Bbox, height: float = 0.3) -> NDArray[np.float64]:
     return look_at(c + np.array([0.0, 0.0, height]), c)
 
 
+def overview(point: NDArray[np.floating], height: float) -> NDArray[np.float64]:
+    """Straight down at ``point`` (3,) from ``height`` metres above it, as :func:`top_view` (4, 4)."""
+    c = np.asarray(point, dtype=np.float64)
+    return look_at(c + np.array([0.0, 0.0, height]), c)
+
+
 def circle_views(
     bbox: Bbox,
     n: int = 4,

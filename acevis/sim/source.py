@@ -128,6 +128,9 @@ class SimSource:
             T_world_base=w.robot.T_world_base,
             info={
                 "source": "sim",
+                # the table top (z = 0) at the centre of the area objects are placed in
+                "workspace_center": [float(w.config.workspace_center[0]), float(w.config.workspace_center[1]), 0.0],
+                "workspace_size": float(w.config.workspace_size),
                 "n_objects": len(w.objects),
                 "objects": [o.name for o in w.objects],
                 "object_kinds": [o.shape.kind for o in w.objects],

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -11,7 +13,7 @@ from acevis.core.loop import Plan, StepContext
 from acevis.core.policies import register_policy
 from acevis.core.policies.base import DetectorChoice, PolicyBase, make_detector
 from acevis.core.records import CandidateView, EpisodeSetup, StopReason
-from acevis.core.views import circle_views, top_view
+from acevis.core.views import circle_views, overview, top_view
 
 
 @dataclass
@@ -33,10 +35,26 @@ def _make_initial(cfg: InitialViewConfig) -> InitialView:
 
 @dataclass
 class TopViewConfig(DetectorChoice):
-    """One top-down image above the target (a typical tabletop setting)."""
+    """One top-down image (a typical tabletop setting)."""
 
+    over: Literal["workspace", "target"] = "workspace"
+    """Where the camera looks straight down from: 'workspace' (the paper's: "captured on the top of
+    the workspace center", ``workspace_height`` above the table; the target is wherever it is in
+    that image) or 'target' (``height`` above the target bbox centre: a stronger baseline that uses
+    the target's box to place the camera)."""
     height: float = 0.3
-    """Camera height above the bbox centre (metres)."""
+    """over='target': camera height above the bbox centre (metres)."""
+    workspace_height: float = 0.5
+    """over='workspace': camera height above the table at the workspace centre (metres; 0.5 m sees
+    the whole 30 cm workspace with the 42.5 deg camera)."""
+
+    def __post_init__(self) -> None:
+        from acevis.config import ConfigError, check_range
+
+        if self.over not in ("workspace", "target"):
+            raise ConfigError(f"TopViewConfig.over must be 'workspace' or 'target', got {self.over!r}")
+        check_range("TopViewConfig", "height", self.height, 0.0, 3.0, lo_open=True)
+        check_range("TopViewConfig", "workspace_height", self.workspace_height, 0.0, 3.0, lo_open=True)
 
 
 class TopView(PolicyBase):
@@ -45,15 +63,23 @@ class TopView(PolicyBase):
     def __init__(self, cfg: TopViewConfig) -> None:
         super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
         self.cfg = cfg
+        self._warned = False
 
     def first_view(self, setup: EpisodeSetup) -> NDArray[np.float64]:
-        return top_view(setup.target_bbox, self.cfg.height)
+        ws = setup.info.get("workspace_center") if self.cfg.over == "workspace" else None
+        if self.cfg.over == "workspace" and ws is None and not self._warned:
+            self._warned = True
+            warnings.warn("top-view: the source gives no workspace centre (info['workspace_center']): looking down "
+                          "from above the target instead (over='target')", stacklevel=2)
+        if ws is None:
+            return top_view(setup.target_bbox, self.cfg.height)
+        return overview(np.asarray(ws, dtype=np.float64), self.cfg.workspace_height)
 
     def plan(self, ctx: StepContext) -> Plan:
         return Plan([], None, StopReason.POLICY_DONE)
 
 
-@register_policy("top-view", TopViewConfig, "one top-down view above the target")
+@register_policy("top-view", TopViewConfig, "one top-down view above the workspace centre (the paper's)")
 def _make_top(cfg: TopViewConfig) -> TopView:
     return TopView(cfg)
 
