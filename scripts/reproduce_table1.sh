@@ -20,6 +20,9 @@
 # every NBV policy; fixed-traj keeps its 30 deg circle) EVAL_ARGS="..." (the loop options, below).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# The whole script is one block, read completely before it runs: editing this file while a run
+# is under way cannot change what that run does next.
+{
 
 SCENES=${SCENES:-2500}
 SEED=${SEED:-100000}
@@ -60,7 +63,7 @@ for v in "${VARIANTS[@]}"; do
     # shellcheck disable=SC2046
     "$ACEVIS" train --data "$DATA" --out "$OUT/train_$v" --init-from "$(init_of "$v")" $(flags_of "$v") --resume \
         --max-steps "$STEPS" --epochs 100000 --grasps-per-sample 32 --rays-per-sample 64 --lr-schedule plateau \
-        --lr-patience 3 --max-steps-per-epoch 300 --threads 1 --quiet > "$OUT/train_$v.log" 2>&1 &
+        --lr-patience 3 --max-steps-per-epoch 300 --threads 1 --quiet >> "$OUT/train_$v.log" 2>&1 &
     running=$((running + 1))
     if [ "$running" -ge "$TRAIN_JOBS" ]; then
         wait -n || fail "a training run failed: see $OUT/train_*.log"
@@ -90,3 +93,5 @@ run "$ACEVIS" eval --policies "$POLICIES" --episodes "$EPISODES" --workers "$JOB
     --policy-arg ace-nbv-no-geo-ray.checkpoint="$OUT/no-geo-ray.pt" --policy-arg ace-nbv-no-nvs.checkpoint="$OUT/no-nvs.pt" \
     "${RINGS[@]}" $EVAL_ARGS
 say "done: $OUT/table1/table.md"
+exit 0
+}
