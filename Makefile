@@ -14,7 +14,7 @@ setup-browser:
 	bash scripts/setup.sh --browser
 
 demo: setup
-	$(ACEVIS) run --policy $(POLICY) --seed $(SEED) --out $(OUT)
+	$(ACEVIS) run --policy $(POLICY) --preset table1 --seed $(SEED) --out $(OUT)
 
 test: setup-browser
 	$(PY) -m pytest -q

@@ -88,7 +88,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         raise
     args = sub.parse_args(argv[1:])
-    from acevis.config import ConfigError
+    from acevis.config import ConfigError, explicit_dests
+
+    if getattr(args, "preset", None):  # what the command line set itself wins over the preset
+        args.explicit_options = explicit_dests(sub, argv[1:])
 
     try:
         return int(module.main(args) or 0)  # type: ignore[attr-defined]

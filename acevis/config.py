@@ -106,6 +106,23 @@ def prepare_out_dir(path: str | Any, what: str = "--out") -> Any:
     return p
 
 
+def explicit_dests(parser: argparse.ArgumentParser, argv: Sequence[str]) -> set[str]:
+    """The option destinations that ``argv`` sets itself (not left at their defaults): what a
+    preset (:mod:`acevis.presets`) must not override."""
+    actions = parser._actions  # noqa: SLF001 - argparse has no public listing of actions
+    saved = [(a, a.default) for a in actions]
+    try:
+        for a in actions:
+            a.default = argparse.SUPPRESS
+        ns, _ = parser.parse_known_args(list(argv))
+    except SystemExit:  # the real parse already accepted argv; be safe anyway
+        return set()
+    finally:
+        for a, d in saved:
+            a.default = d
+    return set(vars(ns))
+
+
 def field_docs(cls: type) -> dict[str, str]:
     """Docstrings written under dataclass fields (``x: int = 1`` then ``\"\"\"doc\"\"\"``)."""
     docs: dict[str, str] = {}

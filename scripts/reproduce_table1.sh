@@ -12,12 +12,13 @@
 #                       weights for STEPS steps on DATA, TRAIN_JOBS at once (default all 3: on 2
 #                       cores that beats 2 + 1), 1 thread each
 #   3. acevis calibrate each model on CAL_SCENES held-out scenes (view term): OUT/<variant>.pt
-#   4. acevis eval      the 8 policies on EPISODES scenes, learned detector for every policy:
-#                       OUT/table1/ (table.md, episodes.csv, plots). Run with --q-min 0 by
-#                       default, so `acevis compare OUT/table1 --q-min 0,0.9` reads it at any q_min.
+#   4. acevis eval      the 8 policies on EPISODES scenes with `--preset table1` (learned detector for
+#                       every policy, candidate rings 0/15/30 deg, q_max 0.9, stop when no candidate
+#                       is imagined better, q_min 0): OUT/table1/ (table.md, episodes.csv, plots);
+#                       `acevis compare OUT/table1 --q-min 0,0.9` reads it at any q_min.
 # Settings (environment): SCENES=2500 SEED=100000 DATA=data/ace_v2 STEPS=4000 CAL_SCENES=300
-# EPISODES=400 JOBS=2 TRAIN_JOBS=3 OUT=runs/reproduce CANDIDATE_POLAR=0,15,30 (the rings of candidate views of
-# every NBV policy; fixed-traj keeps its 30 deg circle) EVAL_ARGS="..." (the loop options, below).
+# EPISODES=400 JOBS=2 TRAIN_JOBS=3 OUT=runs/reproduce EVAL_ARGS="..." (more eval options, after the preset's:
+# they win, e.g. EVAL_ARGS="--q-max 0.8").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # The whole script is one block, read completely before it runs: editing this file while a run
@@ -33,8 +34,7 @@ EPISODES=${EPISODES:-400}
 JOBS=${JOBS:-2}
 TRAIN_JOBS=${TRAIN_JOBS:-3}
 OUT=${OUT:-runs/reproduce}
-CANDIDATE_POLAR=${CANDIDATE_POLAR:-0,15,30}
-EVAL_ARGS=${EVAL_ARGS:---q-max 0.9 --q-min 0 --policy-arg stop_on_no_gain=true}
+EVAL_ARGS=${EVAL_ARGS:-}
 ACEVIS=${ACEVIS:-.venv/bin/acevis}
 WEIGHTS=acevis/core/model/weights
 VARIANTS=(full no-geo-ray no-nvs)
@@ -84,14 +84,12 @@ for v in "${VARIANTS[@]}"; do
         --out "$OUT/calib_$v" --write "$OUT/$v.pt" --quiet
 done
 
-RINGS=()
-for p in breyer-ig giga-nbv ace-nbv ace-nbv-no-geo-ray ace-nbv-no-nvs; do RINGS+=(--policy-arg "$p.polar_deg=$CANDIDATE_POLAR"); done
-say "4/4 eval: $POLICIES, $EPISODES scenes each (candidate rings $CANDIDATE_POLAR deg; $EVAL_ARGS)"
+say "4/4 eval: $POLICIES, $EPISODES scenes each (--preset table1 $EVAL_ARGS)"
 # shellcheck disable=SC2086
-run "$ACEVIS" eval --policies "$POLICIES" --episodes "$EPISODES" --workers "$JOBS" --out "$OUT/table1" \
-    --policy-arg detector=model --policy-arg imagine_depth=false --policy-arg checkpoint="$OUT/full.pt" \
+run "$ACEVIS" eval --preset table1 --policies "$POLICIES" --episodes "$EPISODES" --workers "$JOBS" --out "$OUT/table1" \
+    --policy-arg checkpoint="$OUT/full.pt" \
     --policy-arg ace-nbv-no-geo-ray.checkpoint="$OUT/no-geo-ray.pt" --policy-arg ace-nbv-no-nvs.checkpoint="$OUT/no-nvs.pt" \
-    "${RINGS[@]}" $EVAL_ARGS
+    $EVAL_ARGS
 say "done: $OUT/table1/table.md"
 exit 0
 }

@@ -13,6 +13,7 @@ examples:
   acevis eval --policies ace-nbv --episodes 400 --out out/t1 --workers 2 --log failures
   acevis eval --policies breyer-ig --episodes 50 --out out/ray --ray auto
   acevis eval --policies top-view,breyer-ig --policy-arg detector=model --episodes 20 --out out/m
+  acevis eval --preset table1 --policies top-view,ace-nbv --episodes 400 --out out/t1   (our Table 1 setting)
   acevis eval --table-only out/eval
 """
 
@@ -57,6 +58,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy-arg", action="append", default=[], metavar="[POLICY.]KEY=VALUE",
                    help="set a policy parameter, for one policy (ace-nbv.q_max=0.9) or every listed policy "
                         "that has it (detector=model); repeatable")
+    from acevis.presets import describe_presets, preset_names
+
+    p.add_argument("--preset", choices=preset_names(), default=None,
+                   help="fill in the loop options and policy parameters of a named setting; what the command line "
+                        "sets itself wins (" + describe_presets().replace("%", "%%") + ")")
     p.add_argument("--max-new", type=_non_negative_int, default=None, metavar="N",
                    help="run at most N of the missing episodes, then stop (the rest on a later rerun)")
     p.add_argument("--retry-errors", action="store_true",
@@ -110,6 +116,17 @@ def command_line(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def apply_preset(args: argparse.Namespace, names: list[str]) -> None:
+    """Expand ``--preset`` into ``args``: its loop values where the command line set none, its policy
+    parameters as ``--policy-arg`` entries before the user's own (so those win)."""
+    from acevis.presets import apply_loop, get_preset, policy_arg_strings
+
+    preset = get_preset(args.preset)
+    apply_loop(preset, args, getattr(args, "explicit_options", ()))
+    args.policy_arg = policy_arg_strings(preset, names, batch=True) + list(args.policy_arg)
+    args.preset = None  # expanded: the recorded command carries the values themselves
+
+
 def main(args: argparse.Namespace) -> int:
     from acevis.eval.report import markdown_table, write_report
 
@@ -135,6 +152,11 @@ def main(args: argparse.Namespace) -> int:
     from acevis.eval.worker import WorkerSetupError
 
     names = [n.strip() for n in args.policies.split(",") if n.strip()]
+    if args.preset:
+        try:
+            apply_preset(args, names)
+        except UnknownPolicyError as e:
+            return _err(str(e))
     try:
         policy_configs = resolve_policy_configs(names, args.policy_arg)
     except UnknownPolicyError as e:

@@ -11,6 +11,7 @@ examples:
   acevis run --policy breyer-ig --seed 0 --out out/ep0
   acevis run --policy top-view --seed 3 --no-mcap
   acevis run --policy breyer-ig --policy-arg n_azimuth=6     (the same as --n-azimuth 6)
+  acevis run --policy ace-nbv --preset table1 --seed 3      (the setting of our Table 1)
   acevis run --source bag:recordings/session.mcap --bbox 0.45,-0.05,0.0,0.55,0.05,0.1
 """
 
@@ -58,6 +59,11 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     p.add_argument("--view", action="store_true", help="stream the episode live into the Viser app")
     p.add_argument("--port", type=port_number, default=8080, help="viewer port with --view (default 8080)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    from acevis.presets import describe_presets, preset_names
+
+    p.add_argument("--preset", choices=preset_names(), default=None,
+                   help="fill in the loop options and policy parameters of a named setting; what the command line "
+                        "sets itself wins (" + describe_presets().replace("%", "%%") + ")")
     p.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
                    help="a policy parameter, as in eval and export-bag (repeatable; applied after the policy's "
                         "own options below), e.g. n_azimuth=6")
@@ -150,9 +156,17 @@ def main(args: argparse.Namespace) -> int:
     except SourceSpecError as e:
         print(f"acevis run: --source: {e}", file=sys.stderr)
         return 2
+    preset_over: dict[str, Any] = {}
+    if args.preset:
+        from acevis.presets import apply_loop, get_preset, policy_values
+
+        preset = get_preset(args.preset)
+        explicit = getattr(args, "explicit_options", set())
+        apply_loop(preset, args, explicit)
+        preset_over = {k: v for k, v in policy_values(preset, spec.config_cls).items() if k not in explicit}
     loop_cfg = config_from_args(LoopConfig, args)
     try:
-        over = parse_policy_args(args.policy, args.policy_arg)
+        over = {**preset_over, **parse_policy_args(args.policy, args.policy_arg)}
     except ConfigError as e:
         print(f"acevis run: --policy-arg: {e}", file=sys.stderr)
         return 2
@@ -173,6 +187,7 @@ def main(args: argparse.Namespace) -> int:
         "policy": args.policy,
         "seed": args.seed,
         "source": args.source,
+        "preset": args.preset,
         "loop": config_to_dict(loop_cfg),
         "policy_config": config_to_dict(policy_cfg),
         "sim": config_to_dict(getattr(source, "config", None)) if getattr(source, "config", None) is not None else None,

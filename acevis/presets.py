@@ -1,0 +1,105 @@
+"""Named settings of the loop and the policies: ``--preset NAME`` on ``acevis run`` and ``acevis eval``.
+
+A preset fills in loop options and policy parameters that the command line leaves unset; every
+option given explicitly (``--q-min 0.5``, ``--policy-arg detector=geometric``, ``--detector``)
+wins over it. What a preset set is written out like any other option (``config.json``, the
+``command`` of an evaluation), so a run made with one is reproduced without it.
+
+``table1`` is the setting of our Table 1 (docs/results/table1.md): the paper's experiment with
+the calibrated shipped checkpoints, measured best on this platform (issue 10).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named setting: loop values and policy parameters (each applied where the policy has it)."""
+
+    name: str
+    summary: str
+    loop: dict[str, Any] = field(default_factory=dict)
+    """LoopConfig fields."""
+    policy: dict[str, Any] = field(default_factory=dict)
+    """Policy config fields, applied to every policy whose config has the field."""
+    candidate_views: dict[str, Any] = field(default_factory=dict)
+    """Fields of the NBV candidate set (:class:`CandidateViewConfig`): only policies that plan over
+    it get them (fixed-traj keeps its own circle)."""
+    batch_only: dict[str, Any] = field(default_factory=dict)
+    """Policy fields applied by ``acevis eval`` only (speed settings that change no choice)."""
+
+
+PRESETS: dict[str, Preset] = {
+    "table1": Preset(
+        name="table1",
+        summary="our Table 1: learned detector for every policy, calibrated qualities, stop at q 0.9 or when no "
+                "candidate is imagined better than the current grasp, then execute the best grasp (q_min 0); "
+                "candidate rings 0/15/30 deg (the top-down view among them)",
+        loop={"q_max": 0.9, "q_min": 0.0},
+        policy={"detector": "model", "stop_on_no_gain": True},
+        candidate_views={"polar_deg": (0.0, 15.0, 30.0)},
+        batch_only={"imagine_depth": False},
+    ),
+}
+
+
+def preset_names() -> list[str]:
+    return list(PRESETS)
+
+
+def get_preset(name: str) -> Preset:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}") from None
+
+
+def describe_presets() -> str:
+    """One line per preset, for ``--help``."""
+    return "; ".join(f"{p.name}: {p.summary}" for p in PRESETS.values())
+
+
+def policy_values(preset: Preset, config_cls: type, batch: bool = False) -> dict[str, Any]:
+    """The preset's values for one policy's config class (only the fields it has)."""
+    from acevis.core.policies.base import CandidateViewConfig
+
+    names = {f.name for f in dataclasses.fields(config_cls)}
+    wanted = dict(preset.policy)
+    if issubclass(config_cls, CandidateViewConfig):
+        wanted.update(preset.candidate_views)
+    if batch:
+        wanted.update(preset.batch_only)
+    return {k: v for k, v in wanted.items() if k in names}
+
+
+def policy_arg_strings(preset: Preset, names: Sequence[str], batch: bool = True) -> list[str]:
+    """``POLICY.KEY=VALUE`` strings (the form of ``--policy-arg``) for the listed policies; put them
+    before the user's own so that those win."""
+    from acevis.core.policies import get_spec
+
+    out: list[str] = []
+    for n in names:
+        for k, v in policy_values(preset, get_spec(n).config_cls, batch).items():
+            out.append(f"{n}.{k}={_text(v)}")
+    return out
+
+
+def apply_loop(preset: Preset, args: Any, explicit: Iterable[str]) -> None:
+    """Set the preset's loop values on the parsed ``args`` where the command line did not."""
+    given = set(explicit)
+    for k, v in preset.loop.items():
+        if k not in given:
+            setattr(args, k, v)
+
+
+def _text(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, tuple | list):
+        return ",".join(_text(x) for x in v)
+    return str(v)

@@ -1,0 +1,105 @@
+"""``--preset table1`` on `acevis eval` and `acevis run`: what it fills in, and that the command line wins."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from acevis.cli import _command_parser, main
+from acevis.config import explicit_dests
+from acevis.core.policies import get_spec
+from acevis.presets import PRESETS, get_preset, policy_values
+
+TABLE1 = ["initial-view", "top-view", "fixed-traj", "breyer-ig", "ace-nbv-no-geo-ray", "ace-nbv-no-nvs",
+          "ace-nbv", "giga-nbv"]
+
+
+def _eval_configs(argv: list[str]):  # type: ignore[no-untyped-def]
+    """What `acevis eval ARGV` would evaluate: (loop q_max, q_min, {policy: config})."""
+    from acevis.commands.evaluate import apply_preset
+    from acevis.eval.runner import resolve_policy_configs
+
+    parser, _ = _command_parser("eval", argv)
+    args = parser.parse_args(argv)
+    args.explicit_options = explicit_dests(parser, argv)
+    names = args.policies.split(",")
+    if args.preset:
+        apply_preset(args, names)
+    return args.q_max, args.q_min, resolve_policy_configs(names, args.policy_arg)
+
+
+def test_table1_reaches_each_policy_only_with_the_parameters_it_has():
+    p = get_preset("table1")
+    fixed = policy_values(p, get_spec("fixed-traj").config_cls, batch=True)
+    assert fixed == {"detector": "model"}  # its own 30 deg circle stays; no imagination, no stop rule
+    ace = policy_values(p, get_spec("ace-nbv").config_cls, batch=True)
+    assert ace == {"detector": "model", "stop_on_no_gain": True, "polar_deg": (0.0, 15.0, 30.0),
+                   "imagine_depth": False}
+    assert "imagine_depth" not in policy_values(p, get_spec("ace-nbv").config_cls, batch=False)  # run logs it
+    assert policy_values(p, get_spec("breyer-ig").config_cls) == {"detector": "model", "polar_deg": (0.0, 15.0, 30.0)}
+    with pytest.raises(ValueError, match="unknown preset 'tabel1': choose one of table1"):
+        get_preset("tabel1")
+
+
+def test_eval_preset_fills_in_what_the_command_line_leaves_and_nothing_else():
+    q_max, q_min, cfgs = _eval_configs(["--preset", "table1", "--policies", ",".join(TABLE1)])
+    assert (q_max, q_min) == (0.9, 0.0)
+    assert all(c.detector == "model" for c in cfgs.values())
+    assert cfgs["fixed-traj"].polar_deg == get_spec("fixed-traj").config_cls().polar_deg
+    for n in ("breyer-ig", "giga-nbv", "ace-nbv", "ace-nbv-no-nvs", "ace-nbv-no-geo-ray"):
+        assert tuple(cfgs[n].polar_deg) == (0.0, 15.0, 30.0), n
+    for n in ("ace-nbv", "ace-nbv-no-nvs", "ace-nbv-no-geo-ray"):
+        assert cfgs[n].stop_on_no_gain and not cfgs[n].imagine_depth, n
+    # without the preset: the defaults
+    q_max, q_min, plain = _eval_configs(["--policies", "top-view,ace-nbv"])
+    assert (q_max, q_min) == (0.95, 0.9) and plain["top-view"].detector == "geometric"
+    assert not plain["ace-nbv"].stop_on_no_gain and tuple(plain["ace-nbv"].polar_deg) == (15.0, 30.0)
+
+
+def test_what_the_command_line_sets_wins_over_the_preset():
+    q_max, q_min, cfgs = _eval_configs(["--policies", "top-view,ace-nbv", "--q-min", "0.9", "--preset", "table1",
+                                        "--policy-arg", "detector=geometric",
+                                        "--policy-arg", "ace-nbv.polar_deg=15,30"])
+    assert (q_max, q_min) == (0.9, 0.9)  # q_min given (even at its default value), q_max from the preset
+    assert cfgs["top-view"].detector == "geometric" and cfgs["ace-nbv"].detector == "geometric"
+    assert tuple(cfgs["ace-nbv"].polar_deg) == (15.0, 30.0) and cfgs["ace-nbv"].stop_on_no_gain
+
+
+def test_an_unknown_preset_is_refused_in_one_line(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["eval", "--preset", "paper", "--policies", "top-view"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--preset" in err and "'paper'" in err and "table1" in err
+
+
+def test_every_preset_names_only_real_fields():
+    """A renamed loop option or policy parameter must not silently drop out of a preset."""
+    import dataclasses
+
+    from acevis.core.loop import LoopConfig
+    from acevis.core.policies import policy_specs
+    from acevis.core.policies.base import CandidateViewConfig
+
+    loop_fields = {f.name for f in dataclasses.fields(LoopConfig)}
+    policy_fields = {f.name for s in policy_specs().values() for f in dataclasses.fields(s.config_cls)}
+    for p in PRESETS.values():
+        assert set(p.loop) <= loop_fields, p.name
+        assert set(p.policy) | set(p.batch_only) <= policy_fields, p.name
+        assert set(p.candidate_views) <= {f.name for f in dataclasses.fields(CandidateViewConfig)}, p.name
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_run_with_the_preset_records_its_values_in_config_json(tmp_path):
+    out = tmp_path / "ep"
+    rc = main(["run", "--policy", "ace-nbv", "--preset", "table1", "--seed", "3", "--out", str(out), "--t-max", "2",
+               "--sim-width", "160", "--sim-height", "120", "--no-rrd", "--quiet"])
+    assert rc == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["preset"] == "table1"
+    assert cfg["loop"]["q_max"] == 0.9 and cfg["loop"]["q_min"] == 0.0 and cfg["loop"]["t_max"] == 2
+    pc = cfg["policy_config"]
+    assert pc["detector"] == "model" and pc["stop_on_no_gain"] is True and pc["imagine_depth"] is True
+    assert [float(a) for a in pc["polar_deg"]] == [0.0, 15.0, 30.0]
