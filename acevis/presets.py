@@ -103,3 +103,14 @@ def _text(v: Any) -> str:
     if isinstance(v, tuple | list):
         return ",".join(_text(x) for x in v)
     return str(v)
+
+
+def threshold_hint(q_min: float, detectors: Iterable[str], preset: str | None) -> str | None:
+    """A note for a run on the learned detector with the paper's q_min and no preset: the shipped
+    qualities are calibrated success probabilities, which rarely reach 0.9, so such a run looks for
+    all its views and aborts often. None when it does not apply."""
+    if preset or q_min < 0.9 or "model" not in set(detectors):
+        return None
+    return (f"note: q_min {q_min:g} with the learned detector: its qualities are calibrated success probabilities "
+            "and rarely reach it, so episodes use every view and often abort; --preset table1 is the loop measured "
+            "on them (docs/results/table1.md)")

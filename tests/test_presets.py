@@ -103,3 +103,23 @@ def test_run_with_the_preset_records_its_values_in_config_json(tmp_path):
     pc = cfg["policy_config"]
     assert pc["detector"] == "model" and pc["stop_on_no_gain"] is True and pc["imagine_depth"] is True
     assert [float(a) for a in pc["polar_deg"]] == [0.0, 15.0, 30.0]
+
+
+def test_the_paper_thresholds_on_the_learned_detector_get_a_note_naming_the_preset():
+    from acevis.presets import threshold_hint
+
+    note = threshold_hint(0.9, ["geometric", "model"], None)
+    assert note is not None and "--preset table1" in note and "0.9" in note
+    assert threshold_hint(0.9, ["model"], "table1") is None  # the preset was asked for
+    assert threshold_hint(0.0, ["model"], None) is None  # executes anyway: nothing to warn about
+    assert threshold_hint(0.9, ["geometric"], None) is None  # the antipodal detector's scale
+
+
+def test_eval_prints_the_note_once_and_not_with_the_preset(tmp_path, capsys):
+    base = ["eval", "--policies", "top-view", "--episodes", "1", "--workers", "0", "--no-progress",
+            "--source", "test_eval_fixtures:SeededSource", "--t-max", "1", "--policy-arg", "detector=model"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("--preset table1 is the loop measured") == 1
+    assert main([*base, "--preset", "table1", "--out", str(tmp_path / "b")]) == 0
+    assert "--preset table1 is the loop measured" not in capsys.readouterr().err

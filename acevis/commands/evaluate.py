@@ -152,6 +152,7 @@ def main(args: argparse.Namespace) -> int:
     from acevis.eval.worker import WorkerSetupError
 
     names = [n.strip() for n in args.policies.split(",") if n.strip()]
+    preset_name = args.preset
     if args.preset:
         try:
             apply_preset(args, names)
@@ -164,6 +165,11 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as e:
         return _err(str(e))
     loop = config_from_args(LoopConfig, args)
+    from acevis.presets import threshold_hint
+
+    hint = threshold_hint(loop.q_min, [str(getattr(c, "detector", "")) for c in policy_configs.values()], preset_name)
+    if hint and not args.quiet:
+        print(f"acevis eval: {hint}", file=sys.stderr)
     from acevis.eval.runner import EVAL_SOURCE_KINDS
     from acevis.sources import SourceSpecError, parse_source
 

@@ -171,6 +171,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"acevis run: --policy-arg: {e}", file=sys.stderr)
         return 2
     policy_cfg: Any = config_from_args(spec.config_cls, args, **over)
+    from acevis.presets import threshold_hint
+
+    hint = threshold_hint(loop_cfg.q_min, [str(getattr(policy_cfg, "detector", ""))], args.preset)
+    if hint:
+        console.print(hint, style="yellow", highlight=False)
     out = prepare_out_dir(args.out or f"out/{args.policy}-seed{args.seed}")
     t0 = time.perf_counter()
     from acevis.core.model.checkpoint import CheckpointError
