@@ -20,7 +20,7 @@ from test_eval_fixtures import SeededSource, policy_factory
 from acevis.core.loop import LoopConfig
 from acevis.eval.runner import evaluate
 from acevis.eval.spec import EvalConfig
-from acevis.viewer.headless import click
+from acevis.viewer.headless import click, text_box
 
 pytestmark = [
     pytest.mark.browser,
@@ -59,7 +59,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             assert app.wait_for_client(30)
             shown(page, "8 of 8 episodes match").wait_for(timeout=60000)
             assert row_buttons(page).count() == 8
-            box = page.locator("input.mantine-TextInput-input:visible").first  # the filter (not a number input)
+            box = text_box(page)  # the filter (not a number input, not viser's server address)
             box.fill("fixed-traj failures")
             box.press("Enter")
             want = [r for r in folder.rows if r.policy == "fixed-traj" and r.outcome == "failure"]

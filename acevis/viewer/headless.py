@@ -78,6 +78,13 @@ def click(locator: Any, timeout: float = 60.0) -> None:
     locator.click(force=True, timeout=timeout * 1000)
 
 
+def text_box(page: Any) -> Any:
+    """The first visible text box of the app's own panels (the Evaluation tab's filter there).
+    viser's connection box (its value is the ``ws://`` server address) is a text input too and is
+    visible for a moment while the page connects: a locator resolved then would wait on it."""
+    return page.locator("input.mantine-TextInput-input:visible:not([value^='ws://'])").first
+
+
 def wait_until(pred: Callable[[], bool], timeout: float = 20.0, interval: float = 0.05) -> bool:
     """Poll ``pred`` until it is true (True) or ``timeout`` seconds pass (False)."""
     t_end = time.monotonic() + timeout

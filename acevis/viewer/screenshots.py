@@ -54,7 +54,7 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
     """Drive ``app`` (a :class:`~acevis.viewer.app.ViewerApp` with an episode, and an evaluation
     when ``viewer_eval.png`` is wanted) through the README views and write them under ``out``;
     returns the files written."""
-    from acevis.viewer.headless import chromium_page, click, dismiss_notifications, wait_until
+    from acevis.viewer.headless import chromium_page, click, dismiss_notifications, text_box, wait_until
 
     ep = app.episode
     if ep is None or not ep.steps:
@@ -105,7 +105,7 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
 
         if app.evaluation is not None:
             click(page.get_by_role("tab", name="Evaluation"))
-            box = page.locator("input.mantine-TextInput-input:visible").first
+            box = text_box(page)
             box.fill("ace-nbv failures")
             box.press("Enter")
             page.get_by_text("episodes match").locator("visible=true").first.wait_for(timeout=60000)
