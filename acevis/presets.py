@@ -64,6 +64,13 @@ def describe_presets() -> str:
     return "; ".join(f"{p.name}: {p.summary}" for p in PRESETS.values())
 
 
+def add_preset_argument(parser: Any) -> None:
+    """The ``--preset NAME`` option (``acevis run`` and ``acevis eval``)."""
+    parser.add_argument("--preset", choices=preset_names(), default=None,
+                        help="fill in the loop options and policy parameters of a named setting; what the command "
+                             "line sets itself wins (" + describe_presets().replace("%", "%%") + ")")
+
+
 def policy_values(preset: Preset, config_cls: type, batch: bool = False) -> dict[str, Any]:
     """The preset's values for one policy's config class (only the fields it has)."""
     from acevis.core.policies.base import CandidateViewConfig

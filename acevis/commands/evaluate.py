@@ -58,11 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy-arg", action="append", default=[], metavar="[POLICY.]KEY=VALUE",
                    help="set a policy parameter, for one policy (ace-nbv.q_max=0.9) or every listed policy "
                         "that has it (detector=model); repeatable")
-    from acevis.presets import describe_presets, preset_names
+    from acevis.presets import add_preset_argument
 
-    p.add_argument("--preset", choices=preset_names(), default=None,
-                   help="fill in the loop options and policy parameters of a named setting; what the command line "
-                        "sets itself wins (" + describe_presets().replace("%", "%%") + ")")
+    add_preset_argument(p)
     p.add_argument("--max-new", type=_non_negative_int, default=None, metavar="N",
                    help="run at most N of the missing episodes, then stop (the rest on a later rerun)")
     p.add_argument("--retry-errors", action="store_true",

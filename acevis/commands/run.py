@@ -59,11 +59,9 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     p.add_argument("--view", action="store_true", help="stream the episode live into the Viser app")
     p.add_argument("--port", type=port_number, default=8080, help="viewer port with --view (default 8080)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
-    from acevis.presets import describe_presets, preset_names
+    from acevis.presets import add_preset_argument
 
-    p.add_argument("--preset", choices=preset_names(), default=None,
-                   help="fill in the loop options and policy parameters of a named setting; what the command line "
-                        "sets itself wins (" + describe_presets().replace("%", "%%") + ")")
+    add_preset_argument(p)
     p.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
                    help="a policy parameter, as in eval and export-bag (repeatable; applied after the policy's "
                         "own options below), e.g. n_azimuth=6")
