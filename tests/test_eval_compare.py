@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 
@@ -16,9 +17,10 @@ from acevis.eval.store import read_rows
 from acevis.eval.thresholds import ThresholdError, budget_qualities, rethreshold
 
 
-def _eval(out, q_min, execute_grasp="latest", factory=low_quality_policy_factory, episodes=6, policies=("fixed-traj",)):
+def _eval(out, q_min, execute_grasp="latest", factory=low_quality_policy_factory, episodes=6, policies=("fixed-traj",),
+          seed_base=1000000):
     loop = LoopConfig(t_max=4, q_min=q_min, execute_grasp=execute_grasp)
-    c = EvalConfig(policies=list(policies), episodes=episodes, workers=0, loop=loop,
+    c = EvalConfig(policies=list(policies), episodes=episodes, workers=0, loop=loop, seed_base=seed_base,
                    source="test_eval_fixtures:SeededSource")
     evaluate(c, out, source_factory=SeededSource, policy_factory=factory, progress=False, report=False)
     return read_rows(out / "episodes.csv")
@@ -126,3 +128,61 @@ def test_compare_errors_name_the_folder_and_the_value(tmp_path, capsys):
     assert sweep.split("|")[3].strip() == "-"  # 0.2 is below the run's own q_min 0.5
     saved = json.loads((tmp_path / "a" / "config.json").read_text())
     assert saved["identity"]["loop"]["q_min"] == 0.5
+
+
+def _paired_cells(text, label):
+    paired = text[text.index("paired on shared seeds and scenes"):]
+    line = next(x for x in paired.splitlines() if x.startswith(f"| {label} |"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_a_pool_of_two_seed_ranges_is_one_run_per_policy(tmp_path, capsys):
+    """a+c (seeds 1000000.. and 1000100..) against b+d (the same seeds, another setting): one paired
+    test over all scenes, whose counts are the sums of the two halves' tests."""
+    pols = ("fixed-traj", "initial-view")
+    _eval(tmp_path / "a", 0.0, episodes=4, policies=pols)
+    _eval(tmp_path / "c", 0.0, episodes=3, policies=pols, seed_base=1000100)
+    _eval(tmp_path / "b", 0.0, "best-seen", fading_policy_factory, episodes=4, policies=pols)
+    _eval(tmp_path / "d", 0.0, "best-seen", fading_policy_factory, episodes=3, policies=pols, seed_base=1000100)
+    halves = []
+    for x, y in (("a", "b"), ("c", "d")):
+        assert cli_main(["compare", str(tmp_path / x), str(tmp_path / y)]) == 0
+        halves.append(_paired_cells(capsys.readouterr().out, f"{y}/fixed-traj"))
+    a, b, c, d = (str(tmp_path / n) for n in "abcd")
+    assert cli_main(["compare", f"{a}+{c}", f"{b}+{d}", "--policies", "fixed-traj"]) == 0
+    text = capsys.readouterr().out
+    cells = _paired_cells(text, "b+d/fixed-traj")
+    assert cells[1] == "7" and "| a+c/fixed-traj | 7 |" in text
+    assert [int(cells[3]), int(cells[4])] == [sum(int(h[3]) for h in halves), sum(int(h[4]) for h in halves)]
+    runs = load_runs([[tmp_path / "a", tmp_path / "c"]])
+    assert [r.label for r in runs] == list(pols) and {len(r.rows) for r in runs} == {7}
+    assert sorted({int(x["seed"]) for x in runs[0].rows}) == [1000000, 1000001, 1000002, 1000003, 1000100, 1000101, 1000102]
+
+
+def test_a_pool_refuses_repeated_seeds_and_other_loop_settings(tmp_path, capsys):
+    _eval(tmp_path / "a", 0.0, episodes=2)
+    _eval(tmp_path / "b", 0.0, episodes=2)
+    _eval(tmp_path / "q", 0.5, episodes=2, seed_base=1000100)
+    a, b, q = (str(tmp_path / n) for n in "abq")
+    assert cli_main(["compare", f"{a}+{b}"]) == 2
+    err = capsys.readouterr().err
+    assert f"{b}: fixed-traj seed 1000000 is also in {a}" in err and len(err.strip().splitlines()) == 1
+    assert cli_main(["compare", f"{a}+{q}"]) == 2
+    assert "ran with other loop settings {'q_min': (0.0, 0.5)}: they cannot be pooled" in capsys.readouterr().err
+
+
+def test_a_pool_of_different_checkpoints_warns(tmp_path, capsys):
+    _eval(tmp_path / "a", 0.0, episodes=2)
+    _eval(tmp_path / "c", 0.0, episodes=2, seed_base=1000100)
+    path = tmp_path / "c" / "episodes.csv"
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        fields, rows = reader.fieldnames, list(reader)
+    for r in rows:  # the second folder's episodes "ran with another checkpoint"
+        r["checkpoint_hash"] = "f" * 64
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    assert cli_main(["compare", f"{tmp_path / 'a'}+{tmp_path / 'c'}"]) == 0
+    assert "fixed-traj: the pooled folders used different checkpoints" in capsys.readouterr().err

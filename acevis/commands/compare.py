@@ -5,7 +5,8 @@ run; the first one (or --reference) is compared with each other run *paired*, on
 ran with the same scene (exact McNemar test), so two settings of one policy (another checkpoint,
 --q-max, a policy argument) are compared as sharply as two policies of one folder. Seeds whose
 scene differs between two runs (another --seed-base or scene generator) are left out of that
-pair, with a warning.
+pair, with a warning. DIR+DIR pools folders into one run per policy: replicates of one setting on
+other seeds (`--seed-base`), so a paired test covers all of their scenes.
 
 --q-min Q1,Q2,... shows each run as if it had used these thresholds, without re-running: q_min only
 decides whether the chosen grasp is executed or the episode aborted, so a run made with
@@ -20,6 +21,7 @@ examples:
   acevis compare runs/top runs/ace --q-min 0,0.7,0.8,0.9  two folders at four thresholds
   acevis compare runs/top runs/ace --plot sweep.png       SR and AR against q_min, one line per run
   acevis compare runs/a runs/b --reference b/ace-nbv --out compare.md
+  acevis compare runs/t1+runs/t1_rep --reference ace-nbv    two seed ranges pooled (800 scenes)
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ from typing import Any
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dirs", nargs="+", metavar="DIR", help="acevis eval output folders")
+    p.add_argument("dirs", nargs="+", metavar="DIR",
+                   help="acevis eval output folders; A+B pools folders of different seeds into one run")
     p.add_argument("--policies", default=None, metavar="A,B,...", help="only these policies of each folder")
     p.add_argument("--q-min", default=None, metavar="Q1,Q2,...",
                    help="thresholds to re-read the runs at (default: each run's own q_min)")
@@ -54,12 +57,12 @@ def _q_list(text: str) -> list[float]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from acevis.eval.runs import RunError, load_runs
+    from acevis.eval.runs import RunError, load_runs, parse_pool, pool_warnings
     from acevis.eval.thresholds import plot_sweep, sweep_table
 
     try:
         wanted = [s.strip() for s in args.policies.split(",") if s.strip()] if args.policies else None
-        runs = load_runs([Path(d) for d in args.dirs], wanted)
+        runs = load_runs([parse_pool(d) for d in args.dirs], wanted)
         q_mins = _q_list(args.q_min) if args.q_min else sorted({r.q_min for r in runs})
         ref = args.reference or runs[0].label
         labels = [r.label for r in runs]
@@ -68,7 +71,7 @@ def main(args: argparse.Namespace) -> int:
     except (RunError, ValueError) as e:
         print(f"acevis compare: error: {e}", file=sys.stderr)
         return 2
-    for w in _scene_warnings(runs, ref):
+    for w in pool_warnings(runs) + _scene_warnings(runs, ref):
         print(f"acevis compare: warning: {w}", file=sys.stderr)
     md = [f"# Comparison of {len(runs)} run(s), paired with {ref}\n",
           "SR (AR) if each run had used q_min (`-`: below the run's own q_min, unknown)\n",

@@ -4,6 +4,11 @@ A *run* is one policy of one ``acevis eval`` folder: its episodes.csv rows and t
 its config.json recorded (q_min, T_max, which grasp is executed). Labels are the policy name when
 all runs come from one folder, else ``<folder name>/<policy>`` (the folder's full path where two
 folders share a name).
+
+A *pool* is several folders read as one (``a+b`` on the command line): replicates of the same
+setting on other seeds (``--seed-base``), each policy's episodes concatenated. Their loop settings
+must agree and a policy may not repeat a seed; a policy whose checkpoints differ between the
+folders is pooled with a warning (:func:`pool_warnings`).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ class Run:
 
     label: str
     folder: Path
+    """The (first) folder; ``folders`` holds every folder of a pool."""
     policy: str
     rows: list[dict[str, Any]]
     q_min: float
@@ -37,6 +43,7 @@ class Run:
     execute_grasp: str
     """'latest' or 'best-seen'."""
     single_view: bool
+    folders: tuple[Path, ...] = ()
 
     @property
     def checkpoints(self) -> set[str]:
@@ -55,39 +62,97 @@ def _loop_config(folder: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     return saved, dict(saved.get("identity", {}).get("loop", {}))
 
 
-def load_runs(folders: Sequence[Path], policies: Sequence[str] | None = None) -> list[Run]:
-    """Every (folder, policy) run, in folder order then the folder's policy order."""
-    found: list[tuple[Path, str, list[dict[str, Any]], dict[str, Any], dict[str, Any]]] = []
-    for folder in folders:
-        csv_path = folder / "episodes.csv"
-        if not csv_path.exists():
-            raise RunError(f"{csv_path} does not exist (not an acevis eval output folder)")
-        try:
-            rows = read_rows(csv_path)
-        except EpisodeStoreError as e:
-            raise RunError(str(e)) from None
-        saved, loop = _loop_config(folder)
+def parse_pool(text: str) -> list[Path]:
+    """``'a+b+c'`` -> the folders of one pool (a path that exists as written is one folder, '+' or not)."""
+    if Path(text).exists() or "+" not in text:
+        return [Path(text)]
+    parts = [Path(t) for t in text.split("+") if t]
+    if not parts:
+        raise RunError(f"{text!r}: no folder in this pool")
+    return parts
+
+
+def _read_folder(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
+    csv_path = folder / "episodes.csv"
+    if not csv_path.exists():
+        raise RunError(f"{csv_path} does not exist (not an acevis eval output folder)")
+    try:
+        rows = read_rows(csv_path)
+    except EpisodeStoreError as e:
+        raise RunError(str(e)) from None
+    saved, loop = _loop_config(folder)
+    return rows, saved, loop
+
+
+_POOLED_SETTINGS = ("q_min", "t_max", "q_max", "execute_grasp")
+
+
+def _read_pool(group: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
+    """The rows of every folder of ``group`` concatenated, and the first folder's settings; raises
+    RunError when the loop settings differ or a policy repeats a seed."""
+    rows, saved, loop = _read_folder(group[0])
+    seen = {(str(r["policy"]), str(r["seed"])): group[0] for r in rows}
+    for folder in group[1:]:
+        more, _, other = _read_folder(folder)
+        diff = {k: (loop.get(k), other.get(k)) for k in _POOLED_SETTINGS if loop.get(k) != other.get(k)}
+        if diff:
+            raise RunError(f"{group[0]} and {folder} ran with other loop settings {diff}: they cannot be pooled")
+        for r in more:
+            key = (str(r["policy"]), str(r["seed"]))
+            if key in seen:
+                raise RunError(f"{folder}: {key[0]} seed {key[1]} is also in {seen[key]}: a pool joins "
+                               "folders of different seeds (--seed-base)")
+            seen[key] = folder
+        rows = rows + more
+    return rows, saved, loop
+
+
+def load_runs(folders: Sequence[Path | Sequence[Path]], policies: Sequence[str] | None = None) -> list[Run]:
+    """Every (folder, policy) run, in folder order then the folder's policy order; an entry that is
+    a sequence of folders is a pool (see the module docstring), labelled ``<a>+<b>/<policy>``."""
+    groups = [[Path(f)] if isinstance(f, (str, Path)) else [Path(x) for x in f] for f in folders]
+    found: list[tuple[list[Path], str, list[dict[str, Any]], dict[str, Any], dict[str, Any]]] = []
+    for group in groups:
+        rows, saved, loop = _read_pool(group)
         names = list(dict.fromkeys(str(r["policy"]) for r in rows))
         if policies:
             names = [p for p in names if p in policies]
         if not names:
-            raise RunError(f"{csv_path}: no episodes" + (f" of {', '.join(policies)}" if policies else ""))
+            raise RunError(f"{' + '.join(str(f / 'episodes.csv') for f in group)}: no episodes"
+                           + (f" of {', '.join(policies)}" if policies else ""))
         for p in names:
-            found.append((folder, p, [r for r in rows if r["policy"] == p], saved, loop))
-    unique = list(dict.fromkeys(f.resolve() for f, *_ in found))
+            found.append((group, p, [r for r in rows if r["policy"] == p], saved, loop))
+    unique = list(dict.fromkeys(tuple(f.resolve() for f in g) for g, *_ in found))
     multi = len(unique) > 1
-    clash = len({f.name for f in unique}) < len(unique)
+    clash = len({tuple(f.name for f in g) for g in unique}) < len(unique)
     runs = []
-    for folder, p, rows, saved, loop in found:
-        label = p if not multi else f"{folder if clash else folder.resolve().name}/{p}"
+    for group, p, rows, saved, loop in found:
+        name = "+".join(str(f) if clash else f.resolve().name for f in group)
+        label = p if not multi else f"{name}/{p}"
         sv = saved.get("single_view_policies")
         runs.append(Run(
-            label=label, folder=folder, policy=p, rows=rows,
+            label=label, folder=group[0], policy=p, rows=rows,
             q_min=float(loop.get("q_min", 0.0)), t_max=int(saved.get("t_max", loop.get("t_max", 8))),
             execute_grasp=str(loop.get("execute_grasp", "latest")),
             single_view=(p in sv) if sv is not None else p in SINGLE_VIEW_POLICIES,
+            folders=tuple(group),
         ))
     return runs
+
+
+def pool_warnings(runs: Sequence[Run]) -> list[str]:
+    """One line per pooled run whose folders recorded different checkpoints for it."""
+    out = []
+    for r in runs:
+        if len(r.folders) < 2:
+            continue
+        per = {f: {str(x.get("checkpoint_hash", "")) for x in _read_folder(f)[0] if x["policy"] == r.policy} - {""}
+               for f in r.folders}
+        if len({frozenset(v) for v in per.values()}) > 1:
+            out.append(f"{r.label}: the pooled folders used different checkpoints ("
+                       + "; ".join(f"{f}: {', '.join(h[:10] for h in sorted(v)) or 'none'}" for f, v in per.items())
+                       + ")")
+    return out
 
 
 def scene_mismatches(a: Run, b: Run) -> list[str]:
