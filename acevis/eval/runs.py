@@ -44,6 +44,8 @@ class Run:
     """'latest' or 'best-seen'."""
     single_view: bool
     folders: tuple[Path, ...] = ()
+    folder_checkpoints: tuple[frozenset[str], ...] = ()
+    """Per folder of ``folders``: the checkpoints (SHA-256) its episodes of this policy recorded."""
 
     @property
     def checkpoints(self) -> set[str]:
@@ -87,10 +89,11 @@ def _read_folder(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any], di
 _POOLED_SETTINGS = ("q_min", "t_max", "q_max", "execute_grasp")
 
 
-def _read_pool(group: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
-    """The rows of every folder of ``group`` concatenated, and the first folder's settings; raises
-    RunError when the loop settings differ or a policy repeats a seed."""
+def _read_pool(group: Sequence[Path]) -> tuple[list[list[dict[str, Any]]], dict[str, Any], dict[str, Any]]:
+    """The rows of every folder of ``group`` (one list per folder) and the first folder's settings;
+    raises RunError when the loop settings differ or a policy repeats a seed."""
     rows, saved, loop = _read_folder(group[0])
+    per_folder = [rows]
     seen = {(str(r["policy"]), str(r["seed"])): group[0] for r in rows}
     for folder in group[1:]:
         more, _, other = _read_folder(folder)
@@ -103,17 +106,18 @@ def _read_pool(group: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str, A
                 raise RunError(f"{folder}: {key[0]} seed {key[1]} is also in {seen[key]}: a pool joins "
                                "folders of different seeds (--seed-base)")
             seen[key] = folder
-        rows = rows + more
-    return rows, saved, loop
+        per_folder.append(more)
+    return per_folder, saved, loop
 
 
 def load_runs(folders: Sequence[Path | Sequence[Path]], policies: Sequence[str] | None = None) -> list[Run]:
     """Every (folder, policy) run, in folder order then the folder's policy order; an entry that is
     a sequence of folders is a pool (see the module docstring), labelled ``<a>+<b>/<policy>``."""
     groups = [[Path(f)] if isinstance(f, (str, Path)) else [Path(x) for x in f] for f in folders]
-    found: list[tuple[list[Path], str, list[dict[str, Any]], dict[str, Any], dict[str, Any]]] = []
+    found: list[tuple[list[Path], str, list[list[dict[str, Any]]], dict[str, Any], dict[str, Any]]] = []
     for group in groups:
-        rows, saved, loop = _read_pool(group)
+        per_folder, saved, loop = _read_pool(group)
+        rows = [r for part in per_folder for r in part]
         names = list(dict.fromkeys(str(r["policy"]) for r in rows))
         if policies:
             names = [p for p in names if p in policies]
@@ -121,12 +125,13 @@ def load_runs(folders: Sequence[Path | Sequence[Path]], policies: Sequence[str] 
             raise RunError(f"{' + '.join(str(f / 'episodes.csv') for f in group)}: no episodes"
                            + (f" of {', '.join(policies)}" if policies else ""))
         for p in names:
-            found.append((group, p, [r for r in rows if r["policy"] == p], saved, loop))
+            found.append((group, p, [[r for r in part if r["policy"] == p] for part in per_folder], saved, loop))
     unique = list(dict.fromkeys(tuple(f.resolve() for f in g) for g, *_ in found))
     multi = len(unique) > 1
     clash = len({tuple(f.name for f in g) for g in unique}) < len(unique)
     runs = []
-    for group, p, rows, saved, loop in found:
+    for group, p, parts, saved, loop in found:
+        rows = [r for part in parts for r in part]
         name = "+".join(str(f) if clash else f.resolve().name for f in group)
         label = p if not multi else f"{name}/{p}"
         sv = saved.get("single_view_policies")
@@ -136,23 +141,19 @@ def load_runs(folders: Sequence[Path | Sequence[Path]], policies: Sequence[str] 
             execute_grasp=str(loop.get("execute_grasp", "latest")),
             single_view=(p in sv) if sv is not None else p in SINGLE_VIEW_POLICIES,
             folders=tuple(group),
+            folder_checkpoints=tuple(frozenset(str(r.get("checkpoint_hash", "")) for r in part) - {""}
+                                     for part in parts),
         ))
     return runs
 
 
 def pool_warnings(runs: Sequence[Run]) -> list[str]:
     """One line per pooled run whose folders recorded different checkpoints for it."""
-    out = []
-    for r in runs:
-        if len(r.folders) < 2:
-            continue
-        per = {f: {str(x.get("checkpoint_hash", "")) for x in _read_folder(f)[0] if x["policy"] == r.policy} - {""}
-               for f in r.folders}
-        if len({frozenset(v) for v in per.values()}) > 1:
-            out.append(f"{r.label}: the pooled folders used different checkpoints ("
-                       + "; ".join(f"{f}: {', '.join(h[:10] for h in sorted(v)) or 'none'}" for f, v in per.items())
-                       + ")")
-    return out
+    return [f"{r.label}: the pooled folders used different checkpoints ("
+            + "; ".join(f"{f}: {', '.join(h[:10] for h in sorted(v)) or 'none'}"
+                        for f, v in zip(r.folders, r.folder_checkpoints, strict=True))
+            + ")"
+            for r in runs if len(set(r.folder_checkpoints)) > 1]
 
 
 def scene_mismatches(a: Run, b: Run) -> list[str]:
