@@ -41,4 +41,12 @@ def git_commit() -> str:
 
 
 def provenance() -> dict[str, object]:
-    return {"versions": package_versions(), "git_commit": git_commit()}
+    """Versions, commit, and the grasp decoder's inference precision this process resolves
+    (``fp32``/``bf16``: :mod:`acevis.core.model.precision`)."""
+    from acevis.core.model.precision import resolve_precision
+
+    try:
+        precision = resolve_precision()
+    except ValueError as e:
+        precision = f"invalid ({e})"
+    return {"versions": package_versions(), "git_commit": git_commit(), "inference_precision": precision}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
@@ -17,6 +18,10 @@ def render_sphere_on_plane(
     """Exact depth (H, W) float32 metres of a sphere resting above the plane z = plane_z."""
     return render_spheres(intr, T_world_cam, np.asarray(center)[None], np.array([radius]), plane_z)
 
+
+# fp32 model inference in every test (and the CLIs they start), whatever this CPU's bf16: the
+# answers then do not depend on the machine; tests/test_model_precision.py runs bf16 explicitly
+os.environ.setdefault("ACEVIS_PRECISION", "fp32")
 
 _SAPIEN_BEFORE = pytest.StashKey[bool]()
 

@@ -39,7 +39,7 @@ def test_round_trip(tmp_path):
     m = small_model(use_geo_ray=False)
     p = tmp_path / "m.pt"
     digest = save_checkpoint(p, m, meta={"data_hash": "abc", "metrics": {"auc": 0.5}})
-    loaded = load_model(p)
+    loaded = load_model(p, precision="fp32")
     assert loaded.cfg == m.cfg and not loaded.cfg.use_geo_ray
     torch.testing.assert_close(_outputs(loaded), _outputs(m.eval()))
     assert loaded.checkpoint_hash == digest == checkpoint_hash(p)

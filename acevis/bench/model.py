@@ -5,6 +5,9 @@ The NBV step of the paper: 16 candidate views x 512 grasp centres from one encod
 maps per view; the encoder once per step; the achieved GFLOP/s of the batched call (dense-layer
 multiply-adds x 2 plus bilinear sampling, :func:`acevis.core.model.model_flops`) next to torch's
 fp32 matmul GFLOP/s measured in the same run, at 1 thread and at torch's default thread count.
+The model runs in the precision every consumer resolves (``$ACEVIS_PRECISION``, else auto: bf16 on
+a CPU with native bf16, :mod:`acevis.core.model.precision`); the same call in the other precision
+is reported beside it.
 """
 
 from __future__ import annotations
@@ -44,9 +47,9 @@ def _scene():
     return bbox, intr, vol
 
 
-def _matmul_gflops(repeat: int) -> float:
+def _matmul_gflops(repeat: int, dtype: torch.dtype = torch.float32) -> float:
     n = 1024
-    a, b = torch.randn(n, n), torch.randn(n, n)
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     _, best = _times(lambda: a @ b, repeat=repeat, warmup=2)
     return 2 * n**3 / best / 1e9
 
@@ -72,6 +75,9 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     rep = 3 if opts.quick else 15
     out: list[BenchResult] = []
     default_threads = torch.get_num_threads()
+    from acevis.core.model.precision import DTYPES, native_bf16, set_inference_precision
+
+    precision = set_inference_precision(model)  # what every consumer runs: $ACEVIS_PRECISION, else auto
     for threads in sorted({1, default_threads}):
         with torch_threads(threads):
             tag = f"{threads} thread{'s' if threads > 1 else ''}"
@@ -96,6 +102,7 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                 t_v0, b_v0 = _times(lambda: per_view(False), repeat=max(2, rep // 3))
                 t_v1, b_v1 = _times(lambda: per_view(True), repeat=max(2, rep // 3))
             mm = _matmul_gflops(rep * 2)
+            mm_p = _matmul_gflops(rep * 2, DTYPES[precision]) if precision != "fp32" else mm
             n_rays = K * 30 * 40
             samples = cfg.n_uniform_infer + cfg.n_up_steps_infer * cfg.n_importance_infer
             fl0 = model_flops(cfg, K * N)
@@ -103,20 +110,35 @@ def run(opts: BenchOptions) -> list[BenchResult]:
             fl1 = fl0 + model_flops(cfg, 0, n_depth_points=G**3) + n_rays * samples * 16.0  # grid decode + trilinear
             g0, g1 = fl0 / b_b0 / 1e9, fl1 / b_b1 / 1e9
             med = "median {:.1f} ms over {} runs"
+            pt = f"{precision}, {tag}"
             out += [
                 BenchResult("model", f"encode TSDF once per step ({tag}), best", b_enc * 1e3, "ms", f"{which}; " + med.format(t_enc * 1e3, rep)),
-                BenchResult("model", f"imagine 16 views x 512 centres, batched, no depth ({tag}), best", b_b0 * 1e3, "ms",
+                BenchResult("model", f"imagine 16 views x 512 centres, batched, no depth ({pt}), best", b_b0 * 1e3, "ms",
                             "target <= 100 ms; " + med.format(t_b0 * 1e3, rep)),
-                BenchResult("model", f"  same, one view at a time ({tag}), best", b_v0 * 1e3, "ms",
+                BenchResult("model", f"  same, one view at a time ({pt}), best", b_v0 * 1e3, "ms",
                             f"batched {b_v0 / b_b0:.1f}x faster; " + med.format(t_v0 * 1e3, max(2, rep // 3))),
-                BenchResult("model", f"imagine + 40x30 depth per view, batched ({tag}), best", b_b1 * 1e3, "ms",
+                BenchResult("model", f"imagine + 40x30 depth per view, batched ({pt}), best", b_b1 * 1e3, "ms",
                             "target <= 250 ms; " + med.format(t_b1 * 1e3, rep)),
-                BenchResult("model", f"  same, one view at a time ({tag}), best", b_v1 * 1e3, "ms",
+                BenchResult("model", f"  same, one view at a time ({pt}), best", b_v1 * 1e3, "ms",
                             f"batched {b_v1 / b_b1:.1f}x faster; " + med.format(t_v1 * 1e3, max(2, rep // 3))),
                 BenchResult("model", "GFLOP per batched call, no depth", fl0 / 1e9, "GFLOP", f"with depth {fl1 / 1e9:.2f}"),
-                BenchResult("model", f"achieved GFLOP/s, batched no depth ({tag})", g0, "GFLOP/s",
-                            f"{100 * g0 / mm:.0f} % of matmul (target >= 40 %), best run"),
-                BenchResult("model", f"achieved GFLOP/s, batched with depth ({tag})", g1, "GFLOP/s", f"{100 * g1 / mm:.0f} % of matmul"),
+                BenchResult("model", f"achieved GFLOP/s, batched no depth ({pt})", g0, "GFLOP/s",
+                            f"{100 * g0 / mm_p:.0f} % of {precision} matmul (target >= 40 %), best run"),
+                BenchResult("model", f"achieved GFLOP/s, batched with depth ({pt})", g1, "GFLOP/s",
+                            f"{100 * g1 / mm_p:.0f} % of {precision} matmul"),
                 BenchResult("model", f"torch fp32 matmul 1024^2 ({tag}), best", mm, "GFLOP/s", "same run"),
             ]
+            if precision != "fp32":
+                out.append(BenchResult("model", f"torch {precision} matmul 1024^2 ({tag}), best", mm_p, "GFLOP/s",
+                                       f"same run; {mm_p / mm:.1f}x fp32"))
+            other = "fp32" if precision == "bf16" else ("bf16" if native_bf16() else "")
+            if other:  # the same call in the other precision (ACEVIS_PRECISION chooses)
+                with torch.no_grad():
+                    set_inference_precision(model, other)
+                    t_o, b_o = _times(lambda: batched(False), repeat=rep)
+                    set_inference_precision(model, precision)
+                mm_o = mm if other == "fp32" else _matmul_gflops(rep * 2, DTYPES[other])
+                out.append(BenchResult("model", f"  no depth in {other} instead ({tag}), best", b_o * 1e3, "ms",
+                                       f"{fl0 / b_o / 1e9 / mm_o * 100:.0f} % of {other} matmul; {b_o / b_b0:.2f}x the "
+                                       f"{precision} call; " + med.format(t_o * 1e3, rep)))
     return out

@@ -190,7 +190,8 @@ def run_episode(
         policy=policy.name,
         setup=setup,
         config=dict(run_config or {}),
-        versions=dict(prov.get("versions", {})),
+        versions={**dict(prov.get("versions", {})),  # + the model's inference precision (fp32 / bf16)
+                  **({"inference_precision": str(prov["inference_precision"])} if "inference_precision" in prov else {})},
         checkpoint_hash=policy.checkpoint_hash,
         git_commit=str(prov.get("git_commit", "")),
         source=source.name,

@@ -223,19 +223,26 @@ def model_from_checkpoint(obj: dict[str, Any], path: str | Path = "<memory>") ->
     return model
 
 
-def load_model(path: str | Path | None = None, device: str | torch.device = "cpu", verify: bool = True) -> ACENBVModel:
+def load_model(path: str | Path | None = None, device: str | torch.device = "cpu", verify: bool = True,
+               precision: str | None = None) -> ACENBVModel:
     """The model in ``path`` (default: the shipped checkpoint), in eval mode on ``device``.
 
     Attributes set on the model: ``checkpoint_path``, ``checkpoint_hash`` (file SHA-256),
-    ``checkpoint_meta`` and ``calibration`` (identity when the file has none).
+    ``checkpoint_meta``, ``calibration`` (identity when the file has none) and
+    ``inference_precision`` (``precision``, default ``$ACEVIS_PRECISION`` or auto: see
+    :mod:`acevis.core.model.precision`).
     """
+    from acevis.core.model.precision import set_inference_precision
+
     path = Path(path) if path is not None else DEFAULT_CHECKPOINT
     obj = load_checkpoint(path, verify=verify)
     model = model_from_checkpoint(obj, path)
     setattr(model, "checkpoint_path", str(path))  # noqa: B010 (attributes for recordings)
     setattr(model, "checkpoint_hash", _file_sha256(path))  # noqa: B010
     setattr(model, "checkpoint_meta", dict(obj.get("meta", {})))  # noqa: B010
-    return model.to(device).eval()
+    model = model.to(device).eval()
+    set_inference_precision(model, precision)
+    return model
 
 
 def read_metadata(path: str | Path | None = None) -> dict[str, Any]:

@@ -93,6 +93,9 @@ class GraspDecoder(nn.Module):
         self.blocks0 = nn.ModuleList(b0)
         self.blocks1 = nn.ModuleList(b1)
         self.fc_out = nn.Linear(H, 4)
+        self.inference_dtype: torch.dtype = torch.float32
+        """dtype of the MLP's matmuls without autograd (training always runs fp32):
+        :func:`acevis.core.model.set_inference_precision` sets it."""
 
     def input_weights(self) -> list[torch.Tensor]:
         """``fc_in``'s weight split into the blocks that multiply :meth:`features`' parts: ``[W_v (H, 3),
@@ -125,9 +128,11 @@ class GraspDecoder(nn.Module):
 
     def _trunk(self, parts: list[torch.Tensor]) -> torch.Tensor:
         """The residual MLP on channels-last inputs -> raw outputs ``(B, M, 4)``. Without autograd the
-        activations are updated in place (fewer passes over memory)."""
+        activations are updated in place (fewer passes over memory), in :attr:`inference_dtype`."""
         B, M = parts[0].shape[:2]
         inplace = not torch.is_grad_enabled()
+        if inplace and self.inference_dtype != parts[0].dtype:
+            return self._trunk_lowp(parts, self.inference_dtype)
         h = self.fc_in.bias.expand(B * M, -1)
         for x, W in zip(parts, self.input_weights(), strict=True):  # fc_in block by block: no concatenation
             x2 = x.reshape(B * M, -1)
@@ -140,6 +145,19 @@ class GraspDecoder(nn.Module):
                 h = h + l1(F.relu(l0(F.relu(h))))
         out = self.fc_out(h.relu_() if inplace else F.relu(h))
         return out.reshape(B, M, 4)
+
+    def _trunk_lowp(self, parts: list[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
+        """:meth:`_trunk` without autograd with the matmuls in ``dtype`` (bfloat16: oneDNN accumulates
+        in fp32; on CPUs with native bf16 dot products, AVX512_BF16 / AMX, about 3x faster than
+        fp32). The residual stream stays fp32; the output ``(B, M, 4)`` is fp32."""
+        B, M = parts[0].shape[:2]
+        h = self.fc_in.bias.expand(B * M, -1).clone()
+        for x, W in zip(parts, self.input_weights(), strict=True):
+            h.add_(torch.mm(x.reshape(B * M, -1).to(dtype), W.t().to(dtype)))
+        for l0, l1 in zip(cast(list[nn.Linear], list(self.blocks0)), cast(list[nn.Linear], list(self.blocks1)), strict=True):
+            t = F.linear(F.relu(h).to(dtype), l0.weight.to(dtype), l0.bias.to(dtype))
+            h.add_(F.linear(t.relu_(), l1.weight.to(dtype), l1.bias.to(dtype)))
+        return self.fc_out(h.relu_()).reshape(B, M, 4)
 
     def _outputs(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
         return {
