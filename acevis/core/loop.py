@@ -185,13 +185,15 @@ def run_episode(
     setup = source.reset(seed)
     policy.reset(setup, source)
     prov = provenance or {}
+    versions = dict(prov.get("versions", {}))
+    if "inference_precision" in prov:  # the model's inference precision (fp32 / bf16) travels with the versions
+        versions["inference_precision"] = str(prov["inference_precision"])
     start = EpisodeStart(
         episode_id=uuid.uuid4().hex[:12],
         policy=policy.name,
         setup=setup,
         config=dict(run_config or {}),
-        versions={**dict(prov.get("versions", {})),  # + the model's inference precision (fp32 / bf16)
-                  **({"inference_precision": str(prov["inference_precision"])} if "inference_precision" in prov else {})},
+        versions=versions,
         checkpoint_hash=policy.checkpoint_hash,
         git_commit=str(prov.get("git_commit", "")),
         source=source.name,

@@ -95,7 +95,7 @@ class GraspDecoder(nn.Module):
         self.fc_out = nn.Linear(H, 4)
         self.inference_dtype: torch.dtype = torch.float32
         """dtype of the MLP's matmuls without autograd (training always runs fp32):
-        :func:`acevis.core.model.set_inference_precision` sets it."""
+        :func:`acevis.core.model.precision.set_inference_precision` sets it."""
 
     def input_weights(self) -> list[torch.Tensor]:
         """``fc_in``'s weight split into the blocks that multiply :meth:`features`' parts: ``[W_v (H, 3),
