@@ -39,10 +39,10 @@ PRESETS: dict[str, Preset] = {
         name="table1",
         summary="our Table 1: learned detector for every policy, calibrated qualities, stop at q 0.9 or when no "
                 "candidate is imagined better than the current grasp, then execute the best grasp (q_min 0); "
-                "candidate rings 0/15/30 deg (the top-down view among them)",
+                "candidate rings 0/15/30/45/60 deg (the top-down view among them, down to the reference code's 60 deg)",
         loop={"q_max": 0.9, "q_min": 0.0},
         policy={"detector": "model", "stop_on_no_gain": True},
-        candidate_views={"polar_deg": (0.0, 15.0, 30.0)},
+        candidate_views={"polar_deg": (0.0, 15.0, 30.0, 45.0, 60.0)},
         batch_only={"imagine_depth": False},
     ),
 }

@@ -34,10 +34,10 @@ def test_table1_reaches_each_policy_only_with_the_parameters_it_has():
     fixed = policy_values(p, get_spec("fixed-traj").config_cls, batch=True)
     assert fixed == {"detector": "model"}  # its own 30 deg circle stays; no imagination, no stop rule
     ace = policy_values(p, get_spec("ace-nbv").config_cls, batch=True)
-    assert ace == {"detector": "model", "stop_on_no_gain": True, "polar_deg": (0.0, 15.0, 30.0),
+    assert ace == {"detector": "model", "stop_on_no_gain": True, "polar_deg": (0.0, 15.0, 30.0, 45.0, 60.0),
                    "imagine_depth": False}
     assert "imagine_depth" not in policy_values(p, get_spec("ace-nbv").config_cls, batch=False)  # run logs it
-    assert policy_values(p, get_spec("breyer-ig").config_cls) == {"detector": "model", "polar_deg": (0.0, 15.0, 30.0)}
+    assert policy_values(p, get_spec("breyer-ig").config_cls) == {"detector": "model", "polar_deg": (0.0, 15.0, 30.0, 45.0, 60.0)}
     with pytest.raises(ValueError, match="unknown preset 'tabel1': choose one of table1"):
         get_preset("tabel1")
 
@@ -48,7 +48,7 @@ def test_eval_preset_fills_in_what_the_command_line_leaves_and_nothing_else():
     assert all(c.detector == "model" for c in cfgs.values())
     assert cfgs["fixed-traj"].polar_deg == get_spec("fixed-traj").config_cls().polar_deg
     for n in ("breyer-ig", "giga-nbv", "ace-nbv", "ace-nbv-no-nvs", "ace-nbv-no-geo-ray"):
-        assert tuple(cfgs[n].polar_deg) == (0.0, 15.0, 30.0), n
+        assert tuple(cfgs[n].polar_deg) == (0.0, 15.0, 30.0, 45.0, 60.0), n
     for n in ("ace-nbv", "ace-nbv-no-nvs", "ace-nbv-no-geo-ray"):
         assert cfgs[n].stop_on_no_gain and not cfgs[n].imagine_depth, n
     # without the preset: the defaults
@@ -102,7 +102,7 @@ def test_run_with_the_preset_records_its_values_in_config_json(tmp_path):
     assert cfg["loop"]["q_max"] == 0.9 and cfg["loop"]["q_min"] == 0.0 and cfg["loop"]["t_max"] == 2
     pc = cfg["policy_config"]
     assert pc["detector"] == "model" and pc["stop_on_no_gain"] is True and pc["imagine_depth"] is True
-    assert [float(a) for a in pc["polar_deg"]] == [0.0, 15.0, 30.0]
+    assert [float(a) for a in pc["polar_deg"]] == [0.0, 15.0, 30.0, 45.0, 60.0]
 
 
 def test_the_paper_thresholds_on_the_learned_detector_get_a_note_naming_the_preset():

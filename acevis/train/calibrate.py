@@ -53,10 +53,10 @@ class CalibrateConfig:
     """Observation sets per scene (each gives one executed grasp)."""
     max_views: int = 3
     """Most views fused in one set (the initial view first, then random candidate views)."""
-    polar_deg: tuple[float, ...] = (0.0, 15.0, 30.0)
+    polar_deg: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0)
     """Rings of the candidate views (degrees from straight down; 0 = the top-down view): the last
     view of a multi-view set, whose direction the grasps approach along, comes from a ring drawn
-    uniformly, so every approach the policies use is represented."""
+    uniformly, so every approach the policies use is represented (the rings of ``--preset table1``)."""
     view_term: bool = True
     """Platt: fit the view term (the grasp view's tilt from straight down) as well."""
     n_centres: int = 512
