@@ -197,6 +197,35 @@ def test_the_view_term_follows_the_grasp_view_through_the_model_and_the_checkpoi
     assert not torch.allclose(out["quality"], torch.sigmoid(0.7 * out["q_logit"] + 0.2))
 
 
+def test_the_quadratic_view_term_calibrates_each_ring_where_a_linear_one_cannot():
+    """Success that falls fast from 0 to 30 deg and slowly beyond (as the round-1 model's does):
+    a linear view term is wrong at both ends, the quadratic one (calibrate's default) is right on
+    every ring; an older map without ``c2`` reads back as linear."""
+    rng = np.random.default_rng(7)
+    n = 12000
+    logit = rng.normal(1.0, 1.5, n)
+    tilt = np.radians(rng.choice([0.0, 15.0, 30.0, 45.0, 60.0], n))
+    true_z = 0.8 * logit + 0.5 - 3.0 * tilt + 2.0 * tilt**2
+    y = (rng.uniform(size=n) < 1 / (1 + np.exp(-true_z))).astype(float)
+    q = 1 / (1 + np.exp(-logit))
+    quad = fit_platt(q, y, tilt, view_order=2)
+    lin = fit_platt(q, y, tilt, view_order=1)
+    assert quad.c == pytest.approx(-3.0, abs=0.5) and quad.c2 == pytest.approx(2.0, abs=0.6) and lin.c2 == 0.0
+    bias = {}
+    for d in (0.0, 15.0, 30.0, 45.0, 60.0):
+        m = np.isclose(tilt, np.radians(d))
+        bias[d] = {k: abs(c.apply_numpy(q[m], tilt[m]).mean() - y[m].mean()) for k, c in (("quad", quad), ("lin", lin))}
+    assert max(b["quad"] for b in bias.values()) < 0.02
+    assert max(b["lin"] for b in bias.values()) > 0.03
+    back = QualityCalibration.from_dict(quad.to_dict())
+    assert back.c2 == quad.c2 and back.has_view_term
+    old = quad.to_dict()
+    old.pop("c2")
+    assert QualityCalibration.from_dict(old).c2 == 0.0
+    with pytest.raises(ValueError, match="view_order"):
+        fit_platt(q, y, tilt, view_order=3)
+
+
 def test_fit_report_tabulates_both_maps_per_view():
     from acevis.train.calibrate import CalibrateConfig, fit_report, sample_tilts
 
@@ -204,8 +233,8 @@ def test_fit_report_tabulates_both_maps_per_view():
     rows = [{"seed": i // 4, "set": i % 4, "n_views": 2, "view_tilt_deg": f"{np.degrees(t):.2f}", "raw_quality": f"{qq:.6f}",
              "hand_success": int(s), "hand_reason": "", "arm_success": int(s), "arm_outcome": ""}
             for i, (qq, s, t) in enumerate(zip(q, y, tilt, strict=True))]
-    cal, rep = fit_report(rows, CalibrateConfig())
-    assert rep["view_term"] and cal.c < -1.0 and rep["view_term_c_per_rad"] == cal.c
+    cal, rep = fit_report(rows, CalibrateConfig(view_order=1))
+    assert rep["view_term"] and cal.c < -1.0 and rep["view_term_c_per_rad"] == cal.c and cal.c2 == 0.0
     assert rep["test_log_loss_calibrated"] < rep["test_log_loss_calibrated_without_view_term"]
     views = {b["tilt_deg"]: b for b in rep["by_view_test"]}
     assert set(views) == {0.0, 15.0, 30.0} and sum(b["n"] for b in views.values()) == rep["test_samples"]

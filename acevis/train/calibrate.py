@@ -59,6 +59,8 @@ class CalibrateConfig:
     uniformly, so every approach the policies use is represented (the rings of ``--preset table1``)."""
     view_term: bool = True
     """Platt: fit the view term (the grasp view's tilt from straight down) as well."""
+    view_order: int = 2
+    """Platt's view term: 1 linear in the tilt, 2 quadratic (the default since views reach 60 deg)."""
     n_centres: int = 512
     """Grasp centres of the detector (the policies' default)."""
     centre_sampling: str = "auto"
@@ -187,9 +189,9 @@ def read_samples(path: Path) -> list[dict[str, Any]]:
         return list(csv.DictReader(f))
 
 
-def _fit(q: np.ndarray, y: np.ndarray, method: str, tilt: np.ndarray | None = None) -> QualityCalibration:
+def _fit(q: np.ndarray, y: np.ndarray, method: str, tilt: np.ndarray | None = None, view_order: int = 1) -> QualityCalibration:
     if method == "platt":
-        return fit_platt(q, y, tilt)
+        return fit_platt(q, y, tilt, view_order=view_order)
     if method == "isotonic":
         return fit_isotonic(q, y)
     raise ValueError(f"calibrate: --method must be platt or isotonic, got {method!r}")
@@ -221,14 +223,14 @@ CV_FOLDS = 5
 
 
 def crossval_qualities(q: np.ndarray, y: np.ndarray, seed: np.ndarray, method: str,
-                       tilt: np.ndarray | None = None, folds: int = CV_FOLDS) -> np.ndarray:
+                       tilt: np.ndarray | None = None, folds: int = CV_FOLDS, view_order: int = 1) -> np.ndarray:
     """Out-of-fold calibrated qualities ``(N,)``: the samples of the scenes with ``seed % folds ==
     k`` mapped by a calibration fitted on all other scenes."""
     out = np.empty_like(q, dtype=np.float64)
     fold = seed % folds
     for k in np.unique(fold):
         m = fold == k
-        cal = _fit(q[~m], y[~m], method, None if tilt is None else tilt[~m])
+        cal = _fit(q[~m], y[~m], method, None if tilt is None else tilt[~m], view_order)
         out[m] = cal.apply_numpy(q[m], None if tilt is None else tilt[m])
     return out
 
@@ -247,15 +249,16 @@ def fit_report(rows: list[dict[str, Any]], cfg: CalibrateConfig, outcome: str = 
     y = np.array([int(r[outcome]) for r in rows], dtype=np.float64)
     tilt = sample_tilts(rows) if (cfg.view_term and cfg.method == "platt") else None
     fit_m, test_m = seed % 2 == 0, seed % 2 == 1
-    half = _fit(q[fit_m], y[fit_m], cfg.method, None if tilt is None else tilt[fit_m])
+    half = _fit(q[fit_m], y[fit_m], cfg.method, None if tilt is None else tilt[fit_m], cfg.view_order)
     q_test_cal = half.apply_numpy(q[test_m], None if tilt is None else tilt[test_m])
     ece_raw, table_raw = expected_calibration_error(q[test_m], y[test_m], cfg.bins)
     ece_cal, table_cal = expected_calibration_error(q_test_cal, y[test_m], cfg.bins)
-    final = _fit(q, y, cfg.method, tilt)
+    final = _fit(q, y, cfg.method, tilt, cfg.view_order)
     ece_all, table_all = expected_calibration_error(final.apply_numpy(q, tilt), y, cfg.bins)
     report = {
         "samples": len(rows), "scenes": len(set(seed.tolist())), "outcome": outcome, "method": cfg.method,
-        "view_term": tilt is not None, "view_term_c_per_rad": final.c,
+        "view_term": tilt is not None, "view_term_c_per_rad": final.c, "view_term_c2_per_rad2": final.c2,
+        "view_order": cfg.view_order if tilt is not None else 0,
         "success_rate": float(y.mean()), "mean_raw_quality": float(q.mean()),
         "hand_success_rate": float(np.mean([int(r["hand_success"]) for r in rows])),
         "fit_samples": int(fit_m.sum()), "test_samples": int(test_m.sum()),
@@ -266,7 +269,7 @@ def fit_report(rows: list[dict[str, Any]], cfg: CalibrateConfig, outcome: str = 
         "config": asdict(cfg),
     }
     # every sample held out once: 5 folds by scene, each predicted by a map fitted on the others
-    q_cv = crossval_qualities(q, y, seed, cfg.method, tilt)
+    q_cv = crossval_qualities(q, y, seed, cfg.method, tilt, view_order=cfg.view_order)
     floor = ece_noise_floor(q_cv, cfg.bins)
     report.update(cv_folds=CV_FOLDS, cv_ece_raw=expected_calibration_error(q, y, cfg.bins)[0],
                   cv_ece_calibrated=expected_calibration_error(q_cv, y, cfg.bins)[0],

@@ -8,11 +8,15 @@ stored in the checkpoint (``"calibration"``, plain JSON) and applied by
 :meth:`acevis.core.model.network.ACENBVModel.predict_grasps`, so every consumer (detector,
 planner, web app, :mod:`acevis.core.imagine`) sees calibrated qualities.
 
-Methods: ``identity`` (sigmoid of the logit), ``platt`` (sigmoid(a * logit + b + c * tilt)),
+Methods: ``identity`` (sigmoid of the logit), ``platt`` (sigmoid(a * logit + b + c * tilt + c2 * tilt^2)),
 ``isotonic`` (a monotone piecewise-linear map of the raw quality, knots ``xs -> ys``).
 
-The view term ``c * tilt`` (Platt only; ``c = 0`` without it): ``tilt`` is the grasp view's angle
-from straight down in radians (:func:`view_tilt`). The raw head is not equally reliable for every
+The view term ``c * tilt + c2 * tilt^2`` (Platt only; ``c = c2 = 0`` without it, ``c2 = 0`` for
+the linear term of maps fitted before 2026-12-22): ``tilt`` is the grasp view's angle from straight
+down in radians (:func:`view_tilt`). The quadratic term matters once views reach 60 deg: the raw
+head's quality already falls with the tilt, but not as fast as the success rate between 0 and
+30 deg, so a linear term fitted on 0-60 deg views underrates top-down grasps by 5 points and
+overrates 30 deg ones by 3 (round 1, 1,200 executed grasps; docs/results/round1-rings60/). The raw head is not equally reliable for every
 approach: with the shipped weights, top-down grasps succeeded 90 % of the time at a calibrated
 0.76 on average, tilted ones ~5 points above theirs, so one map for all views misranks a top-down
 view against a tilted one. Within one view the term is a constant: the ranking of its grasps, and
@@ -40,6 +44,8 @@ class QualityCalibration:
     b: float = 0.0
     c: float = 0.0
     """Platt: logit offset per radian of the grasp view's tilt from straight down (0: no view term)."""
+    c2: float = 0.0
+    """Platt: logit offset per squared radian of the tilt (0: a linear view term, or none)."""
     xs: list[float] = field(default_factory=list)
     ys: list[float] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
@@ -57,7 +63,7 @@ class QualityCalibration:
 
     @property
     def has_view_term(self) -> bool:
-        return self.method == "platt" and self.c != 0.0
+        return self.method == "platt" and (self.c != 0.0 or self.c2 != 0.0)
 
     def apply(self, logit: torch.Tensor, tilt: torch.Tensor | None = None) -> torch.Tensor:
         """Calibrated quality (same shape as ``logit``) in [0, 1]; ``tilt`` (broadcastable to
@@ -66,8 +72,8 @@ class QualityCalibration:
             z = self.a * logit + self.b
             if self.has_view_term:
                 if tilt is None:
-                    raise ValueError("calibration: this map has a view term (c != 0): pass the grasp views' tilt")
-                z = z + self.c * tilt
+                    raise ValueError("calibration: this map has a view term (c or c2 != 0): pass the grasp views' tilt")
+                z = z + self.c * tilt + self.c2 * tilt * tilt
             return torch.sigmoid(z)
         q = torch.sigmoid(logit)
         if self.method == "isotonic":
@@ -95,7 +101,7 @@ class QualityCalibration:
             return QualityCalibration()
         try:
             return QualityCalibration(method=d.get("method", "identity"), a=float(d.get("a", 1.0)), b=float(d.get("b", 0.0)),
-                                      c=float(d.get("c", 0.0)),
+                                      c=float(d.get("c", 0.0)), c2=float(d.get("c2", 0.0)),
                                       xs=[float(x) for x in d.get("xs", [])], ys=[float(y) for y in d.get("ys", [])],
                                       info=dict(d.get("info", {})))
         except (TypeError, ValueError, AttributeError) as e:
@@ -115,12 +121,16 @@ def _logit(q: NDArray) -> NDArray[np.float64]:
     return np.log(q / (1 - q))
 
 
-def fit_platt(raw_quality: NDArray, success: NDArray, tilt: NDArray | None = None, iters: int = 100) -> QualityCalibration:
-    """Platt scaling on the logit (and, given ``tilt`` radians per sample, the view term): Newton's
-    method with backtracking on the log loss."""
+def fit_platt(raw_quality: NDArray, success: NDArray, tilt: NDArray | None = None, iters: int = 100,
+              view_order: int = 1) -> QualityCalibration:
+    """Platt scaling on the logit (and, given ``tilt`` radians per sample, the view term of
+    ``view_order`` 1 (linear) or 2 (quadratic)): Newton's method with backtracking on the log loss."""
+    if view_order not in (1, 2):
+        raise ValueError(f"calibration: view_order must be 1 or 2, got {view_order!r}")
     x = _logit(raw_quality)
     y = np.asarray(success, np.float64)
-    cols = [x, np.ones_like(x)] + ([] if tilt is None else [np.asarray(tilt, np.float64)])
+    t = None if tilt is None else np.asarray(tilt, np.float64)
+    cols = [x, np.ones_like(x)] + ([] if t is None else [t, t * t][:view_order])
     X = np.stack(cols, 1)
 
     def loss(w: NDArray) -> float:
@@ -145,7 +155,8 @@ def fit_platt(raw_quality: NDArray, success: NDArray, tilt: NDArray | None = Non
         cur = min(cur, new)
         if done:
             break
-    return QualityCalibration("platt", a=float(w[0]), b=float(w[1]), c=float(w[2]) if len(w) > 2 else 0.0)
+    return QualityCalibration("platt", a=float(w[0]), b=float(w[1]), c=float(w[2]) if len(w) > 2 else 0.0,
+                              c2=float(w[3]) if len(w) > 3 else 0.0)
 
 
 def fit_isotonic(raw_quality: NDArray, success: NDArray, min_per_knot: int = 20) -> QualityCalibration:
