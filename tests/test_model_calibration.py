@@ -287,7 +287,7 @@ def test_collect_writes_every_column_resumes_and_refuses_an_old_layout(tmp_path,
     assert 1 <= len(rows) <= 3 and all(int(r["seed"]) == 500000 for r in rows)
     for r in rows:
         tilt = float(r["view_tilt_deg"])
-        assert any(abs(tilt - d) < 2.0 for d in (0.0, 15.0, 30.0)), tilt  # a ring's or the initial view's
+        assert any(abs(tilt - d) < 2.0 for d in (*cfg.polar_deg, 30.0)), tilt  # a ring's or the initial view's (30 deg)
         assert r["hand_success"] in ("0", "1", 0, 1) and r["arm_outcome"] in {o.value for o in GraspOutcome}
         assert 0.0 <= float(r["raw_quality"]) <= 1.0
     assert model.calibration.is_identity  # restored after collecting raw qualities
