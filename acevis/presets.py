@@ -34,6 +34,10 @@ class Preset:
     """Policy fields applied by ``acevis eval`` only (speed settings that change no choice)."""
 
 
+TABLE1_POLAR_DEG: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0)
+"""Candidate rings of ``--preset table1`` (degrees from straight down; 0 = the top-down view, down to
+the reference code's 60 deg); ``acevis calibrate`` draws its views from the same rings."""
+
 PRESETS: dict[str, Preset] = {
     "table1": Preset(
         name="table1",
@@ -42,7 +46,7 @@ PRESETS: dict[str, Preset] = {
                 "candidate rings 0/15/30/45/60 deg (the top-down view among them, down to the reference code's 60 deg)",
         loop={"q_max": 0.9, "q_min": 0.0},
         policy={"detector": "model", "stop_on_no_gain": True},
-        candidate_views={"polar_deg": (0.0, 15.0, 30.0, 45.0, 60.0)},
+        candidate_views={"polar_deg": TABLE1_POLAR_DEG},
         batch_only={"imagine_depth": False},
     ),
 }

@@ -36,6 +36,7 @@ from acevis.core.model.calibration import (
     fit_platt,
     log_loss,
 )
+from acevis.presets import TABLE1_POLAR_DEG
 
 FIELDS = ("seed", "set", "n_views", "view_tilt_deg", "raw_quality", "hand_success", "hand_reason", "arm_success",
           "arm_outcome")
@@ -53,7 +54,7 @@ class CalibrateConfig:
     """Observation sets per scene (each gives one executed grasp)."""
     max_views: int = 3
     """Most views fused in one set (the initial view first, then random candidate views)."""
-    polar_deg: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0)
+    polar_deg: tuple[float, ...] = TABLE1_POLAR_DEG
     """Rings of the candidate views (degrees from straight down; 0 = the top-down view): the last
     view of a multi-view set, whose direction the grasps approach along, comes from a ring drawn
     uniformly, so every approach the policies use is represented (the rings of ``--preset table1``)."""
