@@ -313,3 +313,20 @@ def test_a_resumed_run_that_reached_max_steps_trains_no_further(tmp_path):
     assert tr.step == 3
     tr.run()
     assert tr.step == 3 and {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()} == before
+
+
+def test_the_datagen_bench_steady_rate_leaves_each_workers_first_shard_out():
+    from acevis.bench.datagen import steady_labels_per_s
+
+    shards = [  # worker 1: a slow first shard (shader compile), then 2 at 100 labels / 2 s; worker 2: 1 then 1
+        {"shard": 0, "pid": 1, "labels": 100, "seconds": 12.0},
+        {"shard": 2, "pid": 1, "labels": 100, "seconds": 2.0},
+        {"shard": 3, "pid": 1, "labels": 100, "seconds": 2.0},
+        {"shard": 1, "pid": 2, "labels": 100, "seconds": 11.0},
+        {"shard": 4, "pid": 2, "labels": 200, "seconds": 6.0},
+    ]
+    rate, n = steady_labels_per_s(shards, workers=2)
+    assert n == 3
+    assert abs(rate - 400 / 10.0 * 2) < 1e-9  # (100 + 100 + 200) labels over 2 + 2 + 6 s, times 2 workers
+    only_first, n1 = steady_labels_per_s([{"shard": 0, "pid": 7, "labels": 50, "seconds": 5.0}], workers=1)
+    assert (only_first, n1) == (10.0, 1)  # a worker with one shard: that shard counts
