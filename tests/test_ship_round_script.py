@@ -32,7 +32,9 @@ def _run(tmp: Path, **extra: str) -> subprocess.CompletedProcess[str]:
 def test_ship_round_evaluates_table1_with_the_rounds_calibrated_checkpoints(tmp_path):
     ck = tmp_path / "ck"
     ck.mkdir()
-    shutil.copy(ROUNDS / "ledger.jsonl", ck)
+    lines = [line for line in (ROUNDS / "ledger.jsonl").read_text().splitlines()
+             if line.strip() and json.loads(line)["round"] <= 1]  # the ledger as it stood after round 1
+    (ck / "ledger.jsonl").write_text("\n".join(lines) + "\n")
     for v in VARIANTS[:2]:
         shutil.copy(ROUNDS / f"{v}_r1.pt", ck)
     missing = _run(tmp_path, ROUND="1")
