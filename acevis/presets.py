@@ -32,11 +32,17 @@ class Preset:
     it get them (fixed-traj keeps its own circle)."""
     batch_only: dict[str, Any] = field(default_factory=dict)
     """Policy fields applied by ``acevis eval`` only (speed settings that change no choice)."""
+    policies: tuple[str, ...] = ()
+    """What ``acevis eval --preset NAME`` evaluates when ``--policies`` is not given (table order)."""
 
 
 TABLE1_POLAR_DEG: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0)
 """Candidate rings of ``--preset table1`` (degrees from straight down; 0 = the top-down view, down to
 the reference code's 60 deg); ``acevis calibrate`` draws its views from the same rings."""
+
+TABLE1_POLICIES: tuple[str, ...] = ("initial-view", "top-view", "fixed-traj", "breyer-ig", "ace-nbv-no-geo-ray",
+                                     "ace-nbv-no-nvs", "ace-nbv", "giga-nbv")
+"""The rows of our Table 1, in the paper's order (giga-nbv last: the paper ran it on the real robot only)."""
 
 PRESETS: dict[str, Preset] = {
     "table1": Preset(
@@ -48,6 +54,7 @@ PRESETS: dict[str, Preset] = {
         policy={"detector": "model", "stop_on_no_gain": True},
         candidate_views={"polar_deg": TABLE1_POLAR_DEG},
         batch_only={"imagine_depth": False},
+        policies=TABLE1_POLICIES,
     ),
 }
 

@@ -38,7 +38,6 @@ EVAL_ARGS=${EVAL_ARGS:-}
 ACEVIS=${ACEVIS:-.venv/bin/acevis}
 WEIGHTS=acevis/core/model/weights
 VARIANTS=(full no-geo-ray no-nvs)
-POLICIES=initial-view,top-view,fixed-traj,breyer-ig,ace-nbv-no-geo-ray,ace-nbv-no-nvs,ace-nbv,giga-nbv
 
 # child processes die with this script (Ctrl-C, kill, a failed stage): every stage runs in the
 # background and is waited for, so a signal reaches the trap at once
@@ -84,9 +83,9 @@ for v in "${VARIANTS[@]}"; do
         --out "$OUT/calib_$v" --write "$OUT/$v.pt" --quiet
 done
 
-say "4/4 eval: $POLICIES, $EPISODES scenes each (--preset table1 $EVAL_ARGS)"
+say "4/4 eval: the 8 policies of --preset table1, $EPISODES scenes each (--preset table1 $EVAL_ARGS)"
 # shellcheck disable=SC2086
-run "$ACEVIS" eval --preset table1 --policies "$POLICIES" --episodes "$EPISODES" --workers "$JOBS" --out "$OUT/table1" \
+run "$ACEVIS" eval --preset table1 --episodes "$EPISODES" --workers "$JOBS" --out "$OUT/table1" \
     --policy-arg checkpoint="$OUT/full.pt" \
     --policy-arg ace-nbv-no-geo-ray.checkpoint="$OUT/no-geo-ray.pt" --policy-arg ace-nbv-no-nvs.checkpoint="$OUT/no-nvs.pt" \
     $EVAL_ARGS

@@ -60,7 +60,7 @@ CK=(--policy-arg "checkpoint=$CKPTS/ace_nbv_r${ROUND}_calibrated.pt"
     --policy-arg "ace-nbv-no-geo-ray.checkpoint=$CKPTS/ace_nbv_no_geo_ray_r${ROUND}_calibrated.pt")
 say "round $ROUND: Table 1, 8 policies x $EPISODES scenes"
 "$ACEVIS" eval --preset table1 --episodes "$EPISODES" --workers "$JOBS" --out "$OUT/table1-r$ROUND" --quiet \
-    --policies initial-view,top-view,fixed-traj,breyer-ig,ace-nbv-no-geo-ray,ace-nbv-no-nvs,ace-nbv,giga-nbv "${CK[@]}" &
+    "${CK[@]}" &   # no --policies: the preset's 8 rows
 wait $!
 if [ "$CONFIRM" -gt 0 ]; then
     say "round $ROUND: ace-nbv vs top-view on $CONFIRM more scenes from seed $CONFIRM_SEED"

@@ -123,3 +123,19 @@ def test_eval_prints_the_note_once_and_not_with_the_preset(tmp_path, capsys):
     assert err.count("--preset table1 is the loop measured") == 1
     assert main([*base, "--preset", "table1", "--out", str(tmp_path / "b")]) == 0
     assert "--preset table1 is the loop measured" not in capsys.readouterr().err
+
+
+def test_eval_preset_without_policies_runs_the_tables_eight_rows(tmp_path):
+    """`acevis eval --preset table1` alone is Table 1: its 8 policies, in the table's order."""
+    out = tmp_path / "t1"
+    assert main(["eval", "--preset", "table1", "--episodes", "1", "--max-new", "0", "--workers", "0",
+                 "--out", str(out), "--quiet"]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["policies"] == TABLE1
+    assert list(PRESETS["table1"].policies) == TABLE1
+
+
+def test_eval_without_policies_or_preset_is_refused_in_one_line(capsys):
+    assert main(["eval", "--episodes", "1"]) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--policies is required" in err

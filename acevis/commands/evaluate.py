@@ -14,6 +14,7 @@ examples:
   acevis eval --policies breyer-ig --episodes 50 --out out/ray --ray auto
   acevis eval --policies top-view,breyer-ig --policy-arg detector=model --episodes 20 --out out/m
   acevis eval --preset table1 --policies top-view,ace-nbv --episodes 400 --out out/t1   (our Table 1 setting)
+  acevis eval --preset table1 --episodes 400 --out out/t1        (all 8 rows of our Table 1)
   acevis eval --table-only out/eval
 """
 
@@ -36,7 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from acevis.sources import describe_sources
 
     p.add_argument("--policies", default=None, metavar="A,B,...",
-                   help="comma-separated policy names (see `acevis policies`)")
+                   help="comma-separated policy names (see `acevis policies`); with --preset table1 and no "
+                        "--policies: the 8 rows of Table 1")
     p.add_argument("--episodes", type=_positive_int, default=100, metavar="N",
                    help="episodes (seeded scenes) per policy (default 100; the paper used 400)")
     p.add_argument("--out", default="out/eval", metavar="DIR", help="output folder (default out/eval)")
@@ -137,6 +139,10 @@ def main(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"{rep.n_rows} episodes -> {rep.table_md}, {rep.table_csv}, " + ", ".join(map(str, rep.plots)))
         return 0
+    if not args.policies and args.preset:
+        from acevis.presets import get_preset
+
+        args.policies = ",".join(get_preset(args.preset).policies)
     if not args.policies:
         return _err("--policies is required (e.g. --policies top-view,breyer-ig), or use --table-only DIR")
 
