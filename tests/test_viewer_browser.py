@@ -33,7 +33,7 @@ from browser import (
     wait_until,
 )
 
-from acevis.viewer.headless import click
+from acevis.viewer.headless import click, open_tab
 from acevis.viewer.shapes import viser_to_pose
 
 pytestmark = [
@@ -141,7 +141,7 @@ def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
         for label in ("depth colours", "quality colours", "candidate score"):
             shown(page, label, exact=True).wait_for(timeout=20000)
         shown(page, re.compile(r"m \(both depth images")).wait_for(timeout=20000)
-        click(page.get_by_role("tab", name="Layers"))
+        open_tab(page, "Layers")
         for label in ("grasp colours", "voxel colours"):
             shown(page, label, exact=True).wait_for(timeout=20000)
 
@@ -151,7 +151,7 @@ def test_imagine_answers_and_the_result_is_cleared_on_the_next_step(app):
     app.imagine.last_query = None
     with chromium_page(app.url) as page:
         assert app.wait_for_client(30)
-        click(page.get_by_role("tab", name="Imagine"))
+        open_tab(page, "Imagine")
         button = page.get_by_role("button", name="imagine", exact=True)
         button.wait_for(timeout=15000)
         click(button)
@@ -183,7 +183,7 @@ def test_the_browser_camera_query_draws_nothing_at_the_eye(app):
         c = app.episode.start.setup.target_bbox.center
         client.camera.position = tuple(c + np.array([-0.05, -0.25, 0.2]))
         client.camera.look_at = tuple(c)
-        click(page.get_by_role("tab", name="Imagine"))
+        open_tab(page, "Imagine")
         click(page.get_by_role("button", name="use my browser camera"))
         assert wait_until(lambda: app.imagine.query_from == "browser", 30)
         T_eye = viser_to_pose(client.camera.wxyz, client.camera.position)
@@ -203,7 +203,7 @@ def test_score_all_shows_a_readable_table_and_recolours_the_frustums(app):
     before = tuple(app.server.scene.get_handle_by_name("/candidates/view_03").color)
     with chromium_page(app.url, width=1400, height=900) as page:
         assert app.wait_for_client(30)
-        click(page.get_by_role("tab", name="Imagine"))
+        open_tab(page, "Imagine")
         click(page.get_by_role("button", name="score all candidates"))
         page.locator("table th", has_text="re-scored").first.wait_for(timeout=120000)
         heads = page.locator("table th")
@@ -227,7 +227,7 @@ def test_the_plot_tab_has_one_axis_charts_and_marks_the_step(app):
     app.set_step(1)
     with chromium_page(app.url) as page:
         assert app.wait_for_client(30)
-        click(page.get_by_role("tab", name="Plot"))
+        open_tab(page, "Plot")
         for title in ("quality over the episode", "candidate scores (reachable views)", "time per stage (ms)",
                       "grasps per step"):
             shown(page, title, exact=True).wait_for(timeout=30000)

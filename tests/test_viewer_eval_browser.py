@@ -20,7 +20,7 @@ from test_eval_fixtures import SeededSource, policy_factory
 from acevis.core.loop import LoopConfig
 from acevis.eval.runner import evaluate
 from acevis.eval.spec import EvalConfig
-from acevis.viewer.headless import click, text_box
+from acevis.viewer.headless import click, open_tab, text_box
 
 pytestmark = [
     pytest.mark.browser,
@@ -80,7 +80,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             click(page.get_by_role("button", name="compare side by side"))
             assert wait_until(lambda: app.compare.active, 300), panel.last_action  # may re-run `other` first
             assert app.compare.episode.start.policy == other.policy and other.recording is not None
-            click(page.get_by_role("tab", name="Compare"))
+            open_tab(page, "Compare")
             shown(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}")).wait_for(timeout=60000)
             main = page.get_by_role("slider").first
             main.focus()
@@ -91,7 +91,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
 
             fresh = next((r for r in folder.rows if r.recording is None), None)  # an unrecorded row: re-run
             if fresh is not None:
-                click(page.get_by_role("tab", name="Evaluation"))
+                open_tab(page, "Evaluation")
                 box.fill(f"{fresh.policy} {fresh.seed}")
                 box.press("Enter")
                 shown(page, "1 of 8 episodes match").wait_for(timeout=60000)

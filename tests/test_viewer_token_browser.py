@@ -7,6 +7,8 @@ from __future__ import annotations
 import pytest
 from browser import chromium_available, chromium_page, free_port, viewer_episode, wait_until
 
+from acevis.viewer.headless import open_tab
+
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not chromium_available(), reason="needs /usr/bin/chromium and playwright (make setup-browser)"),
@@ -37,7 +39,7 @@ def test_without_the_token_nothing_is_served_and_with_it_imagine_works():
             page.get_by_text("test episode").first.wait_for()
             page.reload()  # the cookie set by the first load lets the page's own requests in
             assert wait_until(lambda: len(app.server.get_clients()) >= 1, 60)
-            page.get_by_role("tab", name="Imagine").click()
+            open_tab(page, "Imagine")
             button = page.get_by_role("button", name="imagine", exact=True)
             button.wait_for()
             button.click()

@@ -86,8 +86,8 @@ def imagine_in_browser(app: Any, which: str, reps: int) -> list[BenchResult]:
         BrowserUnavailable,
         check_browser,
         chromium_page,
-        click,
         dismiss_notifications,
+        open_tab,
     )
 
     try:
@@ -101,7 +101,7 @@ def imagine_in_browser(app: Any, which: str, reps: int) -> list[BenchResult]:
         app.wait_for_client(60)
         page.get_by_text(ep.label).first.wait_for(timeout=120000)
         dismiss_notifications(page)
-        click(page.get_by_role("tab", name="Imagine"))
+        open_tab(page, "Imagine")
         button = page.get_by_role("button", name="imagine", exact=True)
         button.wait_for(timeout=120000)
         page.wait_for_timeout(2000)

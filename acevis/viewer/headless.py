@@ -78,6 +78,22 @@ def click(locator: Any, timeout: float = 60.0) -> None:
     locator.click(force=True, timeout=timeout * 1000)
 
 
+def open_tab(page: Any, name: str, timeout: float = 120.0) -> None:
+    """Click the panel tab ``name`` until the page shows it selected (``aria-selected``).
+
+    A forced click (see :func:`click`) on a busy page can land while React re-renders the panel,
+    or under a notification, and be lost; a user would click again, and so does this. Raises
+    ``TimeoutError`` naming the tab when it never becomes selected."""
+    tab = page.get_by_role("tab", name=name).first
+    t_end = time.monotonic() + timeout
+    while True:
+        click(tab, timeout=max(1.0, t_end - time.monotonic()))
+        if wait_until(lambda: tab.get_attribute("aria-selected") == "true", min(10.0, max(0.0, t_end - time.monotonic()))):
+            return
+        if time.monotonic() >= t_end:
+            raise TimeoutError(f"the {name!r} tab did not open within {timeout:.0f} s")
+
+
 def text_box(page: Any) -> Any:
     """The first visible text box of the app's own panels (the Evaluation tab's filter there).
     viser's connection box (its value is the ``ws://`` server address) is a text input too and is

@@ -54,7 +54,14 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
     """Drive ``app`` (a :class:`~acevis.viewer.app.ViewerApp` with an episode, and an evaluation
     when ``viewer_eval.png`` is wanted) through the README views and write them under ``out``;
     returns the files written."""
-    from acevis.viewer.headless import chromium_page, click, dismiss_notifications, text_box, wait_until
+    from acevis.viewer.headless import (
+        chromium_page,
+        click,
+        dismiss_notifications,
+        open_tab,
+        text_box,
+        wait_until,
+    )
 
     ep = app.episode
     if ep is None or not ep.steps:
@@ -79,10 +86,10 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
         rec = app.record
         if rec.chosen is not None:
             app.select_candidate(rec.chosen)
-        click(page.get_by_role("tab", name="Views"))
+        open_tab(page, "Views")
         shot("viewer_replay.png")
 
-        click(page.get_by_role("tab", name="Imagine"))
+        open_tab(page, "Imagine")
         if rec.candidates:
             # query a view the policy did not choose, to show that any view can be asked about
             k = int(np.argsort([cv.score for cv in rec.candidates])[len(rec.candidates) // 2])
@@ -100,11 +107,11 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
             shot("viewer_rescore.png")
 
         app.set_step(ep.n_steps - 1)
-        click(page.get_by_role("tab", name="Plot"))
+        open_tab(page, "Plot")
         shot("viewer_episode.png")
 
         if app.evaluation is not None:
-            click(page.get_by_role("tab", name="Evaluation"))
+            open_tab(page, "Evaluation")
             box = text_box(page)
             box.fill("ace-nbv failures")
             box.press("Enter")
