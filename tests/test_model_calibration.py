@@ -7,15 +7,8 @@ import pytest
 import torch
 
 from acevis.core.model import ACENBVModel
-from acevis.core.model.calibration import (
-    QualityCalibration,
-    ece_interval,
-    ece_noise_floor,
-    ece_weighted,
-    expected_calibration_error,
-    fit_isotonic,
-    fit_platt,
-)
+from acevis.core.model.calibration import QualityCalibration, fit_isotonic, fit_platt
+from acevis.core.reliability import ece_interval, ece_noise_floor, ece_weighted, expected_calibration_error
 
 
 def _overconfident(n=4000, seed=0):

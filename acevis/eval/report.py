@@ -2,7 +2,9 @@
 
 Plots (matplotlib, Agg backend, PNG): ``rates.png`` (SR/FR/AR per policy with Wilson
 intervals), ``views.png`` (distribution of the number of views), ``k_views.png`` (k-views SR
-and success within k views for k = 1..T_max). See :mod:`acevis.eval.metrics` for definitions.
+and success within k views for k = 1..T_max), ``calibration.png`` (predicted quality of the
+executed grasps against their outcomes, :mod:`acevis.eval.loop_calibration`). See
+:mod:`acevis.eval.metrics` for definitions.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from acevis.eval.comparisons import failure_table, paired_table
+from acevis.eval.loop_calibration import calibration_table, loop_calibration, plot_loop_reliability
 from acevis.eval.metrics import Interval, PolicySummary, summarize
 from acevis.eval.store import read_rows
 
@@ -197,6 +200,7 @@ def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots:
         order = order if order is not None else saved.get("policies")
         single_view = saved.get("single_view_policies")
     summaries = summarize(rows, t_max, order, single_view)
+    cals = loop_calibration(rows, [s.policy for s in summaries])
     md = out_dir / "table.md"
     md.write_text(
         f"# Evaluation results ({len(rows)} episodes)\n\n"
@@ -209,14 +213,21 @@ def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots:
         + failure_table(rows, [s.policy for s in summaries])
         + (f"\n## {reference} against each policy, paired on the same seeds (exact McNemar test)\n\n"
            + paired if (paired := paired_table(rows, reference, [s.policy for s in summaries])) else "")
+        + ("\n## Calibration in the loop: predicted quality of the executed grasp against its outcome\n\n"
+           "ECE over 10 bins with a 95 % bootstrap interval over seeds; the noise floor is the ECE a perfectly "
+           "calibrated predictor would reach by chance on these qualities (95th percentile); see "
+           "acevis/eval/loop_calibration.py.\n\n" + calibration_table(cals) if cals else "")
     )
     tc = out_dir / "table.csv"
     write_table_csv(summaries, tc)
     written: list[Path] = []
     if plots and summaries:
-        for name, fn in (("rates.png", lambda p: plot_rates(summaries, p)),
-                         ("views.png", lambda p: plot_views(summaries, t_max, p)),
-                         ("k_views.png", lambda p: plot_k_views(summaries, p))):
+        plotters = [("rates.png", lambda p: plot_rates(summaries, p)),
+                    ("views.png", lambda p: plot_views(summaries, t_max, p)),
+                    ("k_views.png", lambda p: plot_k_views(summaries, p))]
+        if cals:
+            plotters.append(("calibration.png", lambda p: plot_loop_reliability(cals, p)))
+        for name, fn in plotters:
             plot_path = out_dir / name
             fn(plot_path)
             written.append(plot_path)

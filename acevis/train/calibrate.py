@@ -27,15 +27,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from acevis.core.model.calibration import (
-    QualityCalibration,
-    ece_interval,
-    ece_noise_floor,
-    expected_calibration_error,
-    fit_isotonic,
-    fit_platt,
-    log_loss,
-)
+from acevis.core.model.calibration import QualityCalibration, fit_isotonic, fit_platt
+from acevis.core.reliability import ece_interval, ece_noise_floor, expected_calibration_error, log_loss
 from acevis.presets import TABLE1_POLAR_DEG
 
 FIELDS = ("seed", "set", "n_views", "view_tilt_deg", "raw_quality", "hand_success", "hand_reason", "arm_success",
