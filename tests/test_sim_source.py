@@ -102,6 +102,29 @@ def test_resolve_views_reports_reachability_without_moving(source):
         source.observe(far[0])
 
 
+def test_a_view_resolved_as_reachable_is_reached_with_the_joints_found(source, monkeypatch):
+    """Breyer's planner on Table-1 scene 1000236 chose a view resolve_views reported reachable whose
+    forward-kinematics pose, solved again, missed the IK tolerance: the episode raised. The source
+    now moves to a resolved pose with the joints it found, exactly, without solving again."""
+    setup = source.reset(3)
+    res = source.resolve_views(breyer_candidate_views(setup.target_bbox))
+    k = int(np.argmax(res.reachable))
+    robot = source.world.robot
+    unsolvable = robot.solve_camera(look_at([1.6, 0.0, 0.4], [1.9, 0.0, 0.0])[None], 1)
+    monkeypatch.setattr(robot, "solve_camera", lambda T, n_rolls=8: unsolvable)  # IK now fails everywhere
+    obs = source.observe(res.T_world_cam[k])
+    dp, da = pose_error(obs.T_world_cam, res.T_world_cam[k])
+    assert dp < 1e-9 and da < 1e-9
+    nudged = res.T_world_cam[k].copy()
+    nudged[2, 3] += 1e-4  # not a resolved pose: solved afresh (and here refused)
+    with pytest.raises(UnreachableViewError):
+        source.observe(nudged)
+    source.reset(3)  # a new episode forgets the last one's resolved views
+    monkeypatch.setattr(source.world.robot, "solve_camera", lambda T, n_rolls=8: unsolvable)
+    with pytest.raises(UnreachableViewError):
+        source.observe(res.T_world_cam[k])
+
+
 def test_ik_reaches_a_reachable_hand_pose_within_a_millimetre(source):
     robot = source.world.robot
     R = rotation_from_view_angle(np.array([0.1, -0.2, -1.0]), 0.4)

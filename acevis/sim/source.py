@@ -73,6 +73,8 @@ class SimSource:
         self.clock = 0.0
         """Episode time (s): settling, then a nominal arm motion per view, then the grasp's physics."""
         self._last_cam = self.T_world_cam0
+        self._resolved: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+        """(T_world_cam (4, 4), joints (7,)) of each reachable pose of the last :meth:`resolve_views`."""
 
     # ------------------------------------------------------------------ episodes
     def _choose_target(self) -> TargetChoice | None:
@@ -118,6 +120,7 @@ class SimSource:
         self._executed = False
         self.clock = w.sim_time
         self._last_cam = w.robot.fk_camera(w.robot.qpos())
+        self._resolved = []
         target = w.object(choice.name)
         self.setup = EpisodeSetup(
             target_bbox=target.bbox(),
@@ -151,20 +154,27 @@ class SimSource:
         axis possibly changed) and whether it can at all. Nothing moves."""
         T = np.asarray(T_world_cam, dtype=np.float64).reshape(-1, 4, 4)
         sol = self.world.robot.solve_camera(T, self.config.ik_rolls)
+        # a pose reported reachable is reached with these joints: solving its (1 mm / 0.5 deg off)
+        # forward kinematics again can fall just outside the IK tolerance or the table clearance
+        self._resolved = [(sol.T_world_cam[k].copy(), sol.q[k].copy()) for k in np.flatnonzero(sol.ok)]
         return ResolvedViews(sol.T_world_cam, sol.ok)
 
     def move_camera(self, T_world_cam: NDArray[np.float64]) -> NDArray[np.float64]:
         """Put the arm where the wrist camera is at ``T_world_cam`` (4, 4) (any roll); returns the
-        pose reached. Raises :class:`UnreachableViewError`."""
+        pose reached. A pose the last :meth:`resolve_views` returned as reachable is reached with the
+        joints it found. Raises :class:`UnreachableViewError`."""
         T = np.asarray(T_world_cam, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"observe: T_world_cam must be a finite (4, 4) pose, got shape {T.shape}")
-        sol = self.world.robot.solve_camera(T, self.config.ik_rolls)
-        if not sol.ok[0]:
-            raise UnreachableViewError(f"the Panda cannot reach this view ({describe_pose(T)}) with any of "
-                                       f"{self.config.ik_rolls} rolls about the optical axis")
-        self.world.robot.set_qpos(sol.q[0])
-        return self.world.robot.fk_camera(sol.q[0])
+        q = next((q for T_res, q in self._resolved if np.allclose(T_res, T, rtol=0.0, atol=1e-9)), None)
+        if q is None:
+            sol = self.world.robot.solve_camera(T, self.config.ik_rolls)
+            if not sol.ok[0]:
+                raise UnreachableViewError(f"the Panda cannot reach this view ({describe_pose(T)}) with any of "
+                                           f"{self.config.ik_rolls} rolls about the optical axis")
+            q = sol.q[0]
+        self.world.robot.set_qpos(q)
+        return self.world.robot.fk_camera(q)
 
     def observe(self, T_world_cam: NDArray[np.float64]) -> Observation:
         """Move the arm so the wrist camera is at ``T_world_cam`` and take a depth image (noisy
