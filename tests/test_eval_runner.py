@@ -83,6 +83,9 @@ def test_resume_runs_only_the_missing_episodes(tmp_path):
     assert len(more.new_rows) == 2 + 5
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["episodes"] == 5 and len(saved["runs"]) == 4 and "top-view" in saved["identity"]["policies"]
+    # a run of some of the policies (a retry, a top-up) keeps the table's order of policies
+    run(cfg(policies=("fixed-traj",), episodes=5), tmp_path)
+    assert json.loads((tmp_path / "config.json").read_text())["policies"] == ["initial-view", "fixed-traj", "top-view"]
 
 
 def test_resume_refuses_a_different_configuration(tmp_path):

@@ -287,8 +287,8 @@ def evaluate(
     merged = cfg.to_dict()
     runs: list[dict[str, Any]] = []
     if existing_cfg is not None:
-        old_pols = [p for p in existing_cfg.get("policies", []) if p not in cfg.policies]
-        merged["policies"] = old_pols + list(cfg.policies) if rows else list(cfg.policies)
+        old_pols = list(existing_cfg.get("policies", []))  # the table keeps its order; new policies go last
+        merged["policies"] = old_pols + [p for p in cfg.policies if p not in old_pols] if rows else list(cfg.policies)
         merged["episodes"] = max(cfg.episodes, int(existing_cfg.get("episodes", 0))) if rows else cfg.episodes
         if rows:
             for p, v in existing_cfg.get("identity", {}).get("policies", {}).items():
