@@ -3,8 +3,9 @@
 Episode i of every policy uses seed SEED_BASE + i. Episodes run in worker processes (one SAPIEN
 scene each, kept for many episodes) or on a Ray cluster (--ray). Each finished episode is
 appended at once to OUT/episodes.csv; rerunning the same command after a kill runs only the
-missing episodes (and refuses if OUT came from different options). At the end OUT/table.md,
-OUT/table.csv and plots (rates.png, views.png, k_views.png) are written; the resolved
+missing episodes (and refuses if OUT came from different options). At the end OUT/table.md
+(Table 1, k-views SR, why episodes failed, paired tests, calibration of the executed grasps),
+OUT/table.csv and plots (rates.png, views.png, k_views.png, calibration.png) are written; the resolved
 configuration is in OUT/config.json. Policy parameters: `acevis policies`, set with
 --policy-arg [POLICY.]KEY=VALUE. Metric definitions: acevis/eval/metrics.py.
 
