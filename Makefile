@@ -33,6 +33,7 @@ check-libs: setup
 
 lint:
 	.venv/bin/ruff check acevis tests scripts recordings
+	.venv/bin/mypy acevis
 
 clean:
 	rm -rf out .pytest_cache

@@ -247,7 +247,7 @@ def add_config_arguments(parser: argparse.ArgumentParser | Any, cls: type, prefi
                                help=f"{help_} (default: {default})")
         elif origin is tuple:
             group.add_argument(opt, dest=dest, default=default, type=text_parser(typ),
-                               metavar="A,B,...", help=f"{help_} (default: {','.join(map(str, default))})")
+                               metavar="A,B,...", help=f"{help_} (default: {','.join(map(str, default or ()))})")
         elif typ in (int, float, str):
             group.add_argument(opt, dest=dest, type=text_parser(typ), default=default,
                                help=f"{help_} (default: {default})")

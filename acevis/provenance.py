@@ -45,6 +45,7 @@ def provenance() -> dict[str, object]:
     (``fp32``/``bf16``: :mod:`acevis.core.model.precision`)."""
     from acevis.core.model.precision import resolve_precision
 
+    precision: str
     try:
         precision = resolve_precision()
     except ValueError as e:

@@ -16,7 +16,10 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from acevis.eval.spec import LogFormat, LogMode
 
 from acevis.bench import BenchOptions, BenchResult
 
@@ -53,8 +56,8 @@ def _steady_cpu(rows: list[dict[str, Any]]) -> float:
     return sum(rest) / len(rest) if rest else float("nan")
 
 
-def _run(policies: list[str], episodes: int, workers: int, log: str, seed_base: int, out: Path,
-         device: str, log_format: str = "both") -> tuple[float, float, list[dict[str, Any]]]:
+def _run(policies: list[str], episodes: int, workers: int, log: LogMode, seed_base: int, out: Path,
+         device: str, log_format: LogFormat = "both") -> tuple[float, float, list[dict[str, Any]]]:
     from acevis.config import config_to_dict
     from acevis.core.loop import LoopConfig
     from acevis.eval import EvalConfig, evaluate
@@ -135,7 +138,8 @@ def run(opts: BenchOptions) -> list[BenchResult]:
         ]
         # logging: the same episodes with and without recordings, 2 workers as an evaluation runs
         cpu_none = _steady_cpu(rows_none)
-        for fmt in ("both", "mcap"):
+        formats: tuple[LogFormat, ...] = ("both", "mcap")
+        for fmt in formats:
             wa, sa, rows = _run(policies, episodes, 2, "all", 200_000, root / f"all-{fmt}", opts.device, fmt)
             files = [f for f in (root / f"all-{fmt}" / "episodes").rglob("*") if f.is_file()]
             cpu_all = _steady_cpu(rows)

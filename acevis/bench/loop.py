@@ -23,7 +23,9 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     out.append(BenchResult("loop", "source start-up (SAPIEN world, first render)", time.perf_counter() - t0, "s"))
     try:
         for name in policies:
-            walls, views, stages = [], [], {}
+            walls: list[float] = []
+            views: list[int] = []
+            stages: dict[str, list[float]] = {}
             for seed in seeds:
                 policy = make_policy(name)
                 t = time.perf_counter()

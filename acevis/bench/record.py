@@ -15,6 +15,7 @@ import dataclasses
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ from acevis.bench import BenchOptions, BenchResult
 from acevis.core.analytic import render_spheres
 from acevis.core.geometry import Bbox, CameraIntrinsics, look_at
 from acevis.core.grasp import Grasp, GraspSet, rotation_from_view_angle
-from acevis.core.protocols import ExecutionResult, ResolvedViews
+from acevis.core.protocols import ExecutionResult, ResolvedViews, Sink
 from acevis.core.records import EpisodeSetup, GraspOutcome, Observation, StepRecord
 
 AREA = "record"
@@ -119,9 +120,11 @@ def run(opts: BenchOptions) -> list[BenchResult]:
 
     # 2. each sink on the loop's thread (unthreaded): ms per step, bytes per step, MB/s
     with tempfile.TemporaryDirectory() as tmp:
-        for label, make in (("mcap", lambda d: [McapSink(Path(d) / "episode.mcap")]),
-                            ("rerun", lambda d: [RerunSink(Path(d) / "episode.rrd")]),
-                            ("both", lambda d: [RerunSink(Path(d) / "episode.rrd"), McapSink(Path(d) / "episode.mcap")])):
+        makers: tuple[tuple[str, Callable[[Path], list[Sink]]], ...] = (
+            ("mcap", lambda d: [McapSink(d / "episode.mcap")]),
+            ("rerun", lambda d: [RerunSink(d / "episode.rrd")]),
+            ("both", lambda d: [RerunSink(d / "episode.rrd"), McapSink(d / "episode.mcap")]))
+        for label, make in makers:
             d = Path(tmp) / label
             sinks = make(d)
             for s in sinks:
@@ -156,17 +159,17 @@ def run(opts: BenchOptions) -> list[BenchResult]:
             out.append(BenchResult(AREA, f"{label}: end() + close()", close_ms, "ms"))
 
         # 3. both sinks on their threads (make_sinks): cost seen by the loop, and the drain at close
-        sinks = make_sinks(Path(tmp) / "threaded")
-        sinks.start(start)
+        threaded = make_sinks(Path(tmp) / "threaded")
+        threaded.start(start)
         times = []
         t_all = time.perf_counter()
         for r in records:
             t = time.perf_counter()
-            sinks.step(r)
+            threaded.step(r)
             times.append(time.perf_counter() - t)
-        sinks.end(end)
+        threaded.end(end)
         t = time.perf_counter()
-        sinks.close()
+        threaded.close()
         drain = time.perf_counter() - t
         ms = _median_ms(times)
         out.append(BenchResult(AREA, "both, threaded (make_sinks): step() on the loop thread", ms, "ms",

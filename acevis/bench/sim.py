@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from functools import partial
 
 import numpy as np
 
@@ -59,14 +60,14 @@ def run(opts: BenchOptions) -> list[BenchResult]:
         world.render_depth(T0, small, noise=False)
         if world.renderer_name == "vulkan":
             for intr in (big, small):
-                dt = time_call(lambda i=intr: world.render_depth(T0, i, noise=False), rep)
+                dt = time_call(partial(world.render_depth, T0, intr, noise=False), rep)
                 out.append(_ms(f"depth render vulkan {intr.width}x{intr.height}", dt, "per frame, no noise"))
             dt = time_call(lambda: world.render(T0, big, noise=False), rep)
             out.append(_ms("depth + segmentation vulkan 640x480", dt, "per frame"))
         rc = RaycastDepthRenderer()
         meshes = world.mesh_instances()
         for intr in (big, small):
-            dt = time_call(lambda i=intr: rc.render(T0, i, cfg.near, cfg.far, meshes), rep)
+            dt = time_call(partial(rc.render, T0, intr, cfg.near, cfg.far, meshes), rep)
             out.append(_ms(f"depth render raycast {intr.width}x{intr.height}", dt, "per frame, open3d"))
         clean = world.render_depth(T0, noise=False)
         dt = time_call(lambda: world.noise.apply(clean, world.noise_rng), rep)

@@ -4,6 +4,8 @@ information gain, on an analytic box-on-a-table scene (no simulator needed)."""
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
@@ -12,6 +14,16 @@ from acevis.core.geometry import Bbox, CameraIntrinsics, invert, task_frame_for_
 from acevis.core.views import breyer_candidate_views, sphere_views
 
 AREA = "tsdf"
+
+
+def _then(f: Callable[[], object], g: Callable[[], object]) -> Callable[[], None]:
+    """A call of ``f`` then ``g`` (a timed call that waits for the device)."""
+
+    def both() -> None:
+        f()
+        g()
+
+    return both
 
 
 def _box_depth(intr: CameraIntrinsics, T_world_cam: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -37,7 +49,7 @@ def _open3d_integrate(depths: np.ndarray, intr: CameraIntrinsics, poses: np.ndar
         origin=T_world_task[:3, 3].reshape(3, 1),
     )
     pinhole = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-    color = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))
+    color = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))  # type: ignore[call-overload]
     for d, T in zip(depths, poses, strict=True):
         rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
             color, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=3.0, convert_rgb_to_intensity=False)
@@ -50,7 +62,7 @@ def run(opts: BenchOptions) -> list[BenchResult]:
 
     from acevis.core.antipodal import AntipodalDetector, GeometricDetectorConfig
     from acevis.core.information_gain import information_gain
-    from acevis.core.raycast import raycast
+    from acevis.core.raycast import SampleMode, raycast
     from acevis.core.tsdf import TSDFVolume
 
     repeat = 3 if opts.quick else 15
@@ -118,12 +130,13 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     ig = information_gain(vol1, bbox, cands, small)
     t = time_call(lambda: (information_gain(vol1, bbox, cands, small), sync()), repeat)
     out.append(BenchResult(AREA, f"information gain, {len(cands)} views, {small.width}x{small.height} rays", t * 1e3,
-                           "ms", f"{int(ig.rays.sum())} rays reach the bbox; max gain {int(ig.gain.max())} voxels"))
+                           "ms", f"{int(ig.rays.sum()) if ig.rays is not None else 0} rays reach the bbox; max gain {int(ig.gain.max())} voxels"))
 
     # --- ray casting ----------------------------------------------------------------------------
-    for w, h, mode in ((40, 30, "trilinear"), (40, 30, "nearest"), (160, 120, "trilinear")):
+    cases: tuple[tuple[int, int, SampleMode], ...] = ((40, 30, "trilinear"), (40, 30, "nearest"), (160, 120, "trilinear"))
+    for w, h, mode in cases:
         intr = cam.scaled(w, h)
-        t = time_call(lambda intr=intr, mode=mode: (raycast(vol, cands, intr, mode=mode), sync()), repeat)
+        t = time_call(_then(partial(raycast, vol, cands, intr, mode=mode), sync), repeat)
         out.append(BenchResult(AREA, f"ray casting, {len(cands)} views {w}x{h}, {mode}", t * 1e3, "ms",
                                f"{len(cands) * w * h / t / 1e6:.2f} M rays/s"))
     return out

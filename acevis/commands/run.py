@@ -159,7 +159,7 @@ def main(args: argparse.Namespace) -> int:
         from acevis.presets import apply_loop, get_preset, policy_values
 
         preset = get_preset(args.preset)
-        explicit = getattr(args, "explicit_options", set())
+        explicit: set[str] = getattr(args, "explicit_options", set())
         apply_loop(preset, args, explicit)
         preset_over = {k: v for k, v in policy_values(preset, spec.config_cls).items() if k not in explicit}
     loop_cfg = config_from_args(LoopConfig, args)

@@ -14,9 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-FloatArray = NDArray[np.floating]
+FloatArray = ArrayLike
+"""Anything ``np.asarray`` turns into floats: an array, a list or tuple of numbers, a number."""
 
 
 def make_pose(rotation: FloatArray, translation: FloatArray) -> NDArray[np.float64]:

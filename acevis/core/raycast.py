@@ -254,7 +254,7 @@ def as_pose_batch(T_world_cam: NDArray[np.floating]) -> NDArray[np.float64]:
 
 @torch.no_grad()
 def raycast(
-    tsdf: TSDFVolume | TSDFSnapshot,
+    tsdf: TSDFVolume | TSDFSnapshot | GridTensors,
     T_world_cam: NDArray[np.floating],
     intrinsics: CameraIntrinsics,
     step_voxels: float = 0.5,

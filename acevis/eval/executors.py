@@ -195,7 +195,7 @@ class RayExecutor:
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.n = max(1, min(int(n) if n else cpus, cpus))
         actor_cls = ray.remote(num_cpus=1)(_RayWorker)
-        self.actors = [actor_cls.remote(spec) for _ in range(self.n)]
+        self.actors: list[Any] = [actor_cls.remote(spec) for _ in range(self.n)]
 
     def run(self, tasks: list[Task]) -> Iterator[tuple[Task, dict[str, Any]]]:
         ray = self.ray

@@ -301,4 +301,4 @@ class EpisodeWorker:
 
 
 def _grasp_key(g: Any) -> bytes:
-    return np.round(np.asarray(g.pose, dtype=np.float64), 9).tobytes() + np.float64([g.width, g.quality]).tobytes()
+    return np.round(np.asarray(g.pose, dtype=np.float64), 9).tobytes() + np.array([g.width, g.quality], dtype=np.float64).tobytes()

@@ -158,6 +158,7 @@ def _decoder_for(scan: McapScan) -> Any:
 def depth_from_raw_image(img: Any, where: str = "depth") -> NDArray[np.float32]:
     """(H, W) float32 metres from a decoded foxglove RawImage (32FC1 metres or 16UC1 millimetres)."""
     h, w, step = int(img.height), int(img.width), int(img.step)
+    dt: np.dtype[Any]
     if img.encoding == "32FC1":
         dt, bpp = np.dtype("<f4"), 4
     elif img.encoding in ("16UC1", "mono16"):

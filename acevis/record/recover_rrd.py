@@ -17,7 +17,7 @@ import subprocess
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from acevis.record.recover import RRD_MAGIC, RecoverError, Recovery, recovered_path
 
@@ -62,7 +62,7 @@ def rrd_frames(path: Path) -> RrdFrames:
     return RrdFrames(off, frames, False, what)
 
 
-def _rerun(args: list[str], stdin: object = None, timeout: float = 600.0) -> subprocess.CompletedProcess[str]:
+def _rerun(args: list[str], stdin: Any = None, timeout: float = 600.0) -> subprocess.CompletedProcess[str]:
     from acevis.record.rrd_reader import rerun_cli
 
     exe = rerun_cli()

@@ -83,9 +83,11 @@ class RrdContents:
         out: dict[int, NDArray[np.float32]] = {}
         for step, blob in e.rows.get("EncodedDepthImage:blob", []):
             raw = _decode_png16(bytes(blob))
+            assert step is not None, "a blob row without a step"
             out[step] = (raw.astype(np.float64) / meters.get(step, 1.0)).astype(np.float32)
         fmts = dict(e.rows.get("DepthImage:format", []))
         for step, buf in e.rows.get("DepthImage:buffer", []):
+            assert step is not None, "a buffer row without a step"
             f = fmts[step]
             dt = _channel_dtype(int(f["channel_datatype"]))
             a = np.frombuffer(bytes(buf), dt).reshape(int(f["height"]), int(f["width"]))
@@ -133,7 +135,7 @@ def _decode_png16(blob: bytes) -> NDArray[np.uint16]:
 
         a = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_UNCHANGED)
         if a is not None:
-            return a
+            return np.asarray(a, dtype=np.uint16)
     except ImportError:
         pass
     import io

@@ -82,7 +82,7 @@ class RaycastDepthRenderer:
         rays[:, :3] = T[:3, 3]
         # world direction = R @ (x, y, 1), written out (a BLAS matmul spins threads on a busy CPU)
         rays[:, 3:] = cam[:, 0:1] * R[:, 0] + cam[:, 1:2] * R[:, 1] + R[:, 2]
-        out = self._scene.cast_rays(self._o3d.core.Tensor(rays))
+        out = self._scene.cast_rays(self._o3d.core.Tensor(rays))  # type: ignore[call-overload]
         t = out["t_hit"].numpy().reshape(H, W)
         gid = out["geometry_ids"].numpy().reshape(H, W).astype(np.int64)
         hit = np.isfinite(t) & (t >= near) & (t <= far)

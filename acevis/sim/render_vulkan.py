@@ -59,7 +59,7 @@ class VulkanDepthRenderer:
         depth[miss] = 0.0
         if seg is not None:
             seg[miss] = 0
-        return depth, seg
+        return depth.astype(np.float32, copy=False), seg
 
     def close(self) -> None:
         for entity, _cam in self._cameras.values():

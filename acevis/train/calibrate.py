@@ -197,7 +197,7 @@ def sample_tilts(rows: list[dict[str, Any]]) -> np.ndarray | None:
     vals = [r.get("view_tilt_deg") for r in rows]
     if any(v in (None, "") for v in vals):
         return None
-    return np.radians(np.array([float(v) for v in vals]))
+    return np.radians(np.array([float(v) for v in vals if v is not None]))
 
 
 def by_view(q_raw: np.ndarray, y: np.ndarray, tilt: np.ndarray, calibrated: dict[str, np.ndarray]) -> list[dict[str, Any]]:

@@ -145,13 +145,13 @@ def fit_platt(raw_quality: NDArray, success: NDArray, tilt: NDArray | None = Non
         g = X.T @ (p - y) / len(y)
         H = (X * (p * (1 - p))[:, None]).T @ X / len(y) + 1e-9 * np.eye(X.shape[1])
         step = np.linalg.solve(H, g)
-        t = 1.0
-        while t > 1e-6:
-            new = loss(w - t * step)
+        step_size = 1.0
+        while step_size > 1e-6:
+            new = loss(w - step_size * step)
             if new <= cur:
                 break
-            t *= 0.5
-        w, done = w - t * step, cur - new < 1e-12
+            step_size *= 0.5
+        w, done = w - step_size * step, cur - new < 1e-12
         cur = min(cur, new)
         if done:
             break

@@ -144,8 +144,8 @@ def load_checkpoint(path: str | Path | None = None, verify: bool = True) -> dict
                                   f"{str(obj['state_sha256'])[:16]}...: the weights were altered or damaged")
         cfg = check_config(obj["config"], path)
         with torch.device("meta"):  # shapes only, no memory
-            want = ACENBVModel(cfg).state_dict()
-        problem = _weights_mismatch(want, obj["state_dict"])
+            expected = ACENBVModel(cfg).state_dict()
+        problem = _weights_mismatch(expected, obj["state_dict"])
         if problem:
             raise CheckpointError(f"checkpoint {path}: weights do not match its config ({problem})")
         try:
