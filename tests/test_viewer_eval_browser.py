@@ -42,6 +42,12 @@ def shown(page, text):
     return page.get_by_text(text).locator("visible=true").first
 
 
+def drawn(app) -> bool:
+    """Whether the app has drawn a step of the episode it shows (the panels then carry its label)."""
+    ep = app.episode
+    return ep is not None and app.shown is not None and app.shown[0] == ep.key
+
+
 def row_buttons(page, policy: str = ""):
     return page.get_by_role("button", name=re.compile(rf"^[▶↻] {re.escape(policy)}.* · (\d+\.\d s|–)$"))
 
@@ -73,7 +79,8 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             click(row_buttons(page, row.policy).first)
             assert wait_until(lambda: app.episode is not None and app.episode.start.setup.seed == row.seed, 120), \
                 panel.last_action
-            shown(page, re.compile(rf"{row.policy} · seed {row.seed} · {row.outcome}")).wait_for(timeout=60000)
+            assert wait_until(lambda: drawn(app), 300)  # the server drew its first step (slow on a busy machine)
+            shown(page, re.compile(rf"{row.policy} · seed {row.seed} · {row.outcome}")).wait_for()
 
             other = folder.same_seed(row)[0]
             page.get_by_role("button", name="compare side by side").wait_for(timeout=30000)
@@ -81,7 +88,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             assert wait_until(lambda: app.compare.active, 300), panel.last_action  # may re-run `other` first
             assert app.compare.episode.start.policy == other.policy and other.recording is not None
             open_tab(page, "Compare")
-            shown(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}")).wait_for(timeout=60000)
+            shown(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}")).wait_for()
             main = page.get_by_role("slider").first
             main.focus()
             main.press("End")  # the main slider in the page: the compared episode follows
@@ -99,7 +106,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
                 assert wait_until(lambda: app.episode is not None and app.episode.start.policy == fresh.policy
                                   and app.episode.start.setup.seed == fresh.seed, 300), panel.last_action
                 assert fresh.recording is not None and fresh.recording.is_file()
-                shown(page, re.compile(r"re-run reproduced the evaluation's episode")).wait_for(timeout=60000)
+                shown(page, re.compile(r"re-run reproduced the evaluation's episode")).wait_for()
     finally:
         app.close()
 
