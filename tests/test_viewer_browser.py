@@ -105,7 +105,7 @@ def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
     app.set_step(0)
     with chromium_page(app.url) as page:
         assert app.wait_for_client(30), "the browser never connected"
-        shown(page, "test episode").wait_for(timeout=15000)
+        shown(page, "test episode").wait_for()
         dismiss_notifications(page)
         app.frame(app.episode)
         shot0 = wait_for_render(page)
@@ -117,7 +117,7 @@ def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
                            fov_y=float(cam.fov), aspect=float(cam.aspect), panel=0.25)
         assert wait_until(lambda: np.allclose(cam.position, want.position, atol=1e-3), 20), (cam.position, want)
         assert app.layers.drawn["cameras"]["count"] == 1
-        shown(page, re.compile(r"step 0 of 0–2 · best quality \d\.\d{3}")).wait_for(timeout=20000)
+        shown(page, re.compile(r"step 0 of 0–2 · best quality \d\.\d{3}")).wait_for()
 
         slider = page.get_by_role("slider").first
         slider.focus()
@@ -126,7 +126,7 @@ def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
         assert app.layers.drawn["cameras"]["count"] == 3
         assert app.layers.drawn["candidates"]["count"] == 0
         assert app.server.scene.get_handle_by_name("/executed/gripper") is not None
-        shown(page, re.compile(r"step 2 of 0–2 · best quality .* max_views")).wait_for(timeout=20000)
+        shown(page, re.compile(r"step 2 of 0–2 · best quality .* max_views")).wait_for()
         assert slider_value(page) == 2  # the slider and the status line agree
         time.sleep(1.0)  # let WebGL draw the new frame
         shot2 = scene_shot(page)
@@ -139,11 +139,11 @@ def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
         assert app.layers.drawn["candidates"]["count"] == 16
         # the legends of the Views tab and the Layers tab, with units
         for label in ("depth colours", "quality colours", "candidate score"):
-            shown(page, label, exact=True).wait_for(timeout=20000)
-        shown(page, re.compile(r"m \(both depth images")).wait_for(timeout=20000)
+            shown(page, label, exact=True).wait_for()
+        shown(page, re.compile(r"m \(both depth images")).wait_for()
         open_tab(page, "Layers")
         for label in ("grasp colours", "voxel colours"):
-            shown(page, label, exact=True).wait_for(timeout=20000)
+            shown(page, label, exact=True).wait_for()
 
 
 def test_imagine_answers_and_the_result_is_cleared_on_the_next_step(app):
@@ -153,11 +153,11 @@ def test_imagine_answers_and_the_result_is_cleared_on_the_next_step(app):
         assert app.wait_for_client(30)
         open_tab(page, "Imagine")
         button = page.get_by_role("button", name="imagine", exact=True)
-        button.wait_for(timeout=15000)
+        button.wait_for()
         click(button)
         assert wait_until(lambda: app.imagine.last_query is not None, 30), "imagine never answered"
-        shown(page, re.compile(r"score 0\.\d+ \(max imagined quality\)")).wait_for(timeout=30000)
-        shown(page, "test episode · step 1").wait_for(timeout=20000)  # the result names where
+        shown(page, re.compile(r"score 0\.\d+ \(max imagined quality\)")).wait_for()
+        shown(page, "test episode · step 1").wait_for()  # the result names where
         v = app.imagine.last_query.views[0]
         assert v.quality_map is not None and np.isfinite(v.quality_map).any()
         assert 0.0 <= v.score <= 1.0 and v.best_grasp is not None
@@ -165,12 +165,12 @@ def test_imagine_answers_and_the_result_is_cleared_on_the_next_step(app):
         np.testing.assert_allclose(app.imagine.query_T, gizmo, atol=1e-6)  # scored where the gizmo is
         qimg = app.imagine.quality_img.image
         assert qimg.shape[0] >= 180 and not np.all(qimg == qimg[0, 0])
-        shown(page, re.compile(r"zoomed to the target")).wait_for(timeout=20000)
+        shown(page, re.compile(r"zoomed to the target")).wait_for()
 
         slider = page.get_by_role("slider").first
         slider.focus()
         slider.press("ArrowLeft")  # to step 0, in the page
-        shown(page, re.compile(r"the result for test episode · step 1 was cleared")).wait_for(timeout=30000)
+        shown(page, re.compile(r"the result for test episode · step 1 was cleared")).wait_for()
         assert app.server.scene.get_handle_by_name("/query/best_grasp") is None
 
 
@@ -189,7 +189,7 @@ def test_the_browser_camera_query_draws_nothing_at_the_eye(app):
         T_eye = viser_to_pose(client.camera.wxyz, client.camera.position)
         np.testing.assert_allclose(app.imagine.query_T, T_eye, atol=1e-6)
         assert app.imagine.gizmo.visible is False and app.imagine.frustum.visible is False
-        shown(page, re.compile(r"query: your browser's view")).wait_for(timeout=60000)
+        shown(page, re.compile(r"query: your browser's view")).wait_for()
         time.sleep(1.0)
         a = pixels(scene_shot(page))
         yellow = (a[..., 0] > 200) & (a[..., 1] > 180) & (a[..., 2] < 90)
@@ -230,9 +230,9 @@ def test_the_plot_tab_has_one_axis_charts_and_marks_the_step(app):
         open_tab(page, "Plot")
         for title in ("quality over the episode", "candidate scores (reachable views)", "time per stage (ms)",
                       "grasps per step"):
-            shown(page, title, exact=True).wait_for(timeout=30000)
+            shown(page, title, exact=True).wait_for()
         assert page.locator(".uplot").count() >= 4
-        shown(page, re.compile(r"step 1: best quality \d\.\d{3}, \d+ grasps")).wait_for(timeout=30000)
+        shown(page, re.compile(r"step 1: best quality \d\.\d{3}, \d+ grasps")).wait_for()
     marker = app.plot.data[-1]
     assert np.isfinite(marker[1]) and np.isnan(marker[0]) and np.isnan(marker[2])  # the shown step only
 
@@ -251,7 +251,7 @@ def test_live_mode_slider_and_step_text_agree():
             def on_step(rec):  # the loop waits here: what the page shows after each new step
                 assert live.wait_idle(30)
                 want = re.compile(rf"step {rec.step} of 0–{rec.step}")
-                shown(page, want).wait_for(timeout=60000)
+                shown(page, want).wait_for()
                 # one step: no slider (nothing to slide); then the slider shows the newest step
                 want_value = rec.step if rec.step > 0 else None
                 assert wait_until(lambda: slider_value(page) == want_value, 30), (rec.step, slider_value(page))
@@ -260,7 +260,7 @@ def test_live_mode_slider_and_step_text_agree():
             run_episode(SceneSpheres(), ImaginingTestPolicy(), 2, MultiSink([live]),
                         LoopConfig(t_max=3, q_max=1.01, q_min=0.0), on_step=on_step)
             assert live.wait_idle(30)
-            shown(page, re.compile(r"step 2 of 0–2 · best quality .* max_views")).wait_for(timeout=60000)
+            shown(page, re.compile(r"step 2 of 0–2 · best quality .* max_views")).wait_for()
             assert slider_value(page) == 2
             assert page.get_by_text(re.compile(r"live · test-imagine · seed 2")).count() >= 1
         assert [(s, v) for s, v, _ in seen] == [(0, None), (1, 1), (2, 2)], seen
@@ -301,7 +301,7 @@ def test_the_sample_recording_opens_with_no_path_given():
         url, lines = _read_url(proc, 60)
         assert url == f"http://127.0.0.1:{port}", f"no URL printed: {lines} / {proc.poll()}"
         with chromium_page(url) as page:
-            shown(page, "sim-episode · ace-nbv · seed 3").wait_for(timeout=30000)  # named by its folder
+            shown(page, "sim-episode · ace-nbv · seed 3").wait_for()  # named by its folder
             dismiss_notifications(page)
             shot = wait_for_render(page)
             assert image_stats(shot)["non_background"] > 0.02

@@ -63,19 +63,19 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
     try:
         with chromium_page(app.url, width=1400, height=900) as page:
             assert app.wait_for_client(30)
-            shown(page, "8 of 8 episodes match").wait_for(timeout=60000)
+            shown(page, "8 of 8 episodes match").wait_for()
             assert row_buttons(page).count() == 8
             box = text_box(page)  # the filter (not a number input, not viser's server address)
             box.fill("fixed-traj failures")
             box.press("Enter")
             want = [r for r in folder.rows if r.policy == "fixed-traj" and r.outcome == "failure"]
-            shown(page, f"{len(want)} of 8 episodes match").wait_for(timeout=60000)
+            shown(page, f"{len(want)} of 8 episodes match").wait_for()
             assert wait_until(lambda: row_buttons(page).count() == len(want), 30)
 
             row = next(r for r in folder.rows if r.recording is not None)  # a recorded row: replayed
             box.fill(str(row.seed))
             box.press("Enter")
-            shown(page, re.compile(r"\d of 8 episodes match")).wait_for(timeout=60000)
+            shown(page, re.compile(r"\d of 8 episodes match")).wait_for()
             click(row_buttons(page, row.policy).first)
             assert wait_until(lambda: app.episode is not None and app.episode.start.setup.seed == row.seed, 120), \
                 panel.last_action
@@ -83,7 +83,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             shown(page, re.compile(rf"{row.policy} · seed {row.seed} · {row.outcome}")).wait_for()
 
             other = folder.same_seed(row)[0]
-            page.get_by_role("button", name="compare side by side").wait_for(timeout=30000)
+            page.get_by_role("button", name="compare side by side").wait_for()
             click(page.get_by_role("button", name="compare side by side"))
             assert wait_until(lambda: app.compare.active, 300), panel.last_action  # may re-run `other` first
             assert app.compare.episode.start.policy == other.policy and other.recording is not None
@@ -101,7 +101,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
                 open_tab(page, "Evaluation")
                 box.fill(f"{fresh.policy} {fresh.seed}")
                 box.press("Enter")
-                shown(page, "1 of 8 episodes match").wait_for(timeout=60000)
+                shown(page, "1 of 8 episodes match").wait_for()
                 click(row_buttons(page, fresh.policy).first)
                 assert wait_until(lambda: app.episode is not None and app.episode.start.policy == fresh.policy
                                   and app.episode.start.setup.seed == fresh.seed, 300), panel.last_action
@@ -125,9 +125,9 @@ def test_acevis_view_on_an_eval_folder_opens_the_table(eval_dir):
                 break
         assert url is not None, proc.stderr.read() if proc.stderr else ""
         with chromium_page(url) as page:
-            shown(page, "8 of 8 episodes match").wait_for(timeout=60000)
+            shown(page, "8 of 8 episodes match").wait_for()
             assert row_buttons(page).count() == 8
-            shown(page, "pick an episode in the Evaluation tab").wait_for(timeout=30000)
+            shown(page, "pick an episode in the Evaluation tab").wait_for()
     finally:
         proc.send_signal(signal.SIGINT)
         try:
