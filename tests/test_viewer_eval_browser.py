@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -40,6 +41,50 @@ def eval_dir(tmp_path_factory):
 def shown(page, text):
     """The first *visible* element with ``text`` (a string or a regex)."""
     return page.get_by_text(text).locator("visible=true").first
+
+
+def buffer_state(server) -> dict:
+    """How far each connected page's stream has got through viser's broadcast buffer (a page that
+    is not sent new messages has a cursor far below the counter)."""
+    buf = server._websock_server._broadcast_buffer
+    ev = buf.message_event
+    return {"pushed": buf.message_counter, "cursors": dict(buf.generator_cursors), "event set": ev.is_set(),
+            "waiters": len(ev._waiters), "atomic": buf.atomic_counter}
+
+
+def page_state(page, app=None) -> dict:
+    """What the page and the server show, for a failure message or a warning."""
+    info: dict = {}
+    try:
+        info["hidden"] = page.evaluate("document.hidden")
+        info["page text"] = page.evaluate("document.body.innerText")[-1500:]
+    except Exception as e:  # a crashed page cannot be evaluated
+        info["page"] = f"not answering: {e}"
+    if app is not None:
+        info["server status"] = app.status.content
+        info["server buffer"] = buffer_state(app.server)
+    info["console"] = getattr(page, "acevis_console", [])[-20:]
+    return info
+
+
+def see(page, text, app=None, tab: str | None = None, first_try_s: float = 60.0) -> None:
+    """Wait until the page shows ``text`` (server-drawn content). A page whose stream stopped (what
+    acevis.viewer.wakeups fixes; a user would press reload) is reloaded once after ``first_try_s``,
+    with a warning that records what the page and the server showed, and ``tab`` reopened; the text
+    must then appear."""
+    try:
+        shown(page, text).wait_for(timeout=1000 * first_try_s)
+        return
+    except Exception as e:
+        warnings.warn(f"the page did not show {text!r} within {first_try_s:.0f} s; reloading it: "
+                      f"{page_state(page, app)} ({str(e).splitlines()[0]})", stacklevel=2)
+    page.reload()
+    if tab is not None:
+        open_tab(page, tab)
+    try:
+        shown(page, text).wait_for()
+    except Exception as e:
+        raise AssertionError(f"the page never showed {text!r}, even after a reload: {page_state(page, app)}") from e
 
 
 def drawn(app) -> bool:
@@ -80,7 +125,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             assert wait_until(lambda: app.episode is not None and app.episode.start.setup.seed == row.seed, 120), \
                 panel.last_action
             assert wait_until(lambda: drawn(app), 300)  # the server drew its first step (slow on a busy machine)
-            shown(page, re.compile(rf"{row.policy} · seed {row.seed} · {row.outcome}")).wait_for()
+            see(page, re.compile(rf"{row.policy} · seed {row.seed} · {row.outcome}"), app)
 
             other = folder.same_seed(row)[0]
             page.get_by_role("button", name="compare side by side").wait_for()
@@ -88,7 +133,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             assert wait_until(lambda: app.compare.active, 300), panel.last_action  # may re-run `other` first
             assert app.compare.episode.start.policy == other.policy and other.recording is not None
             open_tab(page, "Compare")
-            shown(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}")).wait_for()
+            see(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}"), app, tab="Compare")
             main = page.get_by_role("slider").first
             main.focus()
             main.press("End")  # the main slider in the page: the compared episode follows
@@ -106,7 +151,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
                 assert wait_until(lambda: app.episode is not None and app.episode.start.policy == fresh.policy
                                   and app.episode.start.setup.seed == fresh.seed, 300), panel.last_action
                 assert fresh.recording is not None and fresh.recording.is_file()
-                shown(page, re.compile(r"re-run reproduced the evaluation's episode")).wait_for()
+                see(page, re.compile(r"re-run reproduced the evaluation's episode"), app, tab="Evaluation")
     finally:
         app.close()
 

@@ -162,6 +162,9 @@ def gated_viser_server(gate: TokenGate | None, **kwargs: Any) -> Any:
     """``viser.ViserServer(**kwargs)``, behind ``gate`` when one is given (see module docstring)."""
     import viser
 
+    from acevis.viewer.wakeups import install
+
+    install()  # before the server makes its message buffers (see acevis.viewer.wakeups)
     if gate is None:
         return viser.ViserServer(**kwargs)
     with _gated_serve(gate) as used:

@@ -54,6 +54,13 @@ def chromium_page(url: str | None = None, width: int = 1280, height: int = 800) 
                 viewport={"width": width, "height": height})
             try:
                 page = ctx.pages[0] if ctx.pages else ctx.new_page()
+                # what the page said, for a test's failure message: console errors/warnings, a crash
+                log: list[str] = []
+                setattr(page, "acevis_console", log)  # noqa: B010 - Playwright's Page has no such field
+                page.on("console", lambda m: log.append(f"{m.type}: {m.text}"[:300])
+                        if m.type in ("error", "warning") else None)
+                page.on("pageerror", lambda e: log.append(f"pageerror: {e}"[:300]))
+                page.on("crash", lambda _p: log.append("crash: the page's renderer crashed"))
                 # SwiftShader renders WebGL on the CPU: on a busy 2-core machine a screenshot or a click
                 # can take far longer than Playwright's 30 s default (a liveness limit, not a speed test)
                 page.set_default_timeout(1000 * float(os.environ.get("ACEVIS_BROWSER_TIMEOUT_S", "120")))
