@@ -95,8 +95,7 @@ class CompareView:
         return self.episode is not None
 
     def show(self, ep: Any, step: int = 0) -> None:
-        """Draw ``ep`` beside the main episode, at ``step``."""
-        self.episode = ep
+        """Draw ``ep`` beside the main episode, at ``step`` (:attr:`active` once it is drawn)."""
         self.root.visible = True
         self.layers.show_episode(ep)
         n = max(ep.n_steps, 1)
@@ -108,6 +107,7 @@ class CompareView:
             self._label = self.server.scene.add_label(
                 f"{COMPARE_ROOT}/title", ep.label, position=tuple(np.asarray(c) + np.array([0.0, 0.0, 0.22])),
                 font_screen_scale=0.9)
+        self.episode = ep
         self.set_step(step)
 
     def set_step(self, i: int) -> None:

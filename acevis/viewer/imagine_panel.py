@@ -133,8 +133,6 @@ class ImaginePanel:
         """Set the query camera pose ``T_world_cam`` (4, 4), OpenCV axes; ``source`` "browser" hides
         the gizmo and its frustum (they would sit at the eye)."""
         T = np.asarray(T_world_cam, dtype=np.float64)
-        self.query_T = T
-        self.query_from = source
         if move_gizmo:
             q, t = pose_to_viser(T)
             self.gizmo.wxyz, self.gizmo.position = q, t
@@ -148,6 +146,9 @@ class ImaginePanel:
         self.gizmo.visible = show
         if self.frustum is not None:
             self.frustum.visible = show
+        # last: whoever watches query_from (another thread, a test) then sees the gizmo in its state
+        self.query_T = T
+        self.query_from = source
 
     def reset_query(self) -> None:
         """Query = the step's chosen next view, else its camera, else a view above the bbox."""
