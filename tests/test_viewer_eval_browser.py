@@ -11,6 +11,8 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
+import time
 import warnings
 from pathlib import Path
 
@@ -161,14 +163,21 @@ def test_acevis_view_on_an_eval_folder_opens_the_table(eval_dir):
     exe = shutil.which("acevis", path=str(Path(sys.executable).parent)) or "acevis"
     proc = subprocess.Popen([exe, "view", str(eval_dir), "--port", str(port), "--no-model"], text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    out: list[str] = []
+    err: list[str] = []
+    # both pipes read all along: a full pipe would block the server's prints, and with them the server
+    readers = [threading.Thread(target=lambda f=f, sink=sink: sink.extend(f), daemon=True)
+               for f, sink in ((proc.stdout, out), (proc.stderr, err))]
+    for r in readers:
+        r.start()
     try:
         url = None
-        for line in proc.stdout:  # type: ignore[union-attr]
-            m = re.search(r"acevis viewer at (http://\S+?):? ", line)
-            if m:
-                url = m.group(1)
-                break
-        assert url is not None, proc.stderr.read() if proc.stderr else ""
+        t_end = time.monotonic() + 120
+        while url is None and time.monotonic() < t_end and proc.poll() is None:
+            m = re.search(r"acevis viewer at (http://\S+?):? ", "".join(out))
+            url = m.group(1) if m else None
+            time.sleep(0.1)
+        assert url is not None, "".join(err)
         with chromium_page(url) as page:
             shown(page, "8 of 8 episodes match").wait_for()
             assert row_buttons(page).count() == 8
@@ -180,5 +189,10 @@ def test_acevis_view_on_an_eval_folder_opens_the_table(eval_dir):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
-    err = proc.stderr.read() if proc.stderr else ""
-    assert "8 episodes of fixed-traj, breyer-ig" in " ".join(err.split()), err  # rich wraps the line
+        for r in readers:
+            r.join(10)
+        for f in (proc.stdout, proc.stderr):
+            if f is not None:
+                f.close()
+    text = "".join(err)
+    assert "8 episodes of fixed-traj, breyer-ig" in " ".join(text.split()), text  # rich wraps the line
