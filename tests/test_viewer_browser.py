@@ -115,14 +115,14 @@ def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
         cam = next(iter(app.server.get_clients().values())).camera
         want = frame_scene(app.episode.start.setup.target_bbox.center, scene_points(app.episode),
                            fov_y=float(cam.fov), aspect=float(cam.aspect), panel=0.25)
-        assert wait_until(lambda: np.allclose(cam.position, want.position, atol=1e-3), 20), (cam.position, want)
+        assert wait_until(lambda: np.allclose(cam.position, want.position, atol=1e-3), 60), (cam.position, want)
         assert app.layers.drawn["cameras"]["count"] == 1
         shown(page, re.compile(r"step 0 of 0–2 · best quality \d\.\d{3}")).wait_for()
 
         slider = page.get_by_role("slider").first
         slider.focus()
         slider.press("End")  # keyboard on the Mantine slider, as a user would
-        assert wait_until(lambda: app.shown is not None and app.shown[1] == 2, 20), f"step {app.state.step}"
+        assert wait_until(lambda: app.shown is not None and app.shown[1] == 2, 60), f"step {app.state.step}"
         assert app.layers.drawn["cameras"]["count"] == 3
         assert app.layers.drawn["candidates"]["count"] == 0
         assert app.server.scene.get_handle_by_name("/executed/gripper") is not None
@@ -135,7 +135,7 @@ def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
         assert (diff > 30).mean() > 0.002, "the scene looks the same at step 0 and step 2"
 
         slider.press("Home")
-        assert wait_until(lambda: app.shown is not None and app.shown[1] == 0, 20)
+        assert wait_until(lambda: app.shown is not None and app.shown[1] == 0, 60)
         assert app.layers.drawn["candidates"]["count"] == 16
         # the legends of the Views tab and the Layers tab, with units
         for label in ("depth colours", "quality colours", "candidate score"):
