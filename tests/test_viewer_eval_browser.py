@@ -64,7 +64,10 @@ def page_state(page, app=None) -> dict:
         info["page"] = f"not answering: {e}"
     if app is not None:
         info["server status"] = app.status.content
-        info["server buffer"] = buffer_state(app.server)
+        try:
+            info["server buffer"] = buffer_state(app.server)
+        except AttributeError as e:  # another viser version: the rest of the report still counts
+            info["server buffer"] = f"unreadable: {e}"
     info["console"] = getattr(page, "acevis_console", [])[-20:]
     return info
 

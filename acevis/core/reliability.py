@@ -19,7 +19,7 @@ def expected_calibration_error(q: NDArray, success: NDArray, bins: int = 10) -> 
     q = np.asarray(q, np.float64)
     y = np.asarray(success, np.float64)
     edges = np.linspace(0, 1, bins + 1)
-    idx = np.clip(np.digitize(q, edges[1:-1]), 0, bins - 1)
+    idx = _bin_index(q, bins)
     ece, table = 0.0, []
     for b in range(bins):
         m = idx == b
@@ -31,11 +31,15 @@ def expected_calibration_error(q: NDArray, success: NDArray, bins: int = 10) -> 
     return float(ece), table
 
 
+def _bin_index(q: NDArray, bins: int) -> NDArray:
+    """``(N,)`` bin of each quality: ``bins`` equal-width bins over [0, 1], 1.0 in the last."""
+    inner_edges = np.linspace(0, 1, bins + 1)[1:-1]
+    return np.clip(np.digitize(np.asarray(q, np.float64), inner_edges), 0, bins - 1)
+
+
 def _bin_onehot(q: NDArray, bins: int) -> NDArray:
     """``(N, bins)`` membership of each quality in :func:`expected_calibration_error`'s bins."""
-    edges = np.linspace(0, 1, bins + 1)
-    idx = np.clip(np.digitize(np.asarray(q, np.float64), edges[1:-1]), 0, bins - 1)
-    return np.eye(bins)[idx]
+    return np.eye(bins)[_bin_index(q, bins)]
 
 
 def ece_weighted(q: NDArray, success: NDArray, weights: NDArray, bins: int = 10) -> NDArray:
