@@ -13,7 +13,6 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
 from pathlib import Path
 
 import pytest
@@ -72,24 +71,26 @@ def page_state(page, app=None) -> dict:
     return info
 
 
-def see(page, text, app=None, tab: str | None = None, first_try_s: float = 60.0) -> None:
-    """Wait until the page shows ``text`` (server-drawn content). A page whose stream stopped (what
-    acevis.viewer.wakeups fixes; a user would press reload) is reloaded once after ``first_try_s``,
-    with a warning that records what the page and the server showed, and ``tab`` reopened; the text
-    must then appear."""
-    try:
-        shown(page, text).wait_for(timeout=1000 * first_try_s)
-        return
-    except Exception as e:
-        warnings.warn(f"the page did not show {text!r} within {first_try_s:.0f} s; reloading it: "
-                      f"{page_state(page, app)} ({str(e).splitlines()[0]})", stacklevel=2)
-    page.reload()
-    if tab is not None:
-        open_tab(page, tab)
+def see(page, text, app=None) -> None:
+    """Wait until the page shows ``text``; else fail with what the page and the server showed."""
     try:
         shown(page, text).wait_for()
     except Exception as e:
-        raise AssertionError(f"the page never showed {text!r}, even after a reload: {page_state(page, app)}") from e
+        raise AssertionError(f"the page never showed {text!r}: {page_state(page, app)}") from e
+
+
+def filter_rows(page, box, text: str, want: list) -> None:
+    """Type ``text`` into the filter and wait until the page lists exactly the rows ``want``: the
+    count line alone can be the previous filter's, and a click on a row button before the page
+    relabels it would open the row now behind that button."""
+    from acevis.viewer.eval_panel import row_label
+
+    box.fill(text)
+    box.press("Enter")
+    see(page, f"{len(want)} of 8 episodes match")
+    labels = sorted(row_label(r) for r in want)
+    assert wait_until(lambda: sorted(t.strip() for t in row_buttons(page).all_inner_texts()) == labels, 60), \
+        (text, row_buttons(page).all_inner_texts(), labels)
 
 
 def drawn(app) -> bool:
@@ -116,16 +117,11 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             shown(page, "8 of 8 episodes match").wait_for()
             assert row_buttons(page).count() == 8
             box = text_box(page)  # the filter (not a number input, not viser's server address)
-            box.fill("fixed-traj failures")
-            box.press("Enter")
             want = [r for r in folder.rows if r.policy == "fixed-traj" and r.outcome == "failure"]
-            shown(page, f"{len(want)} of 8 episodes match").wait_for()
-            assert wait_until(lambda: row_buttons(page).count() == len(want), 30)
+            filter_rows(page, box, "fixed-traj failures", want)
 
             row = next(r for r in folder.rows if r.recording is not None)  # a recorded row: replayed
-            box.fill(str(row.seed))
-            box.press("Enter")
-            shown(page, re.compile(r"\d of 8 episodes match")).wait_for()
+            filter_rows(page, box, str(row.seed), [r for r in folder.rows if r.seed == row.seed])
             click(row_buttons(page, row.policy).first)
             assert wait_until(lambda: app.episode is not None and app.episode.start.setup.seed == row.seed, 120), \
                 panel.last_action
@@ -138,7 +134,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             assert wait_until(lambda: app.compare.active, 300), panel.last_action  # may re-run `other` first
             assert app.compare.episode.start.policy == other.policy and other.recording is not None
             open_tab(page, "Compare")
-            see(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}"), app, tab="Compare")
+            see(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}"), app)
             main = page.get_by_role("slider").first
             main.focus()
             main.press("End")  # the main slider in the page: the compared episode follows
@@ -149,14 +145,12 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             fresh = next((r for r in folder.rows if r.recording is None), None)  # an unrecorded row: re-run
             if fresh is not None:
                 open_tab(page, "Evaluation")
-                box.fill(f"{fresh.policy} {fresh.seed}")
-                box.press("Enter")
-                shown(page, "1 of 8 episodes match").wait_for()
+                filter_rows(page, box, f"{fresh.policy} {fresh.seed}", [fresh])
                 click(row_buttons(page, fresh.policy).first)
                 assert wait_until(lambda: app.episode is not None and app.episode.start.policy == fresh.policy
                                   and app.episode.start.setup.seed == fresh.seed, 300), panel.last_action
                 assert fresh.recording is not None and fresh.recording.is_file()
-                see(page, re.compile(r"re-run reproduced the evaluation's episode"), app, tab="Evaluation")
+                see(page, re.compile(r"re-run reproduced the evaluation's episode"), app)
     finally:
         app.close()
 
