@@ -103,30 +103,39 @@ def describe_sources(kinds: Sequence[str] | None = None) -> str:
     return ", ".join(f"{SOURCE_KINDS[n].syntax} ({SOURCE_KINDS[n].summary})" for n in names)
 
 
-def parse_source(text: str, kinds: Sequence[str] | None = None) -> SourceSpec:
-    """Parse a source spec once (``sim``, ``bag:PATH``, ``MODULE:FACTORY``), restricted to
-    ``kinds`` (None: every registered kind). Raises :class:`SourceSpecError` (one line naming the
-    choices) for an unknown or unusable spec; a factory is imported here, a bag path checked."""
-    allowed = list(SOURCE_KINDS) if kinds is None else list(kinds)
+def source_kind(text: str) -> str | None:
+    """The registered kind a spec names (``sim``, ``bag``, ``factory`` ...), None for none;
+    nothing is imported or checked (see :func:`parse_source` for that)."""
     t = text.strip()
-    spec: SourceSpec | None = None
     for kind in SOURCE_KINDS.values():
         if kind.name == FACTORY_KIND:
             continue
         if ":" in kind.syntax and t.startswith(kind.name + ":"):
-            spec = SourceSpec(kind.name, t[len(kind.name) + 1:], t)
-        elif ":" not in kind.syntax and t == kind.name:
-            spec = SourceSpec(kind.name, "", t)
-        if spec is not None:
-            break
-    if spec is None and ":" in t and not t.startswith(":") and not t.endswith(":"):
-        spec = SourceSpec(FACTORY_KIND, t, t)
-    if spec is None:
+            return kind.name
+        if ":" not in kind.syntax and t == kind.name:
+            return kind.name
+    if ":" in t and not t.startswith(":") and not t.endswith(":"):
+        return FACTORY_KIND
+    return None
+
+
+def parse_source(text: str, kinds: Sequence[str] | None = None) -> SourceSpec:
+    """Parse a source spec once (``sim``, ``bag:PATH``, ``MODULE:FACTORY``), restricted to
+    ``kinds`` (None: every registered kind). Raises :class:`SourceSpecError` (one line naming the
+    choices) for an unknown or unusable spec; a factory is imported here (only when ``kinds``
+    admits it: a spec read from a file is parsed without the factory kind), a bag path checked."""
+    allowed = list(SOURCE_KINDS) if kinds is None else list(kinds)
+    t = text.strip()
+    kind = source_kind(t)
+    if kind is None:
         raise SourceSpecError(f"unknown source {text!r}; the sources are: {describe_sources(allowed)}")
-    if spec.kind not in allowed:
-        raise SourceSpecError(f"{text!r} ({SOURCE_KINDS[spec.kind].syntax}) cannot be used here; "
+    if kind not in allowed:
+        raise SourceSpecError(f"{text!r} ({SOURCE_KINDS[kind].syntax}) cannot be used here; "
                               f"the sources are: {describe_sources(allowed)}")
-    check = SOURCE_KINDS[spec.kind].check
+    syntax = SOURCE_KINDS[kind].syntax
+    arg = t if kind == FACTORY_KIND else (t[len(kind) + 1:] if ":" in syntax else "")
+    spec = SourceSpec(kind, arg, t)
+    check = SOURCE_KINDS[kind].check
     if check is not None:
         check(spec)
     return spec
@@ -235,5 +244,5 @@ def _imported_factory(spec: SourceSpec, options: Any) -> SourceFactory:
 __all__ = [
     "SOURCE_KINDS", "BagOptions", "BagSourceFactory", "ImportedSourceFactory", "SimSourceFactory", "SourceFactory",
     "SourceKind", "SourceSpec", "SourceSpecError", "describe_sources", "import_callable", "parse_source",
-    "register_source_kind",
+    "register_source_kind", "source_kind",
 ]

@@ -18,6 +18,7 @@ from acevis.eval.store import COLUMNS
 from acevis.viewer.evaluation import EvalFolder, EvalFolderError, is_eval_folder, parse_filter
 
 POLICIES = ["fixed-traj", "breyer-ig"]
+SOURCE = "test_eval_fixtures:SeededSource"
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +26,7 @@ def eval_dir(tmp_path_factory):
     """A small real evaluation (analytic scenes, deterministic detector): failures recorded."""
     out = tmp_path_factory.mktemp("eval")
     cfg = EvalConfig(policies=list(POLICIES), episodes=4, workers=0, loop=LoopConfig(t_max=3), log="failures",
-                     source="test_eval_fixtures:SeededSource")
+                     source=SOURCE)
     evaluate(cfg, out, source_factory=SeededSource, policy_factory=policy_factory, progress=False)
     return out
 
@@ -95,7 +96,8 @@ def test_an_unrecorded_episode_is_rerun_with_logging_and_reproduces(eval_dir):
     folder = EvalFolder(eval_dir)
     row = next((r for r in folder.rows if r.recording is None), None)
     assert row is not None, "every episode failed: the fixture needs a success"
-    res = rerun(folder, row, policy_factory=policy_factory)  # the source comes from config.json (--source)
+    # the source comes from config.json, imported because the user named it too (view --source)
+    res = rerun(folder, row, policy_factory=policy_factory, trusted_source=SOURCE)
     assert res.same_outcome and res.same_views, res.describe(row)
     assert row.recording == eval_dir / "episodes" / row.folder_name / "episode.mcap"
     ep = load_recording(row.recording)
@@ -110,7 +112,7 @@ def test_the_evaluation_tab_opens_rows_and_compares_two_policies(eval_dir):
 
     folder = EvalFolder(eval_dir)
     app = ViewerApp([], port=free_port(), scorers=[untrained_model_scorer()], warm_up=False, evaluation=folder,
-                    eval_factories={"policy_factory": policy_factory})
+                    eval_factories={"policy_factory": policy_factory, "trusted_source": SOURCE})
     try:
         panel = app.evaluation.panel
         recorded = next(r for r in folder.rows if r.recording is not None)
@@ -133,3 +135,48 @@ def test_the_evaluation_tab_opens_rows_and_compares_two_policies(eval_dir):
         assert app.server.scene.get_handle_by_name("/compare/tsdf_mesh/surface") is not None
     finally:
         app.close()
+
+
+def _folder_naming(tmp_path, eval_dir, source: str):
+    """A copy of ``eval_dir`` whose config.json names ``source`` (as a folder someone sent you could)."""
+    import json
+    import shutil
+
+    dst = tmp_path / "sent"
+    shutil.copytree(eval_dir, dst)
+    cfg = json.loads((dst / "config.json").read_text())
+    cfg["identity"]["source"] = source
+    (dst / "config.json").write_text(json.dumps(cfg))
+    return dst
+
+
+def test_a_folder_never_chooses_code_to_run(tmp_path, eval_dir, monkeypatch):
+    """config.json naming MODULE:FACTORY: the re-run is refused before anything is imported, unless
+    the user passed that same source themselves."""
+    from acevis.viewer.rerun_episode import RerunError, rerun
+
+    mod = tmp_path / "planted_module.py"
+    marker = tmp_path / "imported.txt"
+    mod.write_text(f"open({str(marker)!r}, 'w').write('ran')\ndef factory():\n    raise SystemExit('ran')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    sent = _folder_naming(tmp_path, eval_dir, "planted_module:factory")
+    folder = EvalFolder(sent)
+    row = next(r for r in folder.rows if r.recording is None)
+    with pytest.raises(RerunError, match=r"names the source 'planted_module:factory', code to import.*--source"):
+        rerun(folder, row, policy_factory=policy_factory)
+    with pytest.raises(RerunError, match="code to import"):  # a different trusted source does not admit it
+        rerun(folder, row, policy_factory=policy_factory, trusted_source=SOURCE)
+    assert not marker.exists(), "the module named by the folder was imported"
+    assert row.recording is None and not (sent / "episodes" / row.folder_name).exists()
+
+
+def test_view_source_must_be_the_folders_own(eval_dir, tmp_path, capsys):
+    from acevis.cli import main
+
+    sent = _folder_naming(tmp_path, eval_dir, "os:abort")
+    assert main(["view", str(sent), "--no-model", "--source", SOURCE]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not the source the evaluation ran on ('os:abort')" in err[0], err
+    assert main(["view", str(eval_dir), "--no-model", "--source", "no_such_module_xyz:f"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--source" in err[0] and "cannot import" in err[0], err

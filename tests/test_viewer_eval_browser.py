@@ -24,6 +24,7 @@ from acevis.eval.runner import evaluate
 from acevis.eval.spec import EvalConfig
 from acevis.viewer.headless import click, open_tab, text_box
 
+SOURCE = "test_eval_fixtures:SeededSource"
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not chromium_available(), reason="needs /usr/bin/chromium and playwright (make setup-browser)"),
@@ -34,7 +35,7 @@ pytestmark = [
 def eval_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
     cfg = EvalConfig(policies=["fixed-traj", "breyer-ig"], episodes=4, workers=0, loop=LoopConfig(t_max=3),
-                     log="failures", source="test_eval_fixtures:SeededSource")
+                     log="failures", source=SOURCE)
     evaluate(cfg, out, source_factory=SeededSource, policy_factory=policy_factory, progress=False)
     return out
 
@@ -109,7 +110,7 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
 
     folder = EvalFolder(eval_dir)
     app = ViewerApp([], port=free_port(), scorers=[untrained_model_scorer()], warm_up=False, evaluation=folder,
-                    eval_factories={"policy_factory": policy_factory})
+                    eval_factories={"policy_factory": policy_factory, "trusted_source": SOURCE})
     panel = app.evaluation.panel
     try:
         with chromium_page(app.url, width=1400, height=900) as page:

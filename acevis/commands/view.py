@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="ACE-NBV checkpoint for 'imagine' (default: the shipped one)")
     p.add_argument("--device", default="cpu", help="torch device for the model (cpu or cuda)")
     p.add_argument("--no-model", action="store_true", help="do not load the model (information gain only)")
+    p.add_argument("--source", default=None, metavar="MODULE:FACTORY",
+                   help="for an evaluation run on your own MODULE:FACTORY source: re-runs of its episodes may import "
+                        "it (a folder's config.json never chooses code to run; it must name the same source)")
     bag = p.add_argument_group("recorded sessions (a PATH that is a ROS 2 bag: the engine runs on its frames)")
     bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres); "
                      "default: the one stored in the bag")
@@ -54,6 +57,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     bag.add_argument("--allow-truncated", action="store_true",
                      help="replay the frames before the damage of a truncated or corrupt bag (warns how much is "
                      "dropped); without it such a bag is refused (repair it with `acevis recover PATH`)")
+
+
+def _trusted_source(text: str | None, evaluation: object) -> str | int | None:
+    """The ``--source`` the user passed, checked: it imports, and it is the evaluation's own source
+    (else 2 with a one-line error; None without ``--source``)."""
+    if text is None:
+        return None
+    from acevis.eval.runner import EVAL_SOURCE_KINDS
+    from acevis.sources import SourceSpecError, parse_source
+
+    try:
+        spec = parse_source(text, EVAL_SOURCE_KINDS)
+    except SourceSpecError as e:
+        print(f"acevis view: error: --source: {e}", file=sys.stderr)
+        return 2
+    ident = getattr(evaluation, "config", {}).get("identity") or {}
+    recorded = str(ident.get("source", "sim"))
+    if spec.text != recorded.strip():
+        print(f"acevis view: error: --source {text!r} is not the source the evaluation ran on ({recorded!r})",
+              file=sys.stderr)
+        return 2
+    return spec.text
 
 
 def main(args: argparse.Namespace) -> int:
@@ -87,6 +112,9 @@ def main(args: argparse.Namespace) -> int:
         except EvalFolderError as e:
             print(f"acevis view: {e}", file=sys.stderr)
             return 2
+        trust = _trusted_source(args.source, evaluation)
+        if isinstance(trust, int):
+            return trust
         n_rec = sum(1 for r in evaluation.rows if r.recording is not None)
         console.print(f"evaluation {evals[0]}: {len(evaluation.rows)} episodes of {', '.join(evaluation.policies)}; "
                       f"{n_rec} recorded")
@@ -141,7 +169,7 @@ def main(args: argparse.Namespace) -> int:
     for n in notes:
         console.print(f"[yellow]note[/yellow]: {n}")
     app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes, token=token,
-                    evaluation=evaluation)
+                    evaluation=evaluation, eval_factories={"trusted_source": args.source} if args.source else None)
     moved = f" (port {args.port} was taken)" if app.server.get_port() != args.port and args.port != 0 else ""
     print(f"acevis viewer at {app.url}{moved}: open it in a browser; Ctrl-C to quit", flush=True)
     if app.network_urls or not is_loopback(args.host):

@@ -1,26 +1,31 @@
-"""A token in front of the viewer: without it, no page and no WebSocket, so no scene and no imagine.
+"""The viewer's door: only its own origin, and with a token only those who carry it.
 
 Viser 1.1 serves its page, its JavaScript and its WebSocket on one port through one
 ``websockets`` server, whose ``process_request`` hook sees every HTTP request (the WebSocket
 upgrade included) before anything is served. :func:`gated_viser_server` builds a
-``viser.ViserServer`` whose hook first asks a :class:`TokenGate`:
+``viser.ViserServer`` whose hook first asks an :class:`AccessGate`, on every request:
 
-- a request that carries the token (``?token=TOKEN`` in the URL, a ``Cookie`` the gate set, or an
-  ``Authorization: Bearer TOKEN`` header) goes on to viser; a page opened with ``?token=`` gets the
-  cookie, so the page's own requests (scripts, the WebSocket, which viser opens without the query
-  string) carry it;
-- any other request gets ``403 Forbidden`` and a one-line page saying a token is needed; the
-  WebSocket handshake is refused, so such a client never receives the scene nor sends a GUI event
-  (the "imagine" button is a GUI event: it cannot be pressed without the token).
+- **Host** (DNS rebinding): on a loopback bind the ``Host`` header must name this machine
+  (``127.x.x.x``, ``localhost``, ``[::1]``); a page at ``evil.example`` whose name was made to
+  resolve to 127.0.0.1 sends ``Host: evil.example`` and is refused.
+- **Origin** (cross-site pages): a request that carries an ``Origin`` header (every browser
+  WebSocket does, and every cross-site fetch) must come from the app's own origin, the scheme and
+  the ``Host`` it asked for; ``Origin: null`` (sandboxed frames, files) is refused. viser 1.1.1
+  itself checks neither, so without this any page open in the user's browser could stream the
+  scene and press "imagine".
+- **Token** (with ``--token``, or any non-loopback bind): the request carries the token
+  (``?token=TOKEN`` in the URL, a ``Cookie`` the gate set, or an ``Authorization: Bearer TOKEN``
+  header); a page opened with ``?token=`` gets the cookie, so the page's own requests (scripts,
+  the WebSocket, which viser opens without the query string) carry it.
 
-This is protection by the HTTP layer, not a login panel drawn by the app (every browser would
-still receive the scene and could send GUI events over the WebSocket). The token travels in clear
-text over plain HTTP: on an untrusted network use an SSH tunnel.
+A request that fails any check gets ``403 Forbidden`` with a one-line page naming the check; the
+WebSocket handshake is refused, so such a client never receives the scene nor sends a GUI event.
+The token travels in clear text over plain HTTP: on an untrusted network use an SSH tunnel.
 
 Viser has no public hook for this: the gate wraps ``websockets.asyncio.server.serve`` while the
 server is built (viser calls it while the constructor waits for the port to be bound) and checks
 that the wrapper was used; a viser that builds its server another way raises
-:class:`GateNotInstalled` instead of serving without the check.
+:class:`GateNotInstalled` instead of serving without the checks.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import hmac
+import html
+import ipaddress
 import re
 import secrets
 import threading
@@ -51,8 +58,18 @@ def new_token() -> str:
 
 
 def is_loopback(host: str) -> bool:
-    """Whether ``host`` is reachable from this machine only."""
-    return host in LOOPBACK or host.startswith("127.")
+    """Whether ``host`` (a name or an address, IPv6 with or without brackets) is reachable from
+    this machine only: ``localhost``, ``127.0.0.0/8``, ``::1``. A name that merely starts with
+    ``127.`` (``127.0.0.1.evil.example``) is not."""
+    h = host.strip().lower()
+    if h.startswith("[") and h.endswith("]"):
+        h = h[1:-1]
+    if h in LOOPBACK:
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
 
 
 def port_number(text: str) -> int:
@@ -76,20 +93,35 @@ def check_token(token: str) -> str:
     return token
 
 
-class TokenGate:
-    """Decides, per HTTP request, whether it carries ``token`` (see module docstring).
+def _hostname(host_header: str) -> str | None:
+    """The name in a ``Host`` header (``127.0.0.1:8080`` -> ``127.0.0.1``, ``[::1]:80`` -> ``::1``);
+    None when it does not parse."""
+    try:
+        name = urlsplit("//" + host_header.strip()).hostname
+    except ValueError:
+        return None
+    return name.lower() if name else None
 
-    Counts ``allowed`` and ``refused`` requests (for the tests and the log).
+
+class AccessGate:
+    """Decides, per HTTP request, whether it may reach viser (see module docstring).
+
+    ``token``: the token every request must carry (None: no token check); ``loopback_only``: the
+    ``Host`` header must name this machine (set on a loopback bind). Counts ``allowed`` and
+    ``refused`` requests, and keeps the ``last_refusal`` reason (for the tests and the log).
     """
 
-    def __init__(self, token: str) -> None:
-        self.token = check_token(token)
-        self.cookie = "acevis_token_" + hashlib.sha256(token.encode()).hexdigest()[:8]
+    def __init__(self, token: str | None = None, loopback_only: bool = True) -> None:
+        self.token = check_token(token) if token is not None else None
+        self.loopback_only = loopback_only
+        self.cookie = "acevis_token_" + hashlib.sha256((token or "").encode()).hexdigest()[:8]
         self.allowed = 0
         self.refused = 0
+        self.last_refusal = ""
 
     def _matches(self, value: str | None) -> bool:
-        return value is not None and hmac.compare_digest(value.encode(), self.token.encode())
+        return (self.token is not None and value is not None
+                and hmac.compare_digest(value.encode(), self.token.encode()))
 
     def _from_query(self, path: str) -> str | None:
         vals = parse_qs(urlsplit(path).query).get(TOKEN_PARAM)
@@ -103,7 +135,10 @@ class TokenGate:
         return None
 
     def carries_token(self, path: str, headers: Any) -> tuple[bool, bool]:
-        """(allowed, via the query string) for a request to ``path`` with ``headers``."""
+        """(allowed, via the query string) for a request to ``path`` with ``headers``; always
+        allowed when the gate has no token."""
+        if self.token is None:
+            return True, False
         if self._matches(self._from_query(path)):
             return True, True
         cookies = headers.get_all("Cookie") if hasattr(headers, "get_all") else [headers.get("Cookie")]
@@ -112,19 +147,50 @@ class TokenGate:
         auth = headers.get("Authorization") or ""
         return self._matches(auth[7:].strip() if auth.lower().startswith("bearer ") else None), False
 
+    def foreign(self, headers: Any) -> str | None:
+        """Why a request with ``headers`` does not come from the app's own origin (None: it does)."""
+        host = (headers.get("Host") or "").strip()
+        name = _hostname(host) if host else None
+        if self.loopback_only and (name is None or not is_loopback(name)):
+            return f"Host {host!r} is not this machine (the app is bound to loopback)"
+        origin = headers.get("Origin")
+        if origin is None:
+            return None
+        try:
+            parts = urlsplit(origin.strip())
+        except ValueError:
+            return f"Origin {origin!r} does not parse"
+        if parts.scheme not in ("http", "https") or parts.netloc.lower() != host.lower():
+            return f"Origin {origin!r} is not the app's own ({host!r})"
+        return None
+
+    def decide(self, path: str, headers: Any) -> tuple[str | None, bool]:
+        """(why it is refused, or None; whether the token came in the query string)."""
+        why = self.foreign(headers)
+        if why is not None:
+            return why, False
+        ok, via_query = self.carries_token(path, headers)
+        return (None if ok else "no token"), via_query
+
     def wrap(self, process_request: Callable[..., Any] | None) -> Callable[..., Any]:
-        """A ``process_request`` for ``websockets.asyncio.server.serve`` that refuses requests
-        without the token and passes the rest to ``process_request`` (viser's file server)."""
+        """A ``process_request`` for ``websockets.asyncio.server.serve`` that refuses what
+        :meth:`decide` refuses and passes the rest to ``process_request`` (viser's file server)."""
         from websockets.datastructures import Headers
         from websockets.http11 import Response
 
         def gated(connection: Any, request: Any) -> Any:
-            ok, via_query = self.carries_token(request.path, request.headers)
-            if not ok:
+            why, via_query = self.decide(request.path, request.headers)
+            if why is not None:
                 self.refused += 1
-                body = (b"<!doctype html><title>acevis viewer: token needed</title><p>This acevis viewer needs its "
-                        b"token: open the full address that <code>acevis view</code> printed (it ends in "
-                        b"<code>?token=...</code>).</p>\n")
+                self.last_refusal = why
+                if why == "no token":
+                    body = (b"<!doctype html><title>acevis viewer: token needed</title><p>This acevis viewer needs "
+                            b"its token: open the full address that <code>acevis view</code> printed (it ends in "
+                            b"<code>?token=...</code>).</p>\n")
+                else:
+                    body = (b"<!doctype html><title>acevis viewer: foreign origin</title><p>This acevis viewer "
+                            b"answers only its own origin: open the address that <code>acevis view</code> printed "
+                            b"(refused: " + html.escape(why).encode() + b").</p>\n")
                 return Response(403, "Forbidden", Headers({"Content-Type": "text/html; charset=utf-8",
                                                            "Content-Length": str(len(body))}), body)
             self.allowed += 1
@@ -137,7 +203,7 @@ class TokenGate:
 
 
 @contextlib.contextmanager
-def _gated_serve(gate: TokenGate) -> Iterator[list[bool]]:
+def _gated_serve(gate: AccessGate) -> Iterator[list[bool]]:
     """While open, every ``websockets.asyncio.server.serve`` call gets ``gate`` in front of its
     ``process_request``; the list yielded records each call."""
     import websockets.asyncio.server as wss
@@ -158,19 +224,17 @@ def _gated_serve(gate: TokenGate) -> Iterator[list[bool]]:
             wss.serve = original  # type: ignore[misc]
 
 
-def gated_viser_server(gate: TokenGate | None, **kwargs: Any) -> Any:
-    """``viser.ViserServer(**kwargs)``, behind ``gate`` when one is given (see module docstring)."""
+def gated_viser_server(gate: AccessGate, **kwargs: Any) -> Any:
+    """``viser.ViserServer(**kwargs)`` behind ``gate`` (see module docstring)."""
     import viser
 
     from acevis.viewer.wakeups import install
 
     install()  # before the server makes its message buffers (see acevis.viewer.wakeups)
-    if gate is None:
-        return viser.ViserServer(**kwargs)
     with _gated_serve(gate) as used:
         server = viser.ViserServer(**kwargs)
     if not used:
         server.stop()
         raise GateNotInstalled(f"viser {viser.__version__} did not build its server through websockets.asyncio."
-                               "server.serve, so the token check is not in place: refusing to serve without it")
+                               "server.serve, so the origin and token checks are not in place: refusing to serve without it")
     return server

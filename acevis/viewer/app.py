@@ -69,10 +69,13 @@ class ViewerApp:
     notes: lines shown under the scorer picker (why a scorer is missing); warm_up: run each
     scorer once on the first step in the background, and encode each newly shown step's TSDF in
     the background, so an "imagine" click pays only the decoders. token: serve only to requests
-    that carry it (:mod:`acevis.viewer.access`; :attr:`url` then includes it); None serves
-    everyone. evaluation: an :class:`~acevis.viewer.evaluation.EvalFolder` to browse;
-    eval_factories: ``{"source_factory": ..., "policy_factory": ...}`` for its re-runs (default:
-    from its config.json).
+    that carry it (:attr:`url` then includes it); None serves everyone who passes the origin
+    checks (every request is checked by :class:`acevis.viewer.access.AccessGate`: only the app's
+    own origin, and on a loopback bind only this machine's host names). evaluation: an
+    :class:`~acevis.viewer.evaluation.EvalFolder` to browse; eval_factories: ``{"source_factory":
+    ..., "policy_factory": ..., "trusted_source": ...}`` for its re-runs (default: from its
+    config.json; a ``MODULE:FACTORY`` source it names is imported only when it equals
+    ``trusted_source``, the one the user passed with ``acevis view --source``).
     """
 
     def __init__(self, episodes: list[ViewerEpisode] | None = None, host: str = "127.0.0.1", port: int = 8080,
@@ -81,7 +84,7 @@ class ViewerApp:
                  token: str | None = None, evaluation: Any = None, eval_factories: dict[str, Any] | None = None) -> None:
         import viser
 
-        from acevis.viewer.access import TokenGate, gated_viser_server
+        from acevis.viewer.access import AccessGate, gated_viser_server, is_loopback
         from acevis.viewer.compare import CompareView
 
         self.episodes: list[ViewerEpisode] = []
@@ -104,7 +107,7 @@ class ViewerApp:
             scorers, found_notes = default_scorers()
             notes = list(notes or []) + found_notes
         with _quiet(not verbose):  # viser prints a banner to stdout unconditionally
-            self.gate = TokenGate(token) if token else None
+            self.gate = AccessGate(token or None, loopback_only=is_loopback(host))
             self.server = gated_viser_server(self.gate, host=host, port=port, label=title, verbose=verbose)
         self._verbose = verbose
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
@@ -154,7 +157,7 @@ class ViewerApp:
         """``/?token=...`` when the app is served behind a token, else ``""``."""
         from acevis.viewer.access import TOKEN_PARAM
 
-        return f"/?{TOKEN_PARAM}={self.gate.token}" if self.gate is not None else ""
+        return f"/?{TOKEN_PARAM}={self.gate.token}" if self.gate.token is not None else ""
 
     @property
     def network_urls(self) -> list[str]:

@@ -48,7 +48,8 @@ class EvalLinks:
         """Re-run ``row`` with logging; returns what happened (shown in the panel)."""
         from acevis.viewer.rerun_episode import rerun
 
-        res = rerun(self.folder, row, self.factories.get("source_factory"), self.factories.get("policy_factory"))
+        res = rerun(self.folder, row, self.factories.get("source_factory"), self.factories.get("policy_factory"),
+                    self.factories.get("trusted_source"))
         self.last_rerun = res
         return res.describe(row)
 

@@ -12,7 +12,7 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 CHROMIUM = os.environ.get("ACEVIS_CHROMIUM", "/usr/bin/chromium")
@@ -41,8 +41,10 @@ def check_browser() -> None:
 
 
 @contextlib.contextmanager
-def chromium_page(url: str | None = None, width: int = 1280, height: int = 800) -> Iterator[Any]:
-    """A Playwright page in headless Chromium with a fresh profile, closed (with its profile) on exit."""
+def chromium_page(url: str | None = None, width: int = 1280, height: int = 800,
+                  extra_args: Sequence[str] = ()) -> Iterator[Any]:
+    """A Playwright page in headless Chromium with a fresh profile, closed (with its profile) on exit;
+    ``extra_args``: more Chromium flags (e.g. ``--host-resolver-rules=...``)."""
     check_browser()
     from playwright.sync_api import sync_playwright
 
@@ -50,7 +52,7 @@ def chromium_page(url: str | None = None, width: int = 1280, height: int = 800) 
     try:
         with sync_playwright() as pw:
             ctx = pw.chromium.launch_persistent_context(
-                profile, executable_path=CHROMIUM, args=CHROMIUM_FLAGS, headless=True,
+                profile, executable_path=CHROMIUM, args=[*CHROMIUM_FLAGS, *extra_args], headless=True,
                 viewport={"width": width, "height": height})
             try:
                 page = ctx.pages[0] if ctx.pages else ctx.new_page()
