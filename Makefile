@@ -4,6 +4,9 @@ ACEVIS := .venv/bin/acevis
 OUT ?= out/demo
 POLICY ?= ace-nbv
 SEED ?= 3
+# SCENE=hard:shelf (or hard:overhang, hard:cubby, hard:tall-neighbours, hard:corner): one hard Table-2 scene
+SCENE ?=
+DEMO_ARGS = $(if $(SCENE),--preset table2 --sim-scenes $(SCENE) --seed $(if $(filter command line,$(origin SEED)),$(SEED),1000000),--preset table1 --seed $(SEED))
 
 .PHONY: setup setup-browser demo test test-fast bench reproduce lint check-libs clean
 
@@ -14,7 +17,7 @@ setup-browser:
 	bash scripts/setup.sh --browser
 
 demo: setup
-	$(ACEVIS) run --policy $(POLICY) --preset table1 --seed $(SEED) --out $(OUT)
+	$(ACEVIS) run --policy $(POLICY) $(DEMO_ARGS) --out $(OUT)
 
 test: setup-browser
 	$(PY) -m pytest -q

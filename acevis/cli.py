@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export-bag": ("acevis.commands.export_bag", "write a simulated episode as a ROS 2 bag (MCAP)"),
     "inspect-bag": ("acevis.commands.inspect_bag", "what a recorded ROS 2 bag offers before a run: topics, TF, usable frames"),
     "policies": ("acevis.commands.policies", "list the NBV policies and their parameters"),
+    "scenes": ("acevis.commands.scenes", "the scene sets (packed, the hard families): list, check with the physics oracle, draw"),
     "recover": ("acevis.commands.recover", "rewrite the .mcap/.rrd of a killed run as complete, readable files"),
 }
 

@@ -6,7 +6,8 @@ wins over it. What a preset set is written out like any other option (``config.j
 ``command`` of an evaluation), so a run made with one is reproduced without it.
 
 ``table1`` is the setting of our Table 1 (docs/results/table1.md): the paper's experiment with
-the calibrated shipped checkpoints, measured best on this platform (issue 10).
+the calibrated shipped checkpoints, measured best on this platform (issue 10). ``table2`` is the
+same loop on the five hard scene families (docs/results/table2.md, :mod:`acevis.sim.hard_scenes`).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ class Preset:
     candidate_views: dict[str, Any] = field(default_factory=dict)
     """Fields of the NBV candidate set (:class:`CandidateViewConfig`): only policies that plan over
     it get them (fixed-traj keeps its own circle)."""
+    sim: dict[str, Any] = field(default_factory=dict)
+    """SimConfig fields (``--sim-...``) for runs on the SAPIEN scene."""
     batch_only: dict[str, Any] = field(default_factory=dict)
     """Policy fields applied by ``acevis eval`` only (speed settings that change no choice)."""
     policies: tuple[str, ...] = ()
@@ -53,6 +56,19 @@ PRESETS: dict[str, Preset] = {
         loop={"q_max": 0.9, "q_min": 0.0},
         policy={"detector": "model", "stop_on_no_gain": True},
         candidate_views={"polar_deg": TABLE1_POLAR_DEG},
+        batch_only={"imagine_depth": False},
+        policies=TABLE1_POLICIES,
+    ),
+    "table2": Preset(
+        name="table2",
+        summary="our Table 2 in simulation: the five hard scene families (--sim-scenes hard: seed s is family "
+                "s % 5, so --episodes 300 is 60 instances of each), a 5 cm lift (their boards leave 6.5-8 cm), every "
+                "policy grasping with the model-free 6-DoF detector (detector=geometric: the learned one never saw a "
+                "fixture) and executing only grasps the arm can reach (reachable_only); table1's stop rule",
+        loop={"q_max": 0.9, "q_min": 0.0, "reachable_only": True},
+        policy={"detector": "geometric", "stop_on_no_gain": True},
+        candidate_views={"polar_deg": TABLE1_POLAR_DEG},
+        sim={"scenes": "hard", "lift_height": 0.05},
         batch_only={"imagine_depth": False},
         policies=TABLE1_POLICIES,
     ),
@@ -108,11 +124,16 @@ def policy_arg_strings(preset: Preset, names: Sequence[str], batch: bool = True)
 
 
 def apply_loop(preset: Preset, args: Any, explicit: Iterable[str]) -> None:
-    """Set the preset's loop values on the parsed ``args`` where the command line did not."""
+    """Set the preset's loop values, and its SimConfig values on the ``--sim-...`` options that
+    ``args`` has, where the command line did not."""
     given = set(explicit)
     for k, v in preset.loop.items():
         if k not in given:
             setattr(args, k, v)
+    for k, v in preset.sim.items():
+        dest = "sim_" + k
+        if dest not in given and hasattr(args, dest):
+            setattr(args, dest, v)
 
 
 def _text(v: Any) -> str:

@@ -56,6 +56,11 @@ class LoopConfig:
     the best of them, if it reaches q_min)."""
     pool_per_step: int = 8
     """best-seen: how many of each step's best grasps are kept for the final re-check."""
+    reachable_only: bool = False
+    """Drop each step's grasps the arm cannot execute (the source's ``grasp_reachable``: inverse
+    kinematics of pre-grasp, approach and lift), best first, until the best one left is reachable
+    (Breyer et al.'s filter); the stop rule and the executed grasp then use that one. Sources
+    without ``grasp_reachable`` keep every grasp."""
 
     def __post_init__(self) -> None:
         from acevis.config import ConfigError, check_range
@@ -148,6 +153,31 @@ class EpisodeResult:
     execution: ExecutionResult | None
 
 
+REACHABLE_CHECKS = 64
+"""Most grasps of one step checked for reachability (best first); none reachable among them: the
+step has no grasp."""
+
+
+def drop_unreachable(grasps: GraspSet, reachable: Callable[[Grasp], bool],
+                     limit: int = REACHABLE_CHECKS) -> tuple[GraspSet, int]:
+    """``grasps`` without the ones ``reachable`` refuses, checked best first until one passes
+    (the rest, all below it, are kept unchecked); (the grasps left, how many were dropped). When
+    none of the ``limit`` best passes, nothing is left."""
+    if not len(grasps):
+        return grasps, 0
+    order = np.argsort(-np.asarray(grasps.qualities, dtype=np.float64), kind="stable")
+    dropped: list[int] = []
+    for k, i in enumerate(order):
+        if k >= limit:
+            return GraspSet.empty(), len(grasps)
+        if reachable(grasps[int(i)]):
+            keep = np.ones(len(grasps), dtype=bool)
+            keep[dropped] = False
+            return grasps.select(keep), len(dropped)
+        dropped.append(int(i))
+    return GraspSet.empty(), len(grasps)
+
+
 def _best(grasps: GraspSet) -> tuple[int | None, float]:
     i = grasps.best_index()
     return i, (float(grasps.qualities[i]) if i is not None else 0.0)
@@ -226,6 +256,10 @@ def run_episode(
         visited.append(np.asarray(obs.T_world_cam, dtype=np.float64))
         ctx = StepContext(step, setup, volume, obs, GraspSet.empty(), visited, source, generator)
         grasps = policy.detect(ctx)
+        reach = getattr(source, "grasp_reachable", None)
+        n_unreachable = 0
+        if cfg.reachable_only and reach is not None:
+            grasps, n_unreachable = drop_unreachable(grasps, reach)
         ctx.grasps = grasps
         if cfg.execute_grasp == "best-seen" and len(grasps):
             pool.append(step_pool(grasps, step, cfg.pool_per_step))
@@ -258,7 +292,8 @@ def run_episode(
             chosen=plan.chosen,
             stop_reason=stop,
             timings=timings,
-            info={"best_quality": best_q, "n_grasps": len(grasps), **plan.info},
+            info={"best_quality": best_q, "n_grasps": len(grasps), **plan.info,
+                  **({"n_unreachable_dropped": n_unreachable} if n_unreachable else {})},
         )
         steps.append(record)
         if sinks is not None:

@@ -180,6 +180,20 @@ PAIRED_REFERENCE = "ace-nbv"
 """The policy every other one is compared with, paired on shared seeds, in ``table.md``."""
 
 
+def _family_sections(rows: list[dict[str, Any]], scenes: str, order: list[str]) -> str:
+    """The per-family sections of an evaluation on hard scenes (:mod:`acevis.eval.families`); ''
+    for packed clutter."""
+    if not scenes.startswith("hard"):
+        return ""
+    from acevis.eval.families import family_table, paper_trials_table, time_table
+
+    return ("\n## By scene family (SR [95 % CI] and mean views)\n\n" + family_table(rows, scenes, order)
+            + "\n## Time per episode (the paper's Time: the robot's clock plus the measured planning)\n\n"
+            + time_table(rows, order)
+            + "\n## The paper's protocol: the first 5 instances of each family, beside the paper's real-robot "
+              "Table 2\n\n" + paper_trials_table(rows, scenes, 5, order))
+
+
 def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots: bool = True,
                  reference: str = PAIRED_REFERENCE) -> Report:
     """Recompute ``table.md``, ``table.csv`` and the plots of ``out_dir`` from its episodes.csv
@@ -199,6 +213,9 @@ def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots:
             saved = {}
         order = order if order is not None else saved.get("policies")
         single_view = saved.get("single_view_policies")
+        scenes = str(((saved.get("identity") or {}).get("source_config") or {}).get("scenes") or "packed")
+    else:
+        scenes = "packed"
     summaries = summarize(rows, t_max, order, single_view)
     cals = loop_calibration(rows, [s.policy for s in summaries])
     md = out_dir / "table.md"
@@ -211,6 +228,7 @@ def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots:
         + k_views_table(summaries)
         + "\n## Why episodes did not succeed (episodes, share of N)\n\n"
         + failure_table(rows, [s.policy for s in summaries])
+        + _family_sections(rows, scenes, [s.policy for s in summaries])
         + (f"\n## {reference} against each policy, paired on the same seeds (exact McNemar test)\n\n"
            + paired if (paired := paired_table(rows, reference, [s.policy for s in summaries])) else "")
         + ("\n## Calibration in the loop: predicted quality of the executed grasp against its outcome\n\n"

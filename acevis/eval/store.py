@@ -30,6 +30,7 @@ COLUMNS: tuple[str, ...] = (
     "exec_reason",
     "planning_time",
     "episode_time",
+    "robot_time",
     "wall_time",
     "cpu_time",
     "budget_outcomes",
@@ -56,6 +57,9 @@ quality of the executed grasp ('' if none); exec_reason: what the executed grasp
 closed_empty, slipped, collision_pregrasp, lifted_other, ik_unreachable; '' if none was executed;
 see :mod:`acevis.eval.comparisons`); planning_time: seconds in grasp detection + view
 planning; episode_time: seconds of the whole episode (reset, observations, execution);
+robot_time: seconds on the source's clock from the start to the end of the episode (the arm's
+motion between views at the nominal speed, the pictures and the grasp's simulated execution;
+'' where the source keeps no clock);
 wall_time: seconds the worker spent on the task (episode + budget trials + logging);
 cpu_time: CPU seconds of the worker process for the task (all its threads: the recording
 writers included);

@@ -289,6 +289,7 @@ class EpisodeWorker:
             "exec_reason": str(end.info.get("reason", "")) if end.executed_grasp is not None else "",
             "planning_time": float(end.planning_time),
             "episode_time": float(end.total_time),
+            "robot_time": robot_time(result),
             "budget_outcomes": budget,
             "step_best_quality": [float(s.best_quality) for s in steps],
             "step_chosen_score": chosen_scores,
@@ -298,6 +299,16 @@ class EpisodeWorker:
             "target_bbox": [float(v) for v in result.start.setup.target_bbox.to_list()],
             "error": error,
         }
+
+
+def robot_time(result: EpisodeResult) -> float | None:
+    """Seconds on the source's clock from the episode's start (``setup.info["clock_start"]``) to
+    its end (the executed grasp's ``stamp``, else the last observation's); None without a clock."""
+    start = result.start.setup.info.get("clock_start")
+    if start is None or not result.steps:
+        return None
+    end = result.end.info.get("stamp", result.steps[-1].observation.stamp)
+    return round(float(end) - float(start), 4)
 
 
 def _grasp_key(g: Any) -> bytes:

@@ -20,20 +20,24 @@ PLACEMENT_GAP = 0.004
 @dataclass(frozen=True)
 class PlacedObject:
     """A shape and where it starts: ``xy`` (2,) world metres, ``yaw`` radians about +z; the body is
-    dropped with its bottom ``drop_height`` above the table."""
+    dropped with its bottom ``drop_height`` above the table, or its centre placed at height ``z``
+    when given. ``static``: a fixture that never moves (a shelf board, a wall), not a target."""
 
     name: str
     shape: ShapeSpec
     xy: NDArray[np.float64]
     yaw: float
     drop_height: float = 0.002
+    z: float | None = None
+    static: bool = False
 
     def initial_pose(self) -> NDArray[np.float64]:
-        """``T_world_obj`` (4, 4) at the drop."""
+        """``T_world_obj`` (4, 4) at the drop (or at ``z``)."""
         c, s = np.cos(self.yaw), np.sin(self.yaw)
         T = np.eye(4)
         T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-        T[:3, 3] = [self.xy[0], self.xy[1], self.shape.height / 2 + self.drop_height]
+        z = self.shape.height / 2 + self.drop_height if self.z is None else self.z
+        T[:3, 3] = [self.xy[0], self.xy[1], z]
         return T
 
     def world_footprint(self) -> NDArray[np.float64]:

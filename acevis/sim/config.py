@@ -43,6 +43,10 @@ class SimConfig:
     (D435: ~0.08 px subpixel error, 50 mm baseline)."""
     noise_dropout: float = 0.005
     """Noise: fraction of valid pixels randomly set to 0 (no return)."""
+    scenes: str = "packed"
+    """Scene set: packed (random packed clutter, Table 1), hard (the five hard families of
+    acevis.sim.hard_scenes, seed s -> family s % 5; Table 2) or hard:FAMILY (one of shelf,
+    overhang, cubby, tall-neighbours, corner)."""
     min_objects: int = 4
     """Fewest objects a packed scene asks for."""
     max_objects: int = 8
@@ -98,6 +102,11 @@ class SimConfig:
 
         def bad(name: str, why: str) -> ValueError:
             return ValueError(f"SimConfig.{name}: {why}, got {getattr(self, name)!r}")
+
+        from acevis.sim.hard_scenes import scene_set_names
+
+        if self.scenes not in scene_set_names():
+            raise bad("scenes", f"must be one of {', '.join(scene_set_names())}")
 
         for name in ("width", "height", "min_objects", "max_objects", "ik_rolls", "max_reset_tries", "settle_max_steps"):
             v = getattr(self, name)

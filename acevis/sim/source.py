@@ -33,6 +33,7 @@ from acevis.core.protocols import ExecutionResult, ResolvedViews, UnreachableVie
 from acevis.core.records import EpisodeSetup, GraspOutcome, Observation
 from acevis.sim.clutter import PlacedObject
 from acevis.sim.config import SimConfig
+from acevis.sim.hard_scenes import family_of, make_instance
 from acevis.sim.targets import TargetChoice, initial_camera_pose, select_target
 
 CAMERA_SPEED = 0.25
@@ -67,6 +68,9 @@ class SimSource:
                              f"initial_view_distance/initial_view_polar_deg")
         self.T_world_cam0 = sol.T_world_cam[0]
         self.q_cam0 = sol.q[0]
+        self._default_cam0 = (self.T_world_cam0, self.q_cam0)
+        self.family: str | None = None
+        """The hard scene family of the current episode (None: packed clutter)."""
         self.target: TargetChoice | None = None
         self.setup: EpisodeSetup | None = None
         self._executed = False
@@ -84,9 +88,15 @@ class SimSource:
 
     def reset(self, seed: int) -> EpisodeSetup:
         """A packed scene for ``seed`` with a partly occluded target (scenes are redrawn, up to
-        ``max_reset_tries``, until one has a target); the arm waits at home."""
+        ``max_reset_tries``, until one has a target), or with ``SimConfig.scenes`` hard, the hard
+        family's instance (:mod:`acevis.sim.hard_scenes`); the arm waits at home."""
         t0 = time.perf_counter()
         w, cfg = self.world, self.config
+        family = family_of(cfg.scenes, seed)
+        if family is not None:
+            return self._reset_hard(family, int(seed), t0)
+        self.T_world_cam0, self.q_cam0 = self._default_cam0
+        self.family = None
         choice = None
         attempt = 0
         for attempt in range(cfg.max_reset_tries):
@@ -101,11 +111,45 @@ class SimSource:
                                f"{cfg.min_target_pixels}, max_target_visible_fraction={cfg.max_target_visible_fraction})")
         return self._start(choice, int(seed), attempt, t0)
 
+    def _reset_hard(self, family: str, seed: int, t0: float) -> EpisodeSetup:
+        """The hard instance of ``family`` for ``seed``: redrawn (up to ``max_reset_tries``) while
+        physics lost its target, the perturbed initial view is unreachable, or the target shows
+        fewer than ``min_target_pixels`` from it."""
+        w, cfg = self.world, self.config
+        why = ""
+        for attempt in range(cfg.max_reset_tries):
+            inst = make_instance(family, seed, attempt, cfg.workspace_center)
+            w.load_layout(inst.layout)
+            w.seed = seed
+            if inst.target not in w.object_names:
+                why = "the target left the workspace while settling"
+                continue
+            requested = initial_camera_pose(cfg, inst.d_polar_deg, inst.d_azimuth_deg, inst.d_distance)
+            sol = w.robot.solve_camera(requested, cfg.ik_rolls)
+            if not sol.ok[0]:
+                why = f"the perturbed initial view is unreachable ({describe_pose(requested)})"
+                continue
+            frame = w.render(sol.T_world_cam[0], noise=False)
+            counts = frame.visible_pixels()
+            if counts[inst.target] < cfg.min_target_pixels_scaled:
+                why = f"the target shows {counts[inst.target]} pixels from the initial view"
+                continue
+            alone = w.render(sol.T_world_cam[0], noise=False, only=[inst.target]).visible_pixels()[inst.target]
+            self.T_world_cam0, self.q_cam0 = sol.T_world_cam[0], sol.q[0]
+            self.family = family
+            w.noise_rng = np.random.default_rng(np.random.SeedSequence([seed, attempt, 0xD0D0]))
+            choice = TargetChoice(inst.target, counts[inst.target], counts[inst.target] / max(alone, 1), counts)
+            return self._start(choice, seed, attempt, t0)
+        raise RuntimeError(f"SimSource.reset(seed={seed}): no usable {family} instance in {cfg.max_reset_tries} "
+                           f"tries (last: {why})")
+
     def reset_layout(self, layout: list[PlacedObject], target: str, seed: int = 0) -> EpisodeSetup:
         """An episode on a given layout (tests, demos): ``layout`` is placed, settled (nothing is
         dropped) and ``target`` (one of its names) is the target, occluded or not."""
         t0 = time.perf_counter()
         w = self.world
+        self.T_world_cam0, self.q_cam0 = self._default_cam0
+        self.family = None
         w.load_layout(layout, drop_outside=False)
         w.object(target)  # KeyError naming the objects if absent
         frame = w.render(self.T_world_cam0, noise=False)
@@ -137,11 +181,14 @@ class SimSource:
                 "n_objects": len(w.objects),
                 "objects": [o.name for o in w.objects],
                 "object_kinds": [o.shape.kind for o in w.objects],
+                "fixtures": [o.name for o in w.objects if o.static],
+                "scene_family": self.family or "packed",
                 "target": choice.name,
                 "target_visible_pixels": choice.visible,
                 "target_visible_fraction": choice.visible_fraction,
                 "visible_pixels": choice.counts,
                 "scene_attempt": attempt,
+                "clock_start": self.clock,
                 "renderer": w.renderer_name,
                 "reset_seconds": time.perf_counter() - t0,
             },
@@ -199,6 +246,12 @@ class SimSource:
         return np.array(self.world.T_hand_cam, dtype=np.float64)
 
     # ------------------------------------------------------------------ grasping
+    def grasp_reachable(self, grasp: Grasp) -> bool:
+        """Whether the arm can execute ``grasp`` (world frame): inverse kinematics of its pre-grasp,
+        approach and lift (:meth:`acevis.sim.execute.ArmGraspExecutor.plan`; no collision check,
+        nothing moves). For ``LoopConfig.reachable_only``."""
+        return self.executor.plan(np.asarray(grasp.pose, dtype=np.float64)) is not None
+
     def execute(self, grasp: Grasp) -> ExecutionResult:
         """Execute a world-frame grasp on the target with the arm (physics); once per episode."""
         if self.target is None:

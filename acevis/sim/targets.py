@@ -14,14 +14,19 @@ from acevis.core.geometry import look_at
 from acevis.sim.config import SimConfig
 
 
-def initial_camera_pose(config: SimConfig) -> NDArray[np.float64]:
+def initial_camera_pose(config: SimConfig, d_polar_deg: float = 0.0, d_azimuth_deg: float = 0.0,
+                        d_distance: float = 0.0) -> NDArray[np.float64]:
     """The requested initial ``T_world_cam`` (4, 4): ``initial_view_distance`` from the point
     ``initial_view_target_height`` above the workspace centre, ``initial_view_polar_deg`` from the
-    vertical towards the robot (-x), image up towards +z. (The arm may take it with another roll.)"""
+    vertical towards the robot (-x), image up towards +z. (The arm may take it with another roll.)
+    ``d_*``: a perturbation (hard scenes): polar and azimuth (about +z, 0 = towards -x) in degrees,
+    distance in metres."""
     cx, cy = config.workspace_center
     target = np.array([cx, cy, config.initial_view_target_height])
-    th = np.deg2rad(config.initial_view_polar_deg)
-    eye = target + config.initial_view_distance * np.array([-np.sin(th), 0.0, np.cos(th)])
+    th = np.deg2rad(config.initial_view_polar_deg + d_polar_deg)
+    az = np.pi + np.deg2rad(d_azimuth_deg)
+    r = config.initial_view_distance + d_distance
+    eye = target + r * np.array([np.sin(th) * np.cos(az), np.sin(th) * np.sin(az), np.cos(th)])
     return look_at(eye, target)
 
 

@@ -58,7 +58,8 @@ T_WORLD_TABLE = np.array([[1.0, 0, 0, TABLE_CENTER[0]], [0, 1.0, 0, TABLE_CENTER
 @dataclass
 class SimObject:
     """A clutter object: ``label`` in the segmentation, ``shape`` (mesh in the object frame), its
-    physics ``entity``/``body`` and its ``render_entity`` in the render scene (None without one)."""
+    physics ``entity``/``body`` and its ``render_entity`` in the render scene (None without one);
+    ``static``: a fixture (shelf board, wall) that never moves and is never a target."""
 
     name: str
     label: int
@@ -67,6 +68,7 @@ class SimObject:
     body: Any
     render_entity: Any = None
     render_body: Any = None
+    static: bool = False
 
     @property
     def T_world_obj(self) -> NDArray[np.float64]:
@@ -175,7 +177,8 @@ class SimWorld:
         sapien = self._sapien
         entity = sapien.Entity()
         entity.set_name(placed.name)
-        body = sapien.physx.PhysxRigidDynamicComponent()
+        body = (sapien.physx.PhysxRigidStaticComponent() if placed.static
+                else sapien.physx.PhysxRigidDynamicComponent())
         shape = sapien.physx.PhysxCollisionShapeConvexMesh(
             np.asarray(placed.shape.vertices, dtype=np.float32), np.ones(3, dtype=np.float32), self._material)
         shape.set_density(self.config.object_density)
@@ -184,7 +187,7 @@ class SimWorld:
         T0 = placed.initial_pose()
         entity.set_pose(to_sapien(T0))
         self.scene.add_entity(entity)
-        obj = SimObject(placed.name, label, placed.shape, entity, body)
+        obj = SimObject(placed.name, label, placed.shape, entity, body, static=placed.static)
         self.bodies.add(obj, T0)
         return obj
 
@@ -246,6 +249,8 @@ class SimWorld:
 
     def _at_rest(self) -> bool:
         for o in self.objects:
+            if o.static:
+                continue
             if np.linalg.norm(o.body.get_linear_velocity()) > 0.005 or np.linalg.norm(o.body.get_angular_velocity()) > 0.05:
                 return False
         return True
@@ -256,7 +261,7 @@ class SimWorld:
         keep = []
         for o in self.objects:
             p = o.T_world_obj[:3, 3]
-            if np.all(p[:2] >= lo) and np.all(p[:2] <= hi) and p[2] > 0.0:
+            if o.static or (np.all(p[:2] >= lo) and np.all(p[:2] <= hi) and p[2] > 0.0):
                 keep.append(o)
             else:
                 log.debug("dropping %s: left the workspace (at %s)", o.name, np.round(p, 3))
@@ -282,6 +287,11 @@ class SimWorld:
     @property
     def object_names(self) -> list[str]:
         return [o.name for o in self.objects]
+
+    @property
+    def movable_objects(self) -> list[SimObject]:
+        """The objects that are not fixtures (the possible targets)."""
+        return [o for o in self.objects if not o.static]
 
     def object_poses(self) -> dict[str, NDArray[np.float64]]:
         """``T_world_obj`` (4, 4) of every object."""

@@ -86,7 +86,9 @@ def strided_intrinsics(intr: CameraIntrinsics, stride: int) -> CameraIntrinsics:
 class SceneLabeller:
     """Owns one SimWorld + floating hand; turns scene seeds into :class:`SceneRecord` s."""
 
-    def __init__(self, cfg: DatagenConfig) -> None:
+    def __init__(self, cfg: DatagenConfig, world: Any = None) -> None:
+        """``world``: label in this :class:`~acevis.sim.world.SimWorld` (e.g. an evaluation source's,
+        :mod:`acevis.train.oracle`) instead of a new one; its config's lift and pre-grasp count."""
         from acevis.sim.config import SimConfig
         from acevis.sim.floating import FloatingHandTrials, TrialTiming
         from acevis.sim.hand import SIM_GRIPPER
@@ -94,7 +96,8 @@ class SceneLabeller:
         from acevis.train.geometric import RejectionBoxes
 
         self.cfg = cfg
-        self.world = SimWorld(SimConfig(width=cfg.width, height=cfg.height, noise=False, renderer=cfg.renderer))  # type: ignore[arg-type]
+        self.world = world if world is not None else SimWorld(
+            SimConfig(width=cfg.width, height=cfg.height, noise=False, renderer=cfg.renderer))  # type: ignore[arg-type]
         self.trials = FloatingHandTrials(self.world, TrialTiming(lift_speed=cfg.lift_speed), detach_arm=True)
         self.intr: CameraIntrinsics = self.world.intrinsics
         self.target_intr = strided_intrinsics(self.intr, cfg.target_stride)
@@ -114,7 +117,7 @@ class SceneLabeller:
         cfg, w = self.cfg, self.world
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0xDA7A]))
         w.reset(seed)
-        objs = [o for o in w.objects if o.shape.min_width < W_MAX - 0.005]
+        objs = [o for o in w.movable_objects if o.shape.min_width < W_MAX - 0.005]
         if not objs:
             return []
         surf = {o.name: sample_surface(o.world_vertices(), o.shape.faces, cfg.surface_spacing, rng) for o in w.objects}

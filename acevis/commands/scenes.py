@@ -1,0 +1,108 @@
+"""The scene sets of the SAPIEN source: list them, check the hard families with the physics oracle,
+and draw them.
+
+A scene set is what `--sim-scenes` takes on `acevis run` / `eval` / `export-bag`: packed (the random
+packed clutter of Table 1), hard (the five hard families of Table 2, seed s -> family s % 5) or
+hard:FAMILY (one family). `check` runs the datagen labeller's grasp trials (floating hand, the
+source's lift and pre-grasp) on each instance an evaluation would get, from rings of views 0-75 deg
+from vertical, and reports per family how often a grasp of the target exists at all and how often
+one from above (<= 15 deg) does; a family counts when the first is >= 90 % and the second <= 30 %.
+It is resumable: OUT/oracle.csv keeps every instance checked.
+
+examples:
+  acevis scenes                                       the scene sets and families
+  acevis scenes check --episodes 300 --out runs/oracle   the instances of `acevis eval --preset table2 --episodes 300`
+  acevis scenes check --scenes hard:shelf --episodes 10 --out out/shelf
+  acevis scenes pictures --out docs/results/table2/families.png
+  acevis run --preset table2 --sim-scenes hard:shelf --seed 1000000   one hard episode (then acevis view)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from acevis.config import int_at_least
+    from acevis.eval.spec import DEFAULT_SEED_BASE
+
+    sub = p.add_subparsers(dest="action", metavar="ACTION")
+    sub.add_parser("list", help="the scene sets and the hard families (the default)")
+    check = sub.add_parser("check", help="the physics oracle on each instance: a grasp exists? one from above?")
+    check.add_argument("--scenes", default="hard", help="scene set (default hard: all five families)")
+    check.add_argument("--episodes", type=int_at_least(1), default=300, metavar="N",
+                       help="instances: seeds SEED_BASE .. SEED_BASE+N-1, as `acevis eval --episodes N` (default 300)")
+    check.add_argument("--seed-base", type=int_at_least(0), default=DEFAULT_SEED_BASE, metavar="S",
+                       help=f"seed of instance 0 (default {DEFAULT_SEED_BASE}, as acevis eval)")
+    check.add_argument("--lift-height", type=float, default=0.05, metavar="M",
+                       help="lift (m) a trial must achieve (default 0.05, as --preset table2)")
+    check.add_argument("--workers", type=int_at_least(1), default=2, metavar="W", help="processes (default 2)")
+    check.add_argument("--out", default="out/oracle", metavar="DIR", help="output folder (default out/oracle)")
+    pics = sub.add_parser("pictures", help="one instance of each family from the initial view and from the side (PNG)")
+    pics.add_argument("--seed", type=int_at_least(0), default=DEFAULT_SEED_BASE, metavar="S",
+                      help="the first family's seed; family k uses the k-th seed after it of that family")
+    pics.add_argument("--out", default="out/families.png", metavar="FILE.png", help="output image")
+
+
+def main(args: argparse.Namespace) -> int:
+    action = args.action or "list"
+    if action == "list":
+        return _list()
+    if action == "check":
+        return _check(args)
+    return _pictures(args)
+
+
+def _list() -> int:
+    from acevis.sim import hard_scenes
+
+    print("scene sets (--sim-scenes): " + ", ".join(hard_scenes.scene_set_names()))
+    doc = hard_scenes.__doc__ or ""
+    start = doc.index("=====")
+    end = doc.index("\n\n", doc.index("=====", doc.index("=====", start + 1) + 1))
+    print("\n" + doc[start:end].strip())
+    return 0
+
+
+def _err(msg: str) -> int:
+    print(f"acevis scenes: {msg}", file=sys.stderr)
+    return 2
+
+
+def _check(args: argparse.Namespace) -> int:
+    from acevis.config import ConfigError, prepare_out_dir
+    from acevis.sim.hard_scenes import SceneSetError, check_scene_set
+    from acevis.train.oracle_run import run_oracle, write_oracle_report
+
+    try:
+        check_scene_set(args.scenes)
+        if args.scenes == "packed":
+            raise SceneSetError("the oracle check is for the hard scene sets (hard, hard:FAMILY), not packed")
+        if not 0.0 < args.lift_height <= 0.3:
+            raise ConfigError(f"--lift-height must be in (0, 0.3] m, got {args.lift_height}")
+        out = prepare_out_dir(args.out)
+    except (SceneSetError, ConfigError) as e:
+        return _err(str(e))
+    seeds = list(range(args.seed_base, args.seed_base + args.episodes))
+    run_oracle(args.scenes, seeds, out, lift_height=args.lift_height, workers=args.workers)
+    report = write_oracle_report(out)
+    print(report.read_text())
+    return 0
+
+
+def _pictures(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from acevis.sim.scene_pictures import family_pictures
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        return _err(f"--out must be a .png file, got {args.out!r}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return _err(f"--out: cannot create {out.parent} ({e.strerror})")
+    family_pictures(out, args.seed)
+    print(f"wrote {out}")
+    return 0

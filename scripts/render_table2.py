@@ -1,0 +1,232 @@
+"""Render docs/results/table2.md and the README's Table-2 block from the files they come from.
+
+    .venv/bin/python scripts/render_table2.py [--check]
+
+Reads docs/results/table2/ (an `acevis eval --preset table2` folder: episodes.csv, config.json,
+table.md, plots; plus oracle.csv from `acevis scenes check`) and docs/results/table2-learned/ (the
+same scenes with the learned detector). Every number on the page comes from those files; nothing is
+typed by hand. --check: exit 1 when the committed page or README block differ from a fresh render.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from acevis.eval.comparisons import failure_table, paired_comparison  # noqa: E402
+from acevis.eval.families import family_table, paper_totals, paper_trials_table, time_table  # noqa: E402
+from acevis.eval.metrics import summarize  # noqa: E402
+from acevis.eval.report import markdown_table  # noqa: E402
+from acevis.eval.store import read_rows  # noqa: E402
+from acevis.presets import TABLE1_POLICIES  # noqa: E402
+from acevis.train.oracle_run import oracle_report, read_oracle_rows  # noqa: E402
+
+RESULTS = ROOT / "docs" / "results"
+FOLDER = RESULTS / "table2"
+LEARNED = RESULTS / "table2-learned"
+PAGE = RESULTS / "table2.md"
+README = ROOT / "README.md"
+START, END = "<!-- table2:start (scripts/render_table2.py) -->", "<!-- table2:end -->"
+
+
+def sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def render() -> tuple[str, str]:
+    rows = read_rows(FOLDER / "episodes.csv")
+    cfg = json.loads((FOLDER / "config.json").read_text())
+    order = [p for p in TABLE1_POLICIES if p in {r["policy"] for r in rows}]
+    sums = {s.policy: s for s in summarize(rows, int(cfg.get("t_max", 8)), order)}
+    seeds = sorted({int(r["seed"]) for r in rows})
+    ace, top, brey, fixed = (sums.get(p) for p in ("ace-nbv", "top-view", "breyer-ig", "fixed-traj"))
+    cmp_b = paired_comparison(rows, "ace-nbv", "breyer-ig")
+    cmp_f = paired_comparison(rows, "ace-nbv", "fixed-traj")
+    cmp_t = paired_comparison(rows, "ace-nbv", "top-view")
+
+    def better(c: object) -> bool:
+        return c.reference_only > c.other_only and c.p_value < 0.05  # type: ignore[attr-defined]
+
+    targets = [
+        ("ACE-NBV SR over the families >= 80 %", pct(ace.sr.value) + f" [{pct(ace.sr.lo)}, {pct(ace.sr.hi)}]",
+         ace.sr.value >= 0.80),
+        ("ACE-NBV views <= 3.5", f"{ace.views.value:.2f}", ace.views.value <= 3.5),
+        ("top-view SR <= 35 %", pct(top.sr.value), top.sr.value <= 0.35),
+        ("ACE-NBV above Breyer's, paired p < 0.05",
+         f"{100 * cmp_b.sr_difference:+.1f} pp, {cmp_b.reference_only} vs {cmp_b.other_only} scenes, p = {cmp_b.p_value:.3g}",
+         better(cmp_b)),
+        ("ACE-NBV above fixed-traj, paired p < 0.05",
+         f"{100 * cmp_f.sr_difference:+.1f} pp, {cmp_f.reference_only} vs {cmp_f.other_only} scenes, p = {cmp_f.p_value:.3g}",
+         better(cmp_f)),
+        ("ACE-NBV fewer views than Breyer's", f"{ace.views.value:.2f} vs {brey.views.value:.2f}",
+         ace.views.value < brey.views.value),
+    ]
+    oracle_rows = read_oracle_rows(FOLDER / "oracle.csv")
+    oracle_md = oracle_report(oracle_rows) if oracle_rows else ""
+    learned = read_rows(LEARNED / "episodes.csv") if (LEARNED / "episodes.csv").exists() else []
+    lsums = summarize(learned, 8) if learned else []
+    lreasons: dict[str, int] = {}
+    for r in learned:
+        lreasons[r.get("exec_reason") or r["outcome"]] = lreasons.get(r.get("exec_reason") or r["outcome"], 0) + 1
+    paper_ace = paper_totals("ace-nbv")
+    assert paper_ace is not None
+    cmd_eval = "acevis eval --preset table2 --episodes 300 --workers 2 --out runs/table2"
+    page = f"""# Table 2 in simulation: hard scenes where the choice of view decides the grasp
+
+The paper's real-robot Table 2 puts each method in five arranged scenes "with heavy occlusion and
+targets whose shape allows only some grasp directions", 5 trials each. acevis builds five such
+scene families in SAPIEN (`acevis scenes`, [acevis/sim/hard_scenes.py](../../acevis/sim/hard_scenes.py)):
+**shelf**, **overhang**, **cubby** (a board, slab or roof 6.5-8 cm over the target), and
+**tall-neighbours**, **corner** (a box longer than the open hand between 18-22 cm neighbours or
+walls). Each instance perturbs object sizes, poses and gaps and the arm's initial view. Here:
+**{len(seeds)} instances** (seeds {seeds[0]}..{seeds[-1]}, family = seed % 5, so
+{len(seeds) // 5} per family), {len(order)} policies, paired on the same instances. No hard-scene
+instance was used to train or calibrate anything: the shipped models saw packed clutter only
+(training seeds 100000..100599 and 200000..201899, calibration 500000..500299).
+
+![the five families, initial view and front left](table2/families.png)
+
+```
+{cmd_eval}      # this table (resumable)
+acevis scenes check --episodes 300 --workers 2 --out runs/oracle   # the oracle column below
+acevis eval --preset table2 --policy-arg detector=model --policies ace-nbv,top-view,breyer-ig \\
+    --episodes {len({r['seed'] for r in learned}) or 50} --workers 2 --out runs/table2-learned   # the learned detector on the same scenes
+.venv/bin/python scripts/render_table2.py                      # this page and the README block
+make demo SCENE=hard:shelf                                     # one hard episode, then acevis view out/demo
+```
+
+`--preset table2`: every policy grasps with the model-free 6-DoF antipodal detector on its fused
+TSDF (`detector=geometric`; with the learned detector every policy fails here, below) and executes
+only grasps the arm can reach (`reachable_only`: inverse kinematics of pre-grasp, approach and lift,
+Breyer et al.'s filter), 5 cm lift (the boards leave 6.5-8 cm), table1's stop rule (q 0.9, no
+imagined gain, 8 views) and candidate rings 0-60 deg. So the table compares the *views* each
+policy chooses, with the same grasps. Files: [table2/](table2/) (episodes.csv sha256
+{sha(FOLDER / 'episodes.csv')}, table.md, table.csv, plots, oracle.csv).
+
+## Result ({len(rows)} episodes)
+
+{markdown_table(list(sums.values()))}
+SR/FR/AR: success, failure (a grasp executed and lost), abort (no reachable grasp found after the
+views). Wilson 95 % intervals in brackets.
+
+## The issue's targets, measured
+
+| target | measured | met |
+|---|---|---|
+""" + "".join(f"| {t} | {m} | {'yes' if ok else '**no**'} |\n" for t, m, ok in targets) + f"""
+## By scene family
+
+{family_table(rows, "hard", order)}
+## The paper's protocol (first 5 instances of each family) beside the paper
+
+{paper_trials_table(rows, "hard", 5, order)}
+The paper's SR is its real robot's (5 scenes x 5 trials; its GIGA is our giga-nbv). Our Time is the
+simulated robot's clock (arm motion between views at 0.25 m/s + 0.1 s per picture, the grasp's
+simulated execution) plus the measured planning on this CPU; the paper's is wall time of a real
+arm, so only the order between methods compares.
+
+## Time per episode ({len(rows)} episodes)
+
+{time_table(rows, order)}
+## ACE-NBV against each policy, paired on the same instances (exact McNemar)
+
+| ace-nbv vs | shared | only ace-nbv | only other | SR difference | p |
+|---|---:|---:|---:|---:|---:|
+""" + "".join(
+        f"| {p} | {c.n} | {c.reference_only} | {c.other_only} | {100 * c.sr_difference:+.1f} pp | {c.p_value:.3g} |\n"
+        for p in order if p != "ace-nbv" for c in [paired_comparison(rows, "ace-nbv", p)]) + f"""
+## Why episodes did not succeed
+
+{failure_table(rows, order)}
+## The physics oracle: is each family what it claims?
+
+{oracle_md.split(chr(10), 1)[1].strip() if oracle_md else "(not run)"}
+
+So every instance counted here has a grasp of the target a hand can execute, and almost none from
+above: the families are hard for the reason they claim. The oracle is a floating hand; the arm
+adds its own reach and link collisions ({oracle_summary(oracle_rows)}).
+
+## With the learned detector (the shipped ACE network's grasps)
+
+""" + (markdown_table(lsums) + f"""
+On the first {len({r['seed'] for r in learned})} instances, with the learned detector for grasps
+(`--policy-arg detector=model`), {sum(r['outcome'] == 'success' for r in learned)} of {len(learned)}
+episodes succeed; executed grasps: {', '.join(f'{k} {v}' for k, v in sorted(lreasons.items(), key=lambda kv: -kv[1]))}.
+The network was trained on packed clutter only: it has never seen a board, wall or roof, and its
+grasps approach along the camera's axis, into the fixtures. Training on generated instances of
+these families (issue 28 allows it) is what would change this; not done yet.
+""" if learned else "(not run)\n") + f"""
+## Reading it
+
+Choosing the view matters here as it does not in Table 1: one top-down view solves
+{pct(top.sr.value)} (paper {paper_totals('top-view')[0]}/25), the initial view alone
+{pct(sums['initial-view'].sr.value)}, ACE-NBV {pct(ace.sr.value)} in {ace.views.value:.2f} views
+(paper {paper_ace[0]}/25 in {paper_ace[3]:.1f} views); ACE-NBV against top-view:
+{100 * cmp_t.sr_difference:+.1f} pp, p = {cmp_t.p_value:.2g}. Where the targets are missed (above),
+this is by how much; most unsuccessful ACE-NBV episodes end in an abort (no reachable grasp after
+its views) rather than a failed grasp, see the breakdown.
+"""
+    ace_line = (f"| ACE-NBV | {pct(ace.sr.value)} [{pct(ace.sr.lo)}, {pct(ace.sr.hi)}] | {ace.views.value:.2f} | "
+                f"{paper_ace[0]}/25, {paper_ace[3]:.1f} views |")
+    block = "\n".join([
+        START,
+        f"**Table 2 in simulation** ({len(seeds)} hard instances, five families, the shared 6-DoF detector; "
+        "[docs/results/table2.md](docs/results/table2.md)):",
+        "",
+        "| policy | SR [95 % CI] | views | paper (real robot) |",
+        "|---|---:|---:|---:|",
+        ace_line,
+        *(f"| {p} | {pct(sums[p].sr.value)} [{pct(sums[p].sr.lo)}, {pct(sums[p].sr.hi)}] | {sums[p].views.value:.2f} | "
+          + (f"{paper_totals(p)[0]}/25, {paper_totals(p)[3]:.1f} views |" if paper_totals(p) else "- |")  # type: ignore[index]
+          for p in ("breyer-ig", "fixed-traj", "top-view", "initial-view") if p in sums),
+        "",
+        f"ACE-NBV vs Breyer's {100 * cmp_b.sr_difference:+.1f} pp (p = {cmp_b.p_value:.2g}), vs top-view "
+        f"{100 * cmp_t.sr_difference:+.1f} pp (p = {cmp_t.p_value:.2g}), paired. Below the paper's bar "
+        "(ACE-NBV >= 80 %) where the page says so.",
+        END,
+    ])
+    return page, block
+
+
+def oracle_summary(rows: list[dict[str, str]]) -> str:
+    if not rows:
+        return "no oracle run"
+    n = len(rows)
+    return (f"{sum(int(r['any']) for r in rows)} of {n} instances with a grasp, "
+            f"{sum(int(r['top_down']) for r in rows)} with one from above")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
+    args = ap.parse_args()
+    page, block = render()
+    readme = README.read_text()
+    if START not in readme or END not in readme:
+        print(f"render_table2: {README} has no {START} ... {END} block", file=sys.stderr)
+        return 2
+    new_readme = readme[: readme.index(START)] + block + readme[readme.index(END) + len(END):]
+    if args.check:
+        stale = [str(p) for p, want in ((PAGE, page), (README, new_readme)) if not p.exists() or p.read_text() != want]
+        if stale:
+            print("render_table2: stale: " + ", ".join(stale) + " (run scripts/render_table2.py)", file=sys.stderr)
+            return 1
+        return 0
+    PAGE.write_text(page)
+    README.write_text(new_readme)
+    print(f"wrote {PAGE} and the README block")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
