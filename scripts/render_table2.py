@@ -152,9 +152,8 @@ arm, so only the order between methods compares.
 
 {oracle_md.split(chr(10), 1)[1].strip() if oracle_md else "(not run)"}
 
-So every instance counted here has a grasp of the target a hand can execute, and almost none from
-above: the families are hard for the reason they claim. The oracle is a floating hand; the arm
-adds its own reach and link collisions ({oracle_summary(oracle_rows)}).
+{oracle_verdict(oracle_rows, len(seeds))} The oracle is a floating hand: the arm adds its own
+reach and link collisions, so it bounds what any policy can reach from above, not from below.
 
 ## With the learned detector (the shipped ACE network's grasps)
 
@@ -198,12 +197,30 @@ its views) rather than a failed grasp, see the breakdown.
     return page, block
 
 
-def oracle_summary(rows: list[dict[str, str]]) -> str:
+def oracle_verdict(rows: list[dict[str, str]], n_table: int) -> str:
+    """One sentence on the oracle run: how many of the table's instances it checked, and which
+    families pass both bars."""
+    from acevis.sim.hard_scenes import FAMILIES
+    from acevis.train.oracle_run import ANY_BAR, TOP_DOWN_BAR
+
     if not rows:
-        return "no oracle run"
-    n = len(rows)
-    return (f"{sum(int(r['any']) for r in rows)} of {n} instances with a grasp, "
-            f"{sum(int(r['top_down']) for r in rows)} with one from above")
+        return "The oracle has not been run on these instances."
+    fails = []
+    for fam in FAMILIES:
+        fr = [r for r in rows if r["family"] == fam]
+        if not fr:
+            fails.append(f"{fam} (not checked)")
+            continue
+        a = sum(int(r["any"]) for r in fr) / len(fr)
+        t = sum(int(r["top_down"]) for r in fr) / len(fr)
+        if a < ANY_BAR or t > TOP_DOWN_BAR:
+            fails.append(f"{fam} (any {100 * a:.0f} %, top-down {100 * t:.0f} %)")
+    head = (f"The oracle checked {len(rows)} of the table's {n_table} instances (the lowest seeds: every family "
+            f"alike); {sum(int(r['any']) for r in rows)} have a grasp of the target, "
+            f"{sum(int(r['top_down']) for r in rows)} one from above.")
+    if not fails:
+        return head + " Every family passes both bars: each is hard for the reason it claims."
+    return head + " Families that miss a bar: " + ", ".join(fails) + "."
 
 
 def main() -> int:

@@ -125,6 +125,24 @@ def test_a_view_resolved_as_reachable_is_reached_with_the_joints_found(source, m
         source.observe(res.T_world_cam[k])
 
 
+def test_views_resolved_twice_in_one_step_are_both_reached_with_their_joints(source, monkeypatch):
+    """giga-nbv resolves its candidates, then its along-the-grasp view; when it chose a candidate,
+    the second call had replaced the first's joints and the move solved IK afresh (one Table-2
+    episode raised UnreachableViewError). Every resolve_views since the arm last moved now counts;
+    a move forgets them."""
+    setup = source.reset(3)
+    first = source.resolve_views(breyer_candidate_views(setup.target_bbox))
+    k = int(np.argmax(first.reachable))
+    source.resolve_views(first.T_world_cam[k + 1:k + 2])  # a second call in the same step
+    robot = source.world.robot
+    unsolvable = robot.solve_camera(look_at([1.6, 0.0, 0.4], [1.9, 0.0, 0.0])[None], 1)
+    monkeypatch.setattr(robot, "solve_camera", lambda T, n_rolls=8: unsolvable)
+    obs = source.observe(first.T_world_cam[k])
+    assert pose_error(obs.T_world_cam, first.T_world_cam[k])[0] < 1e-9
+    with pytest.raises(UnreachableViewError):  # the arm moved: the step's resolved views are gone
+        source.observe(first.T_world_cam[k])
+
+
 def test_ik_reaches_a_reachable_hand_pose_within_a_millimetre(source):
     robot = source.world.robot
     R = rotation_from_view_angle(np.array([0.1, -0.2, -1.0]), 0.4)

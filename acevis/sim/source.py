@@ -202,14 +202,15 @@ class SimSource:
         T = np.asarray(T_world_cam, dtype=np.float64).reshape(-1, 4, 4)
         sol = self.world.robot.solve_camera(T, self.config.ik_rolls)
         # a pose reported reachable is reached with these joints: solving its (1 mm / 0.5 deg off)
-        # forward kinematics again can fall just outside the IK tolerance or the table clearance
-        self._resolved = [(sol.T_world_cam[k].copy(), sol.q[k].copy()) for k in np.flatnonzero(sol.ok)]
+        # forward kinematics again can fall just outside the IK tolerance or the table clearance.
+        # Kept for every resolve_views call until the arm moves (a policy may resolve twice per step)
+        self._resolved += [(sol.T_world_cam[k].copy(), sol.q[k].copy()) for k in np.flatnonzero(sol.ok)]
         return ResolvedViews(sol.T_world_cam, sol.ok)
 
     def move_camera(self, T_world_cam: NDArray[np.float64]) -> NDArray[np.float64]:
         """Put the arm where the wrist camera is at ``T_world_cam`` (4, 4) (any roll); returns the
-        pose reached. A pose the last :meth:`resolve_views` returned as reachable is reached with the
-        joints it found. Raises :class:`UnreachableViewError`."""
+        pose reached. A pose a :meth:`resolve_views` since the last move returned as reachable is
+        reached with the joints it found. Raises :class:`UnreachableViewError`."""
         T = np.asarray(T_world_cam, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"observe: T_world_cam must be a finite (4, 4) pose, got shape {T.shape}")
@@ -221,6 +222,7 @@ class SimSource:
                                            f"{self.config.ik_rolls} rolls about the optical axis")
             q = sol.q[0]
         self.world.robot.set_qpos(q)
+        self._resolved = []
         return self.world.robot.fk_camera(q)
 
     def observe(self, T_world_cam: NDArray[np.float64]) -> Observation:
