@@ -50,6 +50,28 @@ def check_range(cls_name: str, field_name: str, value: Any, lo: float | None = N
         raise ConfigError(f"{cls_name}.{field_name} must be {kind}{bounds}, got {value!r}")
 
 
+def check_device(text: Any, what: str = "--device") -> str:
+    """``text`` if it names a torch device this machine has (``cpu``, ``cuda``, ``cuda:N``); else
+    :class:`ConfigError` in one line naming ``what`` and the value."""
+    import torch
+
+    if not isinstance(text, str) or not text.strip():
+        raise ConfigError(f"{what} must name a torch device (cpu, cuda, cuda:N), got {text!r}")
+    try:
+        dev = torch.device(text.strip())
+    except (RuntimeError, TypeError, ValueError):
+        raise ConfigError(f"{what} must name a torch device (cpu, cuda, cuda:N), got {text!r}") from None
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise ConfigError(f"{what} {text!r}: this machine has no CUDA device (use cpu)")
+        if dev.index is not None and dev.index >= n:
+            raise ConfigError(f"{what} {text!r}: this machine has {n} CUDA device(s), cuda:0..cuda:{n - 1}")
+    elif dev.type != "cpu":
+        raise ConfigError(f"{what} {text!r}: acevis runs on cpu or cuda")
+    return text
+
+
 def int_at_least(lo: int) -> Any:
     """argparse type: a whole number >= ``lo`` (seeds, counts), with a one-line error."""
 

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from acevis.config import ConfigError, add_config_arguments, config_from_args, parse_assignments, parse_value
 
@@ -72,3 +74,39 @@ def test_a_bad_option_is_argparse_one_line(capsys):
     with pytest.raises(SystemExit):
         p.parse_args(["--angles", "15,x"])
     assert "argument --angles: expected comma-separated values, each a number, got '15,x'" in capsys.readouterr().err
+
+
+# --- devices and hosts (issue 29: '--device banana', 'view --host 999.1.1.1') ---------------------
+
+@settings(max_examples=200, deadline=None)
+@given(text=st.one_of(st.text(max_size=12), st.sampled_from(["cpu", "cuda", "cuda:0", "cuda:7", "mps", "meta", "cpu:0",
+                                                              "CPU", " cpu", "cuda:-1", "xla", ""])))
+def test_a_device_is_one_this_machine_has_or_one_line_refused(text):
+    import torch
+
+    from acevis.config import ConfigError, check_device
+
+    try:
+        assert check_device(text, "--device") == text
+    except ConfigError as e:
+        assert "\n" not in str(e) and str(e).startswith("--device")
+        return
+    assert torch.device(text.strip()).type in ("cpu", "cuda")
+    if torch.device(text.strip()).type == "cuda":
+        assert torch.cuda.is_available()
+
+
+@pytest.mark.parametrize("argv", [["run", "--policy", "top-view", "--device", "banana"],
+                                  ["eval", "--policies", "top-view", "--device", "cuda:9", "--out", "X"],
+                                  ["view", "--no-model", "--device", "banana"],
+                                  ["view", "--no-model", "--host", "999.1.1.1"],
+                                  ["view", "--no-model", "--host", "not a host name"],
+                                  ["run", "--policy", "breyer-ig", "--polar-deg", ""]])
+def test_devices_hosts_and_empty_view_sets_are_refused_before_any_work(argv, capsys, tmp_path, monkeypatch):
+    from acevis.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0], err
+    assert not any(tmp_path.iterdir()), list(tmp_path.iterdir())  # nothing written

@@ -87,7 +87,11 @@ def main(args: argparse.Namespace) -> int:
     from acevis.viewer.episodes import RecordingError, is_bag, open_path
 
     console = Console(stderr=True)
-    from acevis.viewer.access import check_token, is_loopback, new_token
+    from acevis.config import check_device
+    from acevis.viewer.access import check_host, check_token, is_loopback, new_token
+
+    check_device(args.device)  # ConfigError: one line (acevis.cli)
+    check_host(args.host)
 
     token = args.token
     if token is not None:

@@ -63,8 +63,9 @@ class LoopConfig:
     without ``grasp_reachable`` keep every grasp."""
 
     def __post_init__(self) -> None:
-        from acevis.config import ConfigError, check_range
+        from acevis.config import ConfigError, check_device, check_range
 
+        check_device(self.device, "LoopConfig.device")
         check_range("LoopConfig", "q_max", self.q_max, 0.0, 2.0)
         check_range("LoopConfig", "q_min", self.q_min, 0.0, 1.0)
         check_range("LoopConfig", "t_max", self.t_max, 1, 1000, integer=True)

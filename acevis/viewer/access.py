@@ -72,6 +72,26 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def check_host(host: str) -> str:
+    """``host`` if this machine can bind it (an address or a name that resolves); else a one-line
+    :class:`acevis.config.ConfigError` (an unresolvable ``--host`` would otherwise never bind and
+    never say so)."""
+    import socket
+
+    from acevis.config import ConfigError
+
+    h = host.strip()
+    if h.startswith("[") and h.endswith("]"):
+        h = h[1:-1]
+    if not h:
+        raise ConfigError("--host must be an address or a host name, got ''")
+    try:
+        socket.getaddrinfo(h, None, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError, ValueError) as e:
+        raise ConfigError(f"--host {host!r} is not an address or a name this machine resolves ({e})") from None
+    return host
+
+
 def port_number(text: str) -> int:
     """argparse type for ``--port``: 0 (any free port) to 65535, with a one-line error."""
     import argparse

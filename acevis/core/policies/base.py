@@ -42,6 +42,10 @@ class CandidateViewConfig:
         name = type(self).__name__
         check_range(name, "distance", self.distance, 0.0, 2.0, lo_open=True)
         check_range(name, "n_azimuth", self.n_azimuth, 1, 360, integer=True)
+        if not self.polar_deg:
+            from acevis.config import ConfigError
+
+            raise ConfigError(f"{name}.polar_deg needs at least one angle (degrees from vertical), got none")
         for a in self.polar_deg:
             check_range(name, "polar_deg", a, 0.0, 90.0)
 

@@ -148,6 +148,12 @@ class LearnedPolicyConfig(DetectorChoice, CandidateViewConfig):
     visited_distance: float = 0.05
     """... and this distance (metres) of its camera position."""
 
+    def __post_init__(self) -> None:
+        from acevis.config import check_device
+
+        super().__post_init__()
+        check_device(self.model_device, f"{type(self).__name__}.model_device")
+
 
 @dataclass
 class AceNBVConfig(LearnedPolicyConfig):
