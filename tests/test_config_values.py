@@ -110,3 +110,32 @@ def test_devices_hosts_and_empty_view_sets_are_refused_before_any_work(argv, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error" in err[0], err
     assert not any(tmp_path.iterdir()), list(tmp_path.iterdir())  # nothing written
+
+
+def test_export_bag_never_overwrites_a_recording(tmp_path, capsys):
+    from acevis.cli import main
+
+    bag = tmp_path / "session.mcap"
+    bag.write_bytes(b"a recording someone made")
+    assert main(["export-bag", "--out", str(bag)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "exists" in err[0] and "--force" in err[0]
+    assert bag.read_bytes() == b"a recording someone made"
+    folder = tmp_path / "notabag"
+    folder.mkdir()
+    (folder / "keep.txt").write_text("mine")
+    assert main(["export-bag", "--out", str(folder), "--force"]) == 2
+    assert (folder / "keep.txt").read_text() == "mine" and "not a rosbag2 bag" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [["run", "--policy", "top-view"], ["eval", "--policies", "top-view", "--out", "X"],
+                                     ["export-bag", "--out", "X.mcap"]])
+@pytest.mark.parametrize("option", [["--sim-width", "0"], ["--sim-near", "5"], ["--sim-scenes", "hard:attic"],
+                                    ["--sim-max-objects", "99"]])
+def test_sim_options_are_refused_in_one_line(command, option, capsys, tmp_path, monkeypatch):
+    from acevis.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main([*command, *option]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "SimConfig." in err[0], err

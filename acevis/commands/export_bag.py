@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 DEFAULT_POLICY = "fixed-traj"
 EXPORT_SOURCE_KINDS = ("sim", "factory")
@@ -49,6 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", default=None, metavar="DIR",
                    help="also write the simulated episode's episode.rrd and episode.mcap to DIR")
     p.add_argument("--no-outcome", action="store_true", help="leave the grasp outcome out of the bag")
+    p.add_argument("--force", action="store_true", help="replace an existing bag at --out (default: refuse)")
     add_config_arguments(p, LoopConfig, title="closed loop")
     from acevis.sim.config import SimConfig
 
@@ -63,6 +65,25 @@ def main(args: argparse.Namespace) -> int:
     from acevis.sources import SourceSpecError, parse_source
 
     t0 = time.perf_counter()
+    out = Path(args.out)
+    if out.exists() and not args.force and (out.is_file() or any(out.iterdir())):
+        print(f"acevis export-bag: {out} exists (a recording would be overwritten): choose another --out, or "
+              "--force to replace it", file=sys.stderr)
+        return 2
+    from acevis.config import prepare_out_dir
+
+    prepare_out_dir(out.parent)  # unwritable: one line (ConfigError), before the simulation
+    if out.exists() and args.force:
+        if out.is_dir() and not (out / "metadata.yaml").exists():
+            print(f"acevis export-bag: --force: {out} is a folder but not a rosbag2 bag (no metadata.yaml): "
+                  "not removing it", file=sys.stderr)
+            return 2
+        import shutil
+
+        if out.is_dir():
+            shutil.rmtree(out)
+        else:
+            out.unlink()
     try:
         source_spec = parse_source(args.source, EXPORT_SOURCE_KINDS)
     except SourceSpecError as e:

@@ -100,8 +100,10 @@ class SimConfig:
             if isinstance(v, list | tuple):
                 object.__setattr__(self, name, tuple(float(x) for x in v))
 
-        def bad(name: str, why: str) -> ValueError:
-            return ValueError(f"SimConfig.{name}: {why}, got {getattr(self, name)!r}")
+        from acevis.config import ConfigError
+
+        def bad(name: str, why: str) -> ConfigError:
+            return ConfigError(f"SimConfig.{name}: {why}, got {getattr(self, name)!r}")
 
         from acevis.sim.hard_scenes import scene_set_names
 
@@ -115,7 +117,7 @@ class SimConfig:
         if not 1.0 <= self.fov_y_deg <= 170.0:
             raise bad("fov_y_deg", "must be in [1, 170] degrees")
         if not 0.0 < self.near < self.far:
-            raise ValueError(f"SimConfig.near/far: need 0 < near < far, got near={self.near!r} far={self.far!r}")
+            raise ConfigError(f"SimConfig.near/far: need 0 < near < far, got near={self.near!r} far={self.far!r}")
         if self.renderer not in ("auto", "vulkan", "raycast"):
             raise bad("renderer", "must be one of 'auto', 'vulkan', 'raycast'")
         for name in ("noise_sigma", "noise_sigma_z2", "min_link_height", "object_density", "friction"):
@@ -124,7 +126,7 @@ class SimConfig:
         if not 0.0 <= self.noise_dropout < 1.0:
             raise bad("noise_dropout", "must be in [0, 1)")
         if self.min_objects > self.max_objects:
-            raise ValueError(f"SimConfig.min_objects ({self.min_objects}) exceeds max_objects ({self.max_objects})")
+            raise ConfigError(f"SimConfig.min_objects ({self.min_objects}) exceeds max_objects ({self.max_objects})")
         if self.max_objects > 16:
             raise bad("max_objects", "must be at most 16 (a 0.30 m workspace holds no more)")
         if len(self.workspace_center) != 2:
