@@ -72,8 +72,13 @@ def check_device(text: Any, what: str = "--device") -> str:
     return text
 
 
+INT_MAX = 2**63 - 1
+"""The largest whole number an option takes (seeds are stored as 64-bit integers)."""
+
+
 def int_at_least(lo: int) -> Any:
-    """argparse type: a whole number >= ``lo`` (seeds, counts), with a one-line error."""
+    """argparse type: a whole number >= ``lo`` (seeds, counts) and at most :data:`INT_MAX`, with a
+    one-line error."""
 
     def parse(text: str) -> int:
         try:
@@ -82,6 +87,8 @@ def int_at_least(lo: int) -> Any:
             raise argparse.ArgumentTypeError(f"expected a whole number >= {lo}, got {text!r}") from None
         if v < lo:
             raise argparse.ArgumentTypeError(f"expected a whole number >= {lo}, got {v}")
+        if v > INT_MAX:
+            raise argparse.ArgumentTypeError(f"expected a whole number <= 2**63 - 1, got {v}")
         return v
 
     parse.__name__ = f"int>={lo}"

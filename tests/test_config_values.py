@@ -139,3 +139,13 @@ def test_sim_options_are_refused_in_one_line(command, option, capsys, tmp_path, 
     assert main([*command, *option]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "SimConfig." in err[0], err
+
+
+@settings(max_examples=60, deadline=None)
+@given(v=st.one_of(st.integers(min_value=2**63), st.integers(max_value=-1)))
+def test_whole_number_options_refuse_what_no_seed_can_be(v):
+    from acevis.config import INT_MAX, non_negative_int
+
+    with pytest.raises(argparse.ArgumentTypeError, match="expected a whole number"):
+        non_negative_int(str(v))
+    assert non_negative_int(str(INT_MAX)) == INT_MAX
