@@ -50,6 +50,18 @@ def check_range(cls_name: str, field_name: str, value: Any, lo: float | None = N
         raise ConfigError(f"{cls_name}.{field_name} must be {kind}{bounds}, got {value!r}")
 
 
+Range = tuple[float | None, float | None, bool]
+"""(lo, hi, integer) of a numeric config field (None: unbounded on that side)."""
+
+
+def check_ranges(obj: Any, ranges: dict[str, Range]) -> None:
+    """:func:`check_range` on every field of dataclass ``obj`` named in ``ranges`` (one place for a
+    config class's numeric bounds; the first bad field raises :class:`ConfigError`)."""
+    name = type(obj).__name__
+    for field_name, (lo, hi, integer) in ranges.items():
+        check_range(name, field_name, getattr(obj, field_name), lo, hi, integer=integer)
+
+
 def check_device(text: Any, what: str = "--device") -> str:
     """``text`` if it names a torch device this machine has (``cpu``, ``cuda``, ``cuda:N``); else
     :class:`ConfigError` in one line naming ``what`` and the value."""

@@ -149,3 +149,29 @@ def test_whole_number_options_refuse_what_no_seed_can_be(v):
     with pytest.raises(argparse.ArgumentTypeError, match="expected a whole number"):
         non_negative_int(str(v))
     assert non_negative_int(str(INT_MAX)) == INT_MAX
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_datagen_and_train_configs_refuse_out_of_range_numbers(data):
+    """Every bounded field of DatagenConfig / TrainConfig, at a generated value outside its bounds
+    (or NaN, inf): ConfigError in one line naming the field; inside them: accepted."""
+    import dataclasses
+    import math
+
+    from acevis.train.datagen import DATAGEN_RANGES, DatagenConfig
+    from acevis.train.trainer import TRAIN_RANGES, TrainConfig
+
+    cls, ranges = data.draw(st.sampled_from([(DatagenConfig, DATAGEN_RANGES), (TrainConfig, TRAIN_RANGES)]))
+    name = data.draw(st.sampled_from(sorted(ranges)))
+    lo, hi, integer = ranges[name]
+    outside = [v for v in ((lo - 1) if lo is not None else None, (hi * 10 + 1) if hi is not None else None) if v is not None]
+    bad = data.draw(st.sampled_from(outside + ([math.nan, math.inf] if not integer else [0.5 + (lo or 0)])))
+    if integer and isinstance(bad, float) and bad.is_integer():
+        bad = int(bad)
+    with pytest.raises(ConfigError) as e:
+        cls(**{name: bad})
+    assert f"{cls.__name__}.{name}" in str(e.value) and "\n" not in str(e.value)
+    good = lo if lo is not None else 0
+    if name not in ("distance_min", "distance_max"):  # those two are also bound to each other
+        dataclasses.replace(cls(), **{name: int(good) if integer else float(good)})

@@ -33,6 +33,18 @@ DATAGEN_VERSION = 2
 """Bumped when the same config would label differently (a dataset mixes one version only)."""
 
 
+DATAGEN_RANGES: dict[str, tuple[float | None, float | None, bool]] = {
+    "scenes": (1, 10_000_000, True), "seed": (0, 2**63 - 1, True), "scenes_per_shard": (1, 10_000, True),
+    "targets_per_scene": (1, 16, True), "grasp_views": (1, 256, True), "extra_observations": (0, 256, True),
+    "centres_per_view": (1, 4096, True), "n_angles": (1, 64, True), "max_trials_per_centre": (1, 64, True),
+    "lift_speed": (1e-3, 10.0, False), "width": (16, 4096, True), "height": (16, 4096, True),
+    "target_stride": (1, 64, True), "multi_tsdfs": (0, 256, True), "side_pairs": (0, 256, True),
+    "polar_max_deg": (0.0, 89.0, False), "distance_min": (0.05, 2.0, False), "distance_max": (0.05, 2.0, False),
+    "surface_spacing": (1e-4, 0.05, False),
+}
+"""Bounds of :class:`DatagenConfig`'s numbers (``--scenes -1``, ``--scenes-per-shard 0``: one line)."""
+
+
 @dataclass
 class DatagenConfig:
     """Options of ``acevis datagen``."""
@@ -80,6 +92,14 @@ class DatagenConfig:
     """Spacing of the surface samples of the geometric rejection (m)."""
     renderer: str = "auto"
     """SAPIEN depth renderer: auto, vulkan or raycast (open3d)."""
+
+    def __post_init__(self) -> None:
+        from acevis.config import ConfigError, check_ranges
+
+        check_ranges(self, DATAGEN_RANGES)
+        if self.distance_min > self.distance_max:
+            raise ConfigError(f"DatagenConfig.distance_min ({self.distance_min}) exceeds distance_max ({self.distance_max})")
+
 
 
 # ---------------------------------------------------------------------------------------------- shards

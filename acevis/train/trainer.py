@@ -27,6 +27,19 @@ from acevis.train.dataset import GraspDataset, dataset_hash, shard_paths
 from acevis.train.evaluate import validation_metrics
 from acevis.train.losses import LossWeights, depth_loss, grasp_losses, total_loss
 
+TRAIN_RANGES: dict[str, tuple[float | None, float | None, bool]] = {
+    "epochs": (1, 100_000, True), "batch_size": (1, 8192, True), "grasps_per_sample": (1, 4096, True),
+    "rays_per_sample": (1, 4096, True), "lr": (1e-9, 1.0, False), "lr_patience": (0, 10_000, True),
+    "weight_decay": (0.0, 1.0, False), "pos_fraction": (0.0, 1.0, False), "val_fraction": (0.0, 1.0, False),
+    "val_max_samples": (1, None, True), "val_rays": (1, 4096, True), "depth_curriculum_steps": (0, None, True),
+    "w_quality": (0.0, 1e6, False), "w_rotation": (0.0, 1e6, False), "w_width": (0.0, 1e6, False),
+    "w_depth": (0.0, 1e6, False), "target_ray_fraction": (0.0, 1.0, False), "variance_lr_scale": (1e-6, 1e6, False),
+    "max_steps_per_epoch": (0, None, True), "max_steps": (0, None, True), "time_budget_h": (0.0, 1e4, False),
+    "threads": (0, 1024, True), "seed": (0, 2**63 - 1, True), "grasp_hidden": (1, 4096, True),
+    "log_every": (1, None, True), "max_shards": (0, None, True),
+}
+"""Bounds of :class:`TrainConfig`'s numbers (``acevis train --batch-size 0`` and the like: one line)."""
+
 
 @dataclass
 class TrainConfig:
@@ -102,6 +115,12 @@ class TrainConfig:
     init_from: str = ""
     """Start a new run from this checkpoint's weights (fine-tuning, e.g. the shipped model on new
     data): step 0, a fresh optimizer, no calibration; its architecture must match the flags above."""
+
+    def __post_init__(self) -> None:
+        from acevis.config import check_device, check_ranges
+
+        check_ranges(self, TRAIN_RANGES)
+        check_device(self.device, "TrainConfig.device")
 
     @property
     def batch_samples(self) -> int:
