@@ -30,6 +30,7 @@ from acevis.train.oracle_run import oracle_report, read_oracle_rows  # noqa: E40
 RESULTS = ROOT / "docs" / "results"
 FOLDER = RESULTS / "table2"
 LEARNED = RESULTS / "table2-learned"
+RINGS75 = RESULTS / "table2-rings75"
 PAGE = RESULTS / "table2.md"
 README = ROOT / "README.md"
 START, END = "<!-- table2:start (scripts/render_table2.py) -->", "<!-- table2:end -->"
@@ -74,6 +75,8 @@ def render() -> tuple[str, str]:
     oracle_rows = read_oracle_rows(FOLDER / "oracle.csv")
     oracle_md = oracle_report(oracle_rows) if oracle_rows else ""
     learned = read_rows(LEARNED / "episodes.csv") if (LEARNED / "episodes.csv").exists() else []
+    r75 = read_rows(RINGS75 / "episodes.csv") if (RINGS75 / "episodes.csv").exists() else []
+    r75_section = rings75_section(rows, r75)
     lsums = summarize(learned, 8) if learned else []
     lreasons: dict[str, int] = {}
     for r in learned:
@@ -165,6 +168,7 @@ The network was trained on packed clutter only: it has never seen a board, wall 
 grasps approach along the camera's axis, into the fixtures. Training on generated instances of
 these families (issue 28 allows it) is what would change this; not done yet.
 """ if learned else "(not run)\n") + f"""
+{r75_section}
 ## Reading it
 
 Choosing the view matters here as it does not in Table 1: one top-down view solves
@@ -195,6 +199,36 @@ its views) rather than a failed grasp, see the breakdown.
         END,
     ])
     return page, block
+
+
+def rings75_section(rows: list[dict[str, str]], r75: list[dict[str, str]]) -> str:
+    """The follow-up: the same instances with candidate rings down to 75 deg (the oracle's grasps sit
+    at 60-75 deg), against the table's own episodes of the same policies and seeds."""
+    if not r75:
+        return ""
+    seeds = {r["seed"] for r in r75}
+    pols = [p for p in TABLE1_POLICIES if p in {r["policy"] for r in r75}]
+    lines = ["## Follow-up: candidate views down to 75 deg\n",
+             f"The oracle's successful grasps sit at 60-75 deg, the table's candidate rings stop at 60. The same "
+             f"{len(seeds)} instances (the lowest seeds) with rings 0/15/30/45/60/75 deg "
+             "(`--policy-arg polar_deg=0,15,30,45,60,75`, files in [table2-rings75/](table2-rings75/)):\n",
+             "| policy | SR, rings to 60 (the table) | SR, rings to 75 | views (60 / 75) | paired: only 75 / only 60, p |",
+             "|---|---:|---:|---:|---:|"]
+    for p in pols:
+        a = [r for r in rows if r["policy"] == p and r["seed"] in seeds and r.get("outcome") != "error"]
+        b = [r for r in r75 if r["policy"] == p and r.get("outcome") != "error"]
+        sa = {r["seed"]: r["outcome"] == "success" for r in a}
+        sb = {r["seed"]: r["outcome"] == "success" for r in b}
+        shared = sorted(set(sa) & set(sb))
+        only_b = sum(1 for s in shared if sb[s] and not sa[s])
+        only_a = sum(1 for s in shared if sa[s] and not sb[s])
+        from acevis.eval.comparisons import mcnemar_exact
+
+        va = sum(int(r["n_views"]) for r in a) / max(len(a), 1)
+        vb = sum(int(r["n_views"]) for r in b) / max(len(b), 1)
+        lines.append(f"| {p} | {pct(sum(sa.values()) / max(len(sa), 1))} | {pct(sum(sb.values()) / max(len(sb), 1))} | "
+                     f"{va:.2f} / {vb:.2f} | {only_b} / {only_a}, p = {mcnemar_exact(only_b, only_a):.2g} |")
+    return "\n".join(lines) + "\n"
 
 
 def oracle_verdict(rows: list[dict[str, str]], n_table: int) -> str:

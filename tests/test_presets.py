@@ -88,6 +88,29 @@ def test_every_preset_names_only_real_fields():
         assert set(p.loop) <= loop_fields, p.name
         assert set(p.policy) | set(p.batch_only) <= policy_fields, p.name
         assert set(p.candidate_views) <= {f.name for f in dataclasses.fields(CandidateViewConfig)}, p.name
+        from acevis.sim.config import SimConfig
+
+        assert set(p.sim) <= {f.name for f in dataclasses.fields(SimConfig)}, p.name
+        SimConfig(**p.sim)  # and valid values
+
+
+def test_table2_sets_the_hard_scenes_on_eval_and_the_command_line_wins():
+    import argparse
+
+    from acevis.commands.evaluate import add_arguments, apply_preset
+
+    for argv, scenes, lift in ((["--preset", "table2", "--policies", "top-view"], "hard", 0.05),
+                               (["--preset", "table2", "--policies", "top-view", "--sim-scenes", "hard:cubby",
+                                 "--sim-lift-height", "0.04"], "hard:cubby", 0.04)):
+        parser = argparse.ArgumentParser()
+        add_arguments(parser)
+        args = parser.parse_args(argv)
+        from acevis.config import explicit_dests
+
+        args.explicit_options = explicit_dests(parser, argv)
+        apply_preset(args, ["top-view"])
+        assert (args.sim_scenes, args.sim_lift_height, args.reachable_only) == (scenes, lift, True)
+        assert "top-view.detector=geometric" in args.policy_arg
 
 
 @pytest.mark.sim
