@@ -221,3 +221,19 @@ def test_run_help_shows_the_learned_policy_parameters(capsys):
     assert e.value.code == 0
     assert "--n-centres" in out and "Grasp centres per view" in out
     assert "--checkpoint" in out and "(default: model)" in out
+
+
+def test_giga_nbv_without_a_detected_grasp_looks_along_the_networks_best():
+    """detector=geometric with no executable grasp (reachable_only can empty a step): GIGA does not
+    give up for want of a direction; it looks along the network's best predicted grasp."""
+
+    class NoGrasp:
+        def detect(self, *a):  # type: ignore[no-untyped-def]
+            return GraspSet.empty()
+
+    p = GigaNBV(GigaNBVConfig(detector="geometric", n_centres=64), model=model())
+    p.detector = NoGrasp()
+    res = run_episode(AnalyticSource(), p, seed=0, config=LoopConfig(t_max=2, q_min=0.0))
+    info = res.steps[0].info
+    assert res.steps[0].chosen is not None and res.end.n_views == 2
+    assert abs(np.linalg.norm(info["grasp_approach"]) - 1) < 1e-9 and 0 <= info["grasp_quality"] <= 1

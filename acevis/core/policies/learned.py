@@ -310,12 +310,14 @@ class GigaNBV(_LearnedBase):
         return np.asarray(out, dtype=np.float64)
 
     def best_grasp(self, ctx: StepContext) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | None:
-        """(centre (3,), unit approach (3,), quality) of the best grasp over all directions."""
+        """(centre (3,), unit approach (3,), quality) of the best grasp: the step's detected one
+        with ``detector=geometric``, else (or when the step has none: with ``reachable_only`` the
+        executable set can be empty while the network still names a direction to look along) the
+        best the network predicts over all directions on the current TSDF."""
         if self.cfg.detector != "model":
             g = ctx.grasps.best()
-            if g is None:
-                return None
-            return g.center, g.approach / np.linalg.norm(g.approach), g.quality
+            if g is not None:
+                return g.center, g.approach / np.linalg.norm(g.approach), g.quality
         from acevis.core.imagine import grasp_centres, predict_grasps_world
 
         feats = self.features(ctx)
