@@ -83,6 +83,7 @@ def render() -> tuple[str, str]:
         lreasons[r.get("exec_reason") or r["outcome"]] = lreasons.get(r.get("exec_reason") or r["outcome"], 0) + 1
     paper_ace = paper_totals("ace-nbv")
     assert paper_ace is not None
+    why = ace_breakdown(rows)
     cmd_eval = "acevis eval --preset table2 --episodes 300 --workers 2 --out runs/table2"
     page = f"""# Table 2 in simulation: hard scenes where the choice of view decides the grasp
 
@@ -105,7 +106,7 @@ acevis scenes check --episodes 300 --workers 2 --out runs/oracle   # the oracle 
 acevis eval --preset table2 --policy-arg detector=model --policies ace-nbv,top-view,breyer-ig \\
     --episodes {len({r['seed'] for r in learned}) or 50} --workers 2 --out runs/table2-learned   # the learned detector on the same scenes
 .venv/bin/python scripts/render_table2.py                      # this page and the README block
-make demo SCENE=hard:shelf                                     # one hard episode, then acevis view out/demo
+make demo SCENE=hard:tall-neighbours                          # one hard episode, then acevis view out/demo
 ```
 
 `--preset table2`: every policy grasps with the model-free 6-DoF antipodal detector on its fused
@@ -174,10 +175,24 @@ these families (issue 28 allows it) is what would change this; not done yet.
 Choosing the view matters here as it does not in Table 1: one top-down view solves
 {pct(top.sr.value)} (paper {paper_totals('top-view')[0]}/25), the initial view alone
 {pct(sums['initial-view'].sr.value)}, ACE-NBV {pct(ace.sr.value)} in {ace.views.value:.2f} views
-(paper {paper_ace[0]}/25 in {paper_ace[3]:.1f} views); ACE-NBV against top-view:
-{100 * cmp_t.sr_difference:+.1f} pp, p = {cmp_t.p_value:.2g}. Where the targets are missed (above),
-this is by how much; most unsuccessful ACE-NBV episodes end in an abort (no reachable grasp after
-its views) rather than a failed grasp, see the breakdown.
+(paper {paper_ace[0]}/25 in {paper_ace[3]:.1f} views); ACE-NBV against top-view
+{100 * cmp_t.sr_difference:+.1f} pp (p = {cmp_t.p_value:.2g}), against Breyer's
+{100 * cmp_b.sr_difference:+.1f} pp (p = {cmp_b.p_value:.2g}). The targets it misses, and what the
+episodes say about why:
+
+- **SR {pct(ace.sr.value)} against 80 %.** {why['aborted']} of ACE-NBV's {why['n']} episodes end without a
+  grasp the arm can reach after its views (aborted; {why['max_views']} of all its episodes used all
+  {int(cfg.get('t_max', 8))} views), {why['failed']} execute one that fails ({why['collision']} of them collide
+  at the pre-grasp: the model-free detector checks the hand against the fused TSDF, not the arm's
+  links). By family it ranges from {why['worst']} to {why['best']}: where the grasps exist only
+  from 60-75 deg under a board or beside a wall, the executable ones are rare (the oracle's counts by
+  ring, above: a few per hundred centres at 75 deg, fewer at 60) and the detector seldom proposes one.
+- **{ace.views.value:.2f} views against 3.5, and more than Breyer's {brey.views.value:.2f}.** The stop rule
+  (q 0.9, or no candidate imagined better than the current grasp) rarely fires when no reachable grasp
+  exists, so ACE-NBV looks until its budget; Breyer's stops when its information gain runs out.
+- **Views to 75 deg do not help** (the follow-up above), and the learned detector is no way out: it
+  never saw a fixture. What would: training ACE on generated instances of these families (its
+  imagination was trained on packed clutter), and a detector whose collision check includes the arm.
 """
     ace_line = (f"| ACE-NBV | {pct(ace.sr.value)} [{pct(ace.sr.lo)}, {pct(ace.sr.hi)}] | {ace.views.value:.2f} | "
                 f"{paper_ace[0]}/25, {paper_ace[3]:.1f} views |")
@@ -191,14 +206,29 @@ its views) rather than a failed grasp, see the breakdown.
         ace_line,
         *(f"| {p} | {pct(sums[p].sr.value)} [{pct(sums[p].sr.lo)}, {pct(sums[p].sr.hi)}] | {sums[p].views.value:.2f} | "
           + (f"{paper_totals(p)[0]}/25, {paper_totals(p)[3]:.1f} views |" if paper_totals(p) else "- |")  # type: ignore[index]
-          for p in ("breyer-ig", "fixed-traj", "top-view", "initial-view") if p in sums),
+          for p in ("giga-nbv", "breyer-ig", "fixed-traj", "top-view", "initial-view") if p in sums),
         "",
         f"ACE-NBV vs Breyer's {100 * cmp_b.sr_difference:+.1f} pp (p = {cmp_b.p_value:.2g}), vs top-view "
         f"{100 * cmp_t.sr_difference:+.1f} pp (p = {cmp_t.p_value:.2g}), paired. Below the paper's bar "
-        "(ACE-NBV >= 80 %) where the page says so.",
+        "(ACE-NBV >= 80 % in <= 3.5 views): missed, by how much and why on the page.",
         END,
     ])
     return page, block
+
+
+def ace_breakdown(rows: list[dict[str, str]]) -> dict[str, object]:
+    """ACE-NBV's episodes by how they ended, and its worst and best family (for "Reading it")."""
+    from acevis.eval.families import rows_by_family
+
+    mine = [r for r in rows if r["policy"] == "ace-nbv" and r.get("outcome") != "error"]
+    fams = rows_by_family(mine, "hard")
+    rate = {f: sum(r["outcome"] == "success" for r in v) / len(v) for f, v in fams.items()}
+    worst, best = min(rate, key=lambda f: rate[f]), max(rate, key=lambda f: rate[f])
+    return {"n": len(mine), "aborted": sum(r["outcome"] == "aborted" for r in mine),
+            "failed": sum(r["outcome"] == "failure" for r in mine),
+            "collision": sum(r.get("exec_reason") == "collision_pregrasp" for r in mine),
+            "max_views": sum(r.get("stop_reason") == "max_views" for r in mine),
+            "worst": f"{pct(rate[worst])} ({worst})", "best": f"{pct(rate[best])} ({best})"}
 
 
 def rings75_section(rows: list[dict[str, str]], r75: list[dict[str, str]]) -> str:
