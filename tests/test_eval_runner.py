@@ -244,3 +244,32 @@ def test_killed_evaluation_resumes_with_each_episode_once(tmp_path, sig):
     assert len(counts) == 12 and set(counts.values()) == {1}
     saved = json.loads((out / "config.json").read_text())
     assert saved["runs"][-1]["missing_at_start"] == 12 - n_before
+
+
+def test_a_folder_from_before_added_columns_and_fields_still_resumes(tmp_path):
+    """episodes.csv written before ``robot_time`` existed gets the column (old rows kept, empty
+    there); a loop/sim field added since at its old value changes neither identity nor hash."""
+    import csv as _csv
+
+    from acevis.eval.spec import ADDED_AT_DEFAULT, without_added_defaults
+    from acevis.eval.store import COLUMNS, EpisodeStore, read_rows
+
+    old_cols = [c for c in COLUMNS if c != "robot_time"]
+    path = tmp_path / "episodes.csv"
+    with path.open("w", newline="") as f:
+        w = _csv.writer(f, lineterminator="\n")
+        w.writerow(old_cols)
+        w.writerow(["top-view" if c == "policy" else "1000000" if c == "seed" else "success" if c == "outcome"
+                    else "1" if c in ("n_views", "success") else "" for c in old_cols])
+    with EpisodeStore(path) as store:
+        store.append({"policy": "top-view", "seed": 1000001, "outcome": "failure", "n_views": 1, "robot_time": 0.5})
+    rows = read_rows(path)
+    assert next(_csv.reader(path.open())) == list(COLUMNS)
+    assert [(r["seed"], r["outcome"], r["robot_time"]) for r in rows] == [("1000000", "success", ""),
+                                                                         ("1000001", "failure", "0.5")]
+    assert without_added_defaults("loop", {"q_max": 0.9, "reachable_only": False}) == {"q_max": 0.9}
+    assert without_added_defaults("loop", {"reachable_only": True}) == {"reachable_only": True}
+    cfg = EvalConfig(policies=["top-view"], episodes=1)
+    assert not set(ADDED_AT_DEFAULT["loop"]) & set(cfg.identity()["loop"])
+    cfg2 = EvalConfig(policies=["top-view"], episodes=1, loop=LoopConfig(reachable_only=True))
+    assert cfg2.config_hash("top-view") != cfg.config_hash("top-view")

@@ -91,9 +91,9 @@ class EvalConfig:
             "policy": name,
             "policy_config": config_to_dict(cfg) if cfg is not None else None,
             "checkpoint_hash": self.checkpoints.get(name, ""),
-            "loop": config_to_dict(self.loop),
+            "loop": without_added_defaults("loop", config_to_dict(self.loop)),
             "source": self.source,
-            "source_config": self.source_config,
+            "source_config": without_added_defaults("source_config", self.source_config),
         })
 
     def config_hash(self, name: str) -> str:
@@ -105,9 +105,9 @@ class EvalConfig:
         from acevis.config import config_to_dict
 
         return _jsonable({
-            "loop": config_to_dict(self.loop),
+            "loop": without_added_defaults("loop", config_to_dict(self.loop)),
             "source": self.source,
-            "source_config": self.source_config,
+            "source_config": without_added_defaults("source_config", self.source_config),
             "seed_base": self.seed_base,
             "policies": {
                 p: {
@@ -148,6 +148,24 @@ def _default(o: Any) -> Any:
 
         return config_to_dict(o)
     return str(o)
+
+
+ADDED_AT_DEFAULT: dict[str, dict[str, Any]] = {
+    "loop": {"reachable_only": False},
+    "source_config": {"scenes": "packed"},
+}
+"""Fields added to the identity's configs after evaluations were published, with the value every
+run before them had: left out of the identity and the ``config_hash`` while they hold it, so a
+folder written before they existed still resumes (and its hashes still match)."""
+
+
+def without_added_defaults(section: str, values: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``values`` of identity section ``section`` without the fields of :data:`ADDED_AT_DEFAULT`
+    that hold their old value."""
+    if values is None:
+        return None
+    old = ADDED_AT_DEFAULT.get(section, {})
+    return {k: v for k, v in values.items() if not (k in old and v == old[k])}
 
 
 def identity_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:

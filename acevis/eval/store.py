@@ -114,6 +114,22 @@ def read_rows(path: str | Path) -> list[dict[str, str]]:
     return [dict(r) for r in reader if r.get("policy")]
 
 
+def _add_columns(path: Path) -> None:
+    """Rewrite ``path`` (an ``episodes.csv`` whose columns are a subset of :data:`COLUMNS`: an older
+    acevis wrote it) with every column, the new ones empty; atomic (a temporary file replaces it),
+    so a kill midway leaves the old file whole."""
+    rows = read_rows(path)
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow([r.get(c) or "" for c in COLUMNS])
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
 class EpisodeStore:
     """Appends rows to ``episodes.csv`` (parent process only), durable after each row."""
 
@@ -124,6 +140,9 @@ class EpisodeStore:
             _repair_torn_tail(self.path)
             with self.path.open(newline="") as f:
                 header = next(csv.reader(f), None)
+            if header is not None and list(header) != list(COLUMNS) and set(header) < set(COLUMNS):
+                _add_columns(self.path)  # an older acevis's file: only columns added since are missing
+                header = list(COLUMNS)
             if header is not None and list(header) != list(COLUMNS):
                 unknown = sorted(set(header) ^ set(COLUMNS))
                 raise EpisodeStoreError(
