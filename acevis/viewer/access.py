@@ -244,8 +244,11 @@ def _gated_serve(gate: AccessGate) -> Iterator[list[bool]]:
             wss.serve = original  # type: ignore[misc]
 
 
-def gated_viser_server(gate: AccessGate, **kwargs: Any) -> Any:
-    """``viser.ViserServer(**kwargs)`` behind ``gate`` (see module docstring)."""
+def gated_viser_server(gate: AccessGate | None = None, **kwargs: Any) -> Any:
+    """``viser.ViserServer(**kwargs)`` behind ``gate`` (see module docstring); None: an
+    :class:`AccessGate` without a token for ``kwargs["host"]`` (never a server without the checks)."""
+    if gate is None:
+        gate = AccessGate(None, loopback_only=is_loopback(str(kwargs.get("host", "127.0.0.1"))))
     import viser
 
     from acevis.viewer.wakeups import install
