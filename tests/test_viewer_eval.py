@@ -180,3 +180,23 @@ def test_view_source_must_be_the_folders_own(eval_dir, tmp_path, capsys):
     assert main(["view", str(eval_dir), "--no-model", "--source", "no_such_module_xyz:f"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--source" in err[0] and "cannot import" in err[0], err
+
+
+def test_a_hard_scene_evaluation_filters_by_family():
+    """The committed Table-2 folder: every row knows its family from its seed; family words filter
+    (several mean either), and the counts agree with the table rendered from the same rows."""
+    from pathlib import Path
+
+    from acevis.eval.families import rows_by_family
+    from acevis.sim.hard_scenes import FAMILIES, family_of
+
+    folder = EvalFolder(Path(__file__).resolve().parent.parent / "docs" / "results" / "table2")
+    assert folder.families == list(FAMILIES)
+    assert all(r.family == family_of("hard", r.seed) for r in folder.rows)
+    shelf = folder.query("ace-nbv success shelf", page_size=1000)
+    by_fam = rows_by_family([r.raw for r in folder.rows], "hard")
+    want = sum(1 for r in by_fam["shelf"] if r["policy"] == "ace-nbv" and r["outcome"] == "success")
+    assert shelf.total == want and not shelf.problems and {r.family for r in shelf.rows} == {"shelf"}
+    two = folder.query("top-view corner tall-neighbours", page_size=1000)
+    assert two.total == 120 and {r.family for r in two.rows} == {"corner", "tall-neighbours"}
+    assert "families: shelf" in folder.query("attic").problems[0]

@@ -73,8 +73,9 @@ class EvalPanel:
         self.selected: EvalRow | None = None
         self.last_action = ""
         gui.add_html(summary_html(folder))
+        fams = f', "{folder.families[0]} success"' if getattr(folder, "families", None) else ""
         self.filter = gui.add_text("filter", initial_value="", hint='e.g. "ace-nbv failures", "views>=3 aborted", '
-                                   '"1000003", "recorded"')
+                                   f'"1000003", "recorded"{fams}')
         self.sort = gui.add_dropdown("sort by", tuple(SORT_KEYS), initial_value="seed")
         self.descending = gui.add_checkbox("descending", initial_value=False)
         self.status = gui.add_markdown("")

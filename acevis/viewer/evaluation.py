@@ -11,8 +11,9 @@ ever holds a page of rows.
 Filters are words, case-insensitive, all of which must hold (:func:`parse_filter`): a policy name
 ("ace-nbv"), an outcome ("failures", "success", "aborted", "errors"), a stop reason
 ("max_views"), a seed ("1000003" or "seed=1000003"), "recorded" / "unrecorded", or a comparison
-on views, quality, time or seed ("views>=3", "quality<0.9"). Several policies or outcomes mean
-either of them: "ace-nbv breyer-ig failures".
+on views, quality, time or seed ("views>=3", "quality<0.9"), or on an evaluation of the hard
+scenes a family ("shelf", "tall-neighbours"). Several policies, outcomes or families mean either
+of them: "ace-nbv breyer-ig failures".
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ class EvalRow:
     stop_reason: str
     recording: Path | None = None
     raw: dict[str, str] = field(default_factory=dict, repr=False)
+    family: str = ""
+    """The hard scene family of the episode's seed ('' for packed clutter)."""
 
     @property
     def folder_name(self) -> str:
@@ -100,6 +103,7 @@ class Filter:
     policies: set[str] = field(default_factory=set)
     outcomes: set[str] = field(default_factory=set)
     stops: set[str] = field(default_factory=set)
+    families: set[str] = field(default_factory=set)
     recorded: bool | None = None
     compares: list[tuple[str, str, float]] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
@@ -111,6 +115,8 @@ class Filter:
             return False
         if self.stops and r.stop_reason not in self.stops:
             return False
+        if self.families and r.family not in self.families:
+            return False
         if self.recorded is not None and (r.recording is not None) != self.recorded:
             return False
         for attr, op, v in self.compares:
@@ -120,14 +126,16 @@ class Filter:
         return True
 
 
-def parse_filter(text: str, policies: list[str]) -> Filter:
-    """The :class:`Filter` for ``text`` given the evaluation's ``policies`` (unknown words are
-    listed in ``problems`` and ignored)."""
+def parse_filter(text: str, policies: list[str], families: list[str] | tuple[str, ...] = ()) -> Filter:
+    """The :class:`Filter` for ``text`` given the evaluation's ``policies`` and scene ``families``
+    (unknown words are listed in ``problems`` and ignored)."""
     f = Filter()
     known = {p.lower(): p for p in policies}
     for word in text.lower().replace(",", " ").split():
         if word in known:
             f.policies.add(known[word])
+        elif word in families:
+            f.families.add(word)
         elif word in OUTCOME_WORDS:
             f.outcomes.add(OUTCOME_WORDS[word])
         elif word in STOP_REASONS:
@@ -145,8 +153,9 @@ def parse_filter(text: str, policies: list[str]) -> Filter:
             if close:
                 f.policies.update(close)
             else:
+                fams = f"; families: {', '.join(families)}" if families else ""
                 f.problems.append(f"unknown filter word {word!r} (policies: {', '.join(policies)}; outcomes: "
-                                  "success, failure, aborted, error; or views>=N, quality<Q, seed=S, recorded)")
+                                  f"success, failure, aborted, error{fams}; or views>=N, quality<Q, seed=S, recorded)")
     return f
 
 
@@ -172,6 +181,17 @@ class EvalFolder:
                 raise EvalFolderError(f"{self.path / 'config.json'}: not JSON ({e})") from e
         recorded = self._recordings()
         self.rows = [self._row(i, r, recorded) for i, r in enumerate(raw)]
+        scenes = str(((self.config.get("identity") or {}).get("source_config") or {}).get("scenes") or "packed")
+        self.families: list[str] = []
+        if scenes.startswith("hard"):
+            from acevis.sim.hard_scenes import SceneSetError, family_of
+
+            try:
+                for row in self.rows:
+                    row.family = family_of(scenes, row.seed) or ""
+            except SceneSetError:
+                pass  # a scene set this version does not know: no family filter
+            self.families = list(dict.fromkeys(r.family for r in self.rows if r.family))
         seen = list(dict.fromkeys(r.policy for r in self.rows))
         order = [p for p in self.config.get("policies", []) if p in seen]
         self.policies = order + [p for p in seen if p not in order]
@@ -213,7 +233,7 @@ class EvalFolder:
               page_size: int = 15) -> Page:
         """Rows matching ``text`` (:func:`parse_filter`), sorted by ``sort`` (a :data:`SORT_KEYS`
         title or attribute; NaN last), page ``page`` (clamped) of ``page_size`` rows."""
-        f = parse_filter(text, self.policies)
+        f = parse_filter(text, self.policies, self.families)
         hits = [r for r in self.rows if f(r)]
         attr = SORT_KEYS.get(sort, sort)
         if hits and not hasattr(hits[0], attr):
