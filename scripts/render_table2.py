@@ -265,20 +265,14 @@ def oracle_verdict(rows: list[dict[str, str]], n_table: int) -> str:
     """One sentence on the oracle run: how many of the table's instances it checked, and which
     families pass both bars."""
     from acevis.sim.hard_scenes import FAMILIES
-    from acevis.train.oracle_run import ANY_BAR, TOP_DOWN_BAR
+    from acevis.train.oracle_run import family_checks
 
     if not rows:
         return "The oracle has not been run on these instances."
-    fails = []
-    for fam in FAMILIES:
-        fr = [r for r in rows if r["family"] == fam]
-        if not fr:
-            fails.append(f"{fam} (not checked)")
-            continue
-        a = sum(int(r["any"]) for r in fr) / len(fr)
-        t = sum(int(r["top_down"]) for r in fr) / len(fr)
-        if a < ANY_BAR or t > TOP_DOWN_BAR:
-            fails.append(f"{fam} (any {100 * a:.0f} %, top-down {100 * t:.0f} %)")
+    checks = {c.family: c for c in family_checks(rows)}
+    fails = [f"{f} (not checked)" if f not in checks else
+             f"{f} (any {100 * checks[f].any / checks[f].n:.0f} %, top-down {100 * checks[f].top_down / checks[f].n:.0f} %)"
+             for f in FAMILIES if f not in checks or not checks[f].passes]
     head = (f"The oracle checked {len(rows)} of the table's {n_table} instances (the lowest seeds: every family "
             f"alike); {sum(int(r['any']) for r in rows)} have a grasp of the target, "
             f"{sum(int(r['top_down']) for r in rows)} one from above.")

@@ -42,6 +42,11 @@ def paper_totals(policy: str) -> tuple[int, int, int, float, float] | None:
             sum(r[3] for r in rows) / n, sum(r[4] for r in rows) / n)
 
 
+def scene_set_of(config: dict[str, Any]) -> str:
+    """The scene set an evaluation ran on, from its ``config.json`` (``packed`` when it names none)."""
+    return str(((config.get("identity") or {}).get("source_config") or {}).get("scenes") or "packed")
+
+
 def _policies(rows: Sequence[dict[str, Any]], order: Sequence[str] | None) -> list[str]:
     seen = list(dict.fromkeys(str(r["policy"]) for r in rows))
     return [p for p in (order or []) if p in seen] + [p for p in seen if p not in (order or [])]
@@ -141,5 +146,5 @@ def paper_trials_table(rows: Sequence[dict[str, Any]], scenes: str, trials: int 
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["PAPER_TABLE2", "episode_seconds", "family_table", "paper_totals", "paper_trials_table",
+__all__ = ["PAPER_TABLE2", "episode_seconds", "scene_set_of", "family_table", "paper_totals", "paper_trials_table",
            "rows_by_family", "time_table"]

@@ -206,6 +206,7 @@ def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots:
     rows = read_rows(csv_path)
     t_max = _t_max_of(out_dir, rows)
     single_view = None
+    saved: dict[str, Any] = {}
     if (out_dir / "config.json").exists():
         try:
             saved = json.loads((out_dir / "config.json").read_text())
@@ -213,9 +214,9 @@ def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots:
             saved = {}
         order = order if order is not None else saved.get("policies")
         single_view = saved.get("single_view_policies")
-        scenes = str(((saved.get("identity") or {}).get("source_config") or {}).get("scenes") or "packed")
-    else:
-        scenes = "packed"
+    from acevis.eval.families import scene_set_of
+
+    scenes = scene_set_of(saved)
     summaries = summarize(rows, t_max, order, single_view)
     cals = loop_calibration(rows, [s.policy for s in summaries])
     md = out_dir / "table.md"

@@ -129,16 +129,13 @@ class SimSource:
             if not sol.ok[0]:
                 why = f"the perturbed initial view is unreachable ({describe_pose(requested)})"
                 continue
-            frame = w.render(sol.T_world_cam[0], noise=False)
-            counts = frame.visible_pixels()
-            if counts[inst.target] < cfg.min_target_pixels_scaled:
-                why = f"the target shows {counts[inst.target]} pixels from the initial view"
+            choice = self._given_target(inst.target, sol.T_world_cam[0])
+            if choice.visible < cfg.min_target_pixels_scaled:
+                why = f"the target shows {choice.visible} pixels from the initial view"
                 continue
-            alone = w.render(sol.T_world_cam[0], noise=False, only=[inst.target]).visible_pixels()[inst.target]
             self.T_world_cam0, self.q_cam0 = sol.T_world_cam[0], sol.q[0]
             self.family = family
             w.noise_rng = np.random.default_rng(np.random.SeedSequence([seed, attempt, 0xD0D0]))
-            choice = TargetChoice(inst.target, counts[inst.target], counts[inst.target] / max(alone, 1), counts)
             return self._start(choice, seed, attempt, t0)
         raise RuntimeError(f"SimSource.reset(seed={seed}): no usable {family} instance in {cfg.max_reset_tries} "
                            f"tries (last: {why})")
@@ -152,11 +149,17 @@ class SimSource:
         self.family = None
         w.load_layout(layout, drop_outside=False)
         w.object(target)  # KeyError naming the objects if absent
-        frame = w.render(self.T_world_cam0, noise=False)
-        counts = frame.visible_pixels()
-        alone = w.render(self.T_world_cam0, noise=False, only=[target]).visible_pixels()[target]
+        choice = self._given_target(target, self.T_world_cam0)
         w.noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0, 0xD0D0]))
-        return self._start(TargetChoice(target, counts[target], counts[target] / max(alone, 1), counts), int(seed), 0, t0)
+        return self._start(choice, int(seed), 0, t0)
+
+    def _given_target(self, target: str, T_world_cam: NDArray[np.float64]) -> TargetChoice:
+        """``target`` as seen from ``T_world_cam`` (4, 4): its visible pixels, the fraction of its
+        silhouette they are (rendered alone), and every object's visible pixels."""
+        w = self.world
+        counts = w.render(T_world_cam, noise=False).visible_pixels()
+        alone = w.render(T_world_cam, noise=False, only=[target]).visible_pixels()[target]
+        return TargetChoice(target, counts[target], counts[target] / max(alone, 1), counts)
 
     def _start(self, choice: TargetChoice, seed: int, attempt: int, t0: float) -> EpisodeSetup:
         w = self.world

@@ -116,10 +116,36 @@ def write_oracle_report(out: Path) -> Path:
     return md
 
 
+@dataclass(frozen=True)
+class FamilyCheck:
+    """One family's oracle result: ``n`` instances, how many have any / a top-down grasp, and
+    whether it passes both bars."""
+
+    family: str
+    n: int
+    any: int
+    top_down: int
+
+    @property
+    def passes(self) -> bool:
+        return self.any / self.n >= ANY_BAR and self.top_down / self.n <= TOP_DOWN_BAR
+
+
+def family_checks(rows: list[dict[str, str]]) -> list[FamilyCheck]:
+    """Per family present in ``rows`` (of an oracle.csv), in :data:`~acevis.sim.hard_scenes.FAMILIES` order."""
+    from acevis.sim.hard_scenes import FAMILIES
+
+    out = []
+    for fam in FAMILIES:
+        fr = [r for r in rows if r["family"] == fam]
+        if fr:
+            out.append(FamilyCheck(fam, len(fr), sum(int(r["any"]) for r in fr), sum(int(r["top_down"]) for r in fr)))
+    return out
+
+
 def oracle_report(rows: list[dict[str, str]]) -> str:
     """The markdown of :func:`write_oracle_report` for ``rows`` of an oracle.csv."""
     from acevis.eval.metrics import wilson
-    from acevis.sim.hard_scenes import FAMILIES
 
     lines = [f"# Physics oracle on the hard scene families ({len(rows)} instances)\n",
              "Each instance is what `acevis eval` gets for its seed; the datagen labeller's grasp trials "
@@ -128,19 +154,15 @@ def oracle_report(rows: list[dict[str, str]]) -> str:
              f"{100 * ANY_BAR:.0f} %, top-down <= {100 * TOP_DOWN_BAR:.0f} %. Wilson 95 % intervals.\n",
              "| family | instances | any grasp | top-down grasp | counts | successful centres by ring (deg: of tried) |",
              "|---|---:|---:|---:|---|---|"]
-    fams = [f for f in FAMILIES if any(r["family"] == f for r in rows)]
-    for fam in fams:
-        fr = [r for r in rows if r["family"] == fam]
-        n = len(fr)
-        a = wilson(sum(int(r["any"]) for r in fr), n)
-        t = wilson(sum(int(r["top_down"]) for r in fr), n)
-        ok = a.value >= ANY_BAR and t.value <= TOP_DOWN_BAR
+    for c in family_checks(rows):
+        fr = [r for r in rows if r["family"] == c.family]
+        a, t = wilson(c.any, c.n), wilson(c.top_down, c.n)
         rings = ", ".join(f"{p:g}: {sum(int(r.get(f'ok_{p:g}') or 0) for r in fr)}/"
                           f"{sum(int(r.get(f'n_{p:g}') or 0) for r in fr)}" for p in ORACLE_POLAR_DEG)
-        lines.append(f"| {fam} | {n} | {100 * a.value:.1f} % [{100 * a.lo:.1f}, {100 * a.hi:.1f}] | "
-                     f"{100 * t.value:.1f} % [{100 * t.lo:.1f}, {100 * t.hi:.1f}] | {'yes' if ok else 'NO'} | {rings} |")
+        lines.append(f"| {c.family} | {c.n} | {100 * a.value:.1f} % [{100 * a.lo:.1f}, {100 * a.hi:.1f}] | "
+                     f"{100 * t.value:.1f} % [{100 * t.lo:.1f}, {100 * t.hi:.1f}] | {'yes' if c.passes else 'NO'} | {rings} |")
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["ANY_BAR", "COLUMNS", "TOP_DOWN_BAR", "OracleSpec", "OracleWorker", "oracle_report", "read_oracle_rows",
+__all__ = ["ANY_BAR", "COLUMNS", "TOP_DOWN_BAR", "FamilyCheck", "OracleSpec", "family_checks", "OracleWorker", "oracle_report", "read_oracle_rows",
            "run_oracle", "write_oracle_report"]

@@ -181,7 +181,9 @@ class EvalFolder:
                 raise EvalFolderError(f"{self.path / 'config.json'}: not JSON ({e})") from e
         recorded = self._recordings()
         self.rows = [self._row(i, r, recorded) for i, r in enumerate(raw)]
-        scenes = str(((self.config.get("identity") or {}).get("source_config") or {}).get("scenes") or "packed")
+        from acevis.eval.families import scene_set_of
+
+        scenes = scene_set_of(self.config)
         self.families: list[str] = []
         if scenes.startswith("hard"):
             from acevis.sim.hard_scenes import SceneSetError, family_of
