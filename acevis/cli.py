@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("acevis.commands.view", "open recordings in the Viser web app; query imagined affordances"),
     "datagen": ("acevis.commands.datagen", "generate ground-truth grasp data in SAPIEN for training"),
     "train": ("acevis.commands.train", "train the ACE-NBV model on generated data"),
+    "train-6dof": ("acevis.commands.train_6dof", "train the 6-DoF grasp detector of the baselines (GIGA-style) on the same data"),
     "calibrate": ("acevis.commands.calibrate", "fit the model's grasp-quality calibration against physics trials"),
     "bench": ("acevis.commands.bench", "performance benchmarks (TSDF, rendering, grasps, model, logging)"),
     "export-bag": ("acevis.commands.export_bag", "write a simulated episode as a ROS 2 bag (MCAP)"),

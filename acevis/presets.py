@@ -33,6 +33,9 @@ class Preset:
     it get them (fixed-traj keeps its own circle)."""
     sim: dict[str, Any] = field(default_factory=dict)
     """SimConfig fields (``--sim-...``) for runs on the SAPIEN scene."""
+    per_policy: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Policy config fields for one policy by name, applied after ``policy`` and ``candidate_views``
+    (e.g. each baseline's own detector)."""
     batch_only: dict[str, Any] = field(default_factory=dict)
     """Policy fields applied by ``acevis eval`` only (speed settings that change no choice)."""
     policies: tuple[str, ...] = ()
@@ -56,7 +59,7 @@ PRESETS: dict[str, Preset] = {
         loop={"q_max": 0.9, "q_min": 0.0},
         policy={"detector": "model", "stop_on_no_gain": True},
         candidate_views={"polar_deg": TABLE1_POLAR_DEG},
-        batch_only={"imagine_depth": False},
+        batch_only={"imagine_depth": False, "render_depth": False},
         policies=TABLE1_POLICIES,
     ),
     "table2": Preset(
@@ -69,7 +72,25 @@ PRESETS: dict[str, Preset] = {
         policy={"detector": "geometric", "stop_on_no_gain": True},
         candidate_views={"polar_deg": TABLE1_POLAR_DEG},
         sim={"scenes": "hard", "lift_height": 0.05},
-        batch_only={"imagine_depth": False},
+        batch_only={"imagine_depth": False, "render_depth": False},
+        policies=TABLE1_POLICIES,
+    ),
+    "table1-paper": Preset(
+        name="table1-paper",
+        summary="Table 1 as the paper ran it: every baseline grasps with its own learned 6-DoF detector "
+                "(detector=6dof: the GIGA-style network on the fused TSDF, VGN's selection, any approach), breyer-ig "
+                "on active_grasp's views (15/30 deg x 8) with its constant travel cost, ACE-NBV and its ablations with "
+                "the ACE network and table1's stop rule; the paper's abort rule q_min 0.9 (no grasp that good after the "
+                "last view: abort) and only grasps the arm can reach (active_grasp's IK filter)",
+        loop={"q_max": 0.9, "q_min": 0.9, "reachable_only": True},
+        policy={"detector": "model", "stop_on_no_gain": True},
+        candidate_views={"polar_deg": TABLE1_POLAR_DEG},
+        per_policy={
+            "initial-view": {"detector": "6dof"}, "top-view": {"detector": "6dof"}, "fixed-traj": {"detector": "6dof"},
+            "breyer-ig": {"detector": "6dof", "polar_deg": (15.0, 30.0), "cost_weight": 0.0},
+            "giga-nbv": {"detector": "6dof"},
+        },
+        batch_only={"imagine_depth": False, "render_depth": False},
         policies=TABLE1_POLICIES,
     ),
 }
@@ -98,14 +119,17 @@ def add_preset_argument(parser: Any) -> None:
                              "line sets itself wins (" + describe_presets().replace("%", "%%") + ")")
 
 
-def policy_values(preset: Preset, config_cls: type, batch: bool = False) -> dict[str, Any]:
-    """The preset's values for one policy's config class (only the fields it has)."""
+def policy_values(preset: Preset, config_cls: type, batch: bool = False, name: str | None = None) -> dict[str, Any]:
+    """The preset's values for one policy's config class (only the fields it has); ``name``: the
+    policy's registered name, for the preset's per-policy values."""
     from acevis.core.policies.base import CandidateViewConfig
 
     names = {f.name for f in dataclasses.fields(config_cls)}
     wanted = dict(preset.policy)
     if issubclass(config_cls, CandidateViewConfig):
         wanted.update(preset.candidate_views)
+    if name is not None:
+        wanted.update(preset.per_policy.get(name, {}))
     if batch:
         wanted.update(preset.batch_only)
     return {k: v for k, v in wanted.items() if k in names}
@@ -118,7 +142,7 @@ def policy_arg_strings(preset: Preset, names: Sequence[str], batch: bool = True)
 
     out: list[str] = []
     for n in names:
-        for k, v in policy_values(preset, get_spec(n).config_cls, batch).items():
+        for k, v in policy_values(preset, get_spec(n).config_cls, batch, name=n).items():
             out.append(f"{n}.{k}={_text(v)}")
     return out
 

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from box_scene import BoxScene
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from acevis.core.geometry import invert, look_at, transform_points
 from acevis.core.information_gain import bbox_voxel_mask, information_gain
 from acevis.core.raycast import GridTensors
 from acevis.core.tsdf import TSDFVolume
-from acevis.core.views import breyer_candidate_views
+from acevis.core.views import breyer_candidate_views, sphere_views
 
 
 @pytest.fixture(scope="module")
@@ -96,3 +98,20 @@ def test_gain_images_and_depth(scene, rays):
     none = information_gain(vol, scene.bbox, poses, rays, return_images=False)
     assert none.gain_images is None and none.depth_images is None
     np.testing.assert_array_equal(none.gain, ig.gain)
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 70.0), st.floats(0.0, 360.0)), min_size=1, max_size=3),
+       st.sampled_from([1, 5, 32]))
+def test_blocked_march_counts_exactly_what_one_long_march_counts(scene, rays, seen_from, block):
+    """The early-exit march (rays dropped once they cross a surface) gives today's gains and per-ray
+    images for any observed views, neighbours included."""
+    sc = BoxScene(neighbours=[((0.04, 0.05, 0.12), (0.5, 0.075)), ((0.06, 0.03, 0.05), (0.43, -0.02))])
+    views = np.stack([sphere_views(sc.center, 0.4, (p,), 1, a)[0] for p, a in seen_from])
+    vol = sc.volume(views)
+    poses = breyer_candidate_views(sc.bbox, 0.3, (0.0, 15.0, 30.0, 45.0, 60.0), 8)
+    ref = information_gain(vol, sc.bbox, poses, rays, block_steps=0)
+    got = information_gain(vol, sc.bbox, poses, rays, block_steps=block)
+    np.testing.assert_array_equal(got.gain, ref.gain)
+    np.testing.assert_array_equal(got.gain_images, ref.gain_images)
+    np.testing.assert_array_equal(got.rays, ref.rays)

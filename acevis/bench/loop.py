@@ -16,18 +16,21 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     from acevis.sim.config import SimConfig
 
     seeds = [0] if opts.quick else [0, 1, 2]
-    policies = ["top-view", "breyer-ig"]
+    # (label, policy, parameters): breyer-ig also as acevis eval runs it (no logged depth images),
+    # the decision active_grasp makes at 4 Hz (250 ms)
+    policies = [("top-view", "top-view", {}), ("breyer-ig", "breyer-ig", {}),
+                ("breyer-ig (eval: no depth images)", "breyer-ig", {"render_depth": False})]
     out: list[BenchResult] = []
     t0 = time.perf_counter()
     source = SimSource(SimConfig())
     out.append(BenchResult("loop", "source start-up (SAPIEN world, first render)", time.perf_counter() - t0, "s"))
     try:
-        for name in policies:
+        for label, name, params in policies:
             walls: list[float] = []
             views: list[int] = []
             stages: dict[str, list[float]] = {}
             for seed in seeds:
-                policy = make_policy(name)
+                policy = make_policy(name, **params)
                 t = time.perf_counter()
                 res = run_episode(source, policy, seed, config=LoopConfig(device=opts.device))
                 walls.append(time.perf_counter() - t)
@@ -35,11 +38,12 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                 for step in res.steps:
                     for k, v in step.timings.items():
                         stages.setdefault(k, []).append(v)
-            out.append(BenchResult("loop", f"{name}: episode wall time", float(np.mean(walls)), "s",
+            out.append(BenchResult("loop", f"{label}: episode wall time", float(np.mean(walls)), "s",
                                    f"{len(seeds)} seeds, mean {np.mean(views):.1f} views"))
             for k in ("observe", "integrate", "detect", "plan"):
                 if k in stages:
-                    out.append(BenchResult("loop", f"{name}: {k} per step", 1e3 * float(np.median(stages[k])), "ms"))
+                    note = "limit 250 ms: active_grasp plans at 4 Hz" if (k == "plan" and name == "breyer-ig") else ""
+                    out.append(BenchResult("loop", f"{label}: {k} per step", 1e3 * float(np.median(stages[k])), "ms", note))
     finally:
         source.close()
     return out

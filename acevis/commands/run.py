@@ -161,7 +161,7 @@ def main(args: argparse.Namespace) -> int:
         preset = get_preset(args.preset)
         explicit: set[str] = getattr(args, "explicit_options", set())
         apply_loop(preset, args, explicit)
-        preset_over = {k: v for k, v in policy_values(preset, spec.config_cls).items() if k not in explicit}
+        preset_over = {k: v for k, v in policy_values(preset, spec.config_cls, name=args.policy).items() if k not in explicit}
     loop_cfg = config_from_args(LoopConfig, args)
     try:
         over = {**preset_over, **parse_policy_args(args.policy, args.policy_arg)}

@@ -75,6 +75,7 @@ def information_gain(
     render_depth: bool = False,
     near: float = 0.0,
     max_samples_per_chunk: int = 4_000_000,
+    block_steps: int = 32,
 ) -> InformationGain:
     """Information gain of views ``T_world_cam`` ``(K, 4, 4)`` about the voxels in ``bbox``.
 
@@ -82,6 +83,8 @@ def information_gain(
     of the sensor resolution as Breyer et al.). Rays are cast from each camera centre through its
     pixel centres, from ``near`` metres (z-depth) on. ``return_images`` adds per-ray gain images,
     ``render_depth`` also ray-casts the TSDF surface (trilinear, :func:`raycast`) for display.
+    ``block_steps``: samples per marching block (rays that have crossed a surface are dropped after
+    each; 0 = one march over the whole ray, the reference the blocked march equals).
     """
     grid = GridTensors.of(tsdf)
     T = as_pose_batch(T_world_cam)
@@ -106,23 +109,43 @@ def information_gain(
     seen = torch.zeros(K * R**3, dtype=torch.bool, device=dev)
     per_ray = torch.zeros(K * n_pix, dtype=torch.float32, device=dev)
     step = step_voxels * grid.voxel_size
-    s_max = int(np.ceil(np.sqrt(3.0) * grid.size / step)) + 2
-    chunk = max(1, max_samples_per_chunk // s_max)
-    for c0 in range(0, len(live), chunk):
-        sel = live[c0:c0 + chunk]
-        ms = march(grid, o[sel], d[sel], t0[sel], t1[sel], step, mode="nearest")
-        j, _ = first_crossing(ms, "any")
-        s = torch.arange(ms.t.shape[1], device=dev)
-        before = torch.where(j[:, None] >= 0, s[None] < j[:, None], torch.ones_like(ms.valid))
-        idx = ms.index
-        ok = before & (idx >= 0)
-        ok &= gain_vox[idx.clamp(min=0)]
-        view = torch.div(sel, n_pix, rounding_mode="floor")
-        seen[(view[:, None] * R**3 + idx)[ok]] = True
-        if return_images:
-            new = torch.ones_like(ok)
-            new[:, 1:] = idx[:, 1:] != idx[:, :-1]
-            per_ray[sel] = (ok & new).sum(1).to(per_ray.dtype)
+    dt = step / d.norm(dim=-1).clamp(min=1e-12)
+    n_steps = torch.where(t1 >= t0, torch.floor((t1 - t0) / dt + 1e-4).long() + 1, torch.zeros_like(t0, dtype=torch.long))
+    S = int(n_steps[live].max().item()) if len(live) else 0
+    # march in blocks of ``block_steps`` samples, each overlapping the next by one sample (no
+    # crossing is missed), dropping the rays that have crossed: most meet a surface early, and the
+    # voxels a ray passes before its crossing are exactly those of one long march
+    block = int(block_steps) if block_steps > 0 else max(S, 1)
+    chunk = max(1, max_samples_per_chunk // (block + 1))
+    alive = live
+    for b0 in range(0, max(S, 1), block):
+        alive = alive[n_steps[alive] > b0]
+        if len(alive) == 0:
+            break
+        still: list[torch.Tensor] = []
+        for c0 in range(0, len(alive), chunk):
+            sel = alive[c0:c0 + chunk]
+            ts = t0[sel] + b0 * dt[sel]
+            te = t0[sel] + torch.minimum(n_steps[sel] - 1, torch.full_like(n_steps[sel], b0 + block)) * dt[sel]
+            ms = march(grid, o[sel], d[sel], ts, te, step, mode="nearest")
+            j, _ = first_crossing(ms, "any")
+            s = torch.arange(ms.t.shape[1], device=dev)
+            before = torch.where(j[:, None] >= 0, s[None] < j[:, None], torch.ones_like(ms.valid))
+            if b0 > 0:  # the overlap sample was counted by the previous block
+                before[:, 0] = False
+            idx = ms.index
+            ok = before & (idx >= 0)
+            ok &= gain_vox[idx.clamp(min=0)]
+            view = torch.div(sel, n_pix, rounding_mode="floor")
+            seen[(view[:, None] * R**3 + idx)[ok]] = True
+            if return_images:
+                new = torch.ones_like(ok)
+                new[:, 1:] = idx[:, 1:] != idx[:, :-1]
+                if b0 > 0:
+                    new[:, 0] = False
+                per_ray[sel] += (ok & new).sum(1).to(per_ray.dtype)
+            still.append(sel[j < 0])
+        alive = torch.cat(still) if still else alive[:0]
     gain = seen.reshape(K, -1).sum(1).cpu().numpy().astype(np.int64)
     n_rays = torch.bincount(torch.div(live, n_pix, rounding_mode="floor"), minlength=K).cpu().numpy()
     images = per_ray.reshape(K, H, W).cpu().numpy() if return_images else None

@@ -19,10 +19,14 @@ from acevis.core.views import breyer_candidate_views, view_direction
 class DetectorChoice:
     """Which grasp detector a policy uses."""
 
-    detector: Literal["geometric", "model"] = "geometric"
-    """Grasp detector on the TSDF: 'geometric' (model-free antipodal) or 'model' (the ACE-NBV network)."""
+    detector: Literal["geometric", "model", "6dof"] = "geometric"
+    """Grasp detector on the TSDF: 'geometric' (model-free antipodal), 'model' (the ACE-NBV network,
+    approach = the current camera's axis) or '6dof' (the learned GIGA-style network, any approach,
+    VGN's selection: the baselines' own detector in ``--preset table1-paper``)."""
     checkpoint: str = ""
     """Model checkpoint for detector=model ('' = the shipped one)."""
+    detector_checkpoint: str = ""
+    """Checkpoint of the 6-DoF network for detector=6dof ('' = the shipped one)."""
 
 
 @dataclass
@@ -50,8 +54,12 @@ class CandidateViewConfig:
             check_range(name, "polar_deg", a, 0.0, 90.0)
 
 
-def make_detector(kind: str, device: str = "cpu", checkpoint: str = "") -> GraspDetector:
-    """The geometric antipodal detector or the learned one (lazy imports)."""
+def make_detector(kind: str, device: str = "cpu", checkpoint: str = "", detector_checkpoint: str = "") -> GraspDetector:
+    """The geometric antipodal detector, the ACE network's or the 6-DoF network's (lazy imports)."""
+    if kind == "6dof":
+        from acevis.core.grasp6d.detector import Grasp6DDetector
+
+        return Grasp6DDetector(checkpoint=detector_checkpoint or None, device=device)
     if kind == "geometric":
         from acevis.core.antipodal import AntipodalDetector
 
@@ -60,7 +68,7 @@ def make_detector(kind: str, device: str = "cpu", checkpoint: str = "") -> Grasp
         from acevis.core.imagine import ModelGraspDetector
 
         return ModelGraspDetector(checkpoint=checkpoint or None, device=device)
-    raise ValueError(f"unknown detector {kind!r}: choose 'geometric' or 'model'")
+    raise ValueError(f"unknown detector {kind!r}: choose 'geometric', 'model' or '6dof'")
 
 
 class PolicyBase:

@@ -30,7 +30,7 @@ class InitialView(PolicyBase):
 
 @register_policy("initial-view", InitialViewConfig, "grasp from the initial view only")
 def _make_initial(cfg: InitialViewConfig) -> InitialView:
-    return InitialView(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
+    return InitialView(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint))
 
 
 @dataclass
@@ -61,7 +61,7 @@ class TopView(PolicyBase):
     name = "top-view"
 
     def __init__(self, cfg: TopViewConfig) -> None:
-        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
+        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint))
         self.cfg = cfg
         self._warned = False
 
@@ -103,7 +103,7 @@ class FixedTrajectory(PolicyBase):
     stop_on_quality = False
 
     def __init__(self, cfg: FixedTrajectoryConfig) -> None:
-        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
+        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint))
         self.cfg = cfg
         self.poses: NDArray[np.float64] = np.zeros((0, 4, 4))
 

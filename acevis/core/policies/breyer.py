@@ -34,14 +34,17 @@ class BreyerIGConfig(DetectorChoice, CandidateViewConfig):
     min_gain: float = 10.0
     """Stop when the best candidate's gain is below this many voxels."""
     cost_weight: float = 1.0
-    """Weight of the normalised travel distance in the utility (0: gain only)."""
+    """Weight of the normalised travel distance in the utility (0: gain only, as active_grasp, whose
+    cost is a constant)."""
+    render_depth: bool = True
+    """Also ray-cast each candidate's depth image of the TSDF (logged; does not change the choice)."""
 
 
 class BreyerIG(PolicyBase):
     name = "breyer-ig"
 
     def __init__(self, cfg: BreyerIGConfig) -> None:
-        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint))
+        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint))
         self.cfg = cfg
 
     def plan(self, ctx: StepContext) -> Plan:
@@ -52,7 +55,7 @@ class BreyerIG(PolicyBase):
             return Plan([CandidateView(p, 0.0, False) for p in poses], None, StopReason.NO_CANDIDATES)
         intr = ctx.observation.intrinsics
         small = intr.scaled(max(1, intr.width // self.cfg.downsample), max(1, intr.height // self.cfg.downsample))
-        ig = information_gain(ctx.volume, ctx.setup.target_bbox, poses, small, render_depth=True)
+        ig = information_gain(ctx.volume, ctx.setup.target_bbox, poses, small, render_depth=self.cfg.render_depth)
         gains = np.asarray(ig.gain, dtype=np.float64)
         here = ctx.observation.T_world_cam[:3, 3]
         costs = np.linalg.norm(poses[:, :3, 3] - here, axis=1)

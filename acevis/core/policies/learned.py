@@ -130,9 +130,10 @@ def near_visited(poses: NDArray[np.float64], visited: list[NDArray[np.float64]],
 class LearnedPolicyConfig(DetectorChoice, CandidateViewConfig):
     """Shared options of the learned policies (the model, its detector and the candidate views)."""
 
-    detector: Literal["geometric", "model"] = "model"
-    """Grasp detector on the TSDF: 'model' (the ACE-NBV network, grasp view = the current view) or
-    'geometric' (model-free antipodal); the planner always uses the model."""
+    detector: Literal["geometric", "model", "6dof"] = "model"
+    """Grasp detector on the TSDF: 'model' (the ACE-NBV network, grasp view = the current view),
+    'geometric' (model-free antipodal) or '6dof' (the learned GIGA-style network, any approach);
+    the planner always uses the model."""
     checkpoint: str = ""
     """Model checkpoint file ('' = the one shipped for this policy, see VARIANT_CHECKPOINTS)."""
     model_device: str = "cpu"
@@ -197,7 +198,7 @@ class _LearnedBase(PolicyBase):
             detector: Any = ModelGraspDetector(model=self.model, n_centres=cfg.n_centres,
                                                centre_sampling=self.centre_sampling)
         else:
-            detector = make_detector(cfg.detector, cfg.model_device)
+            detector = make_detector(cfg.detector, cfg.model_device, detector_checkpoint=cfg.detector_checkpoint)
         super().__init__(detector)
         self.name = self.variant
         self.checkpoint_hash = str(getattr(self.model, "checkpoint_hash", ""))
