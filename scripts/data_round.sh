@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # One round of training data that outlives the machine: generate SCENES new scenes, fine-tune the
 # model from the last committed round (round 0: from the shipped weights) on them, and write the
-# result to checkpoints/rounds/ (3 MB, to be committed) with a line in its ledger. The data itself
-# (0.47 GB per 1,000 scenes, gitignored) may be lost with the machine afterwards: the next round
-# starts from the committed checkpoint on new seeds, so N rounds have trained on N x SCENES scenes.
+# result to checkpoints/rounds/ (3 MB, gitignored) with a line in its ledger (tracked: commit it). The
+# data itself (0.47 GB per 1,000 scenes, gitignored) may be lost with the machine afterwards: the next
+# round starts from the previous round's checkpoint on new seeds, so N rounds have trained on N x SCENES
+# scenes. Keep the checkpoint where the next round runs; record its sha256 in docs/history/checkpoints.md
+# (the removed rounds' sha256 and commands are there); ship one by copying it to acevis/core/model/weights/.
 #
 #   bash scripts/data_round.sh                     # the next round (from the ledger), 300 scenes
 #   ROUND=0 SCENES=4 STEPS=5 OUT=out/rounds DATA=out/rounds/data RUNS=out/rounds/runs bash scripts/data_round.sh   # a quick look
@@ -48,7 +50,7 @@ if lines "$VARIANT" | grep -q "\"round\": $ROUND,"; then
     echo "data_round: round $ROUND of $VARIANT is in $LEDGER already ($OUT/${VARIANT}_r$ROUND.pt): nothing to do"; exit 0
 fi
 if [ "$ROUND" -eq 0 ]; then INIT="acevis/core/model/weights/$VARIANT.pt"; else INIT="$OUT/${VARIANT}_r$((ROUND - 1)).pt"; fi
-[ -f "$INIT" ] || { echo "data_round: round $ROUND of $VARIANT starts from $INIT, which is missing (run round $((ROUND - 1)) first)" >&2; exit 1; }
+[ -f "$INIT" ] || { echo "data_round: round $ROUND of $VARIANT starts from $INIT, which is missing (run round $((ROUND - 1)) first, or restore it: docs/history/checkpoints.md)" >&2; exit 1; }
 if [ "$VARIANT" = ace_nbv ]; then
     # the seeds follow the last round's (whatever SCENES it used), so no scene is trained on twice
     LAST=$(lines ace_nbv | "$PY" -c 'import json,sys; print(max([json.loads(l)["seeds"][1] for l in sys.stdin if l.strip()] or [-1]))')
@@ -97,6 +99,6 @@ print(json.dumps({"round": int(rnd), "variant": variant, "seeds": [int(first), i
                   "init": init, "checkpoint": ck, "step": meta.get("step"), "data_hash": meta.get("data_hash"),
                   "val_auc": (meta.get("metrics") or {}).get("auc"), "held_out": evals}))
 EOF
-say "round $ROUND of $VARIANT done: $CKPT (commit it and $LEDGER); the next round: VARIANT=$VARIANT bash scripts/data_round.sh"
+say "round $ROUND of $VARIANT done: $CKPT (gitignored; commit $LEDGER); the next round: VARIANT=$VARIANT bash scripts/data_round.sh"
 exit 0
 }

@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # After scripts/data_round.sh: calibrate round N's three models (full and the two ablations) on
 # held-out scenes and evaluate them in Table 1 (the 8 policies, `--preset table1`), then the
-# paired comparison ace-nbv vs top-view on more fresh scenes. Needs only the committed
-# checkpoints (not the round's data), so it runs on any machine.
+# paired comparison ace-nbv vs top-view on more fresh scenes. Needs only the round's checkpoints
+# (not its data; they are gitignored, so copy them along or restore them: docs/history/checkpoints.md).
 #
 #   bash scripts/ship_round.sh                    # the last round in the ledger: ~10 + 37 + 10 min on 2 cores
 #   ROUND=1 CAL_SCENES=10 EPISODES=2 CONFIRM=0 OUT=out/ship bash scripts/ship_round.sh   # a quick look
 #
 # Writes (each stage resumes after a kill; a finished one is skipped on a rerun):
-#   CKPTS/<variant>_rN_calibrated.pt (+ .sha256)   the calibrated checkpoints (commit these)
+#   CKPTS/<variant>_rN_calibrated.pt (+ .sha256)   the calibrated checkpoints (ship: copy to acevis/core/model/weights/)
 #   OUT/calib_rN_<variant>/                        samples.csv, calibration.json, reliability.png
 #   OUT/table1-rN/                                 table.md, episodes.csv, plots (`acevis compare` reads it)
 #   OUT/confirm-rN/                                top-view and ace-nbv on CONFIRM scenes from CONFIRM_SEED
@@ -34,7 +34,7 @@ r = [json.loads(l)["round"] for l in open(sys.argv[1]) if l.strip() and json.loa
 print(max(r) if r else -1)' "$LEDGER")
 fi
 for v in "${VARIANTS[@]}"; do
-    [ -f "$CKPTS/${v}_r$ROUND.pt" ] || { echo "ship_round: $CKPTS/${v}_r$ROUND.pt is missing (run: VARIANT=$v bash scripts/data_round.sh)" >&2; exit 1; }
+    [ -f "$CKPTS/${v}_r$ROUND.pt" ] || { echo "ship_round: $CKPTS/${v}_r$ROUND.pt is missing (run: VARIANT=$v bash scripts/data_round.sh; removed rounds: docs/history/checkpoints.md)" >&2; exit 1; }
 done
 
 stop_children() { local pids; pids=$(jobs -p); [ -z "$pids" ] || kill $pids 2>/dev/null || true; }
@@ -69,6 +69,6 @@ if [ "$CONFIRM" -gt 0 ]; then
     wait $!
     "$ACEVIS" compare "$OUT/confirm-r$ROUND" --policies top-view,ace-nbv || true
 fi
-say "round $ROUND shipped to $OUT/table1-r$ROUND: commit $CKPTS/*_r${ROUND}_calibrated.pt; table: $OUT/table1-r$ROUND/table.md"
+say "round $ROUND shipped to $OUT/table1-r$ROUND: to ship, copy $CKPTS/*_r${ROUND}_calibrated.pt to acevis/core/model/weights/; table: $OUT/table1-r$ROUND/table.md"
 exit 0
 }

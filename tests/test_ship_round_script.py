@@ -16,8 +16,17 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "ship_round.sh"
-ROUNDS = ROOT / "checkpoints" / "rounds"
+WEIGHTS = ROOT / "acevis" / "core" / "model" / "weights"  # the shipped files stand in for a round's checkpoints
 VARIANTS = ("ace_nbv", "ace_nbv_no_nvs", "ace_nbv_no_geo_ray")
+
+
+def _ledger(ck: Path, rounds: int) -> None:
+    """A ledger of rounds 0..rounds-1 for the three variants, as scripts/data_round.sh writes it
+    (ship_round.sh reads only ``round`` and ``variant``)."""
+    lines = [json.dumps({"round": r, "variant": v, "seeds": [200000 + 10 * r, 200009 + 10 * r], "steps": 2,
+                         "init": "", "checkpoint": str(ck / f"{v}_r{r}.pt")})
+             for r in range(rounds) for v in VARIANTS]
+    (ck / "ledger.jsonl").write_text("\n".join(lines) + "\n")
 
 
 def _run(tmp: Path, **extra: str) -> subprocess.CompletedProcess[str]:
@@ -32,17 +41,15 @@ def _run(tmp: Path, **extra: str) -> subprocess.CompletedProcess[str]:
 def test_ship_round_evaluates_table1_with_the_rounds_calibrated_checkpoints(tmp_path):
     ck = tmp_path / "ck"
     ck.mkdir()
-    lines = [line for line in (ROUNDS / "ledger.jsonl").read_text().splitlines()
-             if line.strip() and json.loads(line)["round"] <= 1]  # the ledger as it stood after round 1
-    (ck / "ledger.jsonl").write_text("\n".join(lines) + "\n")
+    _ledger(ck, rounds=2)  # rounds 0 and 1 of the three variants
     for v in VARIANTS[:2]:
-        shutil.copy(ROUNDS / f"{v}_r1.pt", ck)
+        shutil.copy(WEIGHTS / f"{v}.pt", ck / f"{v}_r1.pt")
     missing = _run(tmp_path, ROUND="1")
     assert missing.returncode == 1 and "ace_nbv_no_geo_ray_r1.pt is missing" in missing.stderr
 
     for v in VARIANTS:  # calibrated ones in place: the calibration stage is skipped (tested in test_model_calibration)
-        shutil.copy(ROUNDS / f"{v}_r1.pt", ck)
-        shutil.copy(ROUNDS / f"{v}_r1_calibrated60q.pt", ck / f"{v}_r1_calibrated.pt")
+        shutil.copy(WEIGHTS / f"{v}.pt", ck / f"{v}_r1.pt")
+        shutil.copy(WEIGHTS / f"{v}.pt", ck / f"{v}_r1_calibrated.pt")  # the shipped files are calibrated
     res = _run(tmp_path)  # ROUND: the ledger's last full-model round (1)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert res.stdout.count("exists: skipped") == 3 and "round 1 shipped" in res.stdout
