@@ -28,6 +28,31 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recover": ("acevis.commands.recover", "rewrite the .mcap/.rrd of a killed run as complete, readable files"),
 }
 
+USER_ERRORS: tuple[str, ...] = (
+    "acevis.config:ConfigError", "acevis.eval.store:EpisodeStoreError", "acevis.eval.runs:RunError",
+    "acevis.eval.runner:ResumeMismatchError", "acevis.eval.runner:PolicySetupError",
+    "acevis.core.model.checkpoint:CheckpointError", "acevis.core.policies.learned:VariantMismatchError",
+    "acevis.core.policies:UnknownPolicyError", "acevis.train.dataset:DatasetError", "acevis.record.recover:RecoverError",
+    "acevis.record.serialize:RecordFormatError", "acevis.record.bag_reader:BagError", "acevis.sim.hard_scenes:SceneSetError",
+    "acevis.eval.thresholds:ThresholdError", "acevis.viewer.evaluation:EvalFolderError",
+    "acevis.viewer.episodes:RecordingError", "acevis.core.tsdf:DepthImageError",
+)
+"""The project's own error types: a command that raises one prints one line and exits 2 (the error
+boundary of every command); anything else is a bug and keeps its traceback."""
+
+
+def user_error_types() -> tuple[type, ...]:
+    """The classes of :data:`USER_ERRORS` whose modules are loaded (an exception of a type whose
+    module was never imported cannot have been raised), without importing anything."""
+    out = []
+    for entry in USER_ERRORS:
+        mod, _, name = entry.partition(":")
+        cls = getattr(sys.modules.get(mod), name, None)
+        if isinstance(cls, type):
+            out.append(cls)
+    return tuple(out)
+
+
 EPILOG = """examples:
   acevis run --policy breyer-ig --seed 0 --out out/ep0     one episode on the SAPIEN scene
   acevis run --source bag:recordings/session.mcap --bbox ...  the same engine on a recorded session
@@ -99,6 +124,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.main(args) or 0)  # type: ignore[attr-defined]
     except ConfigError as e:  # a bad value: one line naming it, no traceback
         print(f"acevis {name}: error: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:
+        if not isinstance(e, user_error_types()):
+            raise
+        print(f"acevis {name}: error: {str(e).strip() or type(e).__name__}", file=sys.stderr)
         return 2
 
 

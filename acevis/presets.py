@@ -59,7 +59,7 @@ PRESETS: dict[str, Preset] = {
         loop={"q_max": 0.9, "q_min": 0.0},
         policy={"detector": "model", "stop_on_no_gain": True},
         candidate_views={"polar_deg": TABLE1_POLAR_DEG},
-        batch_only={"imagine_depth": False, "render_depth": False},
+        batch_only={"imagine_depth": False},
         policies=TABLE1_POLICIES,
     ),
     "table2": Preset(
@@ -72,7 +72,7 @@ PRESETS: dict[str, Preset] = {
         policy={"detector": "geometric", "stop_on_no_gain": True},
         candidate_views={"polar_deg": TABLE1_POLAR_DEG},
         sim={"scenes": "hard", "lift_height": 0.05},
-        batch_only={"imagine_depth": False, "render_depth": False},
+        batch_only={"imagine_depth": False},
         policies=TABLE1_POLICIES,
     ),
     "table1-paper": Preset(
@@ -80,9 +80,9 @@ PRESETS: dict[str, Preset] = {
         summary="Table 1 as the paper ran it: every baseline grasps with its own learned 6-DoF detector "
                 "(detector=6dof: the GIGA-style network on the fused TSDF, VGN's selection, any approach), breyer-ig "
                 "on active_grasp's views (15/30 deg x 8) with its constant travel cost, ACE-NBV and its ablations with "
-                "the ACE network and table1's stop rule; the paper's abort rule q_min 0.9 (no grasp that good after the "
-                "last view: abort) and only grasps the arm can reach (active_grasp's IK filter)",
-        loop={"q_max": 0.9, "q_min": 0.9, "reachable_only": True},
+                "the ACE network and table1's stop rule; only grasps the arm can reach (active_grasp's IK filter); "
+                "q_min 0 so that one run answers every abort threshold (the page re-reads it at the paper's 0.9)",
+        loop={"q_max": 0.9, "q_min": 0.0, "reachable_only": True},
         policy={"detector": "model", "stop_on_no_gain": True},
         candidate_views={"polar_deg": TABLE1_POLAR_DEG},
         per_policy={

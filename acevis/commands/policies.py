@@ -25,6 +25,8 @@ def main(args: argparse.Namespace) -> int:
         width = max(len(n) for n in specs)
         for name, spec in specs.items():
             print(f"{name:<{width}}  {spec.summary}")
+        print()
+        print(detector_table())
         print("\nacevis policies NAME   shows a policy's parameters")
         return 0
     try:
@@ -39,3 +41,29 @@ def main(args: argparse.Namespace) -> int:
         opt = "--" + f.name.replace("_", "-")
         print(f"  {opt:<24} {getattr(cfg, f.name)!s:<14} {docs.get(f.name, '')}")
     return 0
+
+
+DETECTOR_WHY = {
+    "geometric": "model-free antipodal grasps on the fused TSDF, any approach",
+    "model": "the ACE-NBV network: grasps approach along the current camera's axis",
+    "6dof": "the learned GIGA-style network: quality, rotation and width at any point, any approach (the "
+            "baselines' own detector, as in the papers they come from)",
+}
+
+
+def detector_table() -> str:
+    """Which grasp detector each policy uses by default and under each preset, and what each is."""
+    from acevis.core.policies import policy_specs
+    from acevis.presets import PRESETS, policy_values
+
+    names = list(PRESETS)
+    rows = [["policy", "default", *[f"--preset {n}" for n in names]]]
+    for name, spec in policy_specs().items():
+        default = str(getattr(spec.config_cls(), "detector", "-"))
+        rows.append([name, default, *[str(policy_values(PRESETS[n], spec.config_cls, batch=True, name=name).get(
+            "detector", default)) for n in names]])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["grasp detector per policy:"] + ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
+                                               for r in rows]
+    lines += [f"  {k}: {v}" for k, v in DETECTOR_WHY.items()]
+    return "\n".join(lines)

@@ -20,7 +20,7 @@ from typing import Any
 from acevis.eval.comparisons import failure_table, paired_table
 from acevis.eval.loop_calibration import calibration_table, loop_calibration, plot_loop_reliability
 from acevis.eval.metrics import Interval, PolicySummary, summarize
-from acevis.eval.store import read_rows
+from acevis.eval.store import check_against_config, read_rows
 
 
 @dataclass
@@ -214,6 +214,7 @@ def write_report(out_dir: str | Path, order: Sequence[str] | None = None, plots:
             saved = {}
         order = order if order is not None else saved.get("policies")
         single_view = saved.get("single_view_policies")
+        check_against_config(rows, csv_path, saved)
     from acevis.eval.families import scene_set_of
 
     scenes = scene_set_of(saved)

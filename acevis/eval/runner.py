@@ -9,6 +9,7 @@ when the folder came from a different configuration. Episode i of every policy u
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import os
@@ -18,14 +19,14 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from acevis.eval.metrics import SINGLE_VIEW_POLICIES
 from acevis.eval.spec import EvalConfig, identity_differences
-from acevis.eval.store import COLUMNS, EpisodeStore, read_rows
+from acevis.eval.store import COLUMNS, EpisodeStore, check_against_config, read_rows
 from acevis.eval.worker import EpisodeTask, PolicyFactory, WorkerSpec, default_policy_factory
 from acevis.sources import SourceFactory, parse_source
 
@@ -53,8 +54,55 @@ class EvalResult:
     interrupted: bool = False
     report: Any = None
     wall_time: float = 0.0
-    skipped: list[EpisodeTask] = field(default_factory=list)
+    skipped: Sequence[EpisodeTask] = field(default_factory=list)
     """Missing tasks not run because of ``max_new``."""
+
+
+@dataclass(frozen=True)
+class MissingTasks:
+    """The episodes of an evaluation that ``done`` lacks, in seed order (every policy of a seed
+    before the next seed), from the ``skip``-th on, at most ``limit``: a lazy sequence, so memory
+    stays bounded for any ``--episodes`` (its length is counted, its tasks made as they are run)."""
+
+    policies: tuple[str, ...]
+    seed_base: int
+    episodes: int
+    done: frozenset[tuple[str, int]]
+    skip: int = 0
+    limit: int | None = None
+
+    def _all_missing(self) -> int:
+        pols = set(self.policies)
+        hi = self.seed_base + self.episodes
+        present = sum(1 for p, seed in self.done if p in pols and self.seed_base <= seed < hi)
+        return self.episodes * len(self.policies) - present
+
+    def __len__(self) -> int:
+        n = max(0, self._all_missing() - self.skip)
+        return n if self.limit is None else min(n, self.limit)
+
+    def __bool__(self) -> bool:
+        return len(self) > 0
+
+    def __iter__(self) -> Iterator[EpisodeTask]:
+        k = 0
+        n = len(self)
+        for i in range(self.episodes):
+            for p in self.policies:
+                seed = self.seed_base + i
+                if (p, seed) in self.done:
+                    continue
+                if k >= self.skip:
+                    if k - self.skip >= n:
+                        return
+                    yield EpisodeTask(p, seed, i)
+                k += 1
+
+    def first(self, n: int) -> MissingTasks:
+        return dataclasses.replace(self, limit=n if self.limit is None else min(n, self.limit))
+
+    def after(self, n: int) -> MissingTasks:
+        return dataclasses.replace(self, skip=self.skip + n, limit=None)
 
 
 def resolve_policy_configs(names: Sequence[str], policy_args: Sequence[str] = ()) -> dict[str, Any]:
@@ -260,6 +308,7 @@ def evaluate(
     existing_cfg = json.loads(cfg_path.read_text()) if cfg_path.exists() else None
     rows = read_rows(csv_path)
     if existing_cfg is not None and rows:
+        check_against_config(rows, csv_path, existing_cfg)
         diffs = identity_differences(existing_cfg.get("identity", {}), cfg.identity())
         if diffs:
             raise ResumeMismatchError(
@@ -279,9 +328,8 @@ def evaluate(
             _rewrite_without(csv_path, errs)
             rows = read_rows(csv_path)
     done = {(r["policy"], int(r["seed"])) for r in rows}
-    wanted = [EpisodeTask(p, cfg.seed_base + i, i) for i in range(cfg.episodes) for p in cfg.policies]
-    missing = [t for t in wanted if (t.policy, t.seed) not in done]
-    todo = missing if max_new is None else missing[: max(0, int(max_new))]
+    missing = MissingTasks(tuple(cfg.policies), cfg.seed_base, cfg.episodes, frozenset(done))
+    todo = missing if max_new is None else missing.first(max(0, int(max_new)))
 
     # --- config.json: the resolved config, merged with what was there --------------------
     merged = cfg.to_dict()
@@ -321,7 +369,7 @@ def evaluate(
 
     # --- run ------------------------------------------------------------------------------
     spec = make_worker_spec(cfg, out, source_factory, policy_factory)
-    result = EvalResult(out, [], len(rows), len(missing), skipped=missing[len(todo):])
+    result = EvalResult(out, [], len(rows), len(missing), skipped=missing.after(len(todo)))
     bar = _Progress(len(todo), rows, merged["policies"], progress)
     executor = None
     old_handler = None

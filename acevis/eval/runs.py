@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from acevis.eval.metrics import SINGLE_VIEW_POLICIES
-from acevis.eval.store import EpisodeStoreError, read_rows
+from acevis.eval.store import EpisodeStoreError, check_against_config, read_rows
 
 
 class RunError(ValueError):
@@ -78,11 +78,12 @@ def _read_folder(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any], di
     csv_path = folder / "episodes.csv"
     if not csv_path.exists():
         raise RunError(f"{csv_path} does not exist (not an acevis eval output folder)")
+    saved, loop = _loop_config(folder)
     try:
         rows = read_rows(csv_path)
+        check_against_config(rows, csv_path, saved)
     except EpisodeStoreError as e:
         raise RunError(str(e)) from None
-    saved, loop = _loop_config(folder)
     return rows, saved, loop
 
 

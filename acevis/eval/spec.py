@@ -89,7 +89,7 @@ class EvalConfig:
         cfg = self.policy_configs.get(name)
         return _jsonable({
             "policy": name,
-            "policy_config": config_to_dict(cfg) if cfg is not None else None,
+            "policy_config": without_added_defaults("policy_config", config_to_dict(cfg)) if cfg is not None else None,
             "checkpoint_hash": self.checkpoints.get(name, ""),
             "loop": without_added_defaults("loop", config_to_dict(self.loop)),
             "source": self.source,
@@ -111,7 +111,8 @@ class EvalConfig:
             "seed_base": self.seed_base,
             "policies": {
                 p: {
-                    "config": config_to_dict(self.policy_configs[p]) if p in self.policy_configs else None,
+                    "config": without_added_defaults("policy_config", config_to_dict(self.policy_configs[p]))
+                    if p in self.policy_configs else None,
                     "checkpoint_hash": self.checkpoints.get(p, ""),
                     "config_hash": self.config_hash(p),
                 }
@@ -153,6 +154,7 @@ def _default(o: Any) -> Any:
 ADDED_AT_DEFAULT: dict[str, dict[str, Any]] = {
     "loop": {"reachable_only": False},
     "source_config": {"scenes": "packed"},
+    "policy_config": {"detector_checkpoint": "", "render_depth": True},
 }
 """Fields added to the identity's configs after evaluations were published, with the value every
 run before them had: left out of the identity and the ``config_hash`` while they hold it, so a

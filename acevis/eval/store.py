@@ -96,12 +96,53 @@ def _repair_torn_tail(path: Path) -> None:
         f.truncate(size - block + cut + 1 if cut >= 0 else 0)
 
 
+OUTCOMES: frozenset[str] = frozenset({"success", "failure", "aborted", "not_executable", "error"})
+"""Values of the ``outcome`` column."""
+
+NUMBER_COLUMNS: tuple[str, ...] = ("best_quality", "executed_quality", "planning_time", "episode_time", "robot_time",
+                                   "wall_time", "cpu_time")
+"""Columns holding one number each (or nothing)."""
+
+
+def _row_problem(r: dict[str, str | None]) -> str | None:
+    """What is wrong with one row read back (None when it is an episode row this acevis wrote)."""
+    if any(v is None for v in r.values()):
+        n = sum(v is not None for v in r.values())
+        return f"has {n} of {len(r)} fields (cut short)"
+    if None in r:  # DictReader's key for fields beyond the header
+        return "has more fields than the header"
+    if not r.get("policy"):
+        return "has no policy"
+    seed = str(r.get("seed", ""))
+    if not seed.lstrip("-").isdigit():
+        return f"field 'seed' = {seed[:40]!r} is not a whole number"
+    if r.get("outcome") not in OUTCOMES:
+        return f"field 'outcome' = {str(r.get('outcome'))[:40]!r} is not one of {sorted(OUTCOMES)}"
+    nv = str(r.get("n_views", ""))
+    if not nv.isdigit():
+        return f"field 'n_views' = {nv[:40]!r} is not a whole number >= 0"
+    succ = r.get("success", "")
+    if succ not in ("0", "1", "") or (succ == "1") != (r["outcome"] == "success") and succ != "":
+        return f"field 'success' = {str(succ)[:10]!r} does not match outcome {r['outcome']!r}"
+    for c in NUMBER_COLUMNS:
+        v = r.get(c)
+        if v:
+            try:
+                float(v)
+            except ValueError:
+                return f"field {c!r} = {v[:40]!r} is not a number"
+    return None
+
+
 def read_rows(path: str | Path) -> list[dict[str, str]]:
-    """All complete rows of an ``episodes.csv`` as dicts of strings (empty list if absent)."""
+    """All complete rows of an ``episodes.csv`` as dicts of strings (empty list if absent).
+
+    Every row is checked (:func:`_row_problem`) and a (policy, seed) may appear once: a damaged or
+    edited file raises :class:`EpisodeStoreError` naming the line, never counts a row twice."""
     path = Path(path)
     if not path.exists():
         return []
-    text = path.read_text()
+    text = path.read_text(errors="replace")
     if text and not text.endswith("\n"):  # a torn last row: ignore it (the writer cuts it later)
         text = text[: text.rfind("\n") + 1]
     if not text.strip():
@@ -111,7 +152,53 @@ def read_rows(path: str | Path) -> list[dict[str, str]]:
     missing = [c for c in ("policy", "seed", "outcome", "n_views") if c not in header]
     if missing:
         raise EpisodeStoreError(f"{path}: not an acevis episodes.csv (missing columns {missing}; header {header})")
-    return [dict(r) for r in reader if r.get("policy")]
+    rows: list[dict[str, str]] = []
+    first_line: dict[tuple[str, str], int] = {}
+    try:
+        for r in reader:
+            line = reader.line_num
+            problem = _row_problem(r)
+            if problem:
+                raise EpisodeStoreError(f"{path}: line {line} {problem}; fix or remove that row")
+            key = (str(r["policy"]), str(int(r["seed"])))
+            if key in first_line:
+                raise EpisodeStoreError(f"{path}: line {line} repeats {key[0]} seed {key[1]} (first on line "
+                                        f"{first_line[key]}); an episode is counted once: remove one of them")
+            first_line[key] = line
+            rows.append({k: v for k, v in r.items() if isinstance(k, str)})  # type: ignore[misc]
+    except csv.Error as e:
+        raise EpisodeStoreError(f"{path}: line {reader.line_num}: {e}") from None
+    return rows
+
+
+def check_rows_belong(rows: Iterable[dict[str, str]], path: str | Path, policies: Iterable[str],
+                      seeds: range | set[int] | list[int]) -> None:
+    """Raise :class:`EpisodeStoreError` naming the first row (line = index + 2) whose policy or seed is
+    not part of the evaluation (``policies``, ``seeds`` from its config.json)."""
+    pols = set(policies)
+    allowed = seeds if isinstance(seeds, range) else range(0) if not seeds else None
+    if allowed is None:
+        allowed = set(int(s) for s in seeds)  # type: ignore[assignment]
+    if isinstance(allowed, range):
+        lo, hi = (allowed[0], allowed[-1]) if len(allowed) else (0, -1)
+    else:
+        lo, hi = (min(allowed), max(allowed)) if allowed else (0, -1)
+    for i, r in enumerate(rows):
+        if r["policy"] not in pols:
+            raise EpisodeStoreError(f"{path}: line {i + 2}: policy {r['policy']!r} is not one of this evaluation's "
+                                    f"{sorted(pols)} (config.json)")
+        if int(r["seed"]) not in allowed:
+            raise EpisodeStoreError(f"{path}: line {i + 2}: seed {r['seed']} is outside this evaluation's seeds "
+                                    f"{lo}..{hi} (config.json)")
+
+
+def check_against_config(rows: Iterable[dict[str, str]], path: str | Path, saved: dict[str, Any] | None) -> None:
+    """:func:`check_rows_belong` with the policies and seeds an evaluation's ``config.json`` names
+    (nothing to check when it names none)."""
+    if not saved or "policies" not in saved or "episodes" not in saved:
+        return
+    base = int(saved.get("seed_base", 0))
+    check_rows_belong(rows, path, saved["policies"], range(base, base + int(saved["episodes"])))
 
 
 def _add_columns(path: Path) -> None:

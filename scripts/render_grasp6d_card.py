@@ -1,0 +1,111 @@
+"""Render the 6-DoF detector's section of the model card from the checkpoint it describes.
+
+    .venv/bin/python scripts/render_grasp6d_card.py [--check]
+
+Reads acevis/core/grasp6d/weights/grasp6d.pt (its metadata: data, training, held-out metrics by
+approach tilt, calibration; hashes checked) and, when present, docs/results/table1-paper/episodes.csv
+(the grasps the baselines executed with it in the loop). Writes the block between the grasp6d
+markers of acevis/core/model/CARD.md. --check: exit 1 when the committed block differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from acevis.core.grasp6d.checkpoint import DEFAULT_GRASP6D_CHECKPOINT, load_grasp6d_checkpoint  # noqa: E402
+
+CARD = ROOT / "acevis" / "core" / "model" / "CARD.md"
+LOOP = ROOT / "docs" / "results" / "table1-paper" / "episodes.csv"
+START, END = "<!-- grasp6d:start (scripts/render_grasp6d_card.py) -->", "<!-- grasp6d:end -->"
+BASELINES = ("initial-view", "top-view", "fixed-traj", "breyer-ig", "giga-nbv")
+
+
+def pct(x: float) -> str:
+    return "-" if x != x else f"{100 * x:.1f} %"
+
+
+def render() -> str:
+    path = DEFAULT_GRASP6D_CHECKPOINT
+    obj = load_grasp6d_checkpoint(path)
+    meta, cfg, cal = obj.get("meta", {}), obj["config"], obj["calibration"]
+    m = meta.get("metrics", {})
+    data = meta.get("data_summary", {})
+    tc = meta.get("train_config", {})
+    n_par = sum(int(t.numel()) for t in obj["state_dict"].values())
+    sidecar = path.with_name(path.name + ".sha256").read_text().split()[0]
+    seeds = meta.get("seed_range") or ""
+    lines = [
+        START,
+        "## The 6-DoF detector of the baselines (`grasp6d.pt`)",
+        "",
+        "A second, smaller model ships for the baselines, as in the papers they come from: a GIGA-style network "
+        "(fused TSDF -> quality, rotation and width at any point, **no view input**) with VGN's selection "
+        "(smoothed quality, local maxima, fingertip inside the target box). `acevis policies` lists which policy "
+        "uses it (`detector=6dof`; `--preset table1-paper`). Module: [acevis/core/grasp6d](../grasp6d/).",
+        "",
+        "| | |",
+        "|---|---|",
+        f"| file | `acevis/core/grasp6d/weights/grasp6d.pt`, {path.stat().st_size / 1e6:.1f} MB, sha256 `{sidecar[:16]}...` |",
+        f"| architecture | tri-plane encoder ({cfg['feat_dim']} channels, U-Net base {cfg['unet_base']}) + {cfg['blocks']} "
+        f"residual blocks of {cfg['hidden']} -> quality, approach + closing axis, width; {n_par:,} parameters |",
+        f"| data | the datagen v2 shards ACE trains on{(' (' + seeds + ')') if seeds else ''}: {data.get('scenes', 0):,} scenes, "
+        f"{data.get('grasps', 0):,} labelled grasps ({pct(data.get('positive_rate', float('nan')))} positive), "
+        f"every TSDF of a target paired with all its grasps, any approach |",
+        f"| training | `acevis train-6dof` GIGA's loss, Adam {tc.get('lr')}, {tc.get('batch_tsdfs')} TSDFs x "
+        f"{tc.get('grasps_per_tsdf')} grasps per step; {meta.get('step', 0):,} steps, {meta.get('epoch', 0)} epochs, "
+        f"{meta.get('train_hours', 0.0):.2f} h on {meta.get('threads', '?')} CPU threads |",
+        f"| held-out ({meta.get('val_tsdfs', 0):,} TSDFs of unseen scenes; {m.get('n', 0):,} labels) | AUC {m.get('auc', float('nan')):.3f}; "
+        f"top-1 (each TSDF's best-scored labelled grasp) {pct(m.get('top1', float('nan')))} where "
+        f"{pct(m.get('top1_oracle', float('nan')))} have a good one; positives' approach predicted within "
+        f"{m.get('approach_err_deg_median', float('nan')):.0f} deg (median) |",
+        f"| calibration | Platt on the held-out labels (floating-hand physics): a = {cal.get('a', 1.0):.3f}, "
+        f"b = {cal.get('b', 0.0):.3f}, {cal.get('info', {}).get('n', 0):,} labels |",
+        "",
+        "Held out, by the labelled grasp's approach tilt from straight down:",
+        "",
+        "| tilt | labels | positive | AUC | top-1 | any good (oracle) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for k, b in (m.get("by_tilt") or {}).items():
+        lines.append(f"| {k} deg | {b.get('n', 0):,} | {pct(b.get('positive_rate', float('nan')))} | "
+                     f"{b.get('auc', float('nan')):.3f} | {pct(b.get('top1', float('nan')))} | "
+                     f"{pct(b.get('top1_oracle', float('nan')))} |")
+    if LOOP.is_file():
+        from acevis.eval.loop_calibration import calibration_table, loop_calibration
+        from acevis.eval.store import read_rows
+
+        rows = [r for r in read_rows(LOOP) if r["policy"] in BASELINES]
+        if rows:
+            lines += ["", "In the loop (`--preset table1-paper`, the arm executing the best grasp that passes; "
+                          "[docs/results/table1-paper](../../../docs/results/table1-paper/)):", "",
+                      calibration_table(loop_calibration(rows, BASELINES, n_boot=200)).rstrip()]
+    lines.append(END)
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--check", action="store_true", help="fail when the committed block differs from a fresh render")
+    args = ap.parse_args()
+    text = CARD.read_text()
+    if START not in text or END not in text:
+        print(f"render_grasp6d_card: {CARD} has no {START} ... {END} block", file=sys.stderr)
+        return 2
+    new = text[: text.index(START)] + render() + text[text.index(END) + len(END):]
+    if args.check:
+        if new != text:
+            print(f"render_grasp6d_card: stale: {CARD} (run scripts/render_grasp6d_card.py)", file=sys.stderr)
+            return 1
+        return 0
+    CARD.write_text(new)
+    print(f"wrote the 6-DoF block of {CARD}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
