@@ -83,7 +83,7 @@ else
   say "not a Debian system: make sure a Vulkan driver is installed (SAPIEN falls back to a CPU ray caster otherwise)"
 fi
 
-# --- 2. Python environment: torch CPU first, then the project with every extra
+# --- 2. Python environment: torch CPU first, then the project with every user extra and the dev tools
 PY=${PYTHON:-python3}
 if [ ! -x "$VENV/bin/python" ]; then
   say "creating $VENV"
@@ -101,7 +101,7 @@ else
     "$VENV/bin/python" -c "import torch" || { echo "torch install failed" >&2; exit 1; }
   fi
   say "installing acevis and its extras (sim, record, eval, viewer, dev): ~100 packages, 5-7 min on 2 cores"
-  "$VENV/bin/pip" install -e ".[all]" 2>&1 \
+  "$VENV/bin/pip" install -e ".[all,dev]" 2>&1 \
     | grep --line-buffered -E "^(Collecting|Building|Installing|Successfully|ERROR)" \
     | awk '{ n++; if ($1 == "Collecting") printf "[setup]   %3d  %s\n", n, $2; else print "[setup]   " $0; fflush() }' || true
   "$VENV/bin/python" -c "import acevis, sapien, rerun, viser, open3d" || { echo "acevis install failed" >&2; exit 1; }
