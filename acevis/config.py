@@ -147,6 +147,21 @@ def prepare_out_dir(path: str | Any, what: str = "--out") -> Any:
     return p
 
 
+def prepare_out_file(path: str | Any, what: str = "--out", suffixes: Sequence[str] | None = None) -> Any:
+    """Check, before any work, that a file can be written at ``path`` (its folder is created; a Path
+    is returned): :class:`ConfigError` names the path when it is a folder, its folder cannot be
+    made or written, or its suffix is not one of ``suffixes``."""
+    from pathlib import Path
+
+    p = Path(path)
+    if suffixes is not None and p.suffix.lower() not in suffixes:
+        raise ConfigError(f"{what} {p}: the file type {p.suffix or '(none)'!r} is not one of {', '.join(suffixes)}")
+    if p.is_dir():
+        raise ConfigError(f"{what} {p}: is a folder, not a file")
+    prepare_out_dir(p.parent if str(p.parent) else ".", what=f"{what} {p}: its folder")
+    return p
+
+
 def explicit_dests(parser: argparse.ArgumentParser, argv: Sequence[str]) -> set[str]:
     """The option destinations that ``argv`` sets itself (not left at their defaults): what a
     preset (:mod:`acevis.presets`) must not override."""

@@ -162,3 +162,28 @@ def test_eval_without_policies_or_preset_is_refused_in_one_line(capsys):
     assert main(["eval", "--episodes", "1"]) != 0
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--policies is required" in err
+
+
+def test_table1_paper_gives_each_baseline_its_own_detector_and_breyer_its_views():
+    q_max, q_min, cfgs = _eval_configs(["--preset", "table1-paper", "--policies", ",".join(TABLE1)])
+    assert (q_max, q_min) == (0.9, 0.0)
+    for n in ("initial-view", "top-view", "fixed-traj", "breyer-ig", "giga-nbv"):
+        assert cfgs[n].detector == "6dof", n
+    for n in ("ace-nbv", "ace-nbv-no-nvs", "ace-nbv-no-geo-ray"):
+        assert cfgs[n].detector == "model" and cfgs[n].stop_on_no_gain, n
+        assert tuple(cfgs[n].polar_deg) == (0.0, 15.0, 30.0, 45.0, 60.0), n
+    b = cfgs["breyer-ig"]
+    assert tuple(b.polar_deg) == (15.0, 30.0) and b.n_azimuth == 8 and b.distance == 0.3  # active_grasp's sphere
+    assert b.cost_weight == 0.0 and not b.render_depth and b.min_gain == 10.0
+    # the command line still wins over a per-policy value
+    _, _, over = _eval_configs(["--preset", "table1-paper", "--policies", "breyer-ig",
+                                "--policy-arg", "breyer-ig.detector=geometric"])
+    assert over["breyer-ig"].detector == "geometric"
+
+
+def test_policies_command_names_each_policys_detector(capsys):
+    assert main(["policies"]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("breyer-ig") and "geometric" in ln)
+    assert line.split() == ["breyer-ig", "geometric", "model", "geometric", "6dof"]
+    assert "6dof: the learned GIGA-style network" in out

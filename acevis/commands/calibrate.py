@@ -38,6 +38,9 @@ def main(args: argparse.Namespace) -> int:
     from acevis.train.calibrate import CalibrateConfig, run_calibration
 
     cfg = config_from_args(CalibrateConfig, args)
+    from acevis.config import prepare_out_dir
+
+    prepare_out_dir(args.out)  # a file or an unwritable path: one line before any work
     try:
         rep = run_calibration(args.checkpoint, cfg, args.out, args.write, show_progress=not args.quiet)
     except (ValueError, CheckpointError) as e:  # too few samples, a foreign samples.csv, a bad checkpoint

@@ -56,10 +56,20 @@ def _q_list(text: str) -> list[float]:
     return qs
 
 
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+"""File types ``--plot`` writes (matplotlib's savefig by suffix)."""
+
+
 def main(args: argparse.Namespace) -> int:
     from acevis.eval.runs import RunError, load_runs, parse_pool, pool_warnings
     from acevis.eval.thresholds import plot_sweep, sweep_table
 
+    from acevis.config import prepare_out_file
+
+    if args.out:
+        prepare_out_file(args.out)
+    if args.plot:
+        prepare_out_file(args.plot, "--plot", PLOT_SUFFIXES)
     try:
         wanted = [s.strip() for s in args.policies.split(",") if s.strip()] if args.policies else None
         runs = load_runs([parse_pool(d) for d in args.dirs], wanted)

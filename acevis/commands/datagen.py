@@ -36,6 +36,9 @@ def main(args: argparse.Namespace) -> int:
     from acevis.train.datagen import DatagenConfig, run_datagen
 
     cfg = config_from_args(DatagenConfig, args)
+    from acevis.config import prepare_out_dir
+
+    prepare_out_dir(args.out)  # a file or an unwritable path: one line before any work
     tot = run_datagen(cfg, args.out, workers=args.workers, show_progress=not args.quiet, ray=args.ray)
     print(json.dumps(tot, indent=1))
     print(f"datagen: {tot['labels']} labels ({tot['positives']} positive, {tot['physics_trials']} physics trials), "

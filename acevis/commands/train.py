@@ -42,6 +42,9 @@ def main(args: argparse.Namespace) -> int:
     from acevis.train.trainer import TrainConfig, Trainer
 
     cfg = config_from_args(TrainConfig, args)
+    from acevis.config import prepare_out_dir
+
+    prepare_out_dir(args.out)  # a file or an unwritable path: one line before any work
     if cfg.threads:  # this command is the process's entry point: the one place its thread count is set
         import torch
 

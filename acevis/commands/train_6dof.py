@@ -38,6 +38,9 @@ def main(args: argparse.Namespace) -> int:
     from acevis.train.grasp6d import Grasp6DTrainConfig, Grasp6DTrainer
 
     cfg = config_from_args(Grasp6DTrainConfig, args)
+    from acevis.config import prepare_out_dir
+
+    prepare_out_dir(args.out)  # a file or an unwritable path: one line before any work
     if cfg.threads:
         import torch
 

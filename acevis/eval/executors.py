@@ -191,7 +191,15 @@ class RayExecutor:
             raise RuntimeError("--ray needs the ray package: pip install 'acevis[eval]'") from e
         self.ray = ray
         if not ray.is_initialized():
-            ray.init(address=None if address in (None, "local") else address, log_to_driver=False)
+            try:
+                ray.init(address=None if address in (None, "local") else address, log_to_driver=False)
+            except (ConnectionError, RuntimeError, ValueError) as e:
+                from acevis.config import ConfigError
+
+                first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
+                raise ConfigError(f"--ray {address}: no Ray cluster there ({first}); start one with `ray start --head` "
+                                  "on this machine (then --ray auto), give its address (--ray HOST:6379), or use "
+                                  "--ray local for a Ray instance of this process") from None
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.n = max(1, min(int(n) if n else cpus, cpus))
         actor_cls = ray.remote(num_cpus=1)(_RayWorker)

@@ -97,6 +97,12 @@ class FixedTrajectoryConfig(DetectorChoice):
     start_azimuth_deg: float = 180.0
     """Azimuth of the first view (degrees about +z from +x; 180 = the robot's side)."""
 
+    def __post_init__(self) -> None:
+        from acevis.config import check_ranges
+
+        check_ranges(self, {"n_views": (1, 360, True), "polar_deg": (0.0, 90.0, False), "distance": (0.01, 2.0, False),
+                            "start_azimuth_deg": (-3600.0, 3600.0, False)})
+
 
 class FixedTrajectory(PolicyBase):
     name = "fixed-traj"

@@ -39,6 +39,12 @@ class BreyerIGConfig(DetectorChoice, CandidateViewConfig):
     render_depth: bool = True
     """Also ray-cast each candidate's depth image of the TSDF (logged; does not change the choice)."""
 
+    def __post_init__(self) -> None:
+        from acevis.config import check_ranges
+
+        super().__post_init__()
+        check_ranges(self, {"downsample": (1, 1000, True), "min_gain": (0.0, 1e9, False), "cost_weight": (0.0, 1e6, False)})
+
 
 class BreyerIG(PolicyBase):
     name = "breyer-ig"

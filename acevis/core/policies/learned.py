@@ -152,8 +152,12 @@ class LearnedPolicyConfig(DetectorChoice, CandidateViewConfig):
     def __post_init__(self) -> None:
         from acevis.config import check_device
 
+        from acevis.config import check_ranges
+
         super().__post_init__()
         check_device(self.model_device, f"{type(self).__name__}.model_device")
+        check_ranges(self, {"n_centres": (1, 1_000_000, True), "visited_angle_deg": (0.0, 180.0, False),
+                            "visited_distance": (0.0, 10.0, False)})
 
 
 @dataclass
@@ -175,6 +179,12 @@ class AceNBVConfig(LearnedPolicyConfig):
     stop_on_no_gain: bool = False
     """Stop (no_gain) when no allowed candidate's imagined best quality exceeds the current view's
     best grasp (calibrated qualities make the two comparable): the loop then executes that grasp."""
+
+    def __post_init__(self) -> None:
+        from acevis.config import check_ranges
+
+        super().__post_init__()
+        check_ranges(self, {"map_width": (1, 4096, True), "map_height": (1, 4096, True), "min_score": (0.0, 1.0, False)})
 
 
 class _LearnedBase(PolicyBase):
@@ -291,6 +301,16 @@ class GigaNBVConfig(LearnedPolicyConfig):
     """Model detector: approach directions scored, angles from straight down (degrees)..."""
     direction_n_azimuth: int = 8
     """... times this many azimuths each (one direction at 0 deg)."""
+
+    def __post_init__(self) -> None:
+        from acevis.config import ConfigError, check_range
+
+        super().__post_init__()
+        check_range("GigaNBVConfig", "direction_n_azimuth", self.direction_n_azimuth, 1, 360, integer=True)
+        if not self.direction_polar_deg:
+            raise ConfigError("GigaNBVConfig.direction_polar_deg needs at least one angle (degrees from vertical), got none")
+        for a in self.direction_polar_deg:
+            check_range("GigaNBVConfig", "direction_polar_deg", a, 0.0, 90.0)
 
 
 class GigaNBV(_LearnedBase):
