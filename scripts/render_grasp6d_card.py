@@ -1,11 +1,12 @@
-"""Render the 6-DoF detector's section of the model card from the checkpoint it describes.
+"""Render the 6-DoF detector's model card (acevis/core/grasp6d/CARD.md) and its line in the ACE
+model card from the checkpoint they describe.
 
     .venv/bin/python scripts/render_grasp6d_card.py [--check]
 
 Reads acevis/core/grasp6d/weights/grasp6d.pt (its metadata: data, training, held-out metrics by
 approach tilt, calibration; hashes checked) and, when present, docs/results/table1-paper/episodes.csv
-(the grasps the baselines executed with it in the loop). Writes the block between the grasp6d
-markers of acevis/core/model/CARD.md. --check: exit 1 when the committed block differs.
+(the grasps the baselines executed with it in the loop). --check: exit 1 when a committed file
+differs from a fresh render.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ sys.path.insert(0, str(ROOT))
 from acevis.core.grasp6d.checkpoint import DEFAULT_GRASP6D_CHECKPOINT, load_grasp6d_checkpoint  # noqa: E402
 
 CARD = ROOT / "acevis" / "core" / "model" / "CARD.md"
+OWN_CARD = ROOT / "acevis" / "core" / "grasp6d" / "CARD.md"
 LOOP = ROOT / "docs" / "results" / "table1-paper" / "episodes.csv"
 START, END = "<!-- grasp6d:start (scripts/render_grasp6d_card.py) -->", "<!-- grasp6d:end -->"
 BASELINES = ("initial-view", "top-view", "fixed-traj", "breyer-ig", "giga-nbv")
@@ -29,7 +31,7 @@ def pct(x: float) -> str:
     return "-" if x != x else f"{100 * x:.1f} %"
 
 
-def render() -> str:
+def render() -> tuple[str, str]:
     path = DEFAULT_GRASP6D_CHECKPOINT
     obj = load_grasp6d_checkpoint(path)
     meta, cfg, cal = obj.get("meta", {}), obj["config"], obj["calibration"]
@@ -40,13 +42,24 @@ def render() -> str:
     sidecar = path.with_name(path.name + ".sha256").read_text().split()[0]
     seeds = meta.get("seed_range") or ""
     lines = [
-        START,
-        "## The 6-DoF detector of the baselines (`grasp6d.pt`)",
+        "# Model card: the 6-DoF grasp detector of the baselines (`grasp6d.pt`)",
         "",
-        "A second, smaller model ships for the baselines, as in the papers they come from: a GIGA-style network "
-        "(fused TSDF -> quality, rotation and width at any point, **no view input**) with VGN's selection "
-        "(smoothed quality, local maxima, fingertip inside the target box). `acevis policies` lists which policy "
-        "uses it (`detector=6dof`; `--preset table1-paper`). Module: [acevis/core/grasp6d](../grasp6d/).",
+        "<!-- rendered by scripts/render_grasp6d_card.py from the checkpoint's own metadata: do not edit -->",
+        "",
+        "A second, smaller model ships beside ACE-NBV's ([its card](../model/CARD.md)) for the baselines, as in the "
+        "papers they come from: a GIGA-style network (fused TSDF -> quality, rotation and width at any point, **no "
+        "view input**) with VGN's selection (Gaussian-smoothed quality, local maxima, the fingertip inside the target "
+        "box). `acevis policies` lists which policy uses it (`detector=6dof`; `--preset table1-paper`, "
+        "[results](../../../docs/results/table1-paper.md)). Intended use: grasp detection on a fused 40^3 TSDF of a "
+        "30 cm cube around a tabletop target, parallel-jaw Panda hand; out of scope: other grippers, cube sizes or "
+        "scenes unlike packed clutter (it never saw a shelf or a wall). Licence and citation: the repository's "
+        "(Apache-2.0); GIGA: Jiang et al., RSS 2021; VGN: Breyer et al., CoRL 2020.",
+        "",
+        "```python",
+        "from acevis.core.grasp6d.detector import Grasp6DDetector",
+        "grasps = Grasp6DDetector().detect(volume, target_bbox, None, torch.Generator())  # TSDFVolume, Bbox",
+        "print(grasps.best())  # pose (4, 4) world, width (m), calibrated quality",
+        "```",
         "",
         "| | |",
         "|---|---|",
@@ -84,26 +97,35 @@ def render() -> str:
             lines += ["", "In the loop (`--preset table1-paper`, the arm executing the best grasp that passes; "
                           "[docs/results/table1-paper](../../../docs/results/table1-paper/)):", "",
                       calibration_table(loop_calibration(rows, BASELINES, n_boot=200)).rstrip()]
-    lines.append(END)
-    return "\n".join(lines)
+    lines += ["", "Limitations: one grasp per point (GIGA's), so a point whose good grasps come from two sides keeps one; "
+              "calibrated on floating-hand labels, not on the arm (the in-loop table above is the arm's); trained on the "
+              "same packed-clutter scenes as ACE-NBV."]
+    card = "\n".join(lines) + "\n"
+    line = (f"{START}\n**Also shipped**: the baselines' 6-DoF detector `grasp6d.pt` (GIGA-style, held-out AUC "
+            f"{m.get('auc', float('nan')):.3f}): [its own card](../grasp6d/CARD.md).\n{END}")
+    return card, line
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--check", action="store_true", help="fail when the committed block differs from a fresh render")
+    ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
     args = ap.parse_args()
     text = CARD.read_text()
     if START not in text or END not in text:
         print(f"render_grasp6d_card: {CARD} has no {START} ... {END} block", file=sys.stderr)
         return 2
-    new = text[: text.index(START)] + render() + text[text.index(END) + len(END):]
+    card, line = render()
+    new = text[: text.index(START)] + line + text[text.index(END) + len(END):]
     if args.check:
-        if new != text:
-            print(f"render_grasp6d_card: stale: {CARD} (run scripts/render_grasp6d_card.py)", file=sys.stderr)
+        stale = [str(p) for p, want in ((CARD, new), (OWN_CARD, card)) if not p.exists() or p.read_text() != want]
+        if stale:
+            print("render_grasp6d_card: stale: " + ", ".join(stale) + " (run scripts/render_grasp6d_card.py)",
+                  file=sys.stderr)
             return 1
         return 0
     CARD.write_text(new)
-    print(f"wrote the 6-DoF block of {CARD}")
+    OWN_CARD.write_text(card)
+    print(f"wrote {OWN_CARD} and its line in {CARD}")
     return 0
 
 

@@ -99,7 +99,7 @@ def render() -> tuple[str, str]:
     shared = read_rows(SHARED_RUN / "episodes.csv")
     s_order = [p for p in TABLE1_POLICIES if p in {r["policy"] for r in shared}]
     s_sums = {s.policy: s for s in summarize(shared, 8, s_order)}
-    ace, brey, top = sums["ace-nbv"], sums["breyer-ig"], sums["top-view"]
+    ace, brey = sums["ace-nbv"], sums["breyer-ig"]
     c_b = paired_comparison(rows, "ace-nbv", "breyer-ig")
     c_t = paired_comparison(rows, "ace-nbv", "top-view")
     targets = []

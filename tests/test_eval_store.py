@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 
 def _csv_with(tmp_path, rows):  # type: ignore[no-untyped-def]
-    from acevis.eval.store import COLUMNS, EpisodeStore
+    from acevis.eval.store import EpisodeStore
 
     p = tmp_path / "episodes.csv"
     p.unlink(missing_ok=True)

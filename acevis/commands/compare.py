@@ -61,10 +61,9 @@ PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
 def main(args: argparse.Namespace) -> int:
+    from acevis.config import prepare_out_file
     from acevis.eval.runs import RunError, load_runs, parse_pool, pool_warnings
     from acevis.eval.thresholds import plot_sweep, sweep_table
-
-    from acevis.config import prepare_out_file
 
     if args.out:
         prepare_out_file(args.out)

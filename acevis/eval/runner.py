@@ -19,7 +19,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,7 +54,7 @@ class EvalResult:
     interrupted: bool = False
     report: Any = None
     wall_time: float = 0.0
-    skipped: Sequence[EpisodeTask] = field(default_factory=list)
+    skipped: Collection[EpisodeTask] = field(default_factory=list)
     """Missing tasks not run because of ``max_new``."""
 
 
@@ -97,6 +97,9 @@ class MissingTasks:
                         return
                     yield EpisodeTask(p, seed, i)
                 k += 1
+
+    def __contains__(self, task: object) -> bool:
+        return any(t == task for t in self)
 
     def first(self, n: int) -> MissingTasks:
         return dataclasses.replace(self, limit=n if self.limit is None else min(n, self.limit))

@@ -176,9 +176,7 @@ def check_rows_belong(rows: Iterable[dict[str, str]], path: str | Path, policies
     """Raise :class:`EpisodeStoreError` naming the first row (line = index + 2) whose policy or seed is
     not part of the evaluation (``policies``, ``seeds`` from its config.json)."""
     pols = set(policies)
-    allowed = seeds if isinstance(seeds, range) else range(0) if not seeds else None
-    if allowed is None:
-        allowed = set(int(s) for s in seeds)  # type: ignore[assignment]
+    allowed: range | set[int] = seeds if isinstance(seeds, range) else {int(s) for s in seeds}
     if isinstance(allowed, range):
         lo, hi = (allowed[0], allowed[-1]) if len(allowed) else (0, -1)
     else:

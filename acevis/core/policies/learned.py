@@ -150,9 +150,7 @@ class LearnedPolicyConfig(DetectorChoice, CandidateViewConfig):
     """... and this distance (metres) of its camera position."""
 
     def __post_init__(self) -> None:
-        from acevis.config import check_device
-
-        from acevis.config import check_ranges
+        from acevis.config import check_device, check_ranges
 
         super().__post_init__()
         check_device(self.model_device, f"{type(self).__name__}.model_device")
