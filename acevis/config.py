@@ -299,19 +299,21 @@ def add_config_arguments(parser: argparse.ArgumentParser | Any, cls: type, prefi
         dest = prefix.replace("-", "_") + f.name
         origin = typing.get_origin(typ)
         if typ is bool:
-            group.add_argument(opt, dest=dest, action=argparse.BooleanOptionalAction, default=default,
-                               help=f"{help_} (default: {default})")
+            action = group.add_argument(opt, dest=dest, action=argparse.BooleanOptionalAction, default=default,
+                                        help=f"{help_} (default: {default})")
         elif origin is tuple:
-            group.add_argument(opt, dest=dest, default=default, type=text_parser(typ),
-                               metavar="A,B,...", help=f"{help_} (default: {','.join(map(str, default or ()))})")
+            action = group.add_argument(opt, dest=dest, default=default, type=text_parser(typ), metavar="A,B,...",
+                                        help=f"{help_} (default: {','.join(map(str, default or ()))})")
         elif typ in (int, float, str):
-            group.add_argument(opt, dest=dest, type=text_parser(typ), default=default,
-                               help=f"{help_} (default: {default})")
+            action = group.add_argument(opt, dest=dest, type=text_parser(typ), default=default,
+                                        help=f"{help_} (default: {default})")
         elif origin is typing.Literal:
             choices = typing.get_args(typ)
-            group.add_argument(opt, dest=dest, choices=choices, default=default, help=f"{help_} (default: {default})")
+            action = group.add_argument(opt, dest=dest, choices=choices, default=default,
+                                        help=f"{help_} (default: {default})")
         else:
             continue  # nested / complex fields are not exposed on the command line
+        action.acevis_field = (cls, f.name, typ)  # type: ignore[attr-defined]  # the schema behind the option
 
 
 def config_from_args(cls: type[T], args: argparse.Namespace, prefix: str = "", **overrides: Any) -> T:

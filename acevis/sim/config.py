@@ -116,26 +116,31 @@ class SimConfig:
                 raise bad(name, "must be a positive integer")
         if not 1.0 <= self.fov_y_deg <= 170.0:
             raise bad("fov_y_deg", "must be in [1, 170] degrees")
-        if not 0.0 < self.near < self.far:
-            raise ConfigError(f"SimConfig.near/far: need 0 < near < far, got near={self.near!r} far={self.far!r}")
+        if not 0.0 < self.near < self.far <= 100.0:
+            raise ConfigError(f"SimConfig.near/far: need 0 < near < far <= 100 m, got near={self.near!r} far={self.far!r}")
         if self.renderer not in ("auto", "vulkan", "raycast"):
             raise bad("renderer", "must be one of 'auto', 'vulkan', 'raycast'")
-        for name in ("noise_sigma", "noise_sigma_z2", "min_link_height", "object_density", "friction"):
-            if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
-                raise bad(name, "must be a finite number >= 0")
+        for name, hi in (("noise_sigma", 0.1), ("noise_sigma_z2", 1.0), ("min_link_height", 0.5),
+                         ("object_density", 1e5), ("friction", 10.0)):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= hi):
+                raise bad(name, f"must be a finite number in [0, {hi:g}]")
         if not 0.0 <= self.noise_dropout < 1.0:
             raise bad("noise_dropout", "must be in [0, 1)")
         if self.min_objects > self.max_objects:
             raise ConfigError(f"SimConfig.min_objects ({self.min_objects}) exceeds max_objects ({self.max_objects})")
         if self.max_objects > 16:
             raise bad("max_objects", "must be at most 16 (a 0.30 m workspace holds no more)")
-        if len(self.workspace_center) != 2:
-            raise bad("workspace_center", "needs two numbers x,y")
+        if len(self.workspace_center) != 2 or not all(math.isfinite(x) and abs(x) <= 2.0 for x in self.workspace_center):
+            raise bad("workspace_center", "needs two finite numbers x,y within 2 m of the robot base")
+        if not (math.isfinite(self.initial_view_target_height) and 0.0 <= self.initial_view_target_height <= 0.5):
+            raise bad("initial_view_target_height", "must be in [0, 0.5] m")
         if not 0.1 <= self.workspace_size <= 0.6:
             raise bad("workspace_size", "must be in [0.1, 0.6] m")
-        for name in ("camera_mount_xyz", "camera_mount_rpy"):
-            if len(getattr(self, name)) != 3:
-                raise bad(name, "needs three numbers")
+        for name, lim in (("camera_mount_xyz", 0.5), ("camera_mount_rpy", 360.0)):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(math.isfinite(x) and abs(x) <= lim for x in v):
+                raise bad(name, f"needs three finite numbers of at most {lim:g} in size")
         if not 0.1 <= self.initial_view_distance <= 1.2:
             raise bad("initial_view_distance", "must be in [0.1, 1.2] m")
         if not 0.0 <= self.initial_view_polar_deg < 90.0:

@@ -66,6 +66,21 @@ class CalibrateConfig:
     bins: int = 10
     """Equal-width bins of the ECE and the reliability diagram."""
 
+    def __post_init__(self) -> None:
+        from acevis.config import ConfigError, check_range, check_ranges
+
+        check_ranges(self, {"scenes": (1, 10_000_000, True), "seed": (0, 2**63 - 1, True),
+                            "observation_sets": (1, 1000, True), "max_views": (1, 64, True), "view_order": (1, 2, True),
+                            "n_centres": (1, 1_000_000, True), "bins": (2, 1000, True)})
+        if not self.polar_deg:
+            raise ConfigError("CalibrateConfig.polar_deg needs at least one ring (degrees from vertical), got none")
+        for a in self.polar_deg:
+            check_range("CalibrateConfig", "polar_deg", a, 0.0, 90.0)
+        if self.centre_sampling not in ("auto", "surface", "uniform"):
+            raise ConfigError(f"CalibrateConfig.centre_sampling must be auto, surface or uniform, got {self.centre_sampling!r}")
+        if self.method not in ("platt", "isotonic"):
+            raise ConfigError(f"CalibrateConfig.method must be platt or isotonic, got {self.method!r}")
+
 
 def _sets(rng: np.random.Generator, T0: np.ndarray, rings: list[np.ndarray], cfg: CalibrateConfig) -> list[list[np.ndarray]]:
     """Observation sets: the initial view, then ``k - 1`` (k uniform in 1..max_views) distinct
