@@ -104,3 +104,23 @@ def test_shipped_checkpoint_loads_and_matches_its_hash():
     meta = m.checkpoint_meta
     assert meta.get("data_hash") and meta.get("metrics")
     assert DEFAULT_CHECKPOINT.stat().st_size < 20e6
+
+
+def test_a_changed_calibration_is_caught_by_the_content_digest(tmp_path):
+    """Since content_sha256: the Platt slope halved inside a file (no sidecar to catch the file) is refused."""
+    import torch
+
+    from acevis.core.model import ACENBVModel, ModelConfig, save_checkpoint
+    from acevis.core.model.calibration import QualityCalibration
+    from acevis.core.model.checkpoint import CheckpointError, load_checkpoint
+
+    m = ACENBVModel(ModelConfig(feat_dim=4, unet_base=4, unet_depth=2, grasp_hidden=8, grasp_blocks=1, use_nvs=False))
+    m.calibration = QualityCalibration(method="platt", a=1.448, b=-0.2)
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, m, write_sidecar=False)
+    assert load_checkpoint(path)["calibration"]["a"] == 1.448
+    obj = torch.load(path, weights_only=True)
+    obj["calibration"]["a"] = 0.724
+    torch.save(obj, path)
+    with pytest.raises(CheckpointError, match="content hash"):
+        load_checkpoint(path)

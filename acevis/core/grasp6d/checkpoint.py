@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import os
 import warnings
 from pathlib import Path
@@ -30,21 +29,13 @@ from acevis.core.model.checkpoint import (
     _plain,
     _read_error,
     _weights_mismatch,
-    state_sha256,
+    content_sha256,
 )
 
 FORMAT = "acevis-grasp6d"
 VERSION = 1
 DEFAULT_GRASP6D_CHECKPOINT = Path(__file__).with_name("weights") / "grasp6d.pt"
 """The 6-DoF detector shipped with acevis (``acevis datagen`` + ``acevis train-6dof``, see the card)."""
-
-
-def content_sha256(state_dict: dict[str, torch.Tensor], config: dict[str, Any], calibration: dict[str, Any]) -> str:
-    """SHA-256 over the tensors (:func:`state_sha256`), the config and the calibration (canonical JSON)."""
-    h = hashlib.sha256(state_sha256(state_dict).encode())
-    h.update(json.dumps(_plain(config), sort_keys=True).encode())
-    h.update(json.dumps(_plain({k: v for k, v in calibration.items() if k != "info"}), sort_keys=True).encode())
-    return h.hexdigest()
 
 
 def save_grasp6d(path: str | Path, net: Grasp6DNet, meta: dict[str, Any] | None = None,

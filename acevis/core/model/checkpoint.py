@@ -4,7 +4,8 @@ A checkpoint is one ``torch.save`` file (loaded with ``weights_only=True``) hold
 
     {"format": "acevis-ace-nbv", "version": 1, "config": ModelConfig as dict,
      "state_dict": {...}, "state_sha256": hash of the tensors, "meta": {...},
-     "calibration": QualityCalibration as dict (optional; absent = identity)}
+     "calibration": QualityCalibration as dict (optional; absent = identity),
+     "content_sha256": hash of tensors + config + calibration (files since 2026-12-24)}
 
 ``meta`` carries what made it: data hash, training config, epoch, metrics, git commit. The shipped
 default lives at :data:`DEFAULT_CHECKPOINT` (package data) with a ``.sha256`` sidecar holding the
@@ -58,6 +59,17 @@ def state_sha256(state_dict: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
+def content_sha256(state_dict: dict[str, torch.Tensor], config: dict[str, Any], calibration: dict[str, Any] | None) -> str:
+    """SHA-256 over the tensors (:func:`state_sha256`), the config and the calibration (canonical
+    JSON, its free-text ``info`` left out): a flipped bit in a Platt slope is caught like one in the
+    weights."""
+    h = hashlib.sha256(state_sha256(state_dict).encode())
+    h.update(json.dumps(_plain(config), sort_keys=True).encode())
+    cal = {k: v for k, v in (calibration or {}).items() if k != "info"}
+    h.update(json.dumps(_plain(cal), sort_keys=True).encode())
+    return h.hexdigest()
+
+
 def _plain(obj: Any) -> Any:
     """JSON round trip: meta must hold only plain types to load with ``weights_only=True``."""
 
@@ -87,6 +99,7 @@ def save_checkpoint(path: str | Path, model: ACENBVModel, meta: dict[str, Any] |
     cal = getattr(model, "calibration", None)
     if cal is not None and not cal.is_identity:
         obj["calibration"] = _plain(cal.to_dict())
+    obj["content_sha256"] = content_sha256(sd, obj["config"], obj.get("calibration"))
     buf = io.BytesIO()
     torch.save(obj, buf)
     tmp = path.with_name(path.name + ".tmp")
@@ -152,6 +165,14 @@ def load_checkpoint(path: str | Path | None = None, verify: bool = True) -> dict
             QualityCalibration.from_dict(obj.get("calibration"))
         except (TypeError, ValueError, KeyError) as e:
             raise CheckpointError(f"checkpoint {path}: field 'calibration': {e}") from e
+        if "content_sha256" in obj:  # files written before it existed are covered by their .sha256 sidecar
+            try:
+                got = content_sha256(obj["state_dict"], obj["config"], obj.get("calibration"))
+            except (TypeError, ValueError) as e:
+                raise CheckpointError(f"checkpoint {path}: field 'calibration' or 'config' cannot be hashed ({e})") from e
+            if got != obj["content_sha256"]:
+                raise CheckpointError(f"checkpoint {path}: content hash {got[:16]}... != stored content_sha256 "
+                                      f"{str(obj['content_sha256'])[:16]}...: weights, config or calibration were altered")
     return obj
 
 
