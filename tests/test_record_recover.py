@@ -190,3 +190,36 @@ def test_run_allow_truncated_warns_what_is_dropped(tmp_path, capsys):
     src.close()
     full = build_source(parser.parse_args(["--source", f"bag:{tmp_path / 'full.mcap'}", "--allow-truncated"]))
     assert "warning" not in capsys.readouterr().err and len(full.frames) == 5  # an intact bag: no warning
+
+
+SAMPLE_MCAP = Path(__file__).resolve().parent.parent / "recordings" / "sim-episode" / "episode.mcap"
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_damaged_summary_is_caught_and_recovered_whole(seed, tmp_path):
+    """A flipped bit anywhere in the summary section (schemas, channels, indexes, statistics) is
+    caught by the footer's summary CRC: the file is not called complete, its steps still read from
+    the data section, and `recover` rewrites a complete copy with every step (never a traceback)."""
+    import random
+    import struct
+
+    from acevis.record.mcap_reader import FOOTER_BYTES, read_episode
+
+    data = SAMPLE_MCAP.read_bytes()
+    size = len(data)
+    _, _, start, _, _ = struct.unpack("<BQQQI", data[size - 8 - FOOTER_BYTES: size - 8])
+    rng = random.Random(seed)
+    b = bytearray(data)
+    b[rng.randrange(start, size - 8 - 4)] ^= 1 << rng.randrange(8)
+    damaged = tmp_path / "episode.mcap"
+    damaged.write_bytes(bytes(b))
+    original = read_episode(SAMPLE_MCAP)
+    ep = read_episode(damaged)
+    assert not ep.complete and ("summary" in ep.problem or "corrupt" in ep.problem), ep.problem
+    assert [s.step for s in ep.steps] == [s.step for s in original.steps]
+    rec = recover_file(damaged)
+    assert rec.status == "recovered" and rec.output is not None
+    back = read_episode(rec.output)
+    assert back.complete and [s.step for s in back.steps] == [s.step for s in original.steps]
+    np.testing.assert_array_equal(back.steps[-1].observation.depth, original.steps[-1].observation.depth)
+    np.testing.assert_array_equal(back.steps[-1].tsdf.tsdf, original.steps[-1].tsdf.tsdf)

@@ -99,10 +99,10 @@ def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
                 n_records += 1
                 if isinstance(rec, R.Header):
                     profile = rec.profile
-                elif isinstance(rec, R.Schema):
-                    schemas[rec.id] = rec
+                elif isinstance(rec, R.Schema):  # the summary repeats them: the data section's copy wins
+                    schemas.setdefault(rec.id, rec)
                 elif isinstance(rec, R.Channel):
-                    channels[rec.id] = rec
+                    channels.setdefault(rec.id, rec)
                 elif isinstance(rec, R.Message):
                     ch = channels.get(rec.channel_id)
                     if ch is None:
@@ -128,11 +128,47 @@ def scan_mcap(path: str | Path, topics: set[str] | None = None) -> McapScan:
                 problem = f"corrupt near byte {at} of {size} ({what}); the records before it were read"
     if truncated and not problem:
         problem = "the file ends without a footer"
+    if not truncated:
+        bad = summary_crc_problem(path)
+        if bad:
+            corrupt, problem = True, bad
     tops = {}
     for ch in channels.values():
         sch = schemas.get(ch.schema_id)
         tops[ch.topic] = sch.name if sch else ""
     return McapScan(messages, metadata, tops, schemas, channels, truncated, problem, profile, corrupt)
+
+
+FOOTER_BYTES = 1 + 8 + 8 + 8 + 4
+"""An MCAP footer record: opcode, length, summary_start, summary_offset_start, summary_crc."""
+
+
+def summary_crc_problem(path: str | Path) -> str | None:
+    """What is wrong with the summary section of a complete MCAP (None when its CRC matches, or the
+    writer stored none): the footer's ``summary_crc`` covers the summary from ``summary_start`` up
+    to the footer's own ``summary_offset_start`` field."""
+    import struct
+    import zlib
+
+    path = Path(path)
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        if size < 8 + FOOTER_BYTES + 8:
+            return None
+        f.seek(size - 8 - FOOTER_BYTES)
+        op, length, start, _offsets, crc = struct.unpack("<BQQQI", f.read(FOOTER_BYTES))
+        if op != 0x02 or length != FOOTER_BYTES - 9:
+            return f"the footer is damaged (opcode {op:#x}, length {length}); `acevis recover` rewrites it"
+        if start == 0 or crc == 0:
+            return None
+        if not 8 <= start <= size - 8 - 4:
+            return f"the footer's summary start {start} lies outside the file ({size} bytes); `acevis recover` rewrites it"
+        f.seek(start)
+        got = zlib.crc32(f.read(size - 8 - 4 - start))
+    if got != crc:
+        return (f"the summary section fails its CRC (stored {crc:08x}, computed {got:08x}) near bytes {start}-{size}: "
+                "the data records read fine; `acevis recover` rewrites the summary")
+    return None
 
 
 def _decoder_for(scan: McapScan) -> Any:
@@ -144,13 +180,21 @@ def _decoder_for(scan: McapScan) -> Any:
     for ch in scan.channels.values():
         sch = scan.schemas.get(ch.schema_id)
         if sch is not None and ch.message_encoding == "protobuf":
-            by_topic[ch.topic] = factory.decoder_for(ch.message_encoding, sch)
+            try:
+                by_topic[ch.topic] = factory.decoder_for(ch.message_encoding, sch)
+            except Exception as e:  # protobuf raises TypeError/DecodeError/McapError for a damaged schema
+                raise RecordFormatError(f"schema {sch.name!r} of topic {ch.topic} cannot be read ({type(e).__name__}: "
+                                        f"{str(e)[:120]}); the file is damaged") from None
 
     def decode(raw: RawMessage) -> Any:
         fn = by_topic.get(raw.topic)
         if fn is None:
             raise RecordFormatError(f"no protobuf decoder for topic {raw.topic} ({raw.encoding})")
-        return fn(raw.data)
+        try:
+            return fn(raw.data)
+        except Exception as e:  # a message whose bytes do not decode
+            raise RecordFormatError(f"{raw.topic} at log time {raw.log_time} does not decode ({type(e).__name__}: "
+                                    f"{str(e)[:120]}); the file is damaged") from None
 
     return decode
 
@@ -211,7 +255,10 @@ def read_episode(path: str | Path) -> Episode:
             f"{path}: not an acevis episode recording (no {L.TOPIC_START}; topics: "
             f"{', '.join(sorted(scan.topics)) or 'none'}){hint}"
         )
-    decode = _decoder_for(scan)
+    try:
+        decode = _decoder_for(scan)
+    except RecordFormatError as e:
+        raise RecordFormatError(f"{path}: {e}") from None
 
     def record(raw: RawMessage) -> tuple[dict[str, Any], list[NDArray[Any]]]:
         rec = decode(raw)

@@ -239,8 +239,13 @@ def _check_mcap(path: Path, n_messages: int) -> list[str]:
 
 
 def _episode_steps(path: Path, read_episode: object) -> list[int]:
-    """Steps of the acevis episode in ``path`` that read back whole."""
-    ep = read_episode(path)  # type: ignore[operator]
+    """Steps of the acevis episode in ``path`` that read back whole (RecoverError when it does not read)."""
+    from acevis.record.serialize import RecordFormatError
+
+    try:
+        ep = read_episode(path)  # type: ignore[operator]
+    except (RecordFormatError, KeyError, ValueError, TypeError) as e:
+        raise RecoverError(f"{path}: the episode does not read back ({str(e).removeprefix(f'{path}: ')[:200]})") from None
     return [int(s.step) for s in ep.steps]
 
 
