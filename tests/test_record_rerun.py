@@ -186,3 +186,61 @@ def test_default_blueprint_in_a_headless_viewer(rrd):
         assert img.std() > 10  # a depth image, not an empty panel
     finally:
         viewer.quit()
+
+
+@pytest.fixture(scope="module")
+def sample_rrd(tmp_path_factory):
+    """The bundled sample episode logged again by today's sink (so it carries step digests)."""
+    import acevis.record as record
+    from acevis.record.rerun_sink import RerunSink
+
+    ep = record.open(Path(__file__).resolve().parent.parent / "recordings" / "sim-episode" / "episode.mcap")
+    p = tmp_path_factory.mktemp("rrd") / "episode.rrd"
+    with RerunSink(p) as s:
+        s.start(ep.start)
+        for st in ep.steps:
+            s.step(st)
+        s.end(ep.end)
+    return p, ep
+
+
+def test_every_step_carries_a_digest_that_reads_back(sample_rrd):
+    from acevis.record.rrd_reader import read_rrd
+
+    path, ep = sample_rrd
+    c = read_rrd(path)
+    assert c.verified_steps == [s.step for s in ep.steps] and not c.damaged_steps
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_flipped_bit_is_a_clear_error_a_named_damaged_step_or_harmless(sample_rrd, tmp_path, seed):
+    """Rerun's format has no checksums: a flip is refused in one line, or the step it hit is named
+    and left out (its depth and mesh never served changed), or it hit nothing the digest covers;
+    never a traceback or a crash of this process."""
+    import random
+    import warnings
+
+    from acevis.record.rrd_reader import read_rrd
+    from acevis.record.serialize import RecordFormatError
+
+    path, ep = sample_rrd
+    good = read_rrd(path)
+    data = bytearray(path.read_bytes())
+    rng = random.Random(seed)
+    data[rng.randrange(64, len(data))] ^= 1 << rng.randrange(8)
+    bad = tmp_path / "episode.rrd"
+    bad.write_bytes(bytes(data))
+    try:
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            c = read_rrd(bad)
+    except RecordFormatError as e:
+        assert str(bad) in str(e) and "\n" not in str(e)
+        return
+    assert set(c.verified_steps) | set(c.damaged_steps) == set(good.verified_steps)
+    if c.damaged_steps:
+        assert any("damaged steps left out" in str(x.message) for x in w)
+    depth_good, depth = good.depth_images(), c.depth_images()
+    for s in c.verified_steps:
+        np.testing.assert_array_equal(depth[s], depth_good[s])
+    assert not set(depth) & set(c.damaged_steps)

@@ -114,6 +114,9 @@ RR_TIMINGS = "/metrics/timings"
 RR_EPISODE = "/episode"
 RR_LOG = "/episode/log"
 RR_PROPERTIES = "/__properties"
+RR_STEP_DIGEST = "/episode/step_digest"
+"""Per step: SHA-256 of what the step logged (its depth payload, TSDF mesh, best quality), which
+:func:`acevis.record.rrd_reader.read_rrd` checks (Rerun's format has no checksums)."""
 """Where Rerun keeps recording properties (``send_property(name, ...)`` -> ``/__properties/<name>``)."""
 
 

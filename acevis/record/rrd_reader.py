@@ -51,6 +51,11 @@ class RrdContents:
     application_id: str
     has_blueprint: bool
     timelines: set[str]
+    verified_steps: list[int] = field(default_factory=list)
+    """Steps whose digest (:data:`acevis.record.layout.RR_STEP_DIGEST`) matched what was read."""
+    damaged_steps: dict[int, str] = field(default_factory=dict)
+    """Steps whose digest did not match (or whose covered data is missing): step -> what differs.
+    Their rows are left out of :attr:`entities`."""
 
     @property
     def entity_paths(self) -> set[str]:
@@ -145,13 +150,50 @@ def _decode_png16(blob: bytes) -> NDArray[np.uint16]:
     return np.asarray(Image.open(io.BytesIO(blob)))
 
 
-def read_rrd(path: str | Path) -> RrdContents:
-    """Read every chunk of the (first) recording in an ``.rrd`` into :class:`RrdContents`."""
+RERUN_CRASH = 100
+"""Exit codes from this up (and signals) mean the rerun decoder crashed rather than reported an error."""
+
+
+def _crashes_rerun(path: Path) -> str | None:
+    """Run ``rerun rrd verify`` on ``path`` in a child process: what it crashed with (a damaged frame can
+    make Rerun's decoder abort its process, e.g. on a huge allocation), None when it did not crash."""
+    try:
+        res = verify_rrd(path, check_footers=False)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return None if isinstance(e, FileNotFoundError) else f"{type(e).__name__}: {e}"
+    if res.returncode >= RERUN_CRASH or res.returncode < 0:
+        from acevis.record.recover_rrd import _first_error
+
+        return f"exit {res.returncode}: {_first_error(res.stderr)}"
+    return None
+
+
+def read_rrd(path: str | Path, safe: bool = True) -> RrdContents:
+    """Read every chunk of the (first) recording in an ``.rrd`` into :class:`RrdContents`, each
+    step checked against its digest (damaged steps named and left out, see :func:`check_step_digests`).
+
+    ``safe``: first let ``rerun rrd verify`` decode the file in a child process, so a frame that
+    crashes Rerun's decoder is refused (:class:`RecordFormatError`) instead of aborting this
+    process (~0.3 s per MB)."""
     import rerun.chunk as rc
+
+    from acevis.record.serialize import RecordFormatError
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
+    crash = _crashes_rerun(path) if safe else None
+    if crash:
+        raise RecordFormatError(f"{path}: damaged: Rerun's decoder crashes on it ({crash[:200]}); `acevis recover "
+                                f"{path}` keeps its readable frames")
+    try:
+        return _read_rrd(path, rc)
+    except RuntimeError as e:  # the decoder's own error for a damaged frame
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        raise RecordFormatError(f"{path}: damaged: {first}; `acevis recover {path}` keeps its readable frames") from None
+
+
+def _read_rrd(path: Path, rc: Any) -> RrdContents:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "no footer" on files of killed runs
         reader = rc.RrdReader(path)
@@ -178,8 +220,59 @@ def read_rrd(path: str | Path) -> RrdContents:
                     if v is None:
                         continue
                     rows.append((s, v[0] if isinstance(v, list) and len(v) == 1 else v))
-    return RrdContents(path, entities, recs[0].recording_id if recs else "", recs[0].application_id if recs else "",
-                       bool(bps), timelines)
+    out = RrdContents(path, entities, recs[0].recording_id if recs else "", recs[0].application_id if recs else "",
+                      bool(bps), timelines)
+    check_step_digests(out)
+    return out
+
+
+def _step_value(ent: EntityData | None, component: str, step: int) -> Any:
+    rows = [v for s, v in (ent.rows.get(component, []) if ent else []) if s == step]
+    return rows[-1] if rows else None
+
+
+def check_step_digests(c: RrdContents) -> None:
+    """Recompute every step's digest from what was read (:func:`acevis.record.encoding.rrd.digest_of`);
+    a step that does not match is named in ``c.damaged_steps`` (one warning for the file) and its
+    rows leave ``c.entities``. Recordings made before digests existed verify nothing."""
+    from acevis.record.encoding.rrd import DIGEST_PARTS, digest_of
+
+    dig = c.entities.get(L.RR_STEP_DIGEST)
+    if dig is None:
+        return
+    covers = {s: str(v) for s, v in dig.rows.get("covers", []) if s is not None}
+    for step, want in dig.rows.get("sha256", []):
+        if step is None:
+            continue
+        parts: dict[str, Any] = {}
+        missing = []
+        for name in (covers.get(step) or "").split(","):
+            if name not in DIGEST_PARTS:
+                missing.append(name or "?")
+                continue
+            entity, component, _ = DIGEST_PARTS[name]
+            v = _step_value(c.entities.get(entity), component, step)
+            if v is None:
+                missing.append(name)
+            else:
+                parts[name] = v if name != "best_quality" else [float(v)]
+        try:
+            got = digest_of(parts) if not missing else ""
+        except (TypeError, ValueError):
+            got = ""
+        if missing:
+            c.damaged_steps[step] = f"no {', '.join(missing)} read back"
+        elif got != str(want):
+            c.damaged_steps[step] = "its depth, TSDF mesh or best quality differ from what was written"
+        else:
+            c.verified_steps.append(step)
+    if c.damaged_steps:
+        for ent in c.entities.values():
+            for comp, rows in ent.rows.items():
+                ent.rows[comp] = [(s, v) for s, v in rows if s not in c.damaged_steps]
+        bad = ", ".join(f"{s} ({why})" for s, why in sorted(c.damaged_steps.items()))
+        warnings.warn(f"{c.path}: damaged steps left out: {bad}; the .mcap beside it holds the exact data",
+                      stacklevel=3)
 
 
 def _is_index(f: Any) -> bool:

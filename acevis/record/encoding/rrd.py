@@ -155,8 +155,11 @@ def step_entries(r: StepRecord, depth_format: str = "png", tsdf_mesh: bool = Tru
 
     obs = r.observation
     intr = obs.intrinsics
+    part, payload = depth_payload(obs.depth, depth_format)
+    png = payload.tobytes() if part == "depth_png" else None
     out: list[Entry] = [(L.RR_CAMERA, [_transform(obs.T_world_cam), _pinhole(intr, 0.05)], False),
-                        (L.RR_CAMERA_DEPTH, [depth_archetype(obs.depth, depth_format)], False)]
+                        (L.RR_CAMERA_DEPTH, [depth_archetype(obs.depth, depth_format, png)], False)]
+    digest: dict[str, Any] = {part: payload, "best_quality": [float(r.best_quality)]}
 
     ts = r.tsdf
     out.append((L.RR_TSDF_BOUNDS, [rr.Boxes3D(mins=[ts.origin], sizes=[[ts.size] * 3], colors=[[120, 120, 120, 255]],
@@ -166,6 +169,8 @@ def step_entries(r: StepRecord, depth_format: str = "png", tsdf_mesh: bool = Tru
         out.append((L.RR_TSDF_MESH, [rr.Mesh3D(vertex_positions=m.vertices, triangle_indices=m.faces,
                                                vertex_normals=m.normals, albedo_factor=rgba(TSDF_SURFACE_RGB))]
                     if len(m.faces) else [rr.Clear(recursive=False)], False))
+        if len(m.faces):
+            digest.update(mesh_vertices=np.asarray(m.vertices, np.float32), mesh_faces=np.asarray(m.faces, np.uint32))
     if tsdf_points:
         out.append((L.RR_TSDF_POINTS, [rr.Points3D(surface_points(ts), radii=0.5 * ts.voxel_size,
                                                    colors=[rgba(TSDF_SURFACE_RGB)])], False))
@@ -190,15 +195,59 @@ def step_entries(r: StepRecord, depth_format: str = "png", tsdf_mesh: bool = Tru
 
     out += _candidate_entries(r, intr, candidate_images, n_previous_candidates)
     out += _metric_entries(r)
+    out.append(digest_entry(digest))
     return out
 
 
-def depth_archetype(depth: NDArray[np.floating], depth_format: str) -> Any:
-    """The observed depth (H, W) metres as logged: see :data:`DEPTH_FORMATS`."""
+DIGEST_PARTS: dict[str, tuple[str, str, Any]] = {
+    # part -> (entity, component, dtype of its values as read back)
+    "depth_png": (L.RR_CAMERA_DEPTH, "EncodedDepthImage:blob", np.uint8),
+    "depth_raw": (L.RR_CAMERA_DEPTH, "DepthImage:buffer", np.uint8),
+    "mesh_vertices": (L.RR_TSDF_MESH, "Mesh3D:vertex_positions", np.float32),
+    "mesh_faces": (L.RR_TSDF_MESH, "Mesh3D:triangle_indices", np.uint32),
+    "best_quality": (L.RR_BEST_QUALITY, "Scalars:scalars", np.float64),
+}
+"""What a step's digest covers, and where :mod:`acevis.record.rrd_reader` finds it again."""
+
+
+def digest_of(parts: dict[str, Any]) -> str:
+    """SHA-256 over ``parts`` (name -> array-like; each cast to its :data:`DIGEST_PARTS` dtype), in
+    name order: the writer passes what it logs, the reader what it read back."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(parts):
+        b = np.ascontiguousarray(np.asarray(parts[name], dtype=DIGEST_PARTS[name][2])).tobytes()
+        h.update(f"{name}:{len(b)}:".encode())
+        h.update(b)
+    return h.hexdigest()
+
+
+def digest_entry(parts: dict[str, Any]) -> Entry:
+    import rerun as rr
+
+    return (L.RR_STEP_DIGEST, [rr.AnyValues(sha256=digest_of(parts), covers=",".join(sorted(parts)))], False)
+
+
+def depth_payload(depth: NDArray[np.floating], depth_format: str) -> tuple[str, Any]:
+    """(digest part, the bytes or array the depth archetype of ``depth_format`` carries)."""
+    if depth_format == "png":
+        return "depth_png", np.frombuffer(encode_depth_png(depth), np.uint8)
+    if depth_format == "u16":
+        return "depth_raw", np.frombuffer(depth_to_mm(depth).tobytes(), np.uint8)
+    if depth_format == "f32":
+        return "depth_raw", np.frombuffer(np.asarray(depth).astype(np.float32).tobytes(), np.uint8)
+    raise ValueError(f"depth_format must be one of {DEPTH_FORMATS}, got {depth_format!r}")
+
+
+def depth_archetype(depth: NDArray[np.floating], depth_format: str, png: bytes | None = None) -> Any:
+    """The observed depth (H, W) metres as logged: see :data:`DEPTH_FORMATS` (``png``: its encoding
+    when already made)."""
     import rerun as rr
 
     if depth_format == "png":
-        return rr.EncodedDepthImage(blob=encode_depth_png(depth), media_type="image/png", meter=1000.0)
+        return rr.EncodedDepthImage(blob=png if png is not None else encode_depth_png(depth), media_type="image/png",
+                                    meter=1000.0)
     if depth_format == "u16":
         return rr.DepthImage(depth_to_mm(depth), meter=1000.0)
     if depth_format == "f32":
