@@ -40,6 +40,16 @@ WHAT = {
                   "through load_checkpoint, read_metadata, load_model and the viewer's scorer",
     "cli": "bad values for run, eval, view, export-bag, recover, policies, bench (in-process acevis.cli.main): "
            "a non-zero exit and a last stderr line that names the value",
+    "options": "every option a config class puts on a command line (every command; every policy's on acevis run), "
+               "generated from the parsers with its type's bad values (nan, inf, 1e30, empty, text, two numbers, bad "
+               "choices): refused by argparse or the config class, naming the field (tests/test_fuzz_options.py)",
+    "summary": "16 seeded one-bit flips inside the sample episode's MCAP summary section (schemas, indexes, "
+               "statistics): read (must say corrupt, all steps from the data section) and recovered whole",
+    "summary-recover": "the same variants through acevis recover (a complete copy with every step)",
+    "rrd": "the sample episode logged by today's sink (per-step digests), 20 seeded one-bit flips, read_rrd: a "
+           "clear error, damaged steps named and left out, or nothing covered hit; a verified step must equal the original",
+    "episodes-csv": "the published Table-2 episodes.csv with a duplicated row, a foreign seed and policy, a cut row "
+                    "and bad values: one line naming the line, nothing counted",
     "killed": "a run's .rrd/.mcap writers SIGKILLed after 1, 2 and 3 of 4 steps, then acevis recover (the "
               "MCAP must hold exactly the finished steps, the RRD must pass rerun rrd verify)",
 }

@@ -41,6 +41,7 @@ from fuzz_base import (
 )
 from fuzz_checkpoints import checkpoint_cases
 from fuzz_cli import cli_cases
+from fuzz_more import episodes_csv_cases, option_cases, rrd_cases, summary_cases
 
 __all__ = ["BAD", "GROUPS", "KINDS", "Outcome", "orphan_count"]
 
@@ -271,6 +272,10 @@ GROUPS: dict[str, Callable[[Path], Iterator[Outcome]]] = {
     "topics": topic_cases,
     "checkpoint": checkpoint_cases,
     "cli": cli_cases,
+    "options": option_cases,
+    "summary": summary_cases,
+    "rrd": rrd_cases,
+    "episodes-csv": episodes_csv_cases,
     "killed": killed_run_cases,
 }
 """Group name -> cases (``mcap`` also yields the ``recover`` group); :func:`orphan_count` is separate."""

@@ -56,3 +56,20 @@ def test_bad_command_line_values_are_one_line_errors(tmp_path):
     n = _check(outcomes)
     assert n["error"] == len(outcomes) >= 40, n
     assert (tmp_path / "afile").read_text() == "keep me" and not (tmp_path / "out" / "episode.mcap").exists()
+
+
+def test_damaged_mcap_summaries_are_caught_and_recovered(tmp_path):
+    outcomes = list(F.GROUPS["summary"](tmp_path))
+    n = _check(outcomes)
+    assert n["partial"] == len(outcomes) == 32, n
+
+
+def test_damaged_rrd_frames_never_load_changed(tmp_path):
+    n = _check(list(F.GROUPS["rrd"](tmp_path)))
+    assert n["error"] + n["partial"] + n["intact"] == 20 and n["error"] >= 3, n
+
+
+def test_damaged_episodes_csv_rows_are_named_never_counted(tmp_path):
+    outcomes = list(F.GROUPS["episodes-csv"](tmp_path))
+    n = _check(outcomes)
+    assert n["error"] == len(outcomes) == 9, n
