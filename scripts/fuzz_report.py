@@ -66,6 +66,18 @@ FOUND = [
     "argparse",
     "mcap (before this suite): issue 11 measured 3 of 20 seeded byte flips of the sample episode loading as "
     "valid; the CRC checks of commit 21c5b52 fixed that, and this suite finds 0 of 25",
+    "options (2026-12-24, the generated group's first run): 43 bad values accepted silently, all SimConfig "
+    "(`--sim-far inf`, `--sim-friction 1e30`, `--sim-initial-view-target-height nan`, `--sim-workspace-center 1,inf`, "
+    "noise, density, link height) on run/eval/export-bag, and `calibrate --polar-deg nan`; now bounded, naming the field",
+    "summary (2026-12-24): of 30 one-bit flips in the MCAP summary, 9 were called 'already complete' by recover and "
+    "15 raised protobuf TypeError/DecodeError tracebacks (the summary's copies of the schemas replaced the data "
+    "section's); now the footer's summary CRC is checked, the data section's schemas win, 30 of 30 recover whole",
+    "rrd (2026-12-24): a flipped bit could load with changed depth or mesh (Rerun's format has no checksums), abort "
+    "the process inside Rerun's decoder, or raise a RuntimeError traceback; now per-step digests name damaged steps "
+    "and leave them out, a child-process `rerun rrd verify` refuses frames that crash the decoder, other errors are one line",
+    "episodes-csv (2026-12-24): a duplicated row, a seed outside the run and a policy not in it were counted "
+    "(top-view 75 % of '4' episodes, truly 66.7 % of 3); bad values gave tracebacks; a cut row was blamed on 'a "
+    "different configuration'; now one line naming the line",
 ]
 
 

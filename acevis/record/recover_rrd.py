@@ -93,7 +93,12 @@ def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
     rec = Recovery(src, "rrd", "recovered", size, fr.kept_bytes, messages=fr.frames, problem=fr.problem)
     timeout = 120.0 + size / 2e6
     if fr.ended and _rerun(["rrd", "verify", str(src)], timeout=timeout).returncode == 0:
-        rec.status, rec.kept_bytes, rec.steps = "complete", size, read_rrd(src).steps()
+        contents = _read_checked(src, read_rrd)
+        rec.status, rec.kept_bytes, rec.steps = "complete", size, contents.steps()
+        if contents.damaged_steps:  # framing and Rerun's own checks pass, our step digests do not
+            bad = ", ".join(str(s) for s in sorted(contents.damaged_steps))
+            raise RecoverError(f"{src}: steps {bad} do not match their digests (damaged inside a frame): an .rrd "
+                               "cannot be repaired; the exact data is in the run's .mcap (acevis view it, or recover that)")
         return rec
     if fr.ended:
         rec.problem = "it has an end marker but fails rerun rrd verify"
@@ -113,13 +118,31 @@ def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
         ver = _rerun(["rrd", "verify", str(tmp)], timeout=timeout)
         if ver.returncode != 0:
             raise RecoverError(f"{src}: the rewritten file fails rerun rrd verify ({_first_error(ver.stderr)})")
-        rec.steps = read_rrd(tmp).steps()
-        rec.checks = ["passes rerun rrd verify (end marker + footer)", f"{len(rec.steps)} steps on the step timeline"]
+        contents = _read_checked(tmp, read_rrd)
+        rec.steps = contents.steps()
+        if contents.damaged_steps:
+            rec.checks.append(f"steps {sorted(contents.damaged_steps)} fail their digests and are left out")
+        rec.checks = ["passes rerun rrd verify (end marker + footer)", f"{len(rec.steps)} steps on the step timeline",
+                      *rec.checks]
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
     rec.output = out
     return rec
+
+
+def _read_checked(path: Path, read_rrd: Any) -> Any:
+    """``read_rrd(path)`` with its damage errors as RecoverError (recover raises nothing else)."""
+    import warnings
+
+    from acevis.record.serialize import RecordFormatError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # damaged steps are reported by the caller
+            return read_rrd(path)
+    except RecordFormatError as e:
+        raise RecoverError(str(e)) from None
 
 
 class _PrefixPipe:
