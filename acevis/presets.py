@@ -80,15 +80,16 @@ PRESETS: dict[str, Preset] = {
         summary="Table 1 as the paper ran it: every baseline grasps with its own learned 6-DoF detector "
                 "(detector=6dof: the GIGA-style network on the fused TSDF, VGN's selection, any approach), breyer-ig "
                 "on active_grasp's views (15/30 deg x 8) with its constant travel cost, ACE-NBV and its ablations with "
-                "the ACE network and table1's stop rule; only grasps the arm can reach (active_grasp's IK filter); "
+                "the ACE network and table1's stop rule; the 6-DoF qualities raw (the balanced-training sigmoid VGN's "
+                "0.9 threshold reads), ACE's calibrated; only grasps the arm can reach (active_grasp's IK filter); "
                 "q_min 0 so that one run answers every abort threshold (the page re-reads it at the paper's 0.9)",
         loop={"q_max": 0.9, "q_min": 0.0, "reachable_only": True},
         policy={"detector": "model", "stop_on_no_gain": True},
         candidate_views={"polar_deg": TABLE1_POLAR_DEG},
         per_policy={
-            "initial-view": {"detector": "6dof"}, "top-view": {"detector": "6dof"}, "fixed-traj": {"detector": "6dof"},
-            "breyer-ig": {"detector": "6dof", "polar_deg": (15.0, 30.0), "cost_weight": 0.0},
-            "giga-nbv": {"detector": "6dof"},
+            **{p: {"detector": "6dof", "detector_quality": "raw"} for p in ("initial-view", "top-view", "fixed-traj",
+                                                                             "giga-nbv")},
+            "breyer-ig": {"detector": "6dof", "detector_quality": "raw", "polar_deg": (15.0, 30.0), "cost_weight": 0.0},
         },
         batch_only={"imagine_depth": False, "render_depth": False},
         policies=TABLE1_POLICIES,

@@ -70,9 +70,11 @@ def render() -> tuple[str, str]:
         f"{data.get('grasps', 0):,} labelled grasps ({pct(data.get('positive_rate', float('nan')))} positive), "
         f"every TSDF of a target paired with all its grasps, any approach |",
         f"| training | `acevis train-6dof` GIGA's loss, Adam {tc.get('lr')}, {tc.get('batch_tsdfs')} TSDFs x "
-        f"{tc.get('grasps_per_tsdf')} grasps per step; {meta.get('step', 0):,} steps, {meta.get('epoch', 0)} epochs, "
+        f"{tc.get('grasps_per_tsdf')} grasps per step; {meta.get('step', 0):,} steps ({meta.get('epoch', 0)} "
+        f"epoch{'s' if meta.get('epoch', 0) != 1 else ''}), "
         f"{meta.get('train_hours', 0.0):.2f} h on {meta.get('threads', '?')} CPU threads |",
-        f"| held-out ({meta.get('val_tsdfs', 0):,} TSDFs of unseen scenes; {m.get('n', 0):,} labels) | AUC {m.get('auc', float('nan')):.3f}; "
+        f"| held-out ({min(int(tc.get('val_max_tsdfs', 0) or 0), int(meta.get('val_tsdfs', 0))):,} of the "
+        f"{meta.get('val_tsdfs', 0):,} TSDFs of unseen scenes, {m.get('n', 0):,} labels) | AUC {m.get('auc', float('nan')):.3f}; "
         f"top-1 (each TSDF's best-scored labelled grasp) {pct(m.get('top1', float('nan')))} where "
         f"{pct(m.get('top1_oracle', float('nan')))} have a good one; positives' approach predicted within "
         f"{m.get('approach_err_deg_median', float('nan')):.0f} deg (median) |",

@@ -212,3 +212,18 @@ def test_training_on_synthetic_shards_learns_and_resumes(tmp_path):
     assert tr2.epoch == 1 and tr2.step == tr.step
     tr2.run()
     assert tr2.epoch == 2 and tr2.step == tr.step + tr.steps_per_epoch
+
+
+def test_raw_quality_is_the_smoothed_sigmoid_and_calibration_keeps_the_order(box_volume):
+    scene, vol = box_volume
+    lo_n = (np.array(scene.bbox.lo) - vol.T_world_task[:3, 3]) / vol.size - 0.5
+    hi_n = (np.array(scene.bbox.hi) - vol.T_world_task[:3, 3]) / vol.size - 0.5
+    net = PeakNet([lo_n + 0.25 * (hi_n - lo_n), lo_n + 0.75 * (hi_n - lo_n)])
+    net.calibration = QualityCalibration(method="platt", a=1.1, b=-1.6)
+    raw = Grasp6DDetector(net, cfg=Grasp6DDetectorConfig(min_quality=0.0, quality="raw")).detect(
+        vol, scene.bbox, None, torch.Generator())
+    cal = Grasp6DDetector(net, cfg=Grasp6DDetectorConfig(min_quality=0.0)).detect(vol, scene.bbox, None, torch.Generator())
+    np.testing.assert_array_equal(raw.centers, cal.centers)
+    np.testing.assert_allclose(raw.qualities, raw.extras["raw_quality"])
+    z = np.log(raw.qualities / (1 - raw.qualities))
+    np.testing.assert_allclose(cal.qualities, 1 / (1 + np.exp(-(1.1 * z - 1.6))), rtol=1e-6)

@@ -168,7 +168,7 @@ def test_table1_paper_gives_each_baseline_its_own_detector_and_breyer_its_views(
     q_max, q_min, cfgs = _eval_configs(["--preset", "table1-paper", "--policies", ",".join(TABLE1)])
     assert (q_max, q_min) == (0.9, 0.0)
     for n in ("initial-view", "top-view", "fixed-traj", "breyer-ig", "giga-nbv"):
-        assert cfgs[n].detector == "6dof", n
+        assert cfgs[n].detector == "6dof" and cfgs[n].detector_quality == "raw", n
     for n in ("ace-nbv", "ace-nbv-no-nvs", "ace-nbv-no-geo-ray"):
         assert cfgs[n].detector == "model" and cfgs[n].stop_on_no_gain, n
         assert tuple(cfgs[n].polar_deg) == (0.0, 15.0, 30.0, 45.0, 60.0), n

@@ -154,7 +154,7 @@ def _default(o: Any) -> Any:
 ADDED_AT_DEFAULT: dict[str, dict[str, Any]] = {
     "loop": {"reachable_only": False},
     "source_config": {"scenes": "packed"},
-    "policy_config": {"detector_checkpoint": "", "render_depth": True},
+    "policy_config": {"detector_checkpoint": "", "render_depth": True, "detector_quality": "calibrated"},
 }
 """Fields added to the identity's configs after evaluations were published, with the value every
 run before them had: left out of the identity and the ``config_hash`` while they hold it, so a

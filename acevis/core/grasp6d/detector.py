@@ -51,6 +51,9 @@ class Grasp6DDetectorConfig:
     """A voxel observed with tsdf above this (normalised, 1 = truncation) is free space: no centre."""
     tip_offset: float = 0.0088
     """Fingertips along the approach from the grasp centre (metres), for the bbox test."""
+    quality: str = "calibrated"
+    """'calibrated' (Platt on held-out labels: a success probability) or 'raw' (the smoothed sigmoid
+    of the network as trained on class-balanced labels: the scale VGN's 0.9 threshold reads)."""
 
 
 def _gaussian_kernel(sigma: float) -> torch.Tensor:
@@ -148,7 +151,7 @@ class Grasp6DDetector:
             return GraspSet.empty()
         qs = q[keep].clamp(1e-6, 1 - 1e-6)
         cal = self.net.calibration
-        quality = qs if cal.is_identity else cal.apply(torch.log(qs / (1 - qs)))
+        quality = qs if (cal.is_identity or c.quality == "raw") else cal.apply(torch.log(qs / (1 - qs)))
         rot = p["rotation"][keep].to(torch.float64).numpy()
         vox = idx[keep].to(torch.float64).numpy()
         centres = (vox + 0.5) * volume.voxel_size + volume.T_world_task[:3, 3]

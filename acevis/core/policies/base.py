@@ -27,6 +27,9 @@ class DetectorChoice:
     """Model checkpoint for detector=model ('' = the shipped one)."""
     detector_checkpoint: str = ""
     """Checkpoint of the 6-DoF network for detector=6dof ('' = the shipped one)."""
+    detector_quality: Literal["calibrated", "raw"] = "calibrated"
+    """detector=6dof: 'calibrated' (a success probability) or 'raw' (the network's sigmoid as trained
+    on balanced labels: the scale of VGN's 0.9 threshold, the paper's rule)."""
 
 
 @dataclass
@@ -54,12 +57,14 @@ class CandidateViewConfig:
             check_range(name, "polar_deg", a, 0.0, 90.0)
 
 
-def make_detector(kind: str, device: str = "cpu", checkpoint: str = "", detector_checkpoint: str = "") -> GraspDetector:
+def make_detector(kind: str, device: str = "cpu", checkpoint: str = "", detector_checkpoint: str = "",
+                  detector_quality: str = "calibrated") -> GraspDetector:
     """The geometric antipodal detector, the ACE network's or the 6-DoF network's (lazy imports)."""
     if kind == "6dof":
-        from acevis.core.grasp6d.detector import Grasp6DDetector
+        from acevis.core.grasp6d.detector import Grasp6DDetector, Grasp6DDetectorConfig
 
-        return Grasp6DDetector(checkpoint=detector_checkpoint or None, device=device)
+        return Grasp6DDetector(checkpoint=detector_checkpoint or None, device=device,
+                               cfg=Grasp6DDetectorConfig(quality=detector_quality))
     if kind == "geometric":
         from acevis.core.antipodal import AntipodalDetector
 

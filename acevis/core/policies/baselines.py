@@ -30,7 +30,8 @@ class InitialView(PolicyBase):
 
 @register_policy("initial-view", InitialViewConfig, "grasp from the initial view only")
 def _make_initial(cfg: InitialViewConfig) -> InitialView:
-    return InitialView(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint))
+    return InitialView(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint,
+                      detector_quality=cfg.detector_quality))
 
 
 @dataclass
@@ -61,7 +62,8 @@ class TopView(PolicyBase):
     name = "top-view"
 
     def __init__(self, cfg: TopViewConfig) -> None:
-        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint))
+        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint,
+                      detector_quality=cfg.detector_quality))
         self.cfg = cfg
         self._warned = False
 
@@ -109,7 +111,8 @@ class FixedTrajectory(PolicyBase):
     stop_on_quality = False
 
     def __init__(self, cfg: FixedTrajectoryConfig) -> None:
-        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint))
+        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint,
+                      detector_quality=cfg.detector_quality))
         self.cfg = cfg
         self.poses: NDArray[np.float64] = np.zeros((0, 4, 4))
 

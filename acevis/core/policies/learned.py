@@ -206,7 +206,8 @@ class _LearnedBase(PolicyBase):
             detector: Any = ModelGraspDetector(model=self.model, n_centres=cfg.n_centres,
                                                centre_sampling=self.centre_sampling)
         else:
-            detector = make_detector(cfg.detector, cfg.model_device, detector_checkpoint=cfg.detector_checkpoint)
+            detector = make_detector(cfg.detector, cfg.model_device, detector_checkpoint=cfg.detector_checkpoint,
+                                     detector_quality=cfg.detector_quality)
         super().__init__(detector)
         self.name = self.variant
         self.checkpoint_hash = str(getattr(self.model, "checkpoint_hash", ""))
