@@ -25,7 +25,7 @@ from acevis.eval.loop_calibration import calibration_table, loop_calibration  # 
 from acevis.eval.metrics import summarize  # noqa: E402
 from acevis.eval.report import markdown_table  # noqa: E402
 from acevis.eval.store import read_rows  # noqa: E402
-from acevis.eval.thresholds import rethreshold  # noqa: E402
+from acevis.eval.thresholds import rethreshold, sweep_table  # noqa: E402
 from acevis.presets import TABLE1_POLICIES  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
@@ -86,6 +86,36 @@ def beside_paper(sums: dict, order: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def executed_success(rows: list[dict], policy: str) -> tuple[int, float]:
+    """(grasps executed in physics, the share that lifted the target) of one policy's rows."""
+    ex = [r for r in rows if r["policy"] == policy and r["outcome"] in ("success", "failure")]
+    return len(ex), (sum(r["outcome"] == "success" for r in ex) / len(ex) if ex else float("nan"))
+
+
+def reading(run_rows: list[dict], rows: list[dict], sums: dict, exec_sums: dict, order: list[str]) -> str:
+    """What the two tables say, every number from the rows."""
+    base = [p for p in order if DETECTOR.get(p) == "6-DoF"]
+    ace = [p for p in order if p.startswith("ace-nbv")]
+
+    def span(ps: list[str], d: dict) -> str:
+        vals = [d[p].sr.value for p in ps]
+        return f"{pct(min(vals))}-{pct(max(vals))}" if vals else "-"
+    lines = []
+    ex = {p: executed_success(run_rows, p) for p in order}
+    lines.append(
+        f"- **As executed** (every episode grasps), the 6-DoF baselines reach {span(base, exec_sums)} and ACE-NBV's "
+        f"variants {span(ace, exec_sums)}. The baselines' executed grasps lift the target "
+        + ", ".join(f"{p} {pct(ex[p][1])} of {ex[p][0]}" for p in base)
+        + "; ACE-NBV's " + ", ".join(f"{p} {pct(ex[p][1])}" for p in ace)
+        + ": the gap is mostly the detector's, not the views' (the shared-detector table, below, compares views alone).")
+    ab = {p: sums[p].ar.value for p in order}
+    lines.append(
+        f"- **At the paper's abort rule** (q >= {PAPER_Q_MIN:g}; the baselines on the 6-DoF network's raw scale, ACE on "
+        f"its calibrated one) the aborts are " + ", ".join(f"{p} {pct(ab[p])}" for p in order)
+        + " (the paper: 10-22 %); failures " + ", ".join(f"{p} {pct(sums[p].fr.value)}" for p in order) + ".")
+    return "\n".join(lines) + "\n"
+
+
 def render() -> tuple[str, str]:
     run_rows = read_rows(PAPER_RUN / "episodes.csv")
     cfg = json.loads((PAPER_RUN / "config.json").read_text())
@@ -99,26 +129,35 @@ def render() -> tuple[str, str]:
     shared = read_rows(SHARED_RUN / "episodes.csv")
     s_order = [p for p in TABLE1_POLICIES if p in {r["policy"] for r in shared}]
     s_sums = {s.policy: s for s in summarize(shared, 8, s_order)}
-    ace, brey = sums["ace-nbv"], sums["breyer-ig"]
-    c_b = paired_comparison(rows, "ace-nbv", "breyer-ig")
-    c_t = paired_comparison(rows, "ace-nbv", "top-view")
-    targets = []
-    for p in order:
-        ref = PAPER_TABLE1.get(p)
-        if ref is not None and p != "ace-nbv":
-            d = sums[p].sr.value - ref[0]
-            targets.append((f"{p} within 8 points of the paper's SR ({pct(ref[0])})", f"{100 * d:+.1f} pts", abs(d) <= 0.08))
-    targets += [
-        ("breyer-ig SR >= 75 %", pct(brey.sr.value), brey.sr.value >= 0.75),
-        ("FR <= 10 % for every policy", ", ".join(f"{p} {pct(sums[p].fr.value)}" for p in order if sums[p].fr.value > 0.10)
-         or "all <= 10 %", all(sums[p].fr.value <= 0.10 for p in order)),
-        ("ACE-NBV SR not lower than Breyer's (paired)",
-         f"{100 * c_b.sr_difference:+.1f} pts, {c_b.reference_only} vs {c_b.other_only} scenes, p = {c_b.p_value:.3g}",
-         not (c_b.sr_difference < 0 and c_b.p_value < 0.05)),
-        ("ACE-NBV fewer views than Breyer's", f"{ace.views.value:.2f} vs {brey.views.value:.2f}", ace.views.value < brey.views.value),
-        ("ACE-NBV higher 2-Views SR than Breyer's (paper 80 vs 77 %)", f"{pct(ace.sr2.value)} vs {pct(brey.sr2.value)}",
-         ace.sr2.value > brey.sr2.value),
-    ]
+    e_b = paired_comparison(run_rows, "ace-nbv", "breyer-ig")
+    e_t = paired_comparison(run_rows, "ace-nbv", "top-view")
+    def targets_of(sm: dict, rws: list[dict]) -> list[tuple[str, str, bool]]:
+        out = []
+        for p in order:
+            ref = PAPER_TABLE1.get(p)
+            if ref is not None and p != "ace-nbv":
+                d = sm[p].sr.value - ref[0]
+                out.append((f"{p} within 8 points of the paper's SR ({pct(ref[0])})", f"{100 * d:+.1f} pts", abs(d) <= 0.08))
+        cb = paired_comparison(rws, "ace-nbv", "breyer-ig")
+        a, b = sm["ace-nbv"], sm["breyer-ig"]
+        out += [
+            ("breyer-ig SR >= 75 %", pct(b.sr.value), b.sr.value >= 0.75),
+            ("FR <= 10 % for every policy", ", ".join(f"{p} {pct(sm[p].fr.value)}" for p in order if sm[p].fr.value > 0.10)
+             or "all <= 10 %", all(sm[p].fr.value <= 0.10 for p in order)),
+            ("ACE-NBV SR not lower than Breyer's (paired)",
+             f"{100 * cb.sr_difference:+.1f} pts, {cb.reference_only} vs {cb.other_only} scenes, p = {cb.p_value:.3g}",
+             not (cb.sr_difference < 0 and cb.p_value < 0.05)),
+            ("ACE-NBV fewer views than Breyer's", f"{a.views.value:.2f} vs {b.views.value:.2f}", a.views.value < b.views.value),
+            ("ACE-NBV higher 2-Views SR than Breyer's (paper 80 vs 77 %)", f"{pct(a.sr2.value)} vs {pct(b.sr2.value)}",
+             a.sr2.value > b.sr2.value),
+        ]
+        return out
+
+    t_paper, t_exec = targets_of(sums, rows), targets_of(exec_sums, run_rows)
+    target_rows = "".join(f"| {t} | {m} | {'yes' if ok else '**no**'} | {m2} | {'yes' if ok2 else '**no**'} |\n"
+                          for (t, m, ok), (_, m2, ok2) in zip(t_paper, t_exec, strict=True))
+    sweep = sweep_table([(p, [r for r in run_rows if r["policy"] == p], run_q_min, "latest") for p in order],
+                        [0.0, 0.5, 0.7, 0.8, 0.9])
     cmd = command_of(PAPER_RUN) or "acevis eval --preset table1-paper --episodes 400 --workers 2 --out runs/table1-paper"
     page = f"""# Table 1 as the paper ran it: each baseline with its own detector
 
@@ -164,9 +203,13 @@ networks trained here.
 
 ## The issue's targets, measured
 
-| target | measured | met |
-|---|---|---|
-""" + "".join(f"| {t} | {m} | {'yes' if ok else '**no**'} |\n" for t, m, ok in targets) + f"""
+| target | at q >= {PAPER_Q_MIN:g} | met | as executed (q_min {run_q_min:g}) | met |
+|---|---|---|---|---|
+""" + target_rows + f"""
+SR (share aborted) had the run used each q_min (`acevis compare docs/results/table1-paper --q-min 0,0.5,0.7,0.8,0.9`;
+the 6-DoF baselines' raw scale, ACE's calibrated one):
+
+{sweep}
 ## The same episodes as executed (q_min {run_q_min:g}: every episode grasps)
 
 {beside_paper(exec_sums, order)}
@@ -185,22 +228,27 @@ Every policy with ACE's view-tied grasps, q_min 0 ([table1.md](table1.md)).
 ## Why episodes did not succeed
 
 {failure_table(rows, order)}
-## Calibration in the loop (executed grasps)
+## Calibration in the loop (executed grasps, as run)
 
-{calibration_table(loop_calibration(run_rows, order, n_boot=200))}"""
+{calibration_table(loop_calibration(run_rows, order, n_boot=200))}
+## Reading it
+
+{reading(run_rows, rows, sums, exec_sums, order)}"""
     block = "\n".join([
         START,
         f"**Table 1 as the paper ran it** ({n_seeds} scenes; each baseline with the learned 6-DoF detector, "
-        f"ACE-NBV with its own grasps, abort below q {PAPER_Q_MIN:g}; [docs/results/table1-paper.md](docs/results/table1-paper.md)):",
+        "ACE-NBV with its own grasps; [docs/results/table1-paper.md](docs/results/table1-paper.md)):",
         "",
-        "| policy | SR [95 % CI] | views | paper SR, views |",
-        "|---|---:|---:|---:|",
-        *(f"| {p} | {pct(sums[p].sr.value)} [{pct(sums[p].sr.lo)}, {pct(sums[p].sr.hi)}] | {sums[p].views.value:.2f} | "
+        f"| policy | detector | SR, every episode grasps [95 % CI] | SR, abort below q {PAPER_Q_MIN:g} | views | paper SR, views |",
+        "|---|---|---:|---:|---:|---:|",
+        *(f"| {p} | {DETECTOR.get(p, '')} | {pct(exec_sums[p].sr.value)} [{pct(exec_sums[p].sr.lo)}, {pct(exec_sums[p].sr.hi)}] | "
+          f"{pct(sums[p].sr.value)} | {exec_sums[p].views.value:.2f} | "
           + (f"{pct(PAPER_TABLE1[p][0])}, {PAPER_TABLE1[p][3]:.2f} |" if p in PAPER_TABLE1 else "- |") for p in order),
         "",
-        f"ACE-NBV vs Breyer's {100 * c_b.sr_difference:+.1f} pts (p = {c_b.p_value:.2g}), vs top-view "
-        f"{100 * c_t.sr_difference:+.1f} pts (p = {c_t.p_value:.2g}), paired; {ace.views.value:.2f} views against "
-        f"{brey.views.value:.2f}.",
+        f"Every episode grasping, ACE-NBV vs Breyer's {100 * e_b.sr_difference:+.1f} pts (p = {e_b.p_value:.2g}), vs "
+        f"top-view {100 * e_t.sr_difference:+.1f} pts (p = {e_t.p_value:.2g}), paired, in {exec_sums['ace-nbv'].views.value:.2f} "
+        f"views against {exec_sums['breyer-ig'].views.value:.2f}. At the paper's threshold the 6-DoF network's grasps "
+        "rarely reach q 0.9 and most baseline episodes abort (the page has the sweep).",
         END,
     ])
     return page, block

@@ -30,3 +30,16 @@ def test_a_changed_number_is_caught(tmp_path, monkeypatch):
     monkeypatch.setattr(mod, "PAGE", fake)
     monkeypatch.setattr(sys, "argv", ["render_table2.py", "--check"])
     assert mod.main() == 1
+
+
+def test_the_6dof_detector_card_matches_its_checkpoint():
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_grasp6d_card.py"), "--check"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr + out.stdout
+    assert len((ROOT / "acevis" / "core" / "model" / "CARD.md").read_text().splitlines()) <= 150
+
+
+def test_table1_as_the_paper_ran_it_matches_its_data():
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_table1_paper.py"), "--check"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr + out.stdout

@@ -43,7 +43,7 @@ class BreyerIGConfig(DetectorChoice, CandidateViewConfig):
         from acevis.config import check_ranges
 
         super().__post_init__()
-        check_ranges(self, {"downsample": (1, 1000, True), "min_gain": (0.0, 1e9, False), "cost_weight": (0.0, 1e6, False)})
+        check_ranges(self, {"downsample": (1, 1000, True), "min_gain": (-1e9, 1e9, False), "cost_weight": (0.0, 1e6, False)})
 
 
 class BreyerIG(PolicyBase):
