@@ -313,7 +313,7 @@ def add_config_arguments(parser: argparse.ArgumentParser | Any, cls: type, prefi
                                         help=f"{help_} (default: {default})")
         else:
             continue  # nested / complex fields are not exposed on the command line
-        action.acevis_field = (cls, f.name, typ)  # type: ignore[attr-defined]  # the schema behind the option
+        setattr(action, "acevis_field", (cls, f.name, typ))  # noqa: B010  # the schema behind the option
 
 
 def config_from_args(cls: type[T], args: argparse.Namespace, prefix: str = "", **overrides: Any) -> T:
