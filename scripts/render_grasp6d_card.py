@@ -17,6 +17,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from render_common import with_block, write_or_check  # noqa: E402
 
 from acevis.core.grasp6d.checkpoint import DEFAULT_GRASP6D_CHECKPOINT, load_grasp6d_checkpoint  # noqa: E402
 
@@ -112,23 +115,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
     args = ap.parse_args()
-    text = CARD.read_text()
-    if START not in text or END not in text:
+    card, line = render()
+    new = with_block(CARD.read_text(), START, END, line)
+    if new is None:
         print(f"render_grasp6d_card: {CARD} has no {START} ... {END} block", file=sys.stderr)
         return 2
-    card, line = render()
-    new = text[: text.index(START)] + line + text[text.index(END) + len(END):]
-    if args.check:
-        stale = [str(p) for p, want in ((CARD, new), (OWN_CARD, card)) if not p.exists() or p.read_text() != want]
-        if stale:
-            print("render_grasp6d_card: stale: " + ", ".join(stale) + " (run scripts/render_grasp6d_card.py)",
-                  file=sys.stderr)
-            return 1
-        return 0
-    CARD.write_text(new)
-    OWN_CARD.write_text(card)
-    print(f"wrote {OWN_CARD} and its line in {CARD}")
-    return 0
+    return write_or_check("render_grasp6d_card", [(CARD, new), (OWN_CARD, card)], args.check)
 
 
 if __name__ == "__main__":

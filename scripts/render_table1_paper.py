@@ -11,7 +11,6 @@ page comes from those files or from the paper's Table 1 (copied below from ace-n
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import sys
@@ -19,6 +18,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from render_common import page_and_readme_main  # noqa: E402
 
 from acevis.eval.comparisons import failure_table, paired_comparison  # noqa: E402
 from acevis.eval.loop_calibration import calibration_table, loop_calibration  # noqa: E402
@@ -255,25 +257,7 @@ Every policy with ACE's view-tied grasps, q_min 0 ([table1.md](table1.md)).
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
-    args = ap.parse_args()
-    page, block = render()
-    readme = README.read_text()
-    if START not in readme or END not in readme:
-        print(f"render_table1_paper: {README} has no {START} ... {END} block", file=sys.stderr)
-        return 2
-    new_readme = readme[: readme.index(START)] + block + readme[readme.index(END) + len(END):]
-    if args.check:
-        stale = [str(p) for p, want in ((PAGE, page), (README, new_readme)) if not p.exists() or p.read_text() != want]
-        if stale:
-            print("render_table1_paper: stale: " + ", ".join(stale) + " (run scripts/render_table1_paper.py)", file=sys.stderr)
-            return 1
-        return 0
-    PAGE.write_text(page)
-    README.write_text(new_readme)
-    print(f"wrote {PAGE} and the README block")
-    return 0
+    return page_and_readme_main("render_table1_paper", __doc__, render, PAGE, README, START, END)
 
 
 if __name__ == "__main__":

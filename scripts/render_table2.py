@@ -10,7 +10,6 @@ typed by hand. --check: exit 1 when the committed page or README block differ fr
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import sys
@@ -18,6 +17,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from render_common import page_and_readme_main  # noqa: E402
 
 from acevis.eval.comparisons import failure_table, paired_comparison  # noqa: E402
 from acevis.eval.families import family_table, paper_totals, paper_trials_table, time_table  # noqa: E402
@@ -282,25 +284,7 @@ def oracle_verdict(rows: list[dict[str, str]], n_table: int) -> str:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
-    args = ap.parse_args()
-    page, block = render()
-    readme = README.read_text()
-    if START not in readme or END not in readme:
-        print(f"render_table2: {README} has no {START} ... {END} block", file=sys.stderr)
-        return 2
-    new_readme = readme[: readme.index(START)] + block + readme[readme.index(END) + len(END):]
-    if args.check:
-        stale = [str(p) for p, want in ((PAGE, page), (README, new_readme)) if not p.exists() or p.read_text() != want]
-        if stale:
-            print("render_table2: stale: " + ", ".join(stale) + " (run scripts/render_table2.py)", file=sys.stderr)
-            return 1
-        return 0
-    PAGE.write_text(page)
-    README.write_text(new_readme)
-    print(f"wrote {PAGE} and the README block")
-    return 0
+    return page_and_readme_main("render_table2", __doc__, render, PAGE, README, START, END)
 
 
 if __name__ == "__main__":

@@ -227,3 +227,23 @@ def test_raw_quality_is_the_smoothed_sigmoid_and_calibration_keeps_the_order(box
     np.testing.assert_allclose(raw.qualities, raw.extras["raw_quality"])
     z = np.log(raw.qualities / (1 - raw.qualities))
     np.testing.assert_allclose(cal.qualities, 1 / (1 + np.exp(-(1.1 * z - 1.6))), rtol=1e-6)
+
+
+def test_train_6dof_command_trains_and_exports_a_loadable_checkpoint(tmp_path, capsys):
+    from acevis.cli import main
+    from acevis.train.dataset import write_shard
+    from acevis.train.synthetic import synthetic_shard
+
+    (tmp_path / "data").mkdir()
+    for i, seeds in enumerate((list(range(0, 8)), list(range(8, 16)))):
+        a, m = synthetic_shard(seeds)
+        write_shard(tmp_path / "data" / f"shard_{i:05d}.npz", a, m)
+    dst = tmp_path / "weights" / "g.pt"
+    rc = main(["train-6dof", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "run"), "--epochs", "1",
+               "--batch-tsdfs", "4", "--grasps-per-tsdf", "8", "--hidden", "16", "--blocks", "1", "--feat-dim", "4",
+               "--unet-base", "4", "--val-fraction", "0.25", "--quiet", "--export", str(dst)])
+    assert rc == 0 and "exported" in capsys.readouterr().out
+    sidecar = dst.with_name("g.pt.sha256").read_text().split()
+    assert sidecar[1] == "g.pt"
+    net = load_grasp6d(dst)
+    assert net.cfg.feat_dim == 4 and net.calibration.method == "platt" and net.checkpoint_meta["step"] == 6

@@ -60,16 +60,17 @@ def main(args: argparse.Namespace) -> int:
     if curves is not None:
         print(f"train: curves in {curves}")
     if args.export:
-        src = Path(args.out) / "best.pt"
-        dst = Path(args.export)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src, dst)
-        shutil.copyfile(src.with_name(src.name + ".sha256"), dst.with_name(dst.name + ".sha256"))
-        sidecar = dst.with_name(dst.name + ".sha256")
-        digest = sidecar.read_text().split()[0]
-        sidecar.write_text(f"{digest}  {dst.name}\n")
-        print(f"train: exported {src} -> {dst}")
+        export_checkpoint(Path(args.out) / "best.pt", Path(args.export), "train")
     return 0
+
+
+def export_checkpoint(src: Path, dst: Path, who: str) -> None:
+    """Copy a run's ``best.pt`` to ``dst`` with its ``.sha256`` sidecar (naming the new file)."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, dst)
+    digest = src.with_name(src.name + ".sha256").read_text().split()[0]
+    dst.with_name(dst.name + ".sha256").write_text(f"{digest}  {dst.name}\n")
+    print(f"{who}: exported {src} -> {dst}")
 
 
 def _plot_curves(out: Path) -> Path | None:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 from pathlib import Path
 
 
@@ -52,11 +51,7 @@ def main(args: argparse.Namespace) -> int:
     metrics = tr.run()
     print(json.dumps({k: v for k, v in metrics.items() if k != "by_tilt"}, indent=1))
     if args.export:
-        src = Path(args.out) / "best.pt"
-        dst = Path(args.export)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src, dst)
-        digest = src.with_name(src.name + ".sha256").read_text().split()[0]
-        dst.with_name(dst.name + ".sha256").write_text(f"{digest}  {dst.name}\n")
-        print(f"train-6dof: exported {src} -> {dst}")
+        from acevis.commands.train import export_checkpoint
+
+        export_checkpoint(Path(args.out) / "best.pt", Path(args.export), "train-6dof")
     return 0

@@ -29,6 +29,7 @@ from acevis.core.model.checkpoint import (
     _plain,
     _read_error,
     _weights_mismatch,
+    check_sidecar,
     content_sha256,
 )
 
@@ -67,13 +68,7 @@ def load_grasp6d_checkpoint(path: str | Path | None = None) -> dict[str, Any]:
     path = Path(path) if path is not None else DEFAULT_GRASP6D_CHECKPOINT
     if not path.is_file():
         raise CheckpointError(f"6-DoF checkpoint {path}: no such file (train one with `acevis train-6dof`)")
-    sidecar = path.with_name(path.name + ".sha256")
-    if sidecar.is_file():
-        want = sidecar.read_text().split()[0].strip().lower()
-        got = _file_sha256(path)
-        if got != want:
-            raise CheckpointError(f"6-DoF checkpoint {path}: SHA-256 {got[:16]}... does not match {sidecar.name} "
-                                  f"({want[:16]}...): the file is corrupt or was replaced without updating its hash")
+    check_sidecar(path, "6-DoF checkpoint")
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)

@@ -49,6 +49,18 @@ def _file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def check_sidecar(path: Path, what: str = "checkpoint") -> None:
+    """:class:`CheckpointError` when ``path`` has a ``.sha256`` sidecar its bytes do not match."""
+    sidecar = path.with_name(path.name + ".sha256")
+    if not sidecar.is_file():
+        return
+    want = (sidecar.read_text().split() or [""])[0].strip().lower()
+    got = _file_sha256(path)
+    if got != want:
+        raise CheckpointError(f"{what} {path}: SHA-256 {got[:16]}... does not match {sidecar.name} ({want[:16]}...): "
+                              "the file is corrupt or was replaced without updating its hash")
+
+
 def state_sha256(state_dict: dict[str, torch.Tensor]) -> str:
     """SHA-256 over the names, dtypes, shapes and bytes of a state dict (order independent)."""
     h = hashlib.sha256()
@@ -125,15 +137,8 @@ def load_checkpoint(path: str | Path | None = None, verify: bool = True) -> dict
         hint = " (the shipped checkpoint is missing: reinstall acevis or train one with `acevis train`)" \
             if path == DEFAULT_CHECKPOINT else ""
         raise CheckpointError(f"checkpoint {path}: no such file{hint}")
-    sidecar = path.with_name(path.name + ".sha256")
-    if verify and sidecar.is_file():
-        want = sidecar.read_text().split()[0].strip().lower()
-        got = _file_sha256(path)
-        if got != want:
-            raise CheckpointError(
-                f"checkpoint {path}: SHA-256 {got[:16]}... does not match {sidecar.name} ({want[:16]}...): "
-                "the file is corrupt or was replaced without updating its hash"
-            )
+    if verify:
+        check_sidecar(path)
     try:
         with warnings.catch_warnings():  # torch warns about pickle protocols of files it then refuses
             warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
