@@ -20,6 +20,9 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     # the decision active_grasp makes at 4 Hz (250 ms)
     policies = [("top-view", "top-view", {}), ("breyer-ig", "breyer-ig", {}),
                 ("breyer-ig (eval: no depth images)", "breyer-ig", {"render_depth": False})]
+    # the decision rows must plan: a grasp good enough at the first view would end the episode
+    # before any decision, so the last row never stops on quality and takes 3 views
+    decision = {"breyer-ig (eval: no depth images)": {"q_max": 1.0, "t_max": 3}}
     out: list[BenchResult] = []
     t0 = time.perf_counter()
     source = SimSource(SimConfig())
@@ -32,7 +35,7 @@ def run(opts: BenchOptions) -> list[BenchResult]:
             for seed in seeds:
                 policy = make_policy(name, **params)
                 t = time.perf_counter()
-                res = run_episode(source, policy, seed, config=LoopConfig(device=opts.device))
+                res = run_episode(source, policy, seed, config=LoopConfig(device=opts.device, **decision.get(label, {})))
                 walls.append(time.perf_counter() - t)
                 views.append(res.end.n_views)
                 for step in res.steps:
