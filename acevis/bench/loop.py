@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                 ("breyer-ig (eval: no depth images)", "breyer-ig", {"render_depth": False})]
     # the decision rows must plan: a grasp good enough at the first view would end the episode
     # before any decision, so the last row never stops on quality and takes 3 views
-    decision = {"breyer-ig (eval: no depth images)": {"q_max": 1.0, "t_max": 3}}
+    decision: dict[str, dict[str, Any]] = {"breyer-ig (eval: no depth images)": {"q_max": 1.0, "t_max": 3}}
     out: list[BenchResult] = []
     t0 = time.perf_counter()
     source = SimSource(SimConfig())
