@@ -93,7 +93,7 @@ def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
     rec = Recovery(src, "rrd", "recovered", size, fr.kept_bytes, messages=fr.frames, problem=fr.problem)
     timeout = 120.0 + size / 2e6
     if fr.ended and _rerun(["rrd", "verify", str(src)], timeout=timeout).returncode == 0:
-        contents = _read_checked(src, read_rrd)
+        contents = _read_checked(src, read_rrd)  # rrd verify just decoded it: no second child-process check
         rec.status, rec.kept_bytes, rec.steps = "complete", size, contents.steps()
         if contents.damaged_steps:  # framing and Rerun's own checks pass, our step digests do not
             bad = ", ".join(str(s) for s in sorted(contents.damaged_steps))
@@ -132,7 +132,8 @@ def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
 
 
 def _read_checked(path: Path, read_rrd: Any) -> Any:
-    """``read_rrd(path)`` with its damage errors as RecoverError (recover raises nothing else)."""
+    """``read_rrd(path)`` of a file ``rerun rrd verify`` has just passed (so its child-process crash
+    check is not run again), with its damage errors as RecoverError (recover raises nothing else)."""
     import warnings
 
     from acevis.record.serialize import RecordFormatError
@@ -140,7 +141,7 @@ def _read_checked(path: Path, read_rrd: Any) -> Any:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # damaged steps are reported by the caller
-            return read_rrd(path)
+            return read_rrd(path, safe=False)
     except RecordFormatError as e:
         raise RecoverError(str(e)) from None
 

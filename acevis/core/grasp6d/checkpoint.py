@@ -12,9 +12,6 @@ of the whole file. Errors name the file and what did not match.
 
 from __future__ import annotations
 
-import hashlib
-import io
-import os
 import warnings
 from pathlib import Path
 from typing import Any
@@ -31,6 +28,7 @@ from acevis.core.model.checkpoint import (
     _weights_mismatch,
     check_sidecar,
     content_sha256,
+    write_checkpoint_file,
 )
 
 FORMAT = "acevis-grasp6d"
@@ -50,15 +48,7 @@ def save_grasp6d(path: str | Path, net: Grasp6DNet, meta: dict[str, Any] | None 
                            "content_sha256": content_sha256(sd, cfg, cal), "meta": _plain(meta or {})}
     if extra:
         obj["extra"] = extra
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, path)
-    digest = hashlib.sha256(buf.getvalue()).hexdigest()
-    if write_sidecar:
-        path.with_name(path.name + ".sha256").write_text(f"{digest}  {path.name}\n")
-    return digest
+    return write_checkpoint_file(path, obj, write_sidecar)
 
 
 def load_grasp6d_checkpoint(path: str | Path | None = None) -> dict[str, Any]:

@@ -112,6 +112,12 @@ def save_checkpoint(path: str | Path, model: ACENBVModel, meta: dict[str, Any] |
     if cal is not None and not cal.is_identity:
         obj["calibration"] = _plain(cal.to_dict())
     obj["content_sha256"] = content_sha256(sd, obj["config"], obj.get("calibration"))
+    return write_checkpoint_file(path, obj, write_sidecar)
+
+
+def write_checkpoint_file(path: Path, obj: dict[str, Any], write_sidecar: bool = True) -> str:
+    """``torch.save`` of ``obj`` to ``path`` atomically (a temporary file replaces it), and its
+    ``.sha256`` sidecar when ``write_sidecar``; returns the file's SHA-256."""
     buf = io.BytesIO()
     torch.save(obj, buf)
     tmp = path.with_name(path.name + ".tmp")
