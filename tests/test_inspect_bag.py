@@ -168,3 +168,96 @@ def test_view_spread_covers_the_arc_across_180_deg():
     assert sp["polar_deg"] == pytest.approx([0.0, np.degrees(0.5)], abs=0.05)  # reported to 0.1 deg
     assert sp["distance_m"] == pytest.approx([0.3, 0.4], abs=5e-4)
     assert view_spread(poses[4:], c)["azimuth_deg"] is None  # from straight above only
+
+
+RS4 = "/camera/camera/depth/image_rect_raw"  # realsense-ros 4.x: camera_namespace/camera_name/depth/...
+RS4_INFO = "/camera/camera/depth/camera_info"
+
+
+def _rs4_bag(obs, path, **kw):
+    from acevis.record.bag import BagTopics
+
+    return write_bag(path, obs, topics=BagTopics(depth_topic=RS4, info_topic=RS4_INFO), target_bbox=BBOX, **kw)
+
+
+def test_the_only_depth_topic_and_its_camera_info_are_picked_and_the_verdict_command_works(
+    obs, tmp_path, capsys, caplog
+):
+    """A realsense-ros 4.x bag (depth and colour CameraInfo beside the depth) needs no topic flags:
+    inspect-bag and run say in one line what they read; the verdict's command replays it."""
+    import logging
+    import shlex
+
+    from acevis.cli import _command_parser
+    from acevis.commands.run import build_source
+
+    def run_args(argv: list[str]):
+        return _command_parser("run", argv[1:])[0].parse_args(argv[1:])
+
+    bag = _rs4_bag(obs, tmp_path / "rs4.mcap", more_info_topics=["/camera/camera/color/camera_info"])
+    rc, rep = _report(capsys, str(bag))
+    assert rc == 0 and rep["can_serve"] and rep["missing"] == [] and rep["warnings"] == []
+    assert rep["picked"] == {"--depth-topic": RS4, "--info-topic": RS4_INFO}
+    assert rep["depth"]["topic"] == RS4 and rep["camera_info"]["topic"] == RS4_INFO
+    assert rep["frames"]["usable"] == 6
+    assert rep["picked_note"] == (
+        f"picked depth {RS4} (the only depth topic) and camera info {RS4_INFO} (the CameraInfo beside "
+        f"{RS4}); the default {RAW} and /camera/depth/camera_info are not recorded"
+    )
+    assert main(["inspect-bag", str(bag)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert sum(rep["picked_note"] in ln for ln in lines) == 1
+    cmd = f"acevis run --source bag:{bag} --depth-topic {RS4} --info-topic {RS4_INFO}"
+    assert rep["command"] == cmd and lines[-1] == f"verdict   the session can serve: {cmd}"
+    src = build_source(run_args(shlex.split(cmd)[1:]))  # the command's bag options
+    assert src.depth_topic == RS4 and len(src.frames) == 6
+    with caplog.at_level(logging.WARNING):  # and `acevis run --source bag:PATH` alone reads the same
+        bare = build_source(run_args(["run", "--source", f"bag:{bag}"]))
+    assert [r.getMessage() for r in caplog.records] == [f"{bag}: {rep['picked_note']}"]
+    assert bare.topics.info_topic == RS4_INFO and np.array_equal(bare.depth(3), src.depth(3))
+    # the flags the user passed (and a --bbox) are part of the verdict's command
+    box = ",".join(f"{x:g}" for x in BBOX.to_list())
+    rc, rep = _report(capsys, str(bag), "--depth-topic", RS4, "--tf-tolerance", "0.1", "--bbox", box)
+    assert rc == 0 and rep["picked"] == {"--info-topic": RS4_INFO}
+    assert rep["command"] == (
+        f"acevis run --source bag:{bag} --depth-topic {RS4} --info-topic {RS4_INFO} --tf-tolerance 0.1 --bbox {box}"
+    )
+
+
+def test_ambiguous_topics_give_one_line_listing_the_candidates(obs, tmp_path, capsys):
+    from acevis.record.bag_source import BagError, BagSource
+
+    aligned = "/camera/camera/aligned_depth_to_color/image_raw"
+    two = _rs4_bag(obs[:2], tmp_path / "two.mcap", more_depth_topics=[aligned])
+    rc, rep = _report(capsys, str(two))
+    msg = (
+        f"{two}: no topic {RAW}, and 2 depth topics to choose from: {aligned}, {RS4}; pass --depth-topic one of them"
+    )
+    assert rc == 1 and rep["missing"][0] == msg and rep["command"] is None and rep["picked"] == {}
+    with pytest.raises(BagError) as e:
+        BagSource(two)
+    assert str(e.value) == msg
+    rc, rep = _report(capsys, str(two), "--depth-topic", aligned)  # named: the only CameraInfo is read
+    assert rc == 0 and rep["picked"] == {"--info-topic": RS4_INFO}
+    # two CameraInfo topics, neither beside the depth topic: one line naming them
+    from acevis.record.bag import BagTopics
+
+    color = "/camera/camera/color/camera_info"
+    infos = write_bag(
+        tmp_path / "infos.mcap",
+        obs[:2],
+        topics=BagTopics(depth_topic=aligned, info_topic=RS4_INFO),
+        more_info_topics=[color],
+        target_bbox=BBOX,
+    )
+    rc, rep = _report(capsys, str(infos))
+    msg = (
+        f"{infos}: no topic /camera/depth/camera_info, and 2 CameraInfo topics, none in "
+        f"/camera/camera/aligned_depth_to_color/: {color}, {RS4_INFO}; pass --info-topic one of them"
+    )
+    assert rc == 1 and rep["missing"] == [msg]
+    rc, rep = _report(capsys, str(infos), "--info-topic", RS4_INFO)
+    assert rc == 0 and rep["picked"] == {"--depth-topic": aligned}
+    # a named topic that was not recorded is never replaced
+    with pytest.raises(BagError, match=f"no topic /cam/depth with depth images .*depth-like: {aligned}: pass"):
+        BagSource(infos, topics=BagTopics(depth_topic="/cam/depth", info_topic=RS4_INFO))

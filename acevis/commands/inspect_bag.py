@@ -3,13 +3,15 @@
 Reads the bag exactly as `acevis run --source bag:PATH` would (MCAP file or rosbag2 folder in
 MCAP or sqlite3 storage; depth as sensor_msgs/Image 16UC1/32FC1 or image_transport
 compressedDepth PNG/RVL, with `<depth-topic>/compressedDepth` found by itself) and prints:
-storage, topics with types and message counts, the depth encodings, the frame tree of /tf and
+storage, topics with types and message counts (and, when the default depth / camera-info topics
+were not recorded, the bag's only depth topic and its CameraInfo that are read instead), the depth encodings, the frame tree of /tf and
 /tf_static, how many depth frames have a camera pose at their stamp (within --tf-tolerance
 seconds: each moving transform is interpolated between /tf samples at most twice that apart, or
 held from a sample that close; other frames are skipped), their time span, where the cameras
 stand around the target (polar angle from the base frame's +z, the azimuth arc they cover,
 distance; around the --bbox centre, else the bbox stored in the bag, else a centre estimated
-from the depth), and what is missing for a run.
+from the depth), and what is missing for a run, or the `acevis run` command that replays it
+(with the flags it needs).
 
 Exit status: 0 when the session can serve a run, 1 when something is missing, 2 when the bag
 cannot be read at all.
@@ -33,11 +35,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--depth-topic",
         default=None,
-        help="depth topic (default /camera/depth/image_rect_raw; "
-        "<topic>/compressedDepth is used when only that was recorded)",
+        help="depth topic (default /camera/depth/image_rect_raw, else the bag's only depth topic, e.g. "
+        "realsense-ros 4.x's /camera/camera/depth/image_rect_raw; <topic>/compressedDepth is used when only "
+        "that was recorded)",
     )
     p.add_argument(
-        "--info-topic", default=None, help="sensor_msgs/CameraInfo topic (default /camera/depth/camera_info)"
+        "--info-topic",
+        default=None,
+        help="sensor_msgs/CameraInfo topic (default /camera/depth/camera_info, else the bag's only CameraInfo, "
+        "or the one in the depth topic's namespace)",
     )
     p.add_argument(
         "--camera-frame",

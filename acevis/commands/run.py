@@ -68,8 +68,10 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     bag = p.add_argument_group("recorded session (--source bag:PATH)")
     bag.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres); default: the one stored in the bag")
     bag.add_argument("--depth-topic", default=None, help="depth topic: sensor_msgs/Image, or CompressedImage in "
-                     "image_transport compressedDepth (TOPIC/compressedDepth is used when only that was recorded)")
-    bag.add_argument("--info-topic", default=None, help="sensor_msgs/CameraInfo topic")
+                     "image_transport compressedDepth (TOPIC/compressedDepth is used when only that was recorded); "
+                     "default /camera/depth/image_rect_raw, else the bag's only depth topic (said in one line)")
+    bag.add_argument("--info-topic", default=None, help="sensor_msgs/CameraInfo topic; default "
+                     "/camera/depth/camera_info, else the bag's only CameraInfo or the one beside the depth topic")
     bag.add_argument("--camera-frame", default=None, help="optical frame of the depth camera")
     bag.add_argument("--base-frame", default=None, help="robot base / world frame")
     bag.add_argument("--tf-tolerance", type=float, default=0.05, metavar="SECONDS",

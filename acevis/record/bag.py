@@ -51,6 +51,11 @@ class BagTopics:
     used, with a warning (unless camera_frame_required)."""
     camera_frame_required: bool = False
     """camera_frame was named by the user: absent from /tf is an error, never replaced."""
+    pick_topics: bool = True
+    """When ``depth_topic`` / ``info_topic`` keep their defaults and were not recorded, read the
+    bag's only depth topic / CameraInfo instead (realsense-ros 4.x records
+    ``/camera/camera/depth/image_rect_raw``); see :func:`acevis.record.bag_session.pick_topics`.
+    A topic that differs from its default was named by the user and is never replaced."""
     outcome_topic: str = "/acevis/outcome"
     """Optional std_msgs/String (JSON {"outcome": ...}) with the recorded grasp outcome."""
     depth_scale: float = 0.001
@@ -165,6 +170,8 @@ def write_bag(
     metadata: dict[str, str] | None = None,
     compression: str = "zstd",
     chunk_size: int = 1 << 20,
+    more_depth_topics: Sequence[str] = (),
+    more_info_topics: Sequence[str] = (),
 ) -> Path:
     """Write ``observations`` (world-frame camera poses) as a ROS 2 bag in MCAP; returns the .mcap path.
 
@@ -174,6 +181,8 @@ def write_bag(
     when the stamps increase strictly, else one frame every ``period_s``. ``target_bbox`` (world
     frame, converted to the base frame) is stored in the ``acevis`` metadata record.
     ``compression``: zstd, lz4 or none; ``chunk_size``: target uncompressed chunk bytes.
+    ``more_depth_topics`` / ``more_info_topics``: further topics carrying the same depth images /
+    camera info (a camera driver's aligned depth, a colour camera's info: bags with a choice).
     """
     from mcap.writer import CompressionType, Writer
     from mcap_ros2.writer import serialize_dynamic  # the CDR encoder mcap_ros2's own Writer uses
@@ -234,9 +243,11 @@ def write_bag(
             T_base_cam = T_bw @ np.asarray(obs.T_world_cam, np.float64)
             put(tp.tf_topic, "tf2_msgs/msg/TFMessage",
                 {"transforms": [_tf(tp.base_frame, hand_frame, T_base_cam @ T_ch, ns)]}, ns)
-            put(tp.info_topic, "sensor_msgs/msg/CameraInfo", camera_info_msg(obs.intrinsics, tp.camera_frame, ns), ns)
-            put(tp.depth_topic, "sensor_msgs/msg/Image",
-                depth_image_msg(obs.depth, encoding, tp.camera_frame, ns, tp.depth_scale), ns)
+            for topic in (tp.info_topic, *more_info_topics):
+                put(topic, "sensor_msgs/msg/CameraInfo", camera_info_msg(obs.intrinsics, tp.camera_frame, ns), ns)
+            for topic in (tp.depth_topic, *more_depth_topics):
+                put(topic, "sensor_msgs/msg/Image",
+                    depth_image_msg(obs.depth, encoding, tp.camera_frame, ns, tp.depth_scale), ns)
         if outcome is not None:
             payload = {"outcome": GraspOutcome(outcome).value, "info": outcome_info or {}}
             put(tp.outcome_topic, "std_msgs/msg/String", {"data": json.dumps(payload, default=repr)}, times[-1])

@@ -49,6 +49,19 @@ def depth_like_topics(topics: dict[str, str]) -> list[str]:
     return sorted(t for t, ty in topics.items() if ty in (IMAGE, COMPRESSED) and "depth" in t.lower())
 
 
+def depth_candidates(topics: dict[str, str]) -> list[str]:
+    """The depth topics a bag offers, as ``--depth-topic`` names them: Image topics whose name
+    mentions depth, and the raw name of each ``<topic>/compressedDepth`` CompressedImage (the raw
+    one and its compressed twin count once). Sorted."""
+    out = {t for t, ty in topics.items() if ty == IMAGE and "depth" in t.lower()}
+    out |= {
+        t[: -len(COMPRESSED_SUFFIX)]
+        for t, ty in topics.items()
+        if ty == COMPRESSED and t.endswith(COMPRESSED_SUFFIX)
+    }
+    return sorted(out)
+
+
 def resolve_depth_topic(topics: dict[str, str], requested: str) -> DepthTopic | None:
     """The depth topic to read for ``requested`` (None when neither it nor its compressedDepth twin exists).
 

@@ -15,11 +15,16 @@ returns a JSON-ready dict:
 * ``views``: the camera positions around the target centre (``--bbox``, else the bbox stored in
   the bag, else a centre estimated from the sampled depth): polar angle from the base frame's +z,
   azimuth (the arc they cover), distance, and how many views see the centre;
-* ``missing`` (blocking: the run would fail or see nothing) and ``warnings``; ``can_serve``.
+* ``picked`` (``--depth-topic``/``--info-topic`` -> topic read in place of an unrecorded
+  default, see :func:`acevis.record.bag_session.pick_topics`) and ``picked_note`` (one line);
+* ``missing`` (blocking: the run would fail or see nothing) and ``warnings``; ``can_serve``;
+  ``command``: the ``acevis run`` command line that replays the session with what this report
+  used (its topic, frame, tolerance and bbox flags), None when it cannot serve.
 """
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 from typing import Any
 
@@ -119,8 +124,8 @@ def inspect_bag(
     sample_frames: int = 8,
 ) -> dict[str, Any]:
     """The report described in the module docstring, for the bag at ``path`` (bbox in the base frame)."""
-    tp = topics or BagTopics()
-    s = load_session(path, tp, tf_tolerance_s=tf_tolerance_s)
+    s = load_session(path, topics or BagTopics(), tf_tolerance_s=tf_tolerance_s)
+    tp = s.topics  # with the picked topics, if any
     bag = s.contents
     findings = list(s.findings)
     rep: dict[str, Any] = {
@@ -227,10 +232,44 @@ def inspect_bag(
                         "views: a wrong bbox, or a bbox in another frame?",
                     )
                 )
+    rep["picked"], rep["picked_note"] = dict(s.picked), s.pick_note
     rep["missing"] = [f.message for f in findings if f.blocking]
     rep["warnings"] = [f.message for f in findings if not f.blocking]
     rep["can_serve"] = not rep["missing"]
+    rep["command"] = (
+        run_command(path, tp, bbox if bbox is not None else (None if md else False), tf_tolerance_s)
+        if rep["can_serve"]
+        else None
+    )
     return rep
+
+
+def run_command(
+    path: str | Path, topics: BagTopics, bbox: Bbox | None | bool, tf_tolerance_s: float = TF_TOLERANCE_S
+) -> str:
+    """``acevis run --source bag:PATH`` with the flags that read the session as ``topics`` say:
+    each topic or frame that differs from its :class:`BagTopics` default, ``--tf-tolerance``
+    when not the default, ``--bbox`` (bbox in the base frame; None: the bag stores one, False:
+    none known, a placeholder is printed)."""
+    default = BagTopics()
+    words = ["acevis", "run", "--source", "bag:" + str(path)]
+    for flag, name in (
+        ("--depth-topic", "depth_topic"),
+        ("--info-topic", "info_topic"),
+        ("--camera-frame", "camera_frame"),
+        ("--base-frame", "base_frame"),
+    ):
+        value = getattr(topics, name)
+        if value != getattr(default, name) or (name == "camera_frame" and topics.camera_frame_required):
+            words += [flag, value]
+    if float(tf_tolerance_s) != TF_TOLERANCE_S:
+        words += ["--tf-tolerance", f"{float(tf_tolerance_s):g}"]
+    cmd = " ".join(shlex.quote(w) for w in words)
+    if isinstance(bbox, Bbox):
+        cmd += " --bbox " + ",".join(f"{float(x):g}" for x in bbox.to_list())
+    elif bbox is False:
+        cmd += " --bbox x0,y0,z0,x1,y1,z1"
+    return cmd
 
 
 def _mb(n: int) -> str:
@@ -247,6 +286,8 @@ def format_report(rep: dict[str, Any]) -> str:
     for k, t in enumerate(rep["topics"]):
         n = "?" if t["count"] is None else str(t["count"])
         out.append(f"{'topics' if k == 0 else '':10}{t['name']:<{w}}  {t['type']:<32} {n:>6}")
+    if rep.get("picked_note"):
+        out.append(f"{'':10}{rep['picked_note']}")
     d = rep["depth"]
     if d is not None:
         enc = ", ".join(f"{n} x {e}" for e, n in d["encodings"].items())
@@ -318,10 +359,5 @@ def format_report(rep: dict[str, Any]) -> str:
             out.append(f"{'MISSING' if k == 0 else '':10}{m}")
         out.append("verdict   the session cannot serve a run until the above is fixed")
     else:
-        stored = (v or {}).get("centre_from") == "bag metadata"
-        out.append(
-            "verdict   the session can serve: acevis run --source bag:"
-            + rep["path"]
-            + ("" if stored else " --bbox x0,y0,z0,x1,y1,z1")
-        )
+        out.append(f"verdict   the session can serve: {rep['command']}")
     return "\n".join(out)

@@ -1,7 +1,8 @@
 """Load what a recorded session offers the engine: depth frames, camera info, TF, camera poses.
 
 :func:`load_session` reads a bag (:mod:`acevis.record.bag_reader`), picks the depth topic
-(:func:`acevis.record.bag_depth.resolve_depth_topic`), builds the TF tree from /tf and
+(:func:`acevis.record.bag_depth.resolve_depth_topic`; when the default topics were not recorded,
+the bag's only depth topic and its CameraInfo: :func:`pick_topics`), builds the TF tree from /tf and
 /tf_static, and poses every depth frame: ``T_base_cam`` (4, 4) at the frame's header stamp,
 looked up with the tolerance ``tf_tolerance_s`` (see :mod:`acevis.record.tf_buffer`: each moving
 transform is interpolated between samples at most 2 x tolerance apart, or held from a sample
@@ -14,6 +15,7 @@ Only files that cannot be read at all raise :class:`~acevis.record.bag_reader.Ba
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +30,7 @@ from acevis.record.bag_depth import (
     COMPRESSED,
     IMAGE,
     DepthTopic,
+    depth_candidates,
     depth_like_topics,
     depth_metres,
     encoding_of,
@@ -76,6 +79,10 @@ class BagSession:
     skipped: list[str] = field(default_factory=list)
     outcome: dict[str, Any] | None = None
     t0_ns: int = 0
+    picked: dict[str, str] = field(default_factory=dict)
+    """Topics read in place of unrecorded defaults (:func:`pick_topics`): CLI flag -> topic."""
+    pick_note: str | None = None
+    """One line saying which topics were picked and why (None: the defaults or the named ones were read)."""
     findings: list[Finding] = field(default_factory=list)
     _first_image: Any = None
 
@@ -107,6 +114,85 @@ class BagSession:
         )
 
 
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+
+
+@dataclass(frozen=True)
+class TopicPick:
+    """What :func:`pick_topics` chose: ``topics`` (the input with the picked names), ``picked``
+    (CLI flag -> topic, e.g. ``{"--depth-topic": "/camera/camera/depth/image_rect_raw"}``),
+    ``note`` (one line naming them) and ``problem`` (a blocking one-line finding listing the
+    candidates when the choice is ambiguous)."""
+
+    topics: BagTopics
+    picked: dict[str, str]
+    note: str | None = None
+    problem: Finding | None = None
+
+
+def _namespace(topic: str) -> str:
+    """``/camera/camera/depth/image_rect_raw`` -> ``/camera/camera/depth``."""
+    return topic.rstrip("/").rsplit("/", 1)[0]
+
+
+def pick_topics(topics: dict[str, str], tp: BagTopics, where: str | Path = "") -> TopicPick:
+    """The depth and camera-info topics to read when the configured ones were not recorded.
+
+    ``topics``: the bag's topic -> type. Only a topic left at its :class:`BagTopics` default (and
+    ``tp.pick_topics``) is replaced: depth by the bag's only depth topic
+    (:func:`~acevis.record.bag_depth.depth_candidates`), camera info by the only CameraInfo, or,
+    among several, the one in the depth topic's namespace (``/camera/camera/depth/camera_info``
+    for ``/camera/camera/depth/image_rect_raw``). Two or more candidates and no rule to choose
+    give ``problem``: one line listing them and the flag that chooses."""
+    default = BagTopics()
+    if not tp.pick_topics:
+        return TopicPick(tp, {})
+    picked: dict[str, str] = {}
+    how: list[str] = []
+    problem: Finding | None = None
+    depth = tp.depth_topic
+    if depth == default.depth_topic and resolve_depth_topic(topics, depth) is None:
+        cands = depth_candidates(topics)
+        if len(cands) > 1:
+            return TopicPick(
+                tp,
+                {},
+                problem=Finding(
+                    "depth_topic",
+                    f"{where}: no topic {depth}, and {len(cands)} depth topics to choose from: "
+                    f"{', '.join(cands)}; pass --depth-topic one of them",
+                ),
+            )
+        if cands:
+            depth = picked["--depth-topic"] = cands[0]
+            how.append(f"depth {depth} (the only depth topic)")
+    info = tp.info_topic
+    if info == default.info_topic and info not in topics:
+        infos = sorted(t for t, ty in topics.items() if ty == CAMERA_INFO)
+        near = [t for t in infos if _namespace(t) == _namespace(depth)]
+        if len(infos) == 1:
+            info, why = infos[0], "the only CameraInfo"
+        elif len(near) == 1:
+            info, why = near[0], f"the CameraInfo beside {depth}"
+        elif infos:
+            problem = Finding(
+                "info_topic",
+                f"{where}: no topic {tp.info_topic}, and {len(infos)} CameraInfo topics, "
+                f"{'none' if not near else 'several'} in {_namespace(depth)}/: {', '.join(infos)}; "
+                "pass --info-topic one of them",
+            )
+        if info != tp.info_topic:
+            picked["--info-topic"] = info
+            how.append(f"camera info {info} ({why})")
+    if not picked:
+        return TopicPick(tp, {}, problem=problem)
+    unrecorded = " and ".join(
+        t for t, f in ((default.depth_topic, "--depth-topic"), (default.info_topic, "--info-topic")) if f in picked
+    )
+    note = f"picked {' and '.join(how)}; the default {unrecorded} {'is' if len(picked) == 1 else 'are'} not recorded"
+    return TopicPick(dataclasses.replace(tp, depth_topic=depth, info_topic=info), picked, note, problem)
+
+
 def _stamp_ns(header: Any, fallback: int) -> int:
     ns = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
     return ns if ns > 0 else fallback
@@ -119,11 +205,22 @@ def load_session(
     tp = topics or BagTopics()
     path = Path(path)
     tol = int(round(float(tf_tolerance_s) * 1e9))
+
+    def wanted(t: BagTopics) -> set[str]:
+        twin = t.depth_topic.rstrip("/") + "/compressedDepth"
+        return {t.depth_topic, twin, t.info_topic, t.tf_topic, t.tf_static_topic, t.outcome_topic}
+
+    bag = read_bag(path, wanted(tp), allow_truncated=True)
+    pick = pick_topics(bag.topics, tp, path)
+    if pick.picked:  # the picked topics' messages were not kept by the first read
+        tp = pick.topics
+        bag = read_bag(path, wanted(tp), allow_truncated=True)
     twin = tp.depth_topic.rstrip("/") + "/compressedDepth"
-    wanted = {tp.depth_topic, twin, tp.info_topic, tp.tf_topic, tp.tf_static_topic, tp.outcome_topic}
-    bag = read_bag(path, wanted, allow_truncated=True)
     s = BagSession(path, bag, tp, tf=TFBuffer(tolerance_ns=tol, max_gap_ns=2 * tol))
+    s.picked, s.pick_note = pick.picked, pick.note
     add = s.findings.append
+    if pick.problem is not None:
+        add(pick.problem)
     present = ", ".join(f"{t} ({ty})" for t, ty in sorted(bag.topics.items())) or "none"
     s.depth = resolve_depth_topic(bag.topics, tp.depth_topic)
     if bag.truncated:
@@ -135,7 +232,7 @@ def load_session(
                 f"frames on {s.depth.topic if s.depth else tp.depth_topic} precede the damage",
             )
         )
-    if s.depth is None:
+    if s.depth is None and not (pick.problem and pick.problem.code == "depth_topic"):
         hint = depth_like_topics(bag.topics)
         add(
             Finding(
@@ -145,7 +242,7 @@ def load_session(
                 + (f" (depth-like: {', '.join(hint)}: pass --depth-topic)" if hint else ""),
             )
         )
-    if tp.info_topic not in bag.topics:
+    if tp.info_topic not in bag.topics and not (pick.problem and pick.problem.code == "info_topic"):
         add(
             Finding(
                 "info_topic",
@@ -162,7 +259,7 @@ def load_session(
             )
         )
     expected: dict[str, tuple[str, ...]] = {
-        tp.info_topic: ("sensor_msgs/msg/CameraInfo",),
+        tp.info_topic: (CAMERA_INFO,),
         tp.tf_topic: ("tf2_msgs/msg/TFMessage",),
         tp.tf_static_topic: ("tf2_msgs/msg/TFMessage",),
     }

@@ -123,12 +123,15 @@ class BagSource:
                     f"{f.message}. Pass allow_truncated=True to use them, or repair it (mcap recover)"
                 )
             raise BagError(f.message)
+        if s.pick_note:  # the one line saying which topics stand in for the unrecorded defaults
+            log.warning("%s: %s", self.path, s.pick_note)
         if s.depth is not None and s.depth.note:  # WARNING so that the CLI (no logging set up) shows it
             log.warning("%s: %s", self.path, s.depth.note)
         for f in s.warnings:
             log.warning("%s", f.message)
         assert s.depth is not None and s.intrinsics is not None
         self.session = s
+        self.topics = s.topics  # with the picked depth / info topics, if any
         self.metadata = s.contents.metadata
         self.bag_topics = s.contents.topics
         self.storage = s.contents.storage
