@@ -125,7 +125,7 @@ def test_page_connects_framed_and_the_step_slider_changes_the_scene(app):
         assert wait_until(lambda: app.shown is not None and app.shown[1] == 2, 60), f"step {app.state.step}"
         assert app.layers.drawn["cameras"]["count"] == 3
         assert app.layers.drawn["candidates"]["count"] == 0
-        assert app.server.scene.get_handle_by_name("/executed/gripper") is not None
+        assert app.scene.get_handle_by_name("/executed/gripper") is not None
         shown(page, re.compile(r"step 2 of 0–2 · best quality .* max_views")).wait_for()
         assert slider_value(page) == 2  # the slider and the status line agree
         time.sleep(1.0)  # let WebGL draw the new frame
@@ -171,7 +171,7 @@ def test_imagine_answers_and_the_result_is_cleared_on_the_next_step(app):
         slider.focus()
         slider.press("ArrowLeft")  # to step 0, in the page
         shown(page, re.compile(r"the result for test episode · step 1 was cleared")).wait_for()
-        assert app.server.scene.get_handle_by_name("/query/best_grasp") is None
+        assert app.scene.get_handle_by_name("/query/best_grasp") is None
 
 
 def test_the_browser_camera_query_draws_nothing_at_the_eye(app):
@@ -200,7 +200,7 @@ def test_the_browser_camera_query_draws_nothing_at_the_eye(app):
 
 def test_score_all_shows_a_readable_table_and_recolours_the_frustums(app):
     app.set_step(0)
-    before = tuple(app.server.scene.get_handle_by_name("/candidates/view_03").color)
+    before = tuple(app.scene.get_handle_by_name("/candidates/view_03").color)
     with chromium_page(app.url, width=1400, height=900) as page:
         assert app.wait_for_client(30)
         open_tab(page, "Imagine")
@@ -216,9 +216,10 @@ def test_score_all_shows_a_readable_table_and_recolours_the_frustums(app):
         assert rows.count() == 16
         text = page_text(page)
         assert "test episode · step 0" in text and "breyer-ig" in text
-    assert app.layers.drawn["candidates"]["coloured_by"] == "ace-nbv"
-    res = app.imagine.last_rescore
-    after = tuple(app.server.scene.get_handle_by_name("/candidates/view_03").color)
+        tab = app.session  # this browser's session (the app's own once the page is gone)
+    assert tab.layers.drawn["candidates"]["coloured_by"] == "ace-nbv"
+    res = tab.imagine.last_rescore
+    after = tuple(tab.scene.get_handle_by_name("/candidates/view_03").color)
     if res.rows[3].reachable and 3 != res.chosen:
         assert after != before or np.isclose(res.rows[3].scores["ace-nbv"], res.rows[3].recorded)
 
@@ -233,7 +234,7 @@ def test_the_plot_tab_has_one_axis_charts_and_marks_the_step(app):
             shown(page, title, exact=True).wait_for()
         assert page.locator(".uplot").count() >= 4
         shown(page, re.compile(r"step 1: best quality \d\.\d{3}, \d+ grasps")).wait_for()
-    marker = app.plot.data[-1]
+        marker = app.plot.data[-1]
     assert np.isfinite(marker[1]) and np.isnan(marker[0]) and np.isnan(marker[2])  # the shown step only
 
 

@@ -202,16 +202,16 @@ def app(episode, model_scorer):
 def test_the_step_changes_what_the_scene_shows(app, episode):
     app.set_step(0)
     d0 = {k: dict(v) for k, v in app.layers.drawn.items()}
-    mesh0 = app.server.scene.get_handle_by_name("/tsdf_mesh/surface").vertices.copy()
+    mesh0 = app.scene.get_handle_by_name("/tsdf_mesh/surface").vertices.copy()
     app.set_step(2)
     d2 = app.layers.drawn
     assert d0["cameras"]["count"] == 1 and d2["cameras"]["count"] == 3
     np.testing.assert_allclose(d2["cameras"]["current_position"], episode.steps[2].observation.T_world_cam[:3, 3])
-    mesh2 = app.server.scene.get_handle_by_name("/tsdf_mesh/surface").vertices
+    mesh2 = app.scene.get_handle_by_name("/tsdf_mesh/surface").vertices
     assert mesh2.shape != mesh0.shape or not np.allclose(mesh2, mesh0)
     assert d0["candidates"]["count"] == 16 and d2["candidates"]["count"] == 0  # the last step plans nothing
     assert d2["executed"]["outcome"] == episode.end.outcome.value
-    assert app.server.scene.get_handle_by_name("/candidates/view_00") is None
+    assert app.scene.get_handle_by_name("/candidates/view_00") is None
     assert app.playback.step.value == 2
     app.set_step(99)
     assert app.state.step == 2  # clamped
@@ -225,7 +225,7 @@ def test_selecting_a_candidate_shows_its_maps_and_outlines_it(app, episode):
     assert app.views.shown["candidate"] == k and app.views.shown["quality_map"]
     assert app.views.shown["score"] == pytest.approx(rec.candidates[k].score)
     assert app.views.candidate.value.startswith(f"{k} · ")
-    assert app.server.scene.get_handle_by_name(f"/candidates/view_{k:02d}").variant == "filled"
+    assert app.scene.get_handle_by_name(f"/candidates/view_{k:02d}").variant == "filled"
     app.views.candidate.value = "(none)"  # as if picked in the dropdown
     assert app.state.selected is None and app.views.shown["candidate"] == rec.chosen
 
@@ -233,9 +233,9 @@ def test_selecting_a_candidate_shows_its_maps_and_outlines_it(app, episode):
 def test_layers_toggle_their_root_node(app):
     box = app.layer_panel.boxes["tsdf_mesh"]
     box.value = False
-    assert app.server.scene.get_handle_by_name("/tsdf_mesh").visible is False
+    assert app.scene.get_handle_by_name("/tsdf_mesh").visible is False
     box.value = True
-    assert app.server.scene.get_handle_by_name("/tsdf_mesh").visible is True
+    assert app.scene.get_handle_by_name("/tsdf_mesh").visible is True
 
 
 def test_imagine_scores_the_query_view(app, episode):
@@ -250,7 +250,7 @@ def test_imagine_scores_the_query_view(app, episode):
     assert v.score == pytest.approx(float(np.nanmax(v.quality_map)), abs=1e-6)
     assert v.best_grasp is not None and v.best_grasp.quality == pytest.approx(v.score)
     assert "score" in app.imagine.result.content and "test episode · step 1" in app.imagine.result.content
-    assert wait_until(lambda: app.server.scene.get_handle_by_name("/query/best_grasp") is not None, 10)
+    assert wait_until(lambda: app.scene.get_handle_by_name("/query/best_grasp") is not None, 10)
 
 
 def test_a_result_is_cleared_when_the_step_changes_naming_where_it_came_from(app, episode):
@@ -262,7 +262,7 @@ def test_a_result_is_cleared_when_the_step_changes_naming_where_it_came_from(app
     text = app.imagine.result.content
     assert "cleared" in text and "test episode · step 1" in text and "test episode · step 0" in text
     assert np.all(app.imagine.quality_img.image == app.imagine.quality_img.image[0, 0])  # the placeholder
-    assert app.server.scene.get_handle_by_name("/query/best_grasp") is None
+    assert app.scene.get_handle_by_name("/query/best_grasp") is None
     assert app.imagine.shown_key is None
 
 
@@ -310,7 +310,7 @@ def test_score_all_candidates_compares_scorers_and_recolours_the_frustums(app, e
     colours = cm.score_colors(np.array([r.scores["ace-nbv"] for r in res.rows]),
                               np.array([r.reachable for r in res.rows]))
     k = next(i for i in range(len(res.rows)) if i != rec.chosen)
-    assert tuple(app.server.scene.get_handle_by_name(f"/candidates/view_{k:02d}").color) == tuple(colours[k])
+    assert tuple(app.scene.get_handle_by_name(f"/candidates/view_{k:02d}").color) == tuple(colours[k])
     assert "ace-nbv" in app.views.colorbar_text.content
     app.set_step(2)  # another step: the scores and colours are cleared, not left looking current
     assert app.imagine.last_rescore is None and app.imagine.table.content == ""

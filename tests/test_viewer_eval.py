@@ -132,7 +132,7 @@ def test_the_evaluation_tab_opens_rows_and_compares_two_policies(eval_dir):
         assert app.compare.active and app.compare.episode.start.policy == other.policy, panel.last_action
         app.set_step(1)  # linked sliders: the right-hand episode follows (clamped to its length)
         assert app.compare.step == min(1, app.compare.episode.n_steps - 1)
-        assert app.server.scene.get_handle_by_name("/compare/tsdf_mesh/surface") is not None
+        assert app.scene.get_handle_by_name("/compare/tsdf_mesh/surface") is not None
     finally:
         app.close()
 

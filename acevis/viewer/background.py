@@ -1,7 +1,8 @@
-"""The app's background threads: playback (the next step at the chosen rate), the encoder (the
-shown step's TSDF encoded shortly after it is shown, so "imagine" pays only the decoders) and a
-one-off warm-up (each scorer once on the first step: torch's start-up costs). Daemons; errors
-are swallowed here and shown when the user clicks."""
+"""The app's background threads: the encoder (the step a session has just shown has its TSDF
+encoded shortly after, so "imagine" pays only the decoders) and a one-off warm-up (each scorer
+once on the first step: torch's start-up costs). Playback runs in each session
+(:meth:`acevis.viewer.session.Session.set_playing`). Daemons; errors are swallowed here and shown
+when the user clicks."""
 
 from __future__ import annotations
 
@@ -11,37 +12,24 @@ from typing import Any
 
 class Background:
     """The threads of ``app`` (a :class:`~acevis.viewer.app.ViewerApp`); ``warm``: encode and warm
-    up (off: only playback runs)."""
+    up (off: nothing runs in the background)."""
 
     def __init__(self, app: Any, warm: bool) -> None:
         self.app = app
         self.warm = warm
         self.stop = threading.Event()
         self._shown = threading.Event()
-        self._threads = [threading.Thread(target=self._play, name="acevis-viewer-play", daemon=True),
-                         threading.Thread(target=self._prepare, name="acevis-viewer-prepare", daemon=True)]
+        self._latest: Any = None
+        self._threads = [threading.Thread(target=self._prepare, name="acevis-viewer-prepare", daemon=True)]
         if warm:
             self._threads.append(threading.Thread(target=self.warm_up, name="acevis-viewer-warm-up", daemon=True))
         for t in self._threads:
             t.start()
 
-    def step_shown(self) -> None:
-        """Another step is on screen: encode it soon."""
+    def step_shown(self, session: Any = None) -> None:
+        """``session`` (default: the app's current one) shows another step: encode it soon."""
+        self._latest = session
         self._shown.set()
-
-    def _play(self) -> None:
-        app = self.app
-        while not self.stop.is_set():
-            fps = float(app.playback.fps.value) if app.state.playing else 4.0
-            self.stop.wait(1.0 / max(fps, 0.1))
-            ep = app.episode
-            if not app.state.playing or ep is None:
-                continue
-            if app.state.step >= ep.n_steps - 1:
-                if not ep.live:
-                    app.set_playing(False)
-                continue
-            app.set_step(app.state.step + 1)
 
     def _prepare(self) -> None:
         while not self.stop.is_set():
@@ -53,18 +41,20 @@ class Background:
             self.stop.wait(0.3)  # let a scrub settle first
             if self._shown.is_set():
                 continue
+            session = self._latest or self.app.session
             try:
-                self.app.imagine.prepare()
+                if not getattr(session, "closed", False):
+                    session.imagine.prepare()
             except Exception:  # reported when the user clicks
                 pass
 
     def warm_up(self) -> None:
-        """Score the shown step's camera view once with every scorer (fills the feature cache and
-        torch's kernels)."""
-        ctx = self.app._step_context()
+        """Score the home session's step's camera view once with every scorer (fills the feature
+        cache and torch's kernels)."""
+        ctx = self.app.home._step_context()
         if ctx is None:
             return
-        for s in self.app.imagine.scorers:
+        for s in self.app.scorers:
             if self.stop.is_set():
                 return
             try:

@@ -11,14 +11,16 @@ from acevis.viewer.evaluation import EvalFolder, EvalRow
 
 
 class EvalLinks:
-    """The Evaluation tab of ``app`` on ``folder`` (see module docstring); ``factories``:
-    ``source_factory`` / ``policy_factory`` for re-runs (default: from config.json)."""
+    """The Evaluation tab of ``app`` (a :class:`~acevis.viewer.session.Session`: a click opens the
+    episode in that browser only) on ``folder`` (see module docstring); ``factories``:
+    ``source_factory`` / ``policy_factory`` for re-runs (default: from config.json). Recordings are
+    loaded once for every session (the app's ``opened_recordings``)."""
 
     def __init__(self, app: Any, gui: Any, folder: EvalFolder, factories: dict[str, Any]) -> None:
         self.app = app
         self.folder = folder
         self.factories = factories
-        self._opened: dict[Path, Any] = {}
+        self._opened: dict[Path, Any] = getattr(getattr(app, "app", None), "opened_recordings", {})
         self.last_rerun: Any = None
         self.panel = EvalPanel(gui, folder, self.open_row, self.rerun, self.compare)
 
