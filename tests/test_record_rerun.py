@@ -78,7 +78,7 @@ def test_rrd_holds_the_layout(episode, rrd):
     # metrics equal what the records say
     assert c.scalars("/metrics/best_quality") == {r.step: r.best_quality for r in steps}
     assert c.scalars("/metrics/scores") == {r.step: [cv.score for cv in r.candidates] for r in steps[:2]}
-    assert not any(p.startswith("/imagined") for p in c.entity_paths)  # candidate_images is off by default
+    assert {"/world/candidates/0/imagined_depth", "/world/candidates/15/quality_map"} <= c.entity_paths
     assert c.properties("episode")["policy"] == "ace-nbv"
     assert c.properties("outcome")["outcome"] == end.outcome.value
 
@@ -97,13 +97,67 @@ def test_depth_images_sizes_and_values(episode, rrd):
 @pytest.mark.parametrize("fmt", ["u16", "f32"])
 def test_raw_depth_formats(episode, tmp_path, fmt):
     _, steps, _ = episode
-    c = read_rrd(_write(tmp_path / f"{fmt}.rrd", episode, depth_format=fmt, candidate_images=True).path)
+    c = read_rrd(_write(tmp_path / f"{fmt}.rrd", episode, depth_format=fmt, candidate_images=False).path)
     got = c.depth_images()
     tol = 0.0005 + 1e-6 if fmt == "u16" else 0.0
     for k, d in got.items():
         assert np.abs(d - steps[k].observation.depth).max() <= tol
-    assert {"/imagined/0/depth", "/imagined/15/quality"} <= c.entity_paths
-    assert c.depth_image_sizes("/imagined/3/depth") == {0: (40, 30), 1: (40, 30)}
+    assert c.verified_steps == [0, 1, 2]
+    # without candidate images only the chosen view's maps are logged
+    assert not any(p.endswith(("/imagined_depth", "/quality_map")) for p in c.entity_paths if "candidates" in p)
+
+
+def test_every_candidates_maps_at_every_step_read_back_exactly(episode, rrd):
+    """Each candidate's imagined depth (float32 metres) and quality map (the exact values beside
+    the RGBA image the web app's colours give) under its candidate entity, at every step, equal to
+    what the engine computed; the stopping step (no candidates) clears them; the blueprint that
+    the file opens with has one candidate tab per candidate."""
+    import rerun.chunk as rc
+
+    from acevis.record import layout as L
+    from acevis.record.palette import quality_map_rgba
+
+    _, steps, _ = episode
+    c = read_rrd(rrd)
+    assert c.candidates() == list(range(16)) and c.verified_steps == [0, 1, 2]
+    n = 0
+    for r in steps:
+        for i, cv in enumerate(r.candidates):
+            depth = c.depth_images(L.rr_candidate_depth(i))[r.step]
+            assert depth.shape == (30, 40) and np.array_equal(depth, cv.imagined_depth)
+            q = c.quality_maps(L.rr_candidate_quality(i))[r.step]
+            assert q.shape == (30, 40) and np.array_equal(q, cv.quality_map, equal_nan=True)
+            img = c.images(L.rr_candidate_quality(i))[r.step]
+            assert img.shape == (30, 40, 4) and np.array_equal(img, quality_map_rgba(cv.quality_map))
+            assert c.entities[L.rr_candidate_quality(i)].latest("max_quality") is not None
+            n += 1
+    assert n == 32 and np.isnan(steps[0].candidates[0].quality_map).any()  # NaN (no grasp) survives
+    assert all(2 not in c.depth_images(L.rr_candidate_depth(i)) for i in range(16))
+    assert [s for s, _ in c.entities[L.rr_candidate(5)].rows["Clear:is_recursive"]] == [2]
+    bps = rc.RrdReader(rrd).blueprints()
+    assert len(bps) == 2  # at the start (no candidates known), then with the 16 tabs at step 0
+
+
+def test_a_changed_candidate_map_fails_its_steps_digest(rrd):
+    """The step digest covers every candidate's maps: a reader that sees one quality value of one
+    candidate differ names that step as damaged and serves none of it."""
+    import warnings
+
+    from acevis.record import layout as L
+    from acevis.record.encoding import rrd as E
+    from acevis.record.rrd_reader import _digest_value, check_step_digests
+
+    c = read_rrd(rrd)
+    assert _digest_value(c, E.DIGEST_PARTS["candidate_depth"][0], "DepthImage:buffer", np.uint8, 0).size == 16 * 1200 * 4
+    ent = c.entities[L.rr_candidate_quality(7)]
+    ent.rows["values"] = [(s, [v + 1e-3 for v in vals] if s == 1 else vals) for s, vals in ent.rows["values"]]
+    c.verified_steps, c.damaged_steps = [], {}
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        check_step_digests(c)
+    assert c.verified_steps == [0, 2] and list(c.damaged_steps) == [1]
+    assert "candidate maps" in c.damaged_steps[1] and any("damaged steps left out" in str(x.message) for x in w)
+    assert 1 not in c.depth_images(L.rr_candidate_depth(3))
 
 
 def test_rerun_rrd_verify_accepts_the_file(rrd):
@@ -154,8 +208,9 @@ def test_second_episode_needs_a_template(episode, tmp_path):
 
 @pytest.mark.slow
 def test_default_blueprint_in_a_headless_viewer(rrd):
-    """The Rerun viewer (headless, lavapipe) opens the file with our blueprint: every view there,
-    none reporting a visualisation problem, and the real-depth view actually shows an image."""
+    """The Rerun viewer (headless, lavapipe) opens the file with our blueprint: every view there
+    (one tab per candidate in the candidate panel), none reporting a visualisation problem, and the
+    real-depth view and the first candidate's quality map actually show an image."""
     import io
     import socket
     import time
@@ -178,12 +233,15 @@ def test_default_blueprint_in_a_headless_viewer(rrd):
         time.sleep(2)
         state = viewer.get_state()
         views = {v.name: v for v in state.views}
+        panels = {f"candidate {i}: {m}" for i in range(16) for m in ("imagined depth", "quality map")}
         assert set(views) == {"scene", "real depth", "imagined depth (chosen view)", "quality map (chosen view)",
-                              "best grasp quality", "view scores (max, chosen, every candidate)", "stage timings (s)"}
+                              "best grasp quality", "view scores (max, chosen, every candidate)",
+                              "stage timings (s)", *panels}
         assert all(not v.reports for v in state.views), {v.name: v.reports for v in state.views if v.reports}
-        png = viewer.take_screenshot(views["real depth"].view_id, max_size=400)
-        img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.float64)
-        assert img.std() > 10  # a depth image, not an empty panel
+        for name in ("real depth", "candidate 0: quality map"):  # the first candidate tab is open
+            png = viewer.take_screenshot(views[name].view_id, max_size=400)
+            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), np.float64)
+            assert img.std() > 10, name  # an image, not an empty panel
     finally:
         viewer.quit()
 

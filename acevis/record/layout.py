@@ -36,7 +36,9 @@ Rerun (``episode.rrd``), timelines ``step`` (sequence) and ``sim_time`` (duratio
     /world/camera                Transform3D + Pinhole of the observation
     /world/camera/depth          depth image (PNG uint16 mm by default)
     /world/candidates/<i>        Transform3D + Pinhole coloured by score; AnyValues score, reachable
-    /imagined/<i>/depth, /imagined/<i>/quality   every candidate's imagined images (candidate_images=True)
+    /world/candidates/<i>/imagined_depth   DepthImage float32 metres (h, w), exact, every step
+    /world/candidates/<i>/quality_map      Image RGBA (h, w, 4) as the web app colours it (NaN:
+                                 transparent) + AnyValues max_quality, values (h*w float32, exact)
     /world/chosen                the chosen candidate (highlighted frustum)
     /world/chosen/imagined_depth, /world/chosen/quality_map
     /world/grasps                LineStrips3D grippers coloured by quality; AnyValues quality, width
@@ -98,12 +100,11 @@ RR_CAMERA = "/world/camera"
 RR_CAMERA_DEPTH = "/world/camera/depth"
 RR_CANDIDATES = "/world/candidates"
 RR_CHOSEN = "/world/chosen"
-RR_CHOSEN_DEPTH = "/world/chosen/imagined_depth"
-RR_CHOSEN_QUALITY = "/world/chosen/quality_map"
+RR_CHOSEN_DEPTH = "/world/chosen/imagined_depth"  # RR_CHOSEN / RR_IMAGINED_DEPTH
+RR_CHOSEN_QUALITY = "/world/chosen/quality_map"  # RR_CHOSEN / RR_QUALITY_MAP
 RR_GRASPS = "/world/grasps"
 RR_BEST_GRASP = "/world/grasps/best"
 RR_EXECUTED = "/world/executed_grasp"
-RR_IMAGINED = "/imagined"
 RR_METRICS = "/metrics"
 RR_BEST_QUALITY = "/metrics/best_quality"
 RR_MAX_SCORE = "/metrics/max_score"
@@ -114,10 +115,11 @@ RR_TIMINGS = "/metrics/timings"
 RR_EPISODE = "/episode"
 RR_LOG = "/episode/log"
 RR_PROPERTIES = "/__properties"
-RR_STEP_DIGEST = "/episode/step_digest"
-"""Per step: SHA-256 of what the step logged (its depth payload, TSDF mesh, best quality), which
-:func:`acevis.record.rrd_reader.read_rrd` checks (Rerun's format has no checksums)."""
 """Where Rerun keeps recording properties (``send_property(name, ...)`` -> ``/__properties/<name>``)."""
+RR_STEP_DIGEST = "/episode/step_digest"
+"""Per step: SHA-256 of what the step logged (its depth payload, TSDF mesh, best quality, every
+candidate's imagined depth and quality values), which
+:func:`acevis.record.rrd_reader.read_rrd` checks (Rerun's format has no checksums)."""
 
 
 def rr_name(name: str) -> str:
@@ -130,14 +132,24 @@ def rr_scene_object(name: str) -> str:
     return f"{RR_SCENE}/{rr_name(name)}"
 
 
-def rr_candidate(i: int) -> str:
-    """Entity of candidate view ``i`` (Transform3D + Pinhole)."""
+def rr_candidate(i: int | str) -> str:
+    """Entity of candidate view ``i`` (Transform3D + Pinhole); ``"{i}"`` gives the pattern readers match."""
     return f"{RR_CANDIDATES}/{i}"
 
 
-def rr_imagined(i: int) -> str:
-    """Entity of candidate ``i``'s imagined images (``<path>/depth``, ``<path>/quality``)."""
-    return f"{RR_IMAGINED}/{i}"
+RR_IMAGINED_DEPTH = "imagined_depth"
+RR_QUALITY_MAP = "quality_map"
+"""Child entities of a view (candidate or chosen) holding its imagined depth and quality map."""
+
+
+def rr_candidate_depth(i: int | str) -> str:
+    """Entity of candidate ``i``'s imagined depth (a DepthImage under its Pinhole)."""
+    return f"{rr_candidate(i)}/{RR_IMAGINED_DEPTH}"
+
+
+def rr_candidate_quality(i: int | str) -> str:
+    """Entity of candidate ``i``'s quality map (an RGBA Image under its Pinhole, exact values beside)."""
+    return f"{rr_candidate(i)}/{RR_QUALITY_MAP}"
 
 
 def rr_timing(stage: str) -> str:

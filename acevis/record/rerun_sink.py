@@ -28,9 +28,12 @@ class RerunSink:
     depth_format: "png" (uint16 mm in a 16-bit PNG as ``EncodedDepthImage``, default, ~1 mm
     resolution), "u16" (raw uint16 mm ``DepthImage``) or "f32" (raw float32 metres: exact, large).
     tsdf_mesh: log the TSDF zero level set as a mesh every step; tsdf_points: also the near-surface
-    voxel centres. candidate_images: also log every candidate's imagined depth and quality map under
-    ``/imagined/<i>`` (off by default: 32 more images per step; the chosen one is always logged under
-    ``/world/chosen``, and the .mcap holds every candidate's maps exactly).
+    voxel centres. candidate_images: log every candidate's imagined depth and quality map at every
+    step under its candidate entity (``/world/candidates/<i>/imagined_depth``, ``.../quality_map``:
+    drawn in its frustum, and in the blueprint's candidate panel, one tab per candidate; on by
+    default, False leaves them to the .mcap and logs only the chosen view's under ``/world/chosen``).
+    The default blueprint is written at the start and again, with one candidate tab more per new
+    index, at the first step with more candidates than it shows.
     """
 
     def __init__(
@@ -40,7 +43,7 @@ class RerunSink:
         depth_format: str = "png",
         tsdf_mesh: bool = True,
         tsdf_points: bool = False,
-        candidate_images: bool = False,
+        candidate_images: bool = True,
         blueprint: bool = True,
         application_id: str = "acevis",
     ) -> None:
@@ -58,6 +61,7 @@ class RerunSink:
         self.rec: Any = None
         self._finalizer: Any = None
         self._n_candidates = 0
+        self._blueprint_candidates = 0
         self._last_step = 0
 
     # --- lifecycle -------------------------------------------------------------------------------
@@ -79,6 +83,7 @@ class RerunSink:
         self.rec = rec
         self._finalizer = weakref.finalize(self, _close_quietly, rec)
         self._n_candidates = 0
+        self._blueprint_candidates = 0
         self._last_step = 0
 
     def _close_stream(self) -> None:
@@ -121,6 +126,10 @@ class RerunSink:
         self._log(E.step_entries(r, self.depth_format, self.tsdf_mesh, self.tsdf_points, self.candidate_images,
                                  self._n_candidates))
         self._n_candidates = len(r.candidates)
+        if self.blueprint and self.candidate_images and len(r.candidates) > self._blueprint_candidates:
+            self._blueprint_candidates = len(r.candidates)  # the viewer opens with the last default sent
+            self.rec.send_blueprint(default_blueprint(self._blueprint_candidates), make_active=False,
+                                    make_default=True)
         self.rec.flush()
 
     def end(self, msg: EpisodeEnd) -> None:

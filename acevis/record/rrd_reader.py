@@ -1,5 +1,6 @@
 """A small reader of acevis ``.rrd`` files (Rerun 0.41 ``rerun.chunk.RrdReader``), enough to check
-what a recording holds: entity paths, components, steps, depth images and scalar series.
+what a recording holds: entity paths, components, steps, depth images, images (the candidates'
+quality maps, with their exact values) and scalar series.
 
 The ``.rrd`` is for viewing; the exact data lives in the ``.mcap`` (:func:`acevis.record.open`).
 """
@@ -98,6 +99,36 @@ class RrdContents:
             a = np.frombuffer(bytes(buf), dt).reshape(int(f["height"]), int(f["width"]))
             out[step] = (a.astype(np.float64) / meters.get(step, 1.0)).astype(np.float32)
         return out
+
+    def images(self, entity: str) -> dict[int, NDArray[Any]]:
+        """``{step: image (H, W, C) or (H, W)}`` of the raw ``Image`` rows at ``entity`` (e.g. a
+        candidate's RGBA quality map, :func:`acevis.record.layout.rr_candidate_quality`)."""
+        e = self.entities[entity]
+        fmts = dict(e.rows.get("Image:format", []))
+        out: dict[int, NDArray[Any]] = {}
+        for step, buf in e.rows.get("Image:buffer", []):
+            assert step is not None, "a buffer row without a step"
+            f = fmts[step]
+            a = np.frombuffer(bytes(buf), _channel_dtype(int(f["channel_datatype"])))
+            a = a.reshape(int(f["height"]), int(f["width"]), -1)
+            out[step] = a[..., 0] if a.shape[-1] == 1 else a
+        return out
+
+    def quality_maps(self, entity: str) -> dict[int, NDArray[np.float32]]:
+        """``{step: quality (H, W) float32}``, exact (NaN: no grasp projects there), from the
+        ``values`` logged beside a quality-map image (shaped by the image's format)."""
+        e = self.entities[entity]
+        fmts = dict(e.rows.get("Image:format", []))
+        out: dict[int, NDArray[np.float32]] = {}
+        for step, v in e.rows.get("values", []):
+            assert step is not None, "a values row without a step"
+            f = fmts[step]
+            out[step] = np.asarray(v, np.float32).reshape(int(f["height"]), int(f["width"]))
+        return out
+
+    def candidates(self) -> list[int]:
+        """Indices of the candidate entities (:func:`acevis.record.layout.rr_candidate`) in the file."""
+        return [i for i, _ in indexed_entities(self, L.rr_candidate("{i}"))]
 
     def scalars(self, entity: str) -> dict[int, float | list[float]]:
         """``{step: value}`` of a ``Scalars`` series (a list per step where several series share the entity)."""
@@ -231,6 +262,26 @@ def _step_value(ent: EntityData | None, component: str, step: int) -> Any:
     return rows[-1] if rows else None
 
 
+def indexed_entities(c: RrdContents, template: str) -> list[tuple[int, EntityData]]:
+    """``(i, entity)`` of every entity matching ``template`` with ``{i}`` for an index
+    (e.g. ``/world/candidates/{i}/imagined_depth``), by index."""
+    head, tail = template.split("{i}")
+    out = []
+    for p, e in c.entities.items():
+        mid = p[len(head):len(p) - len(tail)] if p.startswith(head) and p.endswith(tail) else ""
+        if mid.isdigit():
+            out.append((int(mid), e))
+    return sorted(out, key=lambda t: t[0])
+
+
+def _digest_value(c: RrdContents, entity: str, component: str, dtype: Any, step: int) -> Any:
+    """What the digest part at ``entity`` (``{i}``: concatenated over the indices) holds at ``step``."""
+    if "{i}" not in entity:
+        return _step_value(c.entities.get(entity), component, step)
+    vals = [v for _, e in indexed_entities(c, entity) if (v := _step_value(e, component, step)) is not None]
+    return np.concatenate([np.asarray(v, dtype).ravel() for v in vals]) if vals else None
+
+
 def check_step_digests(c: RrdContents) -> None:
     """Recompute every step's digest from what was read (:func:`acevis.record.encoding.rrd.digest_of`);
     a step that does not match is named in ``c.damaged_steps`` (one warning for the file) and its
@@ -250,8 +301,8 @@ def check_step_digests(c: RrdContents) -> None:
             if name not in DIGEST_PARTS:
                 missing.append(name or "?")
                 continue
-            entity, component, _ = DIGEST_PARTS[name]
-            v = _step_value(c.entities.get(entity), component, step)
+            entity, component, dtype = DIGEST_PARTS[name]
+            v = _digest_value(c, entity, component, dtype, step)
             if v is None:
                 missing.append(name)
             else:
@@ -263,7 +314,7 @@ def check_step_digests(c: RrdContents) -> None:
         if missing:
             c.damaged_steps[step] = f"no {', '.join(missing)} read back"
         elif got != str(want):
-            c.damaged_steps[step] = "its depth, TSDF mesh or best quality differ from what was written"
+            c.damaged_steps[step] = "its depth, TSDF mesh, best quality or candidate maps differ from what was written"
         else:
             c.verified_steps.append(step)
     if c.damaged_steps:

@@ -39,34 +39,60 @@ from acevis.record.palette import (
 Entry = tuple[str, list[Any], bool]
 """``(entity path, archetypes, static)``."""
 
+CANDIDATE = "{i}"
+"""Placeholder for the candidate index in a :data:`DIGEST_PARTS` entity."""
+
 DEPTH_FORMATS = ("png", "u16", "f32")
 """How the observed depth is logged: 16-bit PNG of millimetres (``EncodedDepthImage``), raw uint16
 millimetres or raw float32 metres (``DepthImage``)."""
 
 
-def default_blueprint() -> Any:
-    """3D scene | (real depth, imagined depth, quality map of the chosen view) over time series of
-    the best grasp quality, the view scores and the stage timings."""
+def default_blueprint(n_candidates: int = 0) -> Any:
+    """3D scene | (real depth, imagined depth, quality map of the chosen view), the candidate panel
+    (one tab per candidate ``0..n_candidates-1``: its imagined depth and quality map, so the steps
+    can be stepped through candidate by candidate), over time series of the best grasp quality, the
+    view scores and the stage timings.
+
+    In 3D each candidate's quality map is drawn in its frustum (an image under its Pinhole); the
+    candidates' imagined depths are left out there (33 back-projected clouds would hide the TSDF
+    surface; the chosen view's is drawn) and shown in the candidate panel."""
     import rerun.blueprint as rrb
 
+    right: list[Any] = [
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=L.RR_CAMERA, contents=L.RR_CAMERA_DEPTH, name="real depth"),
+            rrb.Spatial2DView(origin=L.RR_CHOSEN, contents=L.RR_CHOSEN_DEPTH, name="imagined depth (chosen view)"),
+            rrb.Spatial2DView(origin=L.RR_CHOSEN, contents=L.RR_CHOSEN_QUALITY, name="quality map (chosen view)"),
+        )
+    ]
+    if n_candidates:
+        right.append(rrb.Tabs(*(candidate_panel(i) for i in range(n_candidates)), name="candidates"))
+    right += [
+        rrb.TimeSeriesView(origin=L.RR_METRICS, name="best grasp quality", contents=[L.RR_BEST_QUALITY]),
+        rrb.TimeSeriesView(origin=L.RR_METRICS, name="view scores (max, chosen, every candidate)",
+                           contents=[L.RR_MAX_SCORE, L.RR_CHOSEN_SCORE, L.RR_SCORES]),
+        rrb.TimeSeriesView(origin=L.RR_TIMINGS, name="stage timings (s)"),
+    ]
+    scene = [f"+ {L.RR_WORLD}/**", f"- {L.RR_CHOSEN_QUALITY}", *(f"- {L.rr_candidate_depth(i)}" for i in range(n_candidates))]
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin=L.RR_WORLD, name="scene", contents=[f"+ {L.RR_WORLD}/**", f"- {L.RR_CHOSEN_QUALITY}"]),
-            rrb.Vertical(
-                rrb.Horizontal(
-                    rrb.Spatial2DView(origin=L.RR_CAMERA, contents=L.RR_CAMERA_DEPTH, name="real depth"),
-                    rrb.Spatial2DView(origin=L.RR_CHOSEN, contents=L.RR_CHOSEN_DEPTH, name="imagined depth (chosen view)"),
-                    rrb.Spatial2DView(origin=L.RR_CHOSEN, contents=L.RR_CHOSEN_QUALITY, name="quality map (chosen view)"),
-                ),
-                rrb.TimeSeriesView(origin=L.RR_METRICS, name="best grasp quality", contents=[L.RR_BEST_QUALITY]),
-                rrb.TimeSeriesView(origin=L.RR_METRICS, name="view scores (max, chosen, every candidate)",
-                                   contents=[L.RR_MAX_SCORE, L.RR_CHOSEN_SCORE, L.RR_SCORES]),
-                rrb.TimeSeriesView(origin=L.RR_TIMINGS, name="stage timings (s)"),
-                row_shares=[2, 1, 1, 1],
-            ),
+            rrb.Spatial3DView(origin=L.RR_WORLD, name="scene", contents=scene),
+            rrb.Vertical(*right, row_shares=[2, 2, 1, 1, 1] if n_candidates else [2, 1, 1, 1]),
             column_shares=[3, 2],
         ),
         collapse_panels=False,
+    )
+
+
+def candidate_panel(i: int) -> Any:
+    """The tab of candidate ``i`` in the candidate panel: its imagined depth | its quality map."""
+    import rerun.blueprint as rrb
+
+    c = L.rr_candidate(i)
+    return rrb.Horizontal(
+        rrb.Spatial2DView(origin=c, contents=L.rr_candidate_depth(i), name=f"candidate {i}: imagined depth"),
+        rrb.Spatial2DView(origin=c, contents=L.rr_candidate_quality(i), name=f"candidate {i}: quality map"),
+        name=f"candidate {i}",
     )
 
 
@@ -146,11 +172,12 @@ def end_properties(msg: EpisodeEnd) -> Any:
 # --- one step ------------------------------------------------------------------------------------
 
 def step_entries(r: StepRecord, depth_format: str = "png", tsdf_mesh: bool = True, tsdf_points: bool = False,
-                 candidate_images: bool = False, n_previous_candidates: int = 0) -> list[Entry]:
+                 candidate_images: bool = True, n_previous_candidates: int = 0) -> list[Entry]:
     """Everything of one step: the observation (pose, pinhole, depth as ``depth_format``), the
     TSDF (bounds, surface mesh, near-surface points), grasps, candidates (with their imagined
-    images when ``candidate_images``; candidates beyond this step's count up to
-    ``n_previous_candidates`` are cleared), the chosen view and the metrics."""
+    depth and quality map when ``candidate_images``; candidates beyond this step's count up to
+    ``n_previous_candidates`` are cleared, as are the maps of a candidate that has none this
+    step), the chosen view, the metrics and the step's digest (which covers the candidate maps)."""
     import rerun as rr
 
     obs = r.observation
@@ -194,6 +221,8 @@ def step_entries(r: StepRecord, depth_format: str = "png", tsdf_mesh: bool = Tru
         out.append((L.RR_BEST_GRASP, [rr.Clear(recursive=False)], False))
 
     out += _candidate_entries(r, intr, candidate_images, n_previous_candidates)
+    if candidate_images:
+        digest.update(candidate_digest_parts(r))
     out += _metric_entries(r)
     out.append(digest_entry(digest))
     return out
@@ -206,8 +235,33 @@ DIGEST_PARTS: dict[str, tuple[str, str, Any]] = {
     "mesh_vertices": (L.RR_TSDF_MESH, "Mesh3D:vertex_positions", np.float32),
     "mesh_faces": (L.RR_TSDF_MESH, "Mesh3D:triangle_indices", np.uint32),
     "best_quality": (L.RR_BEST_QUALITY, "Scalars:scalars", np.float64),
+    # every candidate's (in index order, those with maps this step), concatenated
+    "candidate_depth": (L.rr_candidate_depth(CANDIDATE), "DepthImage:buffer", np.uint8),
+    "candidate_quality": (L.rr_candidate_quality(CANDIDATE), "values", np.float32),
 }
-"""What a step's digest covers, and where :mod:`acevis.record.rrd_reader` finds it again."""
+"""What a step's digest covers, and where :mod:`acevis.record.rrd_reader` finds it again (an
+entity with :data:`CANDIDATE` in it: the concatenation over candidate indices)."""
+
+
+def candidate_digest_parts(r: StepRecord) -> dict[str, Any]:
+    """The digest parts of the candidates' maps as logged (float32 depth bytes, quality values
+    with NaN as one bit pattern), concatenated in candidate order; absent when no candidate has them."""
+    depth = [np.frombuffer(np.asarray(c.imagined_depth, np.float32).tobytes(), np.uint8)
+             for c in r.candidates if c.imagined_depth is not None]
+    qual = [quality_values(c.quality_map) for c in r.candidates if c.quality_map is not None]
+    out: dict[str, Any] = {}
+    if depth:
+        out["candidate_depth"] = np.concatenate(depth)
+    if qual:
+        out["candidate_quality"] = np.concatenate(qual)
+    return out
+
+
+def quality_values(qmap: NDArray[np.floating]) -> NDArray[np.float32]:
+    """A quality map (h, w) as the exact ``values`` logged beside its image: h*w float32, row-major,
+    every NaN the same quiet NaN (a NaN's sign and payload do not survive every reader)."""
+    q = np.asarray(qmap, np.float32).ravel()
+    return np.where(np.isnan(q), np.float32(np.nan), q).astype(np.float32)
 
 
 def digest_of(parts: dict[str, Any]) -> str:
@@ -263,16 +317,15 @@ def _candidate_entries(r: StepRecord, intr: CameraIntrinsics, candidate_images: 
     if cands:
         cols = rgba(score_colors(np.array([c.score for c in cands], np.float64), np.array([c.reachable for c in cands])))
     for i, c in enumerate(cands):
-        ci = _image_intrinsics(intr, c.imagined_depth)
+        ci = _image_intrinsics(intr, c.imagined_depth if c.imagined_depth is not None else c.quality_map)
         out.append((L.rr_candidate(i), [_transform(c.T_world_cam), _pinhole(ci, 0.04, color=cols[i], line_width=0.0008),
                                         rr.AnyValues(score=float(c.score), reachable=bool(c.reachable),
                                                      chosen=i == r.chosen)], False))
         if candidate_images:
-            out += _imagined(f"{L.rr_imagined(i)}/depth", f"{L.rr_imagined(i)}/quality", c.imagined_depth, c.quality_map)
+            out += _imagined(L.rr_candidate_depth(i), L.rr_candidate_quality(i), c.imagined_depth, c.quality_map,
+                             clear=i < n_previous, exact=True)
     for i in range(len(cands), n_previous):
         out.append((L.rr_candidate(i), [rr.Clear(recursive=True)], False))
-        if candidate_images:
-            out.append((L.rr_imagined(i), [rr.Clear(recursive=True)], False))
     chosen = r.chosen_view
     if chosen is not None and r.chosen is not None:
         ci = _image_intrinsics(intr, chosen.imagined_depth)
@@ -285,15 +338,23 @@ def _candidate_entries(r: StepRecord, intr: CameraIntrinsics, candidate_images: 
 
 
 def _imagined(depth_path: str, quality_path: str, depth: NDArray[np.float32] | None,
-              qmap: NDArray[np.float32] | None) -> list[Entry]:
+              qmap: NDArray[np.float32] | None, clear: bool = False, exact: bool = False) -> list[Entry]:
+    """A view's imagined depth (h, w) metres as a float32 DepthImage and its quality map (h, w) as
+    the web app's RGBA colours with ``max_quality`` (and, ``exact``, the h*w float32 ``values``);
+    a missing map is cleared when ``clear`` (an earlier step may have logged one there)."""
     import rerun as rr
 
     out: list[Entry] = []
     if depth is not None:
         out.append((depth_path, [rr.DepthImage(np.asarray(depth, np.float32), meter=1.0)], False))
+    elif clear:
+        out.append((depth_path, [rr.Clear(recursive=False)], False))
     if qmap is not None:
-        out.append((quality_path, [rr.Image(quality_map_rgba(qmap)), rr.AnyValues(
-            max_quality=float(np.nanmax(qmap)) if np.isfinite(qmap).any() else 0.0)], False))
+        top = float(np.nanmax(qmap)) if np.isfinite(qmap).any() else 0.0
+        values = rr.AnyValues(max_quality=top, values=quality_values(qmap)) if exact else rr.AnyValues(max_quality=top)
+        out.append((quality_path, [rr.Image(quality_map_rgba(qmap)), values], False))
+    elif clear:
+        out.append((quality_path, [rr.Clear(recursive=False)], False))
     return out
 
 
