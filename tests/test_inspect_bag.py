@@ -215,6 +215,16 @@ def test_the_only_depth_topic_and_its_camera_info_are_picked_and_the_verdict_com
         bare = build_source(run_args(["run", "--source", f"bag:{bag}"]))
     assert [r.getMessage() for r in caplog.records] == [f"{bag}: {rep['picked_note']}"]
     assert bare.topics.info_topic == RS4_INFO and np.array_equal(bare.depth(3), src.depth(3))
+    # sqlite3 with only the compressedDepth twin recorded: the raw name is picked, its twin read
+    from acevis.record.bag import BagTopics
+
+    db3 = write_rosbags_bag(
+        tmp_path / "rs4db", obs, depth_format=PNG, topics=BagTopics(depth_topic=RS4, info_topic=RS4_INFO),
+        target_bbox=BBOX,
+    )
+    rc, rep = _report(capsys, str(db3))
+    assert rc == 0 and rep["picked"] == {"--depth-topic": RS4, "--info-topic": RS4_INFO}
+    assert rep["depth"]["topic"] == RS4 + "/compressedDepth" and rep["frames"]["usable"] == 6
     # the flags the user passed (and a --bbox) are part of the verdict's command
     box = ",".join(f"{x:g}" for x in BBOX.to_list())
     rc, rep = _report(capsys, str(bag), "--depth-topic", RS4, "--tf-tolerance", "0.1", "--bbox", box)
