@@ -274,10 +274,25 @@ def raycast(
     grid = GridTensors.of(tsdf)
     T = as_pose_batch(T_world_cam)
     K, H, W = len(T), intrinsics.height, intrinsics.width
+    o, d, t0, t1, dt, n_steps = _rays(grid, T, intrinsics, step_voxels, near, far)
+    if not return_voxels and mode in ("trilinear", "nearest"):
+        got = march_kernel(grid, o, d, t0, dt, n_steps, step_voxels, mode, "surface")
+        if got is not None:
+            j, t_hit = got
+            return RaycastResult(t_hit.reshape(K, H, W), (j >= 0).reshape(K, H, W), None)
+    return _raycast_torch(grid, K, H, W, o, d, t0, t1, dt, n_steps, step_voxels, mode, return_voxels,
+                          max_samples_per_chunk)
+
+
+def _rays(grid: GridTensors, T: NDArray[np.float64], intrinsics: CameraIntrinsics, step_voxels: float, near: float,
+          far: float) -> tuple[torch.Tensor, ...]:
+    """Every pixel's ray of every view, clipped to the cube and ``[near, far]``: origins and
+    directions ``(N, 3)``, ``t0``, ``t1``, the parameter step ``dt`` and the sample count ``(N,)``."""
+    K = len(T)
     dev = grid.device
     T_task_cam = torch.as_tensor(grid.T_task_world() @ T, dtype=torch.float32, device=dev)
     origins, dirs = camera_rays(T_task_cam, intrinsics)
-    n_pix = H * W
+    n_pix = intrinsics.height * intrinsics.width
     o = origins[:, None].expand(K, n_pix, 3).reshape(-1, 3)
     d = dirs.reshape(-1, 3)
     lo = torch.zeros(3, device=dev)
@@ -285,12 +300,110 @@ def raycast(
     t_near, t_far = ray_box(o, d, lo, hi)
     t0 = t_near.clamp(min=near)
     t1 = t_far.clamp(max=far)
+    step = step_voxels * grid.voxel_size
+    dt = step / d.norm(dim=-1).clamp(min=1e-12)
+    n_steps = torch.where(t1 > t0, torch.floor((t1 - t0) / dt + 1e-4).long() + 1, torch.zeros_like(t0, dtype=torch.long))
+    return o, d, t0, t1, dt, n_steps
+
+
+def skip_field(grid: GridTensors, mode: SampleMode) -> torch.Tensor:
+    """``uint8`` chessboard distance (in cells, capped at 255) to the nearest cell where a sample can be
+    observed with tsdf <= 0, the second sample of any crossing: for ``"nearest"`` the ``R^3`` voxels
+    (observed, tsdf <= 0), for ``"trilinear"`` the ``(R+1)^3`` cells of grid_sample's 2x2x2 corner
+    blocks (``floor`` of the sample's grid coordinate + 1) with such a voxel among their corners.
+    A trilinear sample whose observed corners all hold tsdf > 0 interpolates to > 0 (or is not
+    observed), so a march may step over cells far from any seed without missing a crossing. The
+    seed test is ``tsdf < 1e-20`` (not ``<= 0``): a tiny positive value times a small weight could
+    round to 0."""
+    from acevis.core.ckernel import kernels
+
+    lib = kernels()
+    assert lib is not None
+    R = grid.resolution
+    n = R + 1 if mode == "trilinear" else R
+    tsdf = grid.tsdf.detach().to("cpu", torch.float32).contiguous()
+    weight = grid.weight.detach().to("cpu", torch.float32).contiguous()
+    seed = np.empty((n, n, n), np.uint8)
+    lib.skip_seeds(tsdf.data_ptr(), weight.data_ptr(), R, 1 if mode == "trilinear" else 0, seed.ctypes.data)
+    dist = np.empty_like(seed)
+    work = np.empty((n + 2) ** 3, np.uint8)
+    lib.chessboard_distance(seed.ctypes.data, dist.ctypes.data, work.ctypes.data, n, n, n)
+    return torch.from_numpy(dist)
+
+
+def march_kernel(grid: GridTensors, o: torch.Tensor, d: torch.Tensor, t0: torch.Tensor, dt: torch.Tensor,
+                 n_steps: torch.Tensor, step_voxels: float, mode: SampleMode,
+                 kind: Literal["surface", "any"] = "surface", skip: bool = True,
+                 threads: int | None = None) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """:func:`first_crossing` of :func:`march` over whole rays (``t = t0 + s dt``, ``s < n_steps``), in
+    the C kernel (:mod:`acevis.core.ckernel`) with empty-space skipping (:func:`skip_field`; ``skip``
+    False evaluates every sample): the same samples, the same float32 arithmetic as torch's, so the
+    same steps and crossings. Returns ``(step, t)`` as :func:`first_crossing` does, or None when the
+    kernel is unavailable (no C compiler, ``ACEVIS_CKERNEL=0``) or the grid is not on the CPU.
+    Rays are split over ``threads`` (default torch's count; the kernel releases the GIL)."""
+    from acevis.core.ckernel import kernels
+
+    lib = kernels()
+    if lib is None or grid.device.type != "cpu":
+        return None
+    R, v = grid.resolution, grid.voxel_size
+    a = o / v
+    b = d / v
+    if mode == "trilinear":
+        k = 2.0 / (R - 1)
+        ag = ((a.flip(-1) - 0.5) * k - 1.0).contiguous()
+        bg = (b.flip(-1) * k).contiguous()
+        ch = observed_channels(grid).contiguous()
+    elif mode == "nearest":
+        ag, bg = a.contiguous(), b.contiguous()
+        ch = torch.zeros(1)
+    else:
+        raise ValueError(f"march: mode must be 'trilinear' or 'nearest', got {mode!r}")
+    tsdf = grid.tsdf.contiguous()
+    weight = grid.weight.contiguous()
+    dist = skip_field(grid, mode) if skip else None
+    t0c, dtc = t0.contiguous(), dt.contiguous()
+    cnt = n_steps.to(torch.int64).contiguous()
+    n = int(o.shape[0])
+    step_out = torch.empty(n, dtype=torch.int64)
+    t_out = torch.empty(n, dtype=torch.float32)
+    nearest = 1 if mode == "nearest" else 0
+    surface = 1 if kind == "surface" else 0
+
+    def run(lo: int, hi: int) -> None:
+        if hi <= lo:
+            return
+
+        def ptr(x: torch.Tensor, row: int = 0) -> int:
+            return int(x.data_ptr()) + row * x.stride(0) * x.element_size()
+
+        lib.march_first_crossing(ch.data_ptr(), tsdf.data_ptr(), weight.data_ptr(), R, nearest,
+                                 None if dist is None else dist.data_ptr(), float(step_voxels), surface,
+                                 ptr(ag, lo), ptr(bg, lo), ptr(t0c, lo), ptr(dtc, lo), ptr(cnt, lo), hi - lo,
+                                 ptr(step_out, lo), ptr(t_out, lo))
+
+    n_threads = max(1, int(torch.get_num_threads() if threads is None else threads))
+    if n_threads == 1 or n < 4096:
+        run(0, n)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        bounds = np.linspace(0, n, n_threads + 1).astype(int)
+        with ThreadPoolExecutor(n_threads) as ex:
+            list(ex.map(lambda i: run(int(bounds[i]), int(bounds[i + 1])), range(n_threads)))
+    return step_out, t_out
+
+
+def _raycast_torch(grid: GridTensors, K: int, H: int, W: int, o: torch.Tensor, d: torch.Tensor, t0: torch.Tensor,
+                   t1: torch.Tensor, dt: torch.Tensor, n_steps: torch.Tensor, step_voxels: float, mode: SampleMode,
+                   return_voxels: bool, max_samples_per_chunk: int) -> RaycastResult:
+    """:func:`raycast` in torch: block marches (the path for voxel lists, other devices and machines
+    without a C compiler)."""
+    dev = grid.device
     N = o.shape[0]
     depth = torch.zeros(N, device=dev)
     hit = torch.zeros(N, dtype=torch.bool, device=dev)
     step = step_voxels * grid.voxel_size
-    dt = step / d.norm(dim=-1).clamp(min=1e-12)
-    n_steps = torch.where(t1 > t0, torch.floor((t1 - t0) / dt + 1e-4).long() + 1, torch.zeros_like(t0, dtype=torch.long))
     ch = observed_channels(grid) if mode == "trilinear" else None
     S = int(n_steps.max().item()) if N else 0
     voxels = torch.full((N, max(S, 1)), -1, dtype=torch.long, device=dev) if return_voxels else None

@@ -1,0 +1,333 @@
+"""Small C kernels for the TSDF's inner loops (ray marching, integration), compiled on first use.
+
+The loops that torch can only express as large temporaries (a ray march materialises every sample
+of every ray; an integration every voxel's projection) run here as plain C over numpy buffers,
+loaded with :mod:`ctypes` (which releases the GIL, so callers split rays over threads). The source
+is compiled once per machine with the system C compiler (``$CC``, else ``cc``) into
+``$ACEVIS_KERNEL_CACHE`` (default ``~/.cache/acevis/kernels``) under a name that hashes the source
+and flags. The arithmetic follows torch's float32 CPU kernels operation by operation (no fused
+multiply-adds, no fast-math), so the results equal the torch code they replace (tested).
+
+Without a compiler, or with ``ACEVIS_CKERNEL=0``, :func:`kernels` returns None and callers use
+their torch code (the reference the kernels are tested against).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+CFLAGS = ["-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-fast-math", "-fno-strict-aliasing"]
+ENV_SWITCH = "ACEVIS_CKERNEL"
+
+SOURCE = r"""
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+/* ---- chessboard distance field: the number of cells (L-infinity) to the nearest seed cell, capped at 255.
+   Two raster passes over the 13 preceding / following neighbours (exact for unit weights), on a copy
+   padded by one cell of 255 so that no neighbour needs a bounds test. work: (n0+2)(n1+2)(n2+2) bytes. */
+void chessboard_distance(const uint8_t *seed, uint8_t *dist, uint8_t *work, int64_t n0, int64_t n1, int64_t n2) {
+    int64_t p1 = n2 + 2, p0 = (n1 + 2) * p1;
+    memset(work, 255, (size_t)((n0 + 2) * p0));
+    for (int64_t i = 0; i < n0; i++) for (int64_t j = 0; j < n1; j++) for (int64_t k = 0; k < n2; k++)
+        work[(i + 1) * p0 + (j + 1) * p1 + k + 1] = seed[(i * n1 + j) * n2 + k] ? 0 : 255;
+    int64_t off[13];
+    int m = 0;
+    for (int di = -1; di <= 0; di++) for (int dj = -1; dj <= 1; dj++) for (int dk = -1; dk <= 1; dk++) {
+        if (di == 0 && (dj > 0 || (dj == 0 && dk >= 0))) continue;
+        off[m++] = di * p0 + dj * p1 + dk;
+    }
+    for (int pass = 0; pass < 2; pass++) {
+        int64_t sgn = pass == 0 ? 1 : -1;
+        for (int64_t ii = 0; ii < n0; ii++) {
+            int64_t i = pass == 0 ? ii : n0 - 1 - ii;
+            for (int64_t jj = 0; jj < n1; jj++) {
+                int64_t j = pass == 0 ? jj : n1 - 1 - jj;
+                uint8_t *row = work + (i + 1) * p0 + (j + 1) * p1 + 1;
+                for (int64_t kk = 0; kk < n2; kk++) {
+                    int64_t k = pass == 0 ? kk : n2 - 1 - kk;
+                    uint8_t *q = row + k;
+                    int best = *q;
+                    if (best == 0) continue;
+                    for (int c = 0; c < 13; c++) {
+                        int v = q[sgn * off[c]] + 1;
+                        if (v < best) best = v;
+                    }
+                    *q = (uint8_t)(best > 255 ? 255 : best);
+                }
+            }
+        }
+    }
+    for (int64_t i = 0; i < n0; i++) for (int64_t j = 0; j < n1; j++)
+        memcpy(dist + (i * n1 + j) * n2, work + (i + 1) * p0 + (j + 1) * p1 + 1, (size_t)n2);
+}
+
+/* Seeds of the skip field: voxels observed with tsdf < 1e-20 (nearest: the R^3 voxels), or the
+   (R+1)^3 cells of 2x2x2 corner blocks with such a voxel among their in-bounds corners (cell c spans
+   voxels c - 1, c per axis). */
+void skip_seeds(const float *tsdf, const float *weight, int64_t R, int trilinear, uint8_t *seed) {
+    if (!trilinear) {
+        for (int64_t q = 0; q < R * R * R; q++) seed[q] = weight[q] > 0.0f && tsdf[q] < 1e-20f;
+        return;
+    }
+    int64_t n = R + 1;
+    memset(seed, 0, (size_t)(n * n * n));
+    for (int64_t i = 0; i < R; i++) for (int64_t j = 0; j < R; j++) for (int64_t k = 0; k < R; k++) {
+        int64_t q = (i * R + j) * R + k;
+        if (!(weight[q] > 0.0f && tsdf[q] < 1e-20f)) continue;
+        for (int64_t a = i; a <= i + 1; a++) for (int64_t b = j; b <= j + 1; b++)
+            for (int64_t c = k; c <= k + 1; c++) seed[(a * n + b) * n + c] = 1;
+    }
+}
+
+/* One trilinear sample of the 2-channel grid ch (2, R, R, R) (tsdf * observed, observed) at grid_sample
+   coordinates (gx -> k, gy -> j, gz -> i; align_corners=True, zero padding), as ATen's
+   grid_sampler_3d_cpu_impl computes it. */
+static inline void trilinear2(const float *ch, int64_t R, float gx, float gy, float gz, float *v0, float *v1) {
+    float size1 = (float)(R - 1);
+    float ix = ((gx + 1.0f) / 2.0f) * size1;
+    float iy = ((gy + 1.0f) / 2.0f) * size1;
+    float iz = ((gz + 1.0f) / 2.0f) * size1;
+    int64_t ix_tnw = (int64_t)floorf(ix), iy_tnw = (int64_t)floorf(iy), iz_tnw = (int64_t)floorf(iz);
+    int64_t ix_tne = ix_tnw + 1, iy_tne = iy_tnw, iz_tne = iz_tnw;
+    int64_t ix_tsw = ix_tnw, iy_tsw = iy_tnw + 1, iz_tsw = iz_tnw;
+    int64_t ix_tse = ix_tnw + 1, iy_tse = iy_tnw + 1, iz_tse = iz_tnw;
+    int64_t ix_bnw = ix_tnw, iy_bnw = iy_tnw, iz_bnw = iz_tnw + 1;
+    int64_t ix_bne = ix_tnw + 1, iy_bne = iy_tnw, iz_bne = iz_tnw + 1;
+    int64_t ix_bsw = ix_tnw, iy_bsw = iy_tnw + 1, iz_bsw = iz_tnw + 1;
+    int64_t ix_bse = ix_tnw + 1, iy_bse = iy_tnw + 1, iz_bse = iz_tnw + 1;
+    float tnw = ((float)ix_bse - ix) * ((float)iy_bse - iy) * ((float)iz_bse - iz);
+    float tne = (ix - (float)ix_bsw) * ((float)iy_bsw - iy) * ((float)iz_bsw - iz);
+    float tsw = ((float)ix_bne - ix) * (iy - (float)iy_bne) * ((float)iz_bne - iz);
+    float tse = (ix - (float)ix_bnw) * (iy - (float)iy_bnw) * ((float)iz_bnw - iz);
+    float bnw = ((float)ix_tse - ix) * ((float)iy_tse - iy) * (iz - (float)iz_tse);
+    float bne = (ix - (float)ix_tsw) * ((float)iy_tsw - iy) * (iz - (float)iz_tsw);
+    float bsw = ((float)ix_tne - ix) * (iy - (float)iy_tne) * (iz - (float)iz_tne);
+    float bse = (ix - (float)ix_tnw) * (iy - (float)iy_tnw) * (iz - (float)iz_tnw);
+    const int64_t xs[8] = {ix_tnw, ix_tne, ix_tsw, ix_tse, ix_bnw, ix_bne, ix_bsw, ix_bse};
+    const int64_t ys[8] = {iy_tnw, iy_tne, iy_tsw, iy_tse, iy_bnw, iy_bne, iy_bsw, iy_bse};
+    const int64_t zs[8] = {iz_tnw, iz_tne, iz_tsw, iz_tse, iz_bnw, iz_bne, iz_bsw, iz_bse};
+    const float ws[8] = {tnw, tne, tsw, tse, bnw, bne, bsw, bse};
+    const int64_t plane = R * R * R;
+    float a = 0.0f, b = 0.0f;
+    for (int c = 0; c < 8; c++) {
+        if (xs[c] >= 0 && xs[c] < R && ys[c] >= 0 && ys[c] < R && zs[c] >= 0 && zs[c] < R) {
+            int64_t q = (zs[c] * R + ys[c]) * R + xs[c];
+            a += ch[q] * ws[c];
+            b += ch[plane + q] * ws[c];
+        }
+    }
+    *v0 = a;
+    *v1 = b;
+}
+
+/* Evaluate sample s of a ray: observed flag and value, as acevis.core.raycast.march computes them. */
+static inline int sample_at(const float *ch, const float *tsdf, const float *weight, int64_t R, int nearest,
+                            const float *ag, const float *bg, float t0, float dt, int64_t s,
+                            float *value, float *t_out) {
+    float t = fmaf((float)s, dt, t0);  /* torch.addcmul rounds once */
+    *t_out = t;
+    if (nearest) {
+        float f0 = floorf(ag[0] + t * bg[0]), f1 = floorf(ag[1] + t * bg[1]), f2 = floorf(ag[2] + t * bg[2]);
+        float hi = (float)(R - 1);
+        f0 = f0 < 0.0f ? 0.0f : (f0 > hi ? hi : f0);
+        f1 = f1 < 0.0f ? 0.0f : (f1 > hi ? hi : f1);
+        f2 = f2 < 0.0f ? 0.0f : (f2 > hi ? hi : f2);
+        int64_t q = ((int64_t)f0 * R + (int64_t)f1) * R + (int64_t)f2;
+        if (weight[q] > 0.0f) { *value = tsdf[q]; return 1; }
+        *value = 1.0f;
+        return 0;
+    }
+    float gx = ag[0] + t * bg[0], gy = ag[1] + t * bg[1], gz = ag[2] + t * bg[2];
+    float v0, v1;
+    trilinear2(ch, R, gx, gy, gz, &v0, &v1);
+    float frac = v1 < 1e-6f ? 1e-6f : v1;
+    *value = v0 / frac;
+    return v1 >= 0.5f;
+}
+
+/* The cell of sample s in the skip field: trilinear -> the (R+1)^3 cells floor(ix) + 1 (a cell is the
+   2x2x2 corner block grid_sample reads), nearest -> the R^3 voxels. pos: the sample's continuous
+   coordinates in cell units (x, y, z order of ag); returns -1 - cell where a coordinate was clamped. */
+static inline int64_t field_cell(int64_t R, int nearest, const float *ag, const float *bg, float t0, float dt,
+                                 int64_t s, float *pos) {
+    float t = fmaf((float)s, dt, t0);  /* torch.addcmul rounds once */
+    int64_t c[3];
+    int clamped = 0;
+    float size1 = (float)(R - 1);
+    int64_t top = nearest ? R - 1 : R;
+    for (int a = 0; a < 3; a++) {
+        float x = ag[a] + t * bg[a];
+        if (!nearest) x = ((x + 1.0f) / 2.0f) * size1;
+        float f = floorf(x);
+        pos[a] = x;
+        int64_t q = (int64_t)f + (nearest ? 0 : 1);
+        if (q < 0) { q = 0; clamped = 1; }
+        if (q > top) { q = top; clamped = 1; }
+        c[a] = q;
+    }
+    int64_t n = nearest ? R : R + 1;
+    /* trilinear cells are indexed [z][y][x] of grid_sample = [i][j][k] of the volume; nearest voxels
+       [x][y][z] of a = the same [i][j][k] */
+    int64_t cell = nearest ? (c[0] * n + c[1]) * n + c[2] : (c[2] * n + c[1]) * n + c[0];
+    return clamped ? -1 - cell : cell;
+}
+
+/* First + to - crossing between consecutive observed samples of each ray (surface = 1), or either
+   way (surface = 0), skipping the samples whose cell is farther than its distance field allows from
+   any cell that could hold the crossing's second sample. Writes the step after the crossing
+   (-1: none) and the interpolated zero crossing's parameter t (0: none). */
+void march_first_crossing(const float *ch, const float *tsdf, const float *weight, int64_t R, int nearest,
+                          const uint8_t *dist, float step_vox, int surface,
+                          const float *ag, const float *bg, const float *t0, const float *dt, const int64_t *count,
+                          int64_t n_rays, int64_t *step_out, float *t_out) {
+    for (int64_t r = 0; r < n_rays; r++) {
+        const float *a_ = ag + 3 * r, *b_ = bg + 3 * r;
+        float tr0 = t0[r], dtr = dt[r];
+        int64_t n = count[r];
+        int64_t s = 0, found = -1;
+        float t_hit = 0.0f;
+        int have_prev = 0, prev_obs = 0;
+        float prev_val = 0.0f, prev_t = 0.0f;
+        /* per-step displacement of the sample in cell units, per axis */
+        float scale = nearest ? 1.0f : (float)(R - 1) / 2.0f;
+        float inv_step[3];
+        for (int a = 0; a < 3; a++) {
+            float dl = fabsf(dtr * b_[a] * scale);
+            inv_step[a] = dl > 1e-12f ? 1.0f / dl : 1e12f;
+        }
+        while (s < n) {
+            float pos[3];
+            int d = 0;
+            if (dist) {
+                int64_t cell = field_cell(R, nearest, a_, b_, tr0, dtr, s, pos);
+                if (cell < 0) {
+                    /* clamped: a trilinear sample there has no corner inside (not observed); a nearest one
+                       reads the border voxel. Either way no skipping beyond this sample. */
+                    int up_end = !surface && have_prev && prev_obs && prev_val <= 0.0f;
+                if (!up_end && (!nearest || dist[-1 - cell] > 0)) { have_prev = 0; s += 1; continue; }
+                } else {
+                    d = dist[cell];
+                }
+            }
+            if (d > 0 && !surface && have_prev && prev_obs && prev_val <= 0.0f) {
+                /* leaving the seeds: this sample (> 0 or unobserved) may end an upward crossing */
+                d = 0;
+            }
+            if (d > 0) {
+                have_prev = 0;
+                /* the cells within d - 1 of this one hold no seed: the box [c - d + 1, c + d) per axis.
+                   Samples s + 1 .. s + k stay strictly inside it (1e-3 cells of margin for rounding). */
+                float x = 1e30f;
+                for (int a = 0; a < 3; a++) {
+                    float f = pos[a] - floorf(pos[a]);
+                    float fwd = (b_[a] * dtr >= 0.0f) ? 1.0f - f : f;
+                    float room = fwd + (float)(d - 1) - 1e-3f;
+                    float m = room * inv_step[a];
+                    if (m < x) x = m;
+                }
+                int64_t k = x > 0.0f ? (int64_t)ceilf(x) - 1 : 0;
+                if (k < 0) k = 0;
+                s += k + 1;
+                continue;
+            }
+            if (!have_prev && s > 0) {
+                prev_obs = sample_at(ch, tsdf, weight, R, nearest, a_, b_, tr0, dtr, s - 1, &prev_val, &prev_t);
+                have_prev = 1;
+            }
+            float val, t;
+            int obs = sample_at(ch, tsdf, weight, R, nearest, a_, b_, tr0, dtr, s, &val, &t);
+            if (have_prev && prev_obs && obs) {
+                int down = prev_val > 0.0f && val <= 0.0f;
+                int up = prev_val <= 0.0f && val > 0.0f;
+                if (down || (!surface && up)) {
+                    float denom = prev_val - val;
+                    float w = fabsf(denom) > 1e-9f ? prev_val / denom : 0.5f;
+                    w = w < 0.0f ? 0.0f : (w > 1.0f ? 1.0f : w);
+                    t_hit = prev_t + w * (t - prev_t);
+                    found = s;
+                    break;
+                }
+            }
+            have_prev = 1;
+            prev_obs = obs;
+            prev_val = val;
+            prev_t = t;
+            s++;
+        }
+        step_out[r] = found;
+        t_out[r] = found >= 0 ? t_hit : 0.0f;
+    }
+}
+"""
+
+
+def _compiler() -> str | None:
+    cc = os.environ.get("CC") or "cc"
+    return shutil.which(cc) or shutil.which("gcc") or shutil.which("clang")
+
+
+def _cache_dir() -> Path:
+    env = os.environ.get("ACEVIS_KERNEL_CACHE")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "acevis" / "kernels"
+
+
+def _build(cc: str) -> Path:
+    tag = hashlib.sha256((SOURCE + " ".join(CFLAGS) + cc + sys.platform).encode()).hexdigest()[:16]
+    out_dir = _cache_dir()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        out_dir = Path(tempfile.gettempdir()) / "acevis-kernels"
+        out_dir.mkdir(parents=True, exist_ok=True)
+    lib = out_dir / f"acevis_kernels_{tag}.so"
+    if lib.exists():
+        return lib
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        src = Path(tmp) / "kernels.c"
+        src.write_text(SOURCE)
+        so = Path(tmp) / "kernels.so"
+        subprocess.run([cc, *CFLAGS, "-o", str(so), str(src), "-lm"], check=True, capture_output=True, timeout=120)
+        os.replace(so, lib)  # atomic: concurrent workers each build and the last one wins
+    return lib
+
+
+@functools.cache
+def _load() -> ctypes.CDLL | None:
+    cc = _compiler()
+    if cc is None:
+        logging.getLogger("acevis").info("no C compiler: the TSDF kernels run in torch")
+        return None
+    try:
+        lib = ctypes.CDLL(str(_build(cc)))
+    except (OSError, subprocess.SubprocessError) as e:
+        logging.getLogger("acevis").warning("C kernels unavailable (%s): the TSDF kernels run in torch", e)
+        return None
+    p, i64, f32, u8 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float, ctypes.c_uint8
+    del u8
+    lib.chessboard_distance.argtypes = [p, p, p, i64, i64, i64]
+    lib.chessboard_distance.restype = None
+    lib.skip_seeds.argtypes = [p, p, i64, ctypes.c_int, p]
+    lib.skip_seeds.restype = None
+    lib.march_first_crossing.argtypes = [p, p, p, i64, ctypes.c_int, p, f32, ctypes.c_int, p, p, p, p, p, i64, p, p]
+    lib.march_first_crossing.restype = None
+    return lib
+
+
+def kernels() -> ctypes.CDLL | None:
+    """The compiled kernels, or None (no compiler, or ``ACEVIS_CKERNEL=0``): use the torch code."""
+    if os.environ.get(ENV_SWITCH, "1").strip() in ("0", "false", "no", "off"):
+        return None
+    return _load()
