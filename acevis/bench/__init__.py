@@ -1,7 +1,10 @@
 """Performance benchmarks behind ``acevis bench``.
 
 Each area is a module here with ``run(opts: BenchOptions) -> list[BenchResult]``; results print
-as a table (measured numbers and ratios, never pass/fail) and can be saved as JSON.
+as a table (measured numbers and ratios, never pass/fail), each figure beside its limit or peer
+measured in the same run (:attr:`BenchResult.limit`), and ``--json`` saves them with the machine
+they ran on (:func:`machine_info`: CPU model, threads, torch's matmul GFLOP/s of the same run), the
+file the docs performance page is rendered from (``scripts/render_performance.py``).
 """
 
 from __future__ import annotations
@@ -11,6 +14,10 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import torch
 
 AREAS: dict[str, str] = {
     "tsdf": "acevis.bench.tsdf",
@@ -35,13 +42,81 @@ class BenchOptions:
 
 @dataclass
 class BenchResult:
-    """One measured number: ``name`` (what), ``value`` in ``unit``, and an optional target/note."""
+    """One measured number: ``name`` (what), ``value`` in ``unit``, and an optional note.
+
+    ``limit`` (same unit) is what the figure is judged against: a hardware limit or a peer
+    measured in the same run (Open3D, the matmul rate, the previous algorithm), or a target;
+    ``limit_label`` says which. :attr:`ratio` is ``value / limit``.
+    """
 
     area: str
     name: str
     value: float
     unit: str
     note: str = ""
+    limit: float | None = None
+    limit_label: str = ""
+
+    @property
+    def ratio(self) -> float | None:
+        if self.limit is None or not self.limit or self.limit != self.limit:
+            return None
+        return self.value / self.limit
+
+    def as_dict(self) -> dict[str, object]:
+        return {"area": self.area, "name": self.name, "value": self.value, "unit": self.unit, "note": self.note,
+                "limit": self.limit, "limit_label": self.limit_label, "ratio": self.ratio}
+
+
+def matmul_gflops(threads: int, repeat: int = 10, n: int = 1024, dtype: torch.dtype | None = None) -> float:
+    """torch's ``n x n`` matmul rate (GFLOP/s, best of ``repeat``) on ``threads`` threads: the
+    machine's attainable dense rate, the yardstick of the model figures."""
+    import torch
+
+    dt = torch.float32 if dtype is None else dtype
+    with torch_threads(threads):
+        a, b = torch.randn(n, n, dtype=dt), torch.randn(n, n, dtype=dt)
+        best = min(time_samples(lambda: a @ b, repeat=repeat, warmup=2))
+    return 2 * n**3 / best / 1e9
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo on Linux, else :func:`platform.processor`)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info(quick: bool = False) -> dict[str, object]:
+    """What a benchmark run ran on: CPU model, cores, torch's threads, versions, load average, and
+    the fp32 matmul rate at 1 thread and at torch's default thread count, measured now."""
+    import datetime
+    import os
+    import platform
+
+    import torch
+
+    threads = torch.get_num_threads()
+    rep = 5 if quick else 20
+    info: dict[str, object] = {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "torch_threads": threads,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M"),
+        "load_avg": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "matmul_gflops_1_thread": matmul_gflops(1, rep),
+    }
+    info[f"matmul_gflops_{threads}_threads"] = matmul_gflops(threads, rep) if threads > 1 else info["matmul_gflops_1_thread"]
+    return info
 
 
 def time_samples(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> list[float]:

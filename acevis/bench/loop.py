@@ -46,8 +46,10 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                                    f"{len(seeds)} seeds, mean {np.mean(views):.1f} views"))
             for k in ("observe", "integrate", "detect", "plan"):
                 if k in stages:
-                    note = "limit 250 ms: active_grasp plans at 4 Hz" if (k == "plan" and name == "breyer-ig") else ""
-                    out.append(BenchResult("loop", f"{label}: {k} per step", 1e3 * float(np.median(stages[k])), "ms", note))
+                    four_hz = k == "plan" and name == "breyer-ig"
+                    out.append(BenchResult("loop", f"{label}: {k} per step", 1e3 * float(np.median(stages[k])), "ms",
+                                           "median over steps", limit=250.0 if four_hz else None,
+                                           limit_label="active_grasp plans at 4 Hz" if four_hz else ""))
     finally:
         source.close()
     return out

@@ -111,21 +111,28 @@ def run(opts: BenchOptions) -> list[BenchResult]:
             g0, g1 = fl0 / b_b0 / 1e9, fl1 / b_b1 / 1e9
             med = "median {:.1f} ms over {} runs"
             pt = f"{precision}, {tag}"
+            at_mm = f"at the {precision} matmul rate"
             out += [
                 BenchResult("model", f"encode TSDF once per step ({tag}), best", b_enc * 1e3, "ms", f"{which}; " + med.format(t_enc * 1e3, rep)),
                 BenchResult("model", f"imagine 16 views x 512 centres, batched, no depth ({pt}), best", b_b0 * 1e3, "ms",
-                            "target <= 100 ms; " + med.format(t_b0 * 1e3, rep)),
+                            f"{fl0 / 1e9:.2f} GFLOP; target <= 1/0.75 of the limit; " + med.format(t_b0 * 1e3, rep),
+                            limit=fl0 / (mm_p * 1e9) * 1e3, limit_label=at_mm),
                 BenchResult("model", f"  same, one view at a time ({pt}), best", b_v0 * 1e3, "ms",
-                            f"batched {b_v0 / b_b0:.1f}x faster; " + med.format(t_v0 * 1e3, max(2, rep // 3))),
+                            f"batched {b_v0 / b_b0:.1f}x faster; " + med.format(t_v0 * 1e3, max(2, rep // 3)),
+                            limit=b_b0 * 1e3, limit_label="batched, same run"),
                 BenchResult("model", f"imagine + 40x30 depth per view, batched ({pt}), best", b_b1 * 1e3, "ms",
-                            "target <= 250 ms; " + med.format(t_b1 * 1e3, rep)),
+                            f"{fl1 / 1e9:.2f} GFLOP; target <= 1/0.6 of the limit; " + med.format(t_b1 * 1e3, rep),
+                            limit=fl1 / (mm_p * 1e9) * 1e3, limit_label=at_mm),
                 BenchResult("model", f"  same, one view at a time ({pt}), best", b_v1 * 1e3, "ms",
-                            f"batched {b_v1 / b_b1:.1f}x faster; " + med.format(t_v1 * 1e3, max(2, rep // 3))),
+                            f"batched {b_v1 / b_b1:.1f}x faster; " + med.format(t_v1 * 1e3, max(2, rep // 3)),
+                            limit=b_b1 * 1e3, limit_label="batched, same run"),
                 BenchResult("model", "GFLOP per batched call, no depth", fl0 / 1e9, "GFLOP", f"with depth {fl1 / 1e9:.2f}"),
                 BenchResult("model", f"achieved GFLOP/s, batched no depth ({pt})", g0, "GFLOP/s",
-                            f"{100 * g0 / mm_p:.0f} % of {precision} matmul (target >= 40 %), best run"),
+                            f"{100 * g0 / mm_p:.0f} % of {precision} matmul (target >= 75 %), best run",
+                            limit=mm_p, limit_label=f"{precision} matmul, same run"),
                 BenchResult("model", f"achieved GFLOP/s, batched with depth ({pt})", g1, "GFLOP/s",
-                            f"{100 * g1 / mm_p:.0f} % of {precision} matmul"),
+                            f"{100 * g1 / mm_p:.0f} % of {precision} matmul (target >= 60 %)",
+                            limit=mm_p, limit_label=f"{precision} matmul, same run"),
                 BenchResult("model", f"torch fp32 matmul 1024^2 ({tag}), best", mm, "GFLOP/s", "same run"),
             ]
             if precision != "fp32":

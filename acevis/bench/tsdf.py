@@ -92,17 +92,22 @@ def run(opts: BenchOptions) -> list[BenchResult]:
 
     t_one = time_call(one, repeat)
     t_b8 = time_call(batch8, max(2, repeat // 3))
-    out.append(BenchResult(AREA, "integrate torch, 1 frame 640x480 (40^3 / 0.3 m)", t_one * 1e3, "ms", threads))
-    out.append(BenchResult(AREA, "integrate torch, 8 frames in one call, per frame", t_b8 / 8 * 1e3, "ms",
-                           f"{t_b8 * 1e3:.1f} ms per call"))
     try:
-        t_o3d = time_call(lambda: _open3d_integrate(depths[:1], cam, poses[:1], T_world_task), repeat)
-        t_o3d8 = time_call(lambda: _open3d_integrate(depths, cam, poses, T_world_task), max(2, repeat // 3))
-        out.append(BenchResult(AREA, "integrate open3d UniformTSDFVolume, 1 frame", t_o3d * 1e3, "ms",
-                               f"torch / open3d = {t_one / t_o3d:.2f} (includes volume creation)"))
-        out.append(BenchResult(AREA, "integrate open3d, 8 frames sequentially, per frame", t_o3d8 / 8 * 1e3, "ms",
-                               f"torch batch / open3d = {t_b8 / t_o3d8:.2f}"))
+        t_o3d: float | None = time_call(lambda: _open3d_integrate(depths[:1], cam, poses[:1], T_world_task), repeat)
+        t_o3d8: float | None = time_call(lambda: _open3d_integrate(depths, cam, poses, T_world_task), max(2, repeat // 3))
     except ImportError:
+        t_o3d = t_o3d8 = None
+    peer = "open3d UniformTSDFVolume, same run (volume creation included)"
+    out.append(BenchResult(AREA, "integrate torch, 1 frame 640x480 (40^3 / 0.3 m)", t_one * 1e3, "ms", threads,
+                           limit=None if t_o3d is None else t_o3d * 1e3, limit_label=peer))
+    out.append(BenchResult(AREA, "integrate torch, 8 frames in one call, per frame", t_b8 / 8 * 1e3, "ms",
+                           f"{t_b8 * 1e3:.1f} ms per call", limit=None if t_o3d8 is None else t_o3d8 / 8 * 1e3,
+                           limit_label="open3d, 8 frames one after another, same run"))
+    if t_o3d is not None and t_o3d8 is not None:
+        out.append(BenchResult(AREA, "integrate open3d UniformTSDFVolume, 1 frame", t_o3d * 1e3, "ms",
+                               "includes volume creation"))
+        out.append(BenchResult(AREA, "integrate open3d, 8 frames sequentially, per frame", t_o3d8 / 8 * 1e3, "ms"))
+    else:
         out.append(BenchResult(AREA, "integrate open3d", float("nan"), "ms", "open3d not installed"))
 
     # the fused volume the rest works on: the 8 views at 640x480
@@ -132,11 +137,30 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     out.append(BenchResult(AREA, f"information gain, {len(cands)} views, {small.width}x{small.height} rays", t * 1e3,
                            "ms", f"{int(ig.rays.sum()) if ig.rays is not None else 0} rays reach the bbox; max gain {int(ig.gain.max())} voxels"))
 
-    # --- ray casting ----------------------------------------------------------------------------
+    # --- ray casting: per core (1 thread), the kernel against the torch block march on the same rays ---
+    from acevis.bench import torch_threads
+    from acevis.core.ckernel import kernels
+    from acevis.core.raycast import GridTensors, _raycast_torch, _rays, as_pose_batch
+
+    grid = GridTensors.of(vol)
+    Tc = as_pose_batch(cands)
+    kernel = "C kernel, empty-space skipping" if kernels() is not None and str(dev) == "cpu" else "torch block march"
     cases: tuple[tuple[int, int, SampleMode], ...] = ((40, 30, "trilinear"), (40, 30, "nearest"), (160, 120, "trilinear"))
     for w, h, mode in cases:
         intr = cam.scaled(w, h)
-        t = time_call(_then(partial(raycast, vol, cands, intr, mode=mode), sync), repeat)
-        out.append(BenchResult(AREA, f"ray casting, {len(cands)} views {w}x{h}, {mode}", t * 1e3, "ms",
-                               f"{len(cands) * w * h / t / 1e6:.2f} M rays/s"))
+        n_rays = len(cands) * w * h
+        with torch_threads(1):
+            t = time_call(_then(partial(raycast, vol, cands, intr, mode=mode), sync), repeat)
+            o, d, t0, t1, dt, n_steps = _rays(grid, Tc, intr, 0.5, 0.0, 10.0)
+            t_old = time_call(_then(partial(_raycast_torch, grid, len(Tc), h, w, o, d, t0, t1, dt, n_steps, 0.5, mode,
+                                            False, 4_000_000), sync), max(2, repeat // 5) if w > 40 else repeat)
+        out.append(BenchResult(AREA, f"ray casting, {len(cands)} views {w}x{h}, {mode}, 1 thread", n_rays / t / 1e6,
+                               "M rays/s", f"{t * 1e3:.2f} ms median; {kernel}", limit=2.0,
+                               limit_label="target per core"))
+        out.append(BenchResult(AREA, "  same rays, torch block march (the previous code), 1 thread", n_rays / t_old / 1e6,
+                               "M rays/s", f"{t_old * 1e3:.1f} ms median; the kernel is {t_old / t:.1f}x faster",
+                               limit=n_rays / t / 1e6, limit_label="the kernel, same run"))
+    t2 = time_call(_then(partial(raycast, vol, cands, cam.scaled(160, 120)), sync), repeat)
+    out.append(BenchResult(AREA, f"ray casting, {len(cands)} views 160x120, trilinear, {torch.get_num_threads()} threads",
+                           len(cands) * 160 * 120 / t2 / 1e6, "M rays/s", f"{t2 * 1e3:.2f} ms median"))
     return out
