@@ -135,7 +135,8 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
             assert wait_until(lambda: app.compare.active, 300), panel.last_action  # may re-run `other` first
             assert app.compare.episode.start.policy == other.policy and other.recording is not None
             open_tab(page, "Compare")
-            see(page, re.compile(rf"right: {re.escape(app.compare.episode.label)}"), app)
+            assert app.compare.side in ("left", "right")  # from this page's camera
+            see(page, re.compile(rf"{app.compare.side}: {re.escape(app.compare.episode.label)}"), app)
             main = page.get_by_role("slider").first
             main.focus()
             main.press("End")  # the main slider in the page: the compared episode follows

@@ -4,6 +4,10 @@ layer toggles and imagine results; the follow mode links only the sessions that 
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+
+import numpy as np
 import pytest
 from browser import untrained_model_scorer, viewer_episode, wait_until
 
@@ -77,3 +81,62 @@ def test_follow_mode_links_only_the_sessions_that_share():
         c.set_step(1)  # c does not share: nobody follows it
         assert app.follow_idle(10)
         assert a.state.step == 0 and b.state.step == 0
+
+
+def test_compare_labels_both_scenes_in_3d_and_names_the_side_the_camera_sees():
+    from acevis.core.geometry import look_at
+    from acevis.viewer.compare import screen_side
+
+    offset = np.array([0.0, 0.75, 0.0])
+    # from -x looking along +x (z up) the screen's right is -y: a scene moved to +y is on the left
+    assert screen_side(offset, look_at([-1.0, 0.0, 0.5], [0.0, 0.0, 0.0])) == "left"
+    assert screen_side(offset, look_at([1.0, 0.0, 0.5], [0.0, 0.0, 0.0])) == "right"
+    assert screen_side(offset, look_at([0.0, -1.0, 0.5], [0.0, 0.0, 0.0])) == "beside"  # looking along it
+    assert screen_side(offset, None) == "beside"
+
+
+def test_the_compared_episode_and_the_main_one_carry_their_labels_in_3d(app):
+    from acevis.viewer.compare import MAIN_TITLE
+
+    s = connect(app)
+    main, other = app.episodes
+    s.compare.show(other, 0, main=main)
+    assert s.scene.get_handle_by_name("/compare/title").text == "compared: second"
+    assert s.scene.get_handle_by_name(MAIN_TITLE).text == "main: first"
+    assert "beside the main one: **second** (labelled in 3D)" in s.compare.text.content  # no camera: no side
+    s.compare.close()
+    assert s.scene.get_handle_by_name("/compare/title") is None
+    assert s.scene.get_handle_by_name(MAIN_TITLE) is None
+
+
+def test_the_page_gets_the_key_guard_first_in_its_head_gzip_or_not():
+    import dataclasses
+    import gzip
+
+    from websockets.datastructures import Headers
+    from websockets.http11 import Response
+
+    from acevis.viewer.page_keys import KEY_GUARD_JS, inject
+
+    page = b"<!doctype html><html><head><title>x</title></head><body></body></html>"
+    for zipped in (False, True):
+        body = gzip.compress(page) if zipped else page
+        r = Response(200, "OK", Headers({"Content-Type": "text/html; charset=utf-8", "Content-Length": str(len(body)),
+                                         "Content-Encoding": "gzip" if zipped else "identity"}), body)
+        out = inject(r)
+        got = gzip.decompress(out.body) if zipped else out.body
+        assert got.startswith(b"<!doctype html><html><head>" + KEY_GUARD_JS.encode())
+        assert int(out.headers["Content-Length"]) == len(out.body)
+        assert inject(out).body == out.body  # once only
+    js = Response(200, "OK", Headers({"Content-Type": "application/javascript"}), b"<head>")
+    assert inject(js) is js
+    assert inject(dataclasses.replace(js, status_code=404)).body == b"<head>"
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="needs node to parse the script")
+def test_the_key_guard_is_valid_javascript(tmp_path):
+    from acevis.viewer.page_keys import KEY_GUARD_JS
+
+    js = tmp_path / "guard.js"
+    js.write_text(KEY_GUARD_JS.removeprefix("<script>").removesuffix("</script>"))
+    subprocess.run(["node", "--check", str(js)], check=True, capture_output=True)

@@ -1,10 +1,12 @@
 """Two Chromium pages on one viewer: each is its own session. Moving the step slider of one page
-(keyboard, as a user) and switching the recording of one leaves the other page where it was."""
+(arrow keys, as a user; they move the step, not the 3D camera) and switching the recording of one
+leaves the other page where it was."""
 
 from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 from browser import chromium_available, chromium_page, viewer_episode, wait_until
 
@@ -32,11 +34,17 @@ def test_two_pages_do_not_share_step_or_recording():
         assert a is not b
         visible(one, re.compile(r"step 0 of 0–2")).wait_for()
         visible(two, re.compile(r"step 0 of 0–2")).wait_for()
+        cam = a.client.camera
+        before = np.array(cam.position)
         slider = one.get_by_role("slider").first
         slider.focus()
-        slider.press("End")
+        slider.press("ArrowRight")  # arrow keys move the step (and, left to viser, the camera)
+        slider.press("ArrowRight")
         visible(one, re.compile(r"step 2 of 0–2")).wait_for()
         assert a.state.step == 2 and b.state.step == 0
+        # the key guard took both presses before viser's camera listener saw them
+        assert one.evaluate("window.acevisKeysKept") == 2
+        np.testing.assert_allclose(cam.position, before, atol=1e-9)
         visible(two, re.compile(r"step 0 of 0–2")).wait_for()
         assert two.get_by_text(re.compile(r"step 2 of 0–2")).locator("visible=true").count() == 0
         b.set_episode(1)  # the second page switches the recording

@@ -129,9 +129,13 @@ class AccessGate:
     ``token``: the token every request must carry (None: no token check); ``loopback_only``: the
     ``Host`` header must name this machine (set on a loopback bind). Counts ``allowed`` and
     ``refused`` requests, and keeps the ``last_refusal`` reason (for the tests and the log).
+    ``rewrite(response) -> response``: applied to every response let through (the app puts its
+    key guard into the page, :func:`acevis.viewer.page_keys.inject`); None: served as viser made it.
     """
 
-    def __init__(self, token: str | None = None, loopback_only: bool = True) -> None:
+    def __init__(self, token: str | None = None, loopback_only: bool = True,
+                 rewrite: Callable[[Any], Any] | None = None) -> None:
+        self.rewrite = rewrite
         self.token = check_token(token) if token is not None else None
         self.loopback_only = loopback_only
         self.cookie = "acevis_token_" + hashlib.sha256((token or "").encode()).hexdigest()[:8]
@@ -215,6 +219,8 @@ class AccessGate:
                                                            "Content-Length": str(len(body))}), body)
             self.allowed += 1
             response = process_request(connection, request) if process_request is not None else None
+            if self.rewrite is not None:
+                response = self.rewrite(response)
             if via_query and response is not None:
                 response.headers["Set-Cookie"] = f"{self.cookie}={self.token}; Path=/; HttpOnly; SameSite=Strict"
             return response

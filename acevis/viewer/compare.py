@@ -6,6 +6,11 @@ The second episode is drawn by its own :class:`~acevis.viewer.layers.SceneLayers
 ``offset`` (world metres), so the same drawing code shows it beside the first without knowing.
 The compare panel has its own step slider; with "link the step sliders" on (default), moving
 either slider moves the other to the same step (clamped to each episode's length).
+
+Both scenes carry their episode's label in 3D, above their target. Which side of the screen the
+second one is on depends on where the browser looks from: :func:`screen_side` works it out from
+the camera pose (the panel text says "left" or "right" as the page shows it, and is updated when
+the camera moves).
 """
 
 from __future__ import annotations
@@ -17,6 +22,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 COMPARE_ROOT = "/compare"
+MAIN_TITLE = "/compare_main_title"
+"""The 3D label naming the main episode while a comparison is shown (outside every layer)."""
+TITLE_HEIGHT = 0.22
+"""How far above the target's centre the 3D labels sit (metres)."""
+
+
+def screen_side(offset: NDArray[np.floating], T_world_cam: NDArray[np.floating] | None) -> str:
+    """Where a scene moved by ``offset`` (3,) world metres appears on screen, seen by a camera at
+    ``T_world_cam`` (4, 4), OpenCV axes (+x right on screen): ``"right"``, ``"left"``, or
+    ``"beside"`` when the camera is unknown or looks along the offset."""
+    if T_world_cam is None:
+        return "beside"
+    right = np.asarray(T_world_cam, np.float64)[:3, 0]
+    off = np.asarray(offset, np.float64)
+    d = float(right @ off)
+    if abs(d) < 0.2 * float(np.linalg.norm(off)):
+        return "beside"
+    return "right" if d > 0 else "left"
 
 
 class PrefixedScene:
@@ -63,7 +86,8 @@ class CompareView:
     """The second episode beside the first (see module docstring).
 
     ``on_link(step)`` is called when the compare slider moves with the link on (the app moves its
-    own slider). ``offset``: where the second episode's world origin is drawn (metres).
+    own slider). ``offset``: where the second episode's world origin is drawn (metres). ``server``:
+    what to draw with, a viser client handle (its ``scene``, and its ``camera`` for the side).
     """
 
     def __init__(self, server: Any, gui: Any, on_link: Callable[[int], None],
@@ -82,20 +106,24 @@ class CompareView:
             self.text = gui.add_markdown("*no second episode: open one from the Evaluation tab "
                                          "(compare on this seed) or pass two recordings*")
             self.slider = gui.add_slider("compare step", min=0, max=1, step=1, initial_value=0, disabled=True,
-                                         hint="the step of the episode on the right")
+                                         hint="the step of the compared episode (labelled in 3D)")
             self.link = gui.add_checkbox("link the step sliders", initial_value=True,
                                          hint="moving one slider moves the other to the same step")
             self.close_btn = gui.add_button("close the comparison", icon="x", visible=False)
         self.slider.on_update(self._on_slider)
         self.close_btn.on_click(lambda _e: self.close())
         self._label: Any = None
+        self._main_label: Any = None
+        self._side_shown = ""
+        self.main: Any = None
 
     @property
     def active(self) -> bool:
         return self.episode is not None
 
-    def show(self, ep: Any, step: int = 0) -> None:
-        """Draw ``ep`` beside the main episode, at ``step`` (:attr:`active` once it is drawn)."""
+    def show(self, ep: Any, step: int = 0, main: Any = None) -> None:
+        """Draw ``ep`` beside the main episode ``main``, at ``step`` (:attr:`active` once it is
+        drawn); both get their label in 3D."""
         self.root.visible = True
         self.layers.show_episode(ep)
         n = max(ep.n_steps, 1)
@@ -105,10 +133,33 @@ class CompareView:
         if ep.start is not None:
             c = ep.start.setup.target_bbox.center
             self._label = self.server.scene.add_label(
-                f"{COMPARE_ROOT}/title", ep.label, position=tuple(np.asarray(c) + np.array([0.0, 0.0, 0.22])),
+                f"{COMPARE_ROOT}/title", f"compared: {ep.label}",
+                position=tuple(np.asarray(c) + np.array([0.0, 0.0, TITLE_HEIGHT])), font_screen_scale=0.9)
+        self.main = main
+        if main is not None and main.start is not None:
+            c = main.start.setup.target_bbox.center
+            self._main_label = self.server.scene.add_label(
+                MAIN_TITLE, f"main: {main.label}", position=tuple(np.asarray(c) + np.array([0.0, 0.0, TITLE_HEIGHT])),
                 font_screen_scale=0.9)
         self.episode = ep
         self.set_step(step)
+
+    @property
+    def side(self) -> str:
+        """Where the compared episode is on this browser's screen (see :func:`screen_side`)."""
+        return screen_side(self.offset, self.camera_pose())
+
+    def camera_pose(self) -> NDArray[np.float64] | None:
+        """This browser's camera ``T_world_cam`` (4, 4) (None: not known yet, or no browser)."""
+        cam = getattr(self.server, "camera", None)
+        if cam is None:
+            return None
+        try:
+            from acevis.viewer.shapes import viser_to_pose
+
+            return viser_to_pose(np.asarray(cam.wxyz), np.asarray(cam.position))
+        except AssertionError:  # no camera message from the browser yet
+            return None
 
     def set_step(self, i: int) -> None:
         """Show step ``i`` (clamped) of the compared episode."""
@@ -119,11 +170,27 @@ class CompareView:
         if int(self.slider.value) != i:
             self.slider.value = i
         self.layers.show_step(self.episode, i)
+        self.describe()
+
+    def describe(self) -> None:
+        """The panel's line on the compared episode, naming the side it is drawn on."""
+        if self.episode is None or not self.episode.steps:
+            return
+        i = self.step
         rec = self.episode.steps[i]
-        self.text.content = (f"right: **{self.episode.label}** · step **{i}** of 0–{self.episode.n_steps - 1} · "
-                             f"best quality {rec.best_quality:.3f} · `{rec.stop_reason.value}`"
+        side = self.side
+        where = f"{side}" if side != "beside" else "beside the main one"
+        self.text.content = (f"{where}: **{self.episode.label}** (labelled in 3D) · step **{i}** of "
+                             f"0–{self.episode.n_steps - 1} · best quality {rec.best_quality:.3f} · "
+                             f"`{rec.stop_reason.value}`"
                              + (f" · outcome **{self.episode.end.outcome.value}**"
                                 if self.episode.end is not None and i == self.episode.n_steps - 1 else ""))
+        self._side_shown = side
+
+    def camera_moved(self) -> None:
+        """The browser's camera moved: say the side again when it changed."""
+        if self.active and self.side != self._side_shown:
+            self.describe()
 
     def follow(self, main_step: int) -> None:
         """The main slider moved to ``main_step``: follow it when linked."""
@@ -143,9 +210,10 @@ class CompareView:
         self.episode = None
         self.layers.clear()
         self.root.visible = False
-        if self._label is not None:
-            self._label.remove()
-            self._label = None
+        for lab in (self._label, self._main_label):
+            if lab is not None:
+                lab.remove()
+        self._label = self._main_label = None
         self.close_btn.visible = False
         self.slider.disabled = True
         self.text.content = "*comparison closed*"

@@ -59,5 +59,5 @@ class EvalLinks:
         """``a``'s episode as the main one, ``b``'s beside it, step sliders linked."""
         self.open_row(a)
         app = self.app
-        app.compare.show(self.episode_of(b), app.state.step)
+        app.compare.show(self.episode_of(b), app.state.step, main=app.episode)
         app.frame(app.episode)

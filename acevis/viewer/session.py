@@ -122,7 +122,7 @@ class Session:
             self.set_episode(st.episode, step=st.step, propagate=False)
         else:
             self.status.content = ("pick an episode in the Evaluation tab" if app.eval_folder is not None
-                                   else "no episode loaded yet: waiting for a run")
+                                   else "no episode loaded yet: waiting for a run") + app.problems_markdown()
 
     # -- what is on screen -----------------------------------------------------------------------
     @property
