@@ -147,7 +147,7 @@ def main(args: argparse.Namespace) -> int:
         except RecordingError as e:
             msg = str(e).replace("Pass allow_truncated=True to use them", "Pass --allow-truncated to use them")
             print(f"acevis view: {msg}".replace("(mcap recover)", "(acevis recover PATH)"), file=sys.stderr)
-            failed.append(p)
+            failed.append((str(p), e.reason))  # named on the page too
             continue
         if args.allow_truncated and is_bag(p):
             from acevis.record.bag import BagTopics
@@ -173,7 +173,8 @@ def main(args: argparse.Namespace) -> int:
     for n in notes:
         console.print(f"[yellow]note[/yellow]: {n}")
     app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes, token=token,
-                    evaluation=evaluation, eval_factories={"trusted_source": args.source} if args.source else None)
+                    evaluation=evaluation, eval_factories={"trusted_source": args.source} if args.source else None,
+                    problems=failed)
     moved = f" (port {args.port} was taken)" if app.server.get_port() != args.port and args.port != 0 else ""
     print(f"acevis viewer at {app.url}{moved}: open it in a browser; Ctrl-C to quit", flush=True)
     if app.network_urls or not is_loopback(args.host):

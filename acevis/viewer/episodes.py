@@ -132,17 +132,43 @@ def load_recording(path: str | Path) -> ViewerEpisode:
     except Exception as e:
         msg = str(e)
         prefix = f"{p}: "
-        raise RecordingError(p, msg[len(prefix):] if msg.startswith(prefix) else f"{type(e).__name__}: {msg}") from e
+        reason = msg[len(prefix):] if msg.startswith(prefix) else f"{type(e).__name__}: {msg}"
+        damage = _damage(p)
+        if damage is not None:  # e.g. cut before its first record: say so rather than "not an episode"
+            reason = damage_text(damage, p, f"nothing of it can be shown ({reason})")
+        raise RecordingError(p, reason) from e
     steps = list(ep.steps)
     if not steps:
+        if ep.corrupt or ep.truncated:
+            raise RecordingError(p, damage_text(ep, p, "before its first complete step"))
         raise RecordingError(p, "the episode has no steps (was the run killed before its first view?)")
     problem = ""
-    if ep.corrupt:
-        problem = f"the recording is corrupt ({ep.problem}): showing the {len(steps)} steps before the damage"
-    elif ep.truncated:
-        problem = f"the recording is incomplete ({ep.problem or 'no footer'}): showing its {len(steps)} steps"
+    if ep.corrupt or ep.truncated:
+        n = len(steps)
+        problem = damage_text(ep, p, f"showing the {n} step{'s' if n != 1 else ''} before the damage")
     return ViewerEpisode(episode_label(ep.start, p), ep.start, steps, ep.end, path=p,
                          problem=problem)
+
+
+def _damage(path: Path) -> Any:
+    """The reader's scan of ``path`` when the file is damaged (truncated or corrupt), else None."""
+    try:
+        from acevis.record.mcap_reader import scan_mcap
+
+        scan = scan_mcap(path, set())
+    except Exception:
+        return None
+    return scan if scan.truncated or scan.corrupt else None
+
+
+def damage_text(ep: Any, path: Path, what: str) -> str:
+    """What is wrong with a damaged episode file ``ep`` (the reader's
+    :class:`~acevis.record.mcap_reader.Episode` or scan: ``corrupt``, ``problem``) and what to do: ``"the recording is corrupt (CRC validation failed near byte N ...): <what>;
+    `acevis recover PATH` writes a readable copy of every record before the damage"``."""
+    kind = "corrupt" if ep.corrupt else "incomplete"
+    reason = ep.problem or "the file ends without a footer"
+    return (f"the recording is {kind} ({reason}): {what}; `acevis recover {path}` writes a readable copy of "
+            "every record before the damage")
 
 
 def load_bag(path: str | Path, bbox: Any = None, policy: str = "breyer-ig", seed: int = 0,

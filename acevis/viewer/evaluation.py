@@ -173,6 +173,9 @@ class EvalFolder:
             raw = read_rows(csv_path)
         except (EpisodeStoreError, OSError, UnicodeDecodeError) as e:
             raise EvalFolderError(f"{csv_path}: {e}") from e
+        if not raw:
+            raise EvalFolderError(f"{csv_path}: no episodes in it (the evaluation wrote no row: was it stopped "
+                                  "before its first episode finished?)")
         self.config: dict[str, Any] = {}
         if (self.path / "config.json").is_file():
             try:
@@ -250,7 +253,28 @@ class EvalFolder:
         hits = ok + [r for r in hits if _missing(r, attr)]
         pages = max(1, math.ceil(len(hits) / page_size))
         page = min(max(int(page), 0), pages - 1)
-        return Page(hits[page * page_size:(page + 1) * page_size], len(hits), page, pages, f.problems)
+        problems = list(f.problems) + ([] if hits else self.seed_problems(f))
+        return Page(hits[page * page_size:(page + 1) * page_size], len(hits), page, pages, problems)
+
+    def seed_problems(self, f: Filter) -> list[str]:
+        """Why a filter on seeds matched nothing: the seeds asked for that are not in this
+        evaluation, and where its seeds are (``"no episode has seed 5: this evaluation's 400 seeds
+        run from 1000000 to 1000399"``)."""
+        seeds = sorted({r.seed for r in self.rows})
+        if not seeds:
+            return []
+        have = set(seeds)
+        span = (f"this evaluation's {len(seeds)} seed{'s' if len(seeds) != 1 else ''} run from {seeds[0]} to "
+                f"{seeds[-1]}" if len(seeds) > 1 else f"this evaluation has seed {seeds[0]} only")
+        out = []
+        for attr, op, v in f.compares:
+            if attr != "seed":
+                continue
+            if op == "=" and int(v) not in have:
+                out.append(f"no episode has seed {int(v)}: {span}")
+            elif op != "=" and not any(Filter(compares=[(attr, op, v)])(r) for r in self.rows):
+                out.append(f"no episode has seed{op}{int(v) if float(v).is_integer() else v}: {span}")
+        return out
 
     def same_seed(self, row: EvalRow) -> list[EvalRow]:
         """The other policies' episodes on ``row``'s seed (the same scene)."""
