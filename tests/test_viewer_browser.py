@@ -192,8 +192,10 @@ def test_the_browser_camera_query_draws_nothing_at_the_eye(app):
         shown(page, re.compile(r"query: your browser's view")).wait_for()
         time.sleep(1.0)
         a = pixels(scene_shot(page))
-        yellow = (a[..., 0] > 200) & (a[..., 1] > 180) & (a[..., 2] < 90)
-        assert yellow.mean() < 0.02, f"{yellow.mean():.1%} of the view is the query camera's yellow"
+        from acevis.viewer.colormaps import QUERY_RGB
+
+        query = np.abs(a - np.array(QUERY_RGB)).sum(-1) < 60
+        assert query.mean() < 0.02, f"{query.mean():.1%} of the view is the query camera's colour"
         app.set_step(1)  # a later step: the query is its chosen view again, the gizmo back
         assert app.imagine.query_from == "chosen" and app.imagine.gizmo.visible is True
 

@@ -38,8 +38,9 @@ __all__ = [
     "outcome_color", "placeholder", "quality_colors", "quality_rgb", "score_colors", "score_range", "upscale",
 ]
 
-QUERY_RGB = (255, 220, 0)
-"""The interactive query view (yellow; the web app's own)."""
+QUERY_RGB = (25, 45, 235)
+"""The interactive query view (deep blue, drawn larger than the candidates: the web app's own; not
+a colour of the candidate scores' viridis, nor magenta = chosen, nor cyan = best grasp)."""
 
 
 @lru_cache(maxsize=8)

@@ -1,4 +1,4 @@
-"""The "Imagine" tab: set a query view (drag the yellow camera, or take the browser's camera) and ask
+"""The "Imagine" tab: set a query view (drag the blue query camera, or take the browser's camera) and ask
 a scorer what the policy would imagine from there, or re-score every candidate view of the step
 (:mod:`acevis.viewer.rescore`).
 
@@ -9,7 +9,10 @@ browser camera sits at the eye: its gizmo and frustum are hidden while it is the
 there they would cover the page), and the next step starts again from its chosen view.
 
 Results name the episode and step they were computed on; when the step or episode on screen
-changes they are cleared (:meth:`ImaginePanel.step_changed`), never left looking current.
+changes they are cleared (:meth:`ImaginePanel.step_changed`), never left looking current. The
+query camera has its own colour and size (:data:`~acevis.viewer.colormaps.QUERY_RGB`, larger than
+the candidates' frustums) with a legend entry in the tab; a model score of a view outside the views
+the model was trained on says so (:func:`acevis.viewer.view_range.range_hint`).
 """
 
 from __future__ import annotations
@@ -31,7 +34,11 @@ from acevis.viewer.panels import IMAGE_HEIGHT
 from acevis.viewer.rescore import Rescore, rescore_html, rescore_step, rescore_summary
 from acevis.viewer.scoring import ScoreResult, ViewResult, ViewScorer
 from acevis.viewer.shapes import frustum_params, gripper_mesh, pose_to_viser, viser_to_pose
+from acevis.viewer.view_range import range_hint
 
+QUERY_FRUSTUM_SCALE = 0.06
+"""Size of the query camera's frustum (viser scale; the candidates' are 0.027-0.038)."""
+QUERY_FRUSTUM_THICKNESS = 0.005
 GRASP_DELAY_S = 0.15
 """How long after the result text the best grasp joins the 3D scene (see :meth:`ImaginePanel._show_query`)."""
 
@@ -87,10 +94,15 @@ class ImaginePanel:
         """perf_counter() stamps of the last run: "received" (callback entered), "text" (result
         text handed to viser), "shown" (images and grasp too)."""
         self._replays: dict[Any, Any] = {}
+        self.range_hint: str | None = None
+        """The last model result's hint that its view is outside the training range (None: inside)."""
 
         names = [s.label for s in self.scorers] or ["(no scorer available)"]
-        gui.add_markdown("Drag the yellow camera, or use your browser's view, then **imagine**: the scorer "
+        gui.add_markdown("Drag the blue query camera, or use your browser's view, then **imagine**: the scorer "
                          "scores that view on this step's TSDF.")
+        self.legend = gui.add_image(legends.swatch(cm.QUERY_RGB), label="query camera", format="png")
+        gui.add_markdown("the query camera: deep blue, drawn larger than the candidate views (whose colours are "
+                         "their scores; magenta = chosen)")
         self.scorer = gui.add_dropdown("scorer", names, initial_value=names[0], hint="what scores the query view")
         self.scorer.disabled = len(self.scorers) <= 1
         if notes:
@@ -140,8 +152,8 @@ class ImaginePanel:
         if ctx is not None and self.frustum is None:
             fov, aspect = frustum_params(ctx.record.observation.intrinsics)
             self.frustum = self.scene.add_camera_frustum(
-                "/query/gizmo/frustum", fov=fov, aspect=aspect, scale=0.04, color=cm.QUERY_RGB,
-                thickness=0.003, variant="wireframe", cast_shadow=False, receive_shadow=False)
+                "/query/gizmo/frustum", fov=fov, aspect=aspect, scale=QUERY_FRUSTUM_SCALE, color=cm.QUERY_RGB,
+                thickness=QUERY_FRUSTUM_THICKNESS, variant="wireframe", cast_shadow=False, receive_shadow=False)
         show = source != "browser"
         self.gizmo.visible = show
         if self.frustum is not None:
@@ -193,6 +205,7 @@ class ImaginePanel:
             blank = cm.upscale(cm.placeholder(), IMAGE_HEIGHT)
             self.depth_img.image, self.quality_img.image = blank, blank
             self.depth_text.content = self.quality_text.content = ""
+            self.range_hint = None
             if self.last_rescore is not None:
                 self.summary.content = f"*the scores for {was} were cleared: click **score all candidates***"
                 self.table.content = ""
@@ -269,13 +282,17 @@ class ImaginePanel:
     def _show_query(self, res: ScoreResult, scorer: ViewScorer, ctx: StepContext) -> None:
         v: ViewResult = res.views[0]
         where = {"browser": "your browser's view (its camera is hidden while you look through it)",
-                 "gizmo": "the yellow camera", "chosen": "the step's chosen view"}.get(self.query_from, "the set pose")
+                 "gizmo": "the blue query camera", "chosen": "the step's chosen view"}.get(self.query_from,
+                                                                                             "the set pose")
         lines = [f"**score {v.score:.4g}** ({scorer.unit}) · {scorer.label}",
                  f"on **{ctx.where}** · query: {where}",
                  f"{1e3 * res.seconds:.0f} ms" + (" (TSDF encoded)" if res.encoded else "")]
         if v.best_grasp is not None:
             g = v.best_grasp
             lines.insert(1, f"best grasp: quality **{g.quality:.3f}**, width {100 * g.width:.1f} cm")
+        self.range_hint = range_hint(v.T_world_cam, ctx.bbox.center) if scorer.name.startswith("ace-nbv") else None
+        if self.range_hint is not None:
+            lines.append(self.range_hint)
         self.result.content = "  \n".join(lines)  # text first: it is what the eye looks for
         self.last_timing["text"] = time.perf_counter()
         self.shown_key, self._shown_label = ctx.key, ctx.label

@@ -75,6 +75,11 @@ def score_bar(width: int = BAR_WIDTH) -> NDArray[np.uint8]:
     return _bar(cm.score_colors(_ramp(width), np.ones(width, bool), 0.0, 1.0))
 
 
+def swatch(rgb: tuple[int, int, int], width: int = 48) -> NDArray[np.uint8]:
+    """A plain patch of colour ``rgb`` (a legend entry for one thing drawn in that colour)."""
+    return _bar(np.tile(np.asarray(rgb, np.uint8)[None], (width, 1)))
+
+
 def range_caption(lo: float, hi: float, unit: str, digits: int = 3) -> str:
     """``"0.30 .. 0.80 m"``-style caption of a bar (markdown)."""
     return f"{lo:.{digits}g} (left) .. {hi:.{digits}g} (right) {unit}".rstrip()

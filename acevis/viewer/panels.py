@@ -205,7 +205,8 @@ class ViewsPanel:
             lo, hi = cm.score_range(s, r)
             what = "recorded score" if recoloured is None else recoloured[1]
             self.colorbar_text.content = (f"frustum colours: {what} {legends.range_caption(lo, hi, '')} · "
-                                          f"{legends.score_unit(policy)} · magenta = chosen, grey = unreachable")
+                                          f"{legends.score_unit(policy)} · magenta = chosen, grey = unreachable · "
+                                          "deep blue (larger) = the Imagine tab's query camera")
         else:
             self.colorbar_text.content = "no candidates at this step"
 
