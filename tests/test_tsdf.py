@@ -134,3 +134,99 @@ def test_intrinsics_scaling_keeps_the_field_of_view():
     small = intr.scaled(40, 30)
     assert small.width == 40 and small.height == 30
     assert abs(small.fov_y - intr.fov_y) < 1e-3
+
+
+# --- the C kernel against the torch integration it replaces -----------------------------------------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from acevis.core.ckernel import kernels  # noqa: E402
+
+needs_kernel = pytest.mark.skipif(kernels() is None, reason="no C compiler: the torch path is the only one")
+
+
+def _both_paths(monkeypatch, T_world_task, frames, intr):
+    """The volume after integrating ``frames`` [(depth, pose), ...] with the kernel and with torch."""
+    out = []
+    for flag in ("1", "0"):
+        monkeypatch.setenv("ACEVIS_CKERNEL", flag)
+        vol = TSDFVolume(T_world_task)
+        for depth, pose in frames:
+            vol.integrate(depth, intr, pose)
+        out.append(vol)
+    monkeypatch.setenv("ACEVIS_CKERNEL", "1")
+    return out
+
+
+@needs_kernel
+def test_kernel_integration_equals_the_torch_code(sphere_scene, small_camera, monkeypatch):
+    """Weights equal, tsdf within 2e-6 (the voxel's camera coordinates are the same float32 sums in
+    another order: torch's bmm)."""
+    center, radius, bbox, render = sphere_scene
+    poses = np.stack([look_at([0.25, -0.1, 0.30], center), look_at([0.6, 0.25, 0.35], center),
+                      look_at([0.4, 0.4, 0.45], center)])
+    depths = np.stack([render(small_camera, T) for T in poses])
+    T = task_frame_for_bbox(bbox)
+    frames = [(depths[0], poses[0]), (depths[1:], poses[1:])]  # one frame, then a batch of two
+    k, t = _both_paths(monkeypatch, T, frames, small_camera)
+    np.testing.assert_array_equal(k.weight.numpy(), t.weight.numpy())
+    np.testing.assert_allclose(k.tsdf.numpy(), t.tsdf.numpy(), atol=2e-6, rtol=0)
+    assert k.weight.sum() > 10000
+
+
+@needs_kernel
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10**6), n=st.integers(1, 3))
+def test_kernel_integration_equals_torch_on_random_depth_and_poses(seed, n, monkeypatch):
+    """Random depth images (holes, far returns) from random poses around and inside the cube: the
+    observed voxels agree except where a voxel projects within float rounding of a pixel border
+    (at most 1 in 1000 here), and the tsdf agrees within 1e-5 wherever the weights do."""
+    g = np.random.default_rng(seed)
+    intr = CameraIntrinsics.from_fov(int(g.integers(8, 40)), int(g.integers(6, 30)), float(g.uniform(30, 90)))
+    T_world_task = np.eye(4)
+    T_world_task[:3, 3] = g.uniform(-0.5, 0.5, 3)
+    centre = T_world_task[:3, 3] + 0.15
+    frames = []
+    for _ in range(n):
+        d = g.normal(size=3)
+        eye = centre + d / np.linalg.norm(d) * g.uniform(0.05, 0.8)
+        depth = g.uniform(0.0, 1.2, (intr.height, intr.width)).astype(np.float32)
+        depth[g.uniform(size=depth.shape) < 0.2] = 0.0
+        frames.append((depth, look_at(eye, centre + g.normal(0, 0.05, 3), up=g.normal(size=3))))
+    k, t = _both_paths(monkeypatch, T_world_task, frames, intr)
+    same = k.weight.numpy() == t.weight.numpy()
+    assert same.mean() >= 0.999
+    np.testing.assert_allclose(k.tsdf.numpy()[same], t.tsdf.numpy()[same], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("flag", ["1", "0"])
+def test_depth_checks_and_warnings_are_the_same_with_and_without_the_kernel(flag, small_camera, monkeypatch, caplog):
+    import logging
+
+    import acevis.core.tsdf as tsdf_mod
+    from acevis.core.tsdf import validate_depth
+
+    monkeypatch.setenv("ACEVIS_CKERNEL", flag)
+    monkeypatch.setattr(tsdf_mod, "_warned_depth", set())
+    bad = np.zeros((120, 160), np.float32)
+    bad[3, 4] = np.inf
+    bad[5, 6] = np.nan
+    with pytest.raises(DepthImageError, match="2 pixels are NaN or inf"):
+        validate_depth(bad, small_camera)
+    neg = np.full((120, 160), 0.5, np.float32)
+    neg[0, :3] = -0.25
+    with pytest.raises(DepthImageError, match=r"3 pixels are negative \(min -0.250 m\)"):
+        validate_depth(neg, small_camera)
+    with caplog.at_level(logging.WARNING, logger="acevis"):
+        validate_depth(np.full((120, 160), 0.5, np.float32), small_camera, "plausible")
+        assert not caplog.records
+        mm = np.full((2, 120, 160), 500.0, np.float32)
+        mm[:, :, :70] = 0.4  # fewer than half the returns: the median is still in millimetres
+        validate_depth(mm, small_camera, "mm")
+        validate_depth(np.full((120, 160), 0.01, np.float32), small_camera, "tiny")
+        validate_depth(np.zeros((120, 160), np.float32), small_camera, "empty")
+    msgs = [r.getMessage() for r in caplog.records]
+    assert len(msgs) == 2, msgs
+    assert "mm: median depth 500 m" in msgs[0] and "millimetres" in msgs[0]
+    assert "tiny: median depth 0.01 m is nearer" in msgs[1]

@@ -25,7 +25,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-CFLAGS = ["-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-fast-math", "-fno-strict-aliasing"]
+CFLAGS = ["-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-fast-math", "-fno-math-errno", "-fno-strict-aliasing"]
 ENV_SWITCH = "ACEVIS_CKERNEL"
 
 SOURCE = r"""
@@ -88,6 +88,78 @@ void skip_seeds(const float *tsdf, const float *weight, int64_t R, int trilinear
         for (int64_t a = i; a <= i + 1; a++) for (int64_t b = j; b <= j + 1; b++)
             for (int64_t c = k; c <= k + 1; c++) seed[(a * n + b) * n + c] = 1;
     }
+}
+
+/* TSDF integration of B depth frames (B, H, W) into voxels with centres (N, 3) (task frame), as
+   acevis.core.tsdf.TSDFVolume.integrate computes it in torch: each voxel projected into each frame
+   (T_cam_task (B, 4, 4) row-major), the depth at the nearest pixel (round half to even), the signed
+   distance along the ray over trunc clamped to 1, observations with sdf >= -trunc averaged into
+   the running mean with weight 1 each. Reads tsdf0/weight0, writes tsdf1/weight1 (may alias). */
+static inline float round_half_even(float x) {
+    /* torch.round for |x| < 2^22 (adding and removing 1.5 * 2^23 rounds to the nearest integer, ties to
+       even, in the default rounding mode); larger values are far outside any image */
+    if (!(fabsf(x) < 4194304.0f)) return x;
+    float y = x + 12582912.0f;  /* no fast-math: the compiler keeps both roundings */
+    return y - 12582912.0f;
+}
+
+void tsdf_integrate(const float *depth, int64_t B, int64_t H, int64_t W, const float *T, const float *centres,
+                    int64_t N, float fx, float fy, float cx, float cy, float max_depth, float trunc,
+                    const float *tsdf0, const float *weight0, float *tsdf1, float *weight1, float *aw, float *av) {
+    memset(aw, 0, (size_t)N * sizeof(float));
+    memset(av, 0, (size_t)N * sizeof(float));
+    for (int64_t b = 0; b < B; b++) {  /* frame by frame: one image in cache; the sums keep the order of b */
+        const float *M = T + 16 * b;
+        const float *img = depth + b * H * W;
+        for (int64_t q = 0; q < N; q++) {
+            float c0 = centres[3 * q], c1 = centres[3 * q + 1], c2 = centres[3 * q + 2];
+            float z = M[8] * c0 + M[9] * c1 + M[10] * c2 + M[11];
+            if (!(z > 1e-6f)) continue;
+            float p0 = M[0] * c0 + M[1] * c1 + M[2] * c2 + M[3];
+            float p1 = M[4] * c0 + M[5] * c1 + M[6] * c2 + M[7];
+            float x_n = p0 / z, y_n = p1 / z;
+            float uf = round_half_even(x_n * fx + cx), vf = round_half_even(y_n * fy + cy);
+            if (!(uf >= 0.0f && uf < (float)W && vf >= 0.0f && vf < (float)H)) continue;
+            float ds = img[(int64_t)vf * W + (int64_t)uf];
+            if (!(ds > 1e-3f && ds < max_depth)) continue;
+            float sdf = (ds - z) * sqrtf(1.0f + x_n * x_n + y_n * y_n);
+            if (!(sdf >= -trunc)) continue;
+            float obs = sdf / trunc;
+            aw[q] += 1.0f;
+            av[q] += obs > 1.0f ? 1.0f : obs;
+        }
+    }
+    for (int64_t q = 0; q < N; q++) {
+        float w0 = weight0[q], t0 = tsdf0[q];
+        float w1 = w0 + aw[q];
+        tsdf1[q] = aw[q] > 0.0f ? (t0 * w0 + av[q]) / (w1 < 1.0f ? 1.0f : w1) : t0;
+        weight1[q] = w1;
+    }
+}
+
+/* What validate_depth checks, in one pass over n float32 pixels of frames (F, H, W): out[0] = pixels that
+   are NaN or inf, out[1] = negative pixels, out[2] = the valid (> 0) pixels of the [..., ::4, ::4]
+   subsample, out[3] = of those <= hi, out[4] = of those < lo; *minimum = the smallest finite value. */
+void depth_stats(const float *d, int64_t F, int64_t H, int64_t W, float lo, float hi, int64_t *out, float *minimum) {
+    int64_t bad = 0, neg = 0, valid = 0, le_hi = 0, lt_lo = 0;
+    float mn = INFINITY;
+    for (int64_t f = 0; f < F; f++) for (int64_t v = 0; v < H; v++) {
+        const float *row = d + (f * H + v) * W;
+        int sub = (v % 4) == 0;
+        for (int64_t u = 0; u < W; u++) {
+            float x = row[u];
+            if (!isfinite(x)) { bad++; continue; }
+            if (x < mn) mn = x;
+            if (x < 0.0f) neg++;
+            if (sub && (u % 4) == 0 && x > 0.0f) {
+                valid++;
+                le_hi += x <= hi;
+                lt_lo += x < lo;
+            }
+        }
+    }
+    out[0] = bad; out[1] = neg; out[2] = valid; out[3] = le_hi; out[4] = lt_lo;
+    *minimum = mn;
 }
 
 /* One trilinear sample of the 2-channel grid ch (2, R, R, R) (tsdf * observed, observed) at grid_sample
@@ -321,6 +393,10 @@ def _load() -> ctypes.CDLL | None:
     lib.chessboard_distance.restype = None
     lib.skip_seeds.argtypes = [p, p, i64, ctypes.c_int, p]
     lib.skip_seeds.restype = None
+    lib.tsdf_integrate.argtypes = [p, i64, i64, i64, p, p, i64, f32, f32, f32, f32, f32, f32, p, p, p, p, p, p]
+    lib.tsdf_integrate.restype = None
+    lib.depth_stats.argtypes = [p, i64, i64, i64, f32, f32, p, p]
+    lib.depth_stats.restype = None
     lib.march_first_crossing.argtypes = [p, p, p, i64, ctypes.c_int, p, f32, ctypes.c_int, p, p, p, p, p, i64, p, p]
     lib.march_first_crossing.restype = None
     return lib

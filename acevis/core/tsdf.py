@@ -41,12 +41,43 @@ def validate_depth(depth: NDArray | torch.Tensor, intrinsics: CameraIntrinsics, 
     d = torch.as_tensor(depth)
     if not torch.is_floating_point(d):
         raise DepthImageError(f"{name}: expected float metres, got dtype {d.dtype} (convert mm with / 1000)")
+    if _validate_depth_kernel(d, name):
+        return
     if not bool(torch.isfinite(d).all()):
         n_bad = int((~torch.isfinite(d)).sum())
         raise DepthImageError(f"{name}: {n_bad} pixels are NaN or inf; mark missing returns with 0")
     if d.numel() and float(d.min()) < 0:
         raise DepthImageError(f"{name}: {int((d < 0).sum())} pixels are negative (min {float(d.min()):.3f} m)")
     warn_implausible_depth(d, name)
+
+
+def _validate_depth_kernel(d: torch.Tensor, name: str) -> bool:
+    """:func:`validate_depth`'s value checks in one pass of the C kernel (:mod:`acevis.core.ckernel`),
+    raising or warning as the torch code does; False (nothing checked) where the kernel is
+    unavailable or ``d`` is not a contiguous float32 CPU tensor."""
+    from acevis.core.ckernel import kernels
+
+    lib = kernels()
+    if lib is None or d.dtype != torch.float32 or d.device.type != "cpu" or not d.is_contiguous() or d.numel() == 0:
+        return False
+    H, W = d.shape[-2:]
+    out = np.zeros(5, np.int64)
+    mn = np.zeros(1, np.float32)
+    lo, hi = PLAUSIBLE_DEPTH_M
+    lib.depth_stats(d.data_ptr(), d.numel() // (H * W), H, W, lo, hi, out.ctypes.data, mn.ctypes.data)
+    bad, neg, valid, le_hi, lt_lo = (int(x) for x in out)
+    if bad:
+        raise DepthImageError(f"{name}: {bad} pixels are NaN or inf; mark missing returns with 0")
+    if neg:
+        raise DepthImageError(f"{name}: {neg} pixels are negative (min {float(mn[0]):.3f} m)")
+    if name in _warned_depth:
+        return True
+    # torch's median is the lower middle value, index (n - 1) // 2 of the sorted subsample: it lies
+    # beyond hi iff at most that many values are <= hi, nearer than lo iff more than that are < lo
+    mid = (valid - 1) // 2
+    if valid == 0 or le_hi <= mid or lt_lo > mid:
+        warn_implausible_depth(d, name)  # the rare case (or no subsample): the torch code says what it is
+    return True
 
 
 PLAUSIBLE_DEPTH_M = (0.05, 10.0)
@@ -228,6 +259,8 @@ class TSDFVolume:
         if T.shape[0] != d.shape[0]:
             raise ValueError(f"integrate: {d.shape[0]} depth images but {T.shape[0]} camera poses")
         T_cam_task = torch.as_tensor(invert(T) @ self.T_world_task, dtype=torch.float32, device=self.device)
+        if self._integrate_kernel(d, intrinsics, T_cam_task):
+            return
         p = torch.einsum("bij,nj->bni", T_cam_task[:, :3, :3], self._centres_task) + T_cam_task[:, None, :3, 3]
         z = p[..., 2]
         fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
@@ -254,6 +287,28 @@ class TSDFVolume:
         t1 = torch.where(upd, (t0 * w0 + add_v) / w1.clamp(min=1.0), t0)
         self.tsdf = t1.reshape(self.tsdf.shape)
         self.weight = w1.reshape(self.weight.shape)
+
+    def _integrate_kernel(self, d: torch.Tensor, intrinsics: CameraIntrinsics, T_cam_task: torch.Tensor) -> bool:
+        """:meth:`integrate` in the C kernel (:mod:`acevis.core.ckernel`: one pass over the voxels, no
+        per-voxel temporaries); False where it is unavailable (no compiler, ``ACEVIS_CKERNEL=0``, a
+        non-CPU device), and the torch code runs."""
+        from acevis.core.ckernel import kernels
+
+        lib = kernels()
+        if lib is None or self.device.type != "cpu":
+            return False
+        d = d.contiguous()
+        T = T_cam_task.contiguous()
+        c = self._centres_task.contiguous()
+        t0, w0 = self.tsdf.contiguous(), self.weight.contiguous()
+        t1, w1 = torch.empty_like(t0), torch.empty_like(w0)
+        sums = torch.empty((2, c.shape[0]), dtype=torch.float32)
+        B, H, W = d.shape
+        lib.tsdf_integrate(d.data_ptr(), B, H, W, T.data_ptr(), c.data_ptr(), c.shape[0], intrinsics.fx, intrinsics.fy,
+                           intrinsics.cx, intrinsics.cy, self.max_depth, self.trunc, t0.data_ptr(), w0.data_ptr(),
+                           t1.data_ptr(), w1.data_ptr(), sums[0].data_ptr(), sums[1].data_ptr())
+        self.tsdf, self.weight = t1, w1  # new tensors, as the torch code makes: earlier references keep their values
+        return True
 
     def snapshot(self) -> TSDFSnapshot:
         return TSDFSnapshot(
