@@ -231,7 +231,7 @@ class ImaginePanel:
         for s in self.scorers:
             prep = getattr(s, "prepare", None)
             if prep is not None:
-                prep(ctx.key, ctx.record)
+                prep(ctx.key, ctx.record, start=ctx.start)
 
     # -- running scorers -------------------------------------------------------------------------
     def _scorer(self) -> ViewScorer:
@@ -290,6 +290,12 @@ class ImaginePanel:
         if v.best_grasp is not None:
             g = v.best_grasp
             lines.insert(1, f"best grasp: quality **{g.quality:.3f}**, width {100 * g.width:.1f} cm")
+        lines += [f"*{n}*" for n in res.notes]
+        chosen = ctx.record.chosen_view
+        if (self.query_from == "chosen" and chosen is not None and ctx.start is not None
+                and ctx.start.policy.startswith("ace-nbv") and scorer.name.startswith("ace-nbv")):
+            lines.append(f"recorded score of this view: {chosen.score:.4g} (the run drew its own grasp centres; "
+                         "**score all candidates** replays them and gives the recorded scores)")
         self.range_hint = range_hint(v.T_world_cam, ctx.bbox.center) if scorer.name.startswith("ace-nbv") else None
         if self.range_hint is not None:
             lines.append(self.range_hint)

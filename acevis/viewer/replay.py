@@ -12,9 +12,11 @@ repeat, so a recording made with the current code and checkpoint re-scores to it
 numbers. The candidate poses are the recorded ones (:class:`RecordedViewsSource` answers
 ``resolve_views`` with them: no robot is needed).
 
-What cannot be reproduced is said, not hidden: :attr:`PolicyReplay.notes` lists config fields the
-recording lacks (recorded before they existed: today's default is used), fields it has that the
-policy no longer knows, and a checkpoint or commit that differs from the recording's.
+The checkpoint is the recording's own, found by its SHA-256 among the shipped ones
+(:mod:`acevis.viewer.checkpoints`), whatever the recorded ``checkpoint`` path says. What cannot be
+reproduced is said, not hidden: :attr:`PolicyReplay.notes` lists config fields the recording lacks
+(recorded before they existed: today's default is used), fields it has that the policy no longer
+knows, a checkpoint that is not shipped, and a commit that differs from the recording's.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import threading
 import time
 import typing
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -147,13 +150,14 @@ class PolicyReplay:
             self.notes.append(f"the recording holds no policy_config: {name}'s defaults are used")
         cfg, notes = config_from_record(spec.config_cls, recorded)
         self.notes += notes
+        cfg, matched = self._own_checkpoint(cfg)
         factory = self.policy_factory or make_policy
         try:
             self.policy = factory(name, cfg)
         except Exception as e:  # a missing checkpoint, a variant mismatch
             raise ReplayUnavailable(f"{name} cannot be built: {type(e).__name__}: {e}") from e
         ck = str(getattr(self.policy, "checkpoint_hash", "") or "")
-        if self.start.checkpoint_hash and ck and ck != self.start.checkpoint_hash:
+        if self.start.checkpoint_hash and ck and ck != self.start.checkpoint_hash and not matched:
             self.notes.append(f"recorded with checkpoint {self.start.checkpoint_hash[:10]}, re-scored with {ck[:10]}")
         from acevis.provenance import git_commit
 
@@ -166,6 +170,24 @@ class PolicyReplay:
         self._generator = torch.Generator().manual_seed(self.seed)
         self._next = 0  # the step whose detect the generator is ready for
         self.policy.reset(self.start.setup, self._source)
+
+    def _own_checkpoint(self, cfg: Any) -> tuple[Any, bool]:
+        """``cfg`` pointed at the recording's own checkpoint when it is one of the shipped ones
+        (found by SHA-256, :mod:`acevis.viewer.checkpoints`); True when a note on a checkpoint that
+        cannot be found was added (the generic "re-scored with" note is then not repeated)."""
+        sha = self.start.checkpoint_hash
+        if not sha or not any(f.name == "checkpoint" for f in dataclasses.fields(cfg)):
+            return cfg, False
+        from acevis.viewer.checkpoints import file_sha256, recording_checkpoint
+
+        current = str(getattr(cfg, "checkpoint", "") or "")
+        if current and Path(current).is_file() and file_sha256(Path(current)) == sha:
+            return cfg, False
+        match = recording_checkpoint(sha)
+        if match.path is None:
+            self.notes.append(match.note)
+            return cfg, True
+        return dataclasses.replace(cfg, checkpoint=str(match.path)), False
 
     @property
     def seed(self) -> int:

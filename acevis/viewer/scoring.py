@@ -65,6 +65,8 @@ class ScoreResult:
     seconds: float
     timings: dict[str, float] = field(default_factory=dict)
     encoded: bool = False
+    notes: list[str] = field(default_factory=list)
+    """What the numbers rest on when it is not the recording's own (e.g. a checkpoint not shipped)."""
 
     @property
     def scores(self) -> NDArray[np.float64]:
@@ -117,9 +119,12 @@ class ModelScorer:
     model: an ``ACENBVModel`` (default: :func:`acevis.core.model.checkpoint.load_model` of the
     shipped checkpoint, or ``checkpoint``); n_centres: grasp centres per view (the same draw for
     every query on a step, from a generator seeded by ``seed`` + step); map_hw: (h, w) of the
-    imagined depth and quality maps. On a recording of a learned policy, ``n_centres`` and
-    ``centre_sampling`` are the recorded ones (the scores of one query still differ from the
-    recorded scores by the draw of centres: :mod:`acevis.viewer.replay` reproduces those).
+    imagined depth and quality maps. On a recording of a learned policy, ``n_centres``,
+    ``centre_sampling`` and the map size are the recorded ones, and the model is the recording's own
+    checkpoint when it is one of the shipped ones (found by its SHA-256,
+    :mod:`acevis.viewer.checkpoints`; loaded once), else this one with a note saying so. The scores of
+    one query still differ from the recorded scores by the draw of centres: :mod:`acevis.viewer.replay`
+    reproduces those.
     """
 
     name = "ace-nbv"
@@ -131,6 +136,9 @@ class ModelScorer:
         if model is None:
             model = load_default_model(checkpoint, device)
         self.model = model.eval()
+        self.device = device
+        self._models: dict[str, Any] = {}
+        """Recordings' own checkpoints loaded so far, by SHA-256."""
         self.n_centres = int(n_centres)
         self.map_hw = map_hw
         self.seed = int(seed)
@@ -140,29 +148,55 @@ class ModelScorer:
         self._features: OrderedDict[Any, Any] = OrderedDict()
         self._lock = threading.Lock()
 
-    def _encode(self, step_key: Any, rec: StepRecord) -> tuple[Any, bool]:
+    def model_for(self, start: EpisodeStart | None = None) -> tuple[Any, str, str]:
+        """(model, its checkpoint SHA-256, note) to score a recording with: its own checkpoint when
+        a learned policy made it with a shipped one, else this scorer's model (the note says why,
+        when the recording named another checkpoint)."""
+        own = str(getattr(self.model, "checkpoint_hash", "") or "")
+        sha = start.checkpoint_hash if start is not None and start.policy in LEARNED_POLICIES else ""
+        if not sha or sha == own:
+            return self.model, own, ""
+        if sha in self._models:
+            return self._models[sha], sha, ""
+        from acevis.viewer.checkpoints import recording_checkpoint
+
+        match = recording_checkpoint(sha)
+        if match.path is None:
+            return self.model, own, match.note
+        model = load_default_model(match.path, self.device).eval()
+        self._models[sha] = model
+        return model, sha, ""
+
+    def _encode(self, step_key: Any, rec: StepRecord, model: Any = None, sha: str = "") -> tuple[Any, bool]:
         from acevis.core.imagine import encode_volume
 
-        if step_key in self._features:
-            self._features.move_to_end(step_key)
-            return self._features[step_key], False
-        feats = encode_volume(self.model, rec.tsdf)
-        self._features[step_key] = feats
+        model = self.model if model is None else model
+        key = (sha, step_key)
+        if key in self._features:
+            self._features.move_to_end(key)
+            return self._features[key], False
+        feats = encode_volume(model, rec.tsdf)
+        self._features[key] = feats
         while len(self._features) > 8:
             self._features.popitem(last=False)
         return feats, True
 
     def settings(self, start: EpisodeStart | None = None) -> dict[str, Any]:
-        """``n_centres`` and ``centre_sampling`` for a recording (its own when a learned policy made it)."""
+        """``n_centres``, ``centre_sampling`` and ``map_hw`` (h, w) for a recording (its own when a
+        learned policy made it)."""
         rec = recorded_policy_config(start, LEARNED_POLICIES)
+        hw = (int(rec["map_height"]), int(rec["map_width"])) if "map_height" in rec and "map_width" in rec \
+            else self.map_hw
         return {"n_centres": int(rec.get("n_centres", self.n_centres)),
-                "centre_sampling": str(rec.get("centre_sampling", self.centre_sampling))}
+                "centre_sampling": str(rec.get("centre_sampling", self.centre_sampling)), "map_hw": hw}
 
-    def prepare(self, step_key: Any, rec: StepRecord) -> bool:
-        """Encode ``rec``'s TSDF now (e.g. in the background when a step is shown), so the first
-        query on the step pays only the decoders; True when it was encoded by this call."""
+    def prepare(self, step_key: Any, rec: StepRecord, start: EpisodeStart | None = None) -> bool:
+        """Encode ``rec``'s TSDF now (e.g. in the background when a step is shown), with the model
+        the recording ``start`` is scored with, so the first query on the step pays only the
+        decoders; True when it was encoded by this call."""
         with self._lock:
-            return self._encode(step_key, rec)[1]
+            model, sha, _ = self.model_for(start)
+            return self._encode(step_key, rec, model, sha)[1]
 
     @torch.no_grad()
     def score(self, step_key: Any, rec: StepRecord, bbox: Bbox, T_world_cam: NDArray[np.floating],
@@ -173,11 +207,13 @@ class ModelScorer:
         opts = self.settings(start)
         t0 = time.perf_counter()
         with self._lock:
-            feats, encoded = self._encode(step_key, rec)
+            model, sha, note = self.model_for(start)
+            feats, encoded = self._encode(step_key, rec, model, sha)
             t1 = time.perf_counter()
             gen = torch.Generator().manual_seed(self.seed + int(rec.step))
-            im = imagine(self.model, feats, bbox, T, rec.observation.intrinsics, n_centres=opts["n_centres"],
-                         depth_hw=self.map_hw if images else None, map_hw=self.map_hw, generator=gen,
+            hw = opts["map_hw"]
+            im = imagine(model, feats, bbox, T, rec.observation.intrinsics, n_centres=opts["n_centres"],
+                         depth_hw=hw if images else None, map_hw=hw, generator=gen,
                          centre_sampling=opts["centre_sampling"])  # type: ignore[arg-type]
         views = []
         for k in range(len(T)):
@@ -186,7 +222,7 @@ class ModelScorer:
             views.append(ViewResult(T[k], float(im.scores[k]), None if im.depth is None else im.depth[k],
                                     im.quality_maps[k], best, "quality"))
         timings = {"encode": t1 - t0, **{k: v for k, v in im.timings.items() if k != "encode"}}
-        return ScoreResult(self.name, views, time.perf_counter() - t0, timings, encoded)
+        return ScoreResult(self.name, views, time.perf_counter() - t0, timings, encoded, [note] if note else [])
 
 
 class InformationGainScorer:
