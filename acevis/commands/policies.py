@@ -46,6 +46,8 @@ def main(args: argparse.Namespace) -> int:
 DETECTOR_WHY = {
     "geometric": "model-free antipodal grasps on the fused TSDF, any approach",
     "model": "the ACE-NBV network: grasps approach along the current camera's axis",
+    "checked": "the ACE-NBV network's grasps that also pass the geometric detector's tests on the fused TSDF "
+               "(contacts on the target, fingers clear, antipodal), re-centred, with the network's quality",
     "6dof": "the learned GIGA-style network: quality, rotation and width at any point, any approach (the "
             "baselines' own detector, as in the papers they come from)",
 }

@@ -7,12 +7,15 @@ hard:FAMILY (one family). `check` runs the datagen labeller's grasp trials (floa
 source's lift and pre-grasp) on each instance an evaluation would get, from rings of views 0-75 deg
 from vertical, and reports per family how often a grasp of the target exists at all and how often
 one from above (<= 15 deg) does; a family counts when the first is >= 90 % and the second <= 30 %.
-It is resumable: OUT/oracle.csv keeps every instance checked.
+It is resumable: OUT/oracle.csv keeps every instance checked. `arm-check` executes the floating
+hand's successful grasps of each ring (0-60 deg) with the Panda arm from the same settled state and
+reports per tilt how many the arm still lifts, and why the others fail (OUT/arm_check.csv, .md).
 
 examples:
   acevis scenes                                       the scene sets and families
   acevis scenes check --episodes 300 --out runs/oracle   the instances of `acevis eval --preset table2 --episodes 300`
   acevis scenes check --scenes hard:shelf --episodes 10 --out out/shelf
+  acevis scenes arm-check --episodes 60 --out runs/arm_check   the arm against the floating hand, per tilt
   acevis scenes pictures --out docs/results/table2/families.png
   acevis run --preset table2 --sim-scenes hard:shelf --seed 1000000   one hard episode (then acevis view)
 """
@@ -26,6 +29,7 @@ import sys
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from acevis.config import int_at_least
     from acevis.eval.spec import DEFAULT_SEED_BASE
+    from acevis.train.arm_check import ARM_CHECK_SEED_BASE
 
     sub = p.add_subparsers(dest="action", metavar="ACTION")
     sub.add_parser("list", help="the scene sets and the hard families (the default)")
@@ -39,6 +43,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        help="lift (m) a trial must achieve (default 0.05, as --preset table2)")
     check.add_argument("--workers", type=int_at_least(1), default=2, metavar="W", help="processes (default 2)")
     check.add_argument("--out", default="out/oracle", metavar="DIR", help="output folder (default out/oracle)")
+    arm = sub.add_parser("arm-check", help="the floating hand's successful grasps executed by the arm, per approach tilt")
+    arm.add_argument("--scenes", default="packed", help="scene set (default packed: Table 1's clutter)")
+    arm.add_argument("--episodes", type=int_at_least(1), default=60, metavar="N", help="instances (default 60)")
+    arm.add_argument("--seed-base", type=int_at_least(0), default=ARM_CHECK_SEED_BASE, metavar="S",
+                     help=f"seed of instance 0 (default {ARM_CHECK_SEED_BASE}, outside every evaluation's seeds)")
+    arm.add_argument("--lift-height", type=float, default=0.10, metavar="M",
+                     help="lift (m) both must achieve (default 0.10, as --preset table1; table2 uses 0.05)")
+    arm.add_argument("--per-ring", type=int_at_least(1), default=3, metavar="K",
+                     help="successful hand grasps per tilt the arm executes (default 3)")
+    arm.add_argument("--workers", type=int_at_least(1), default=2, metavar="W", help="processes (default 2)")
+    arm.add_argument("--out", default="out/arm_check", metavar="DIR", help="output folder (default out/arm_check)")
     pics = sub.add_parser("pictures", help="one instance of each family from the initial view and from the side (PNG)")
     pics.add_argument("--seed", type=int_at_least(0), default=DEFAULT_SEED_BASE, metavar="S",
                       help="the first family's seed; family k uses the k-th seed after it of that family")
@@ -51,6 +66,8 @@ def main(args: argparse.Namespace) -> int:
         return _list()
     if action == "check":
         return _check(args)
+    if action == "arm-check":
+        return _arm_check(args)
     return _pictures(args)
 
 
@@ -88,6 +105,29 @@ def _check(args: argparse.Namespace) -> int:
     run_oracle(args.scenes, seeds, out, lift_height=args.lift_height, workers=args.workers)
     report = write_oracle_report(out)
     print(report.read_text())
+    return 0
+
+
+def _arm_check(args: argparse.Namespace) -> int:
+    from acevis.config import ConfigError, prepare_out_dir
+    from acevis.sim.hard_scenes import SceneSetError, check_scene_set
+    from acevis.train.arm_check import ArmCheckSpec, run_arm_check, write_arm_check_report
+
+    try:
+        check_scene_set(args.scenes)
+        if not 0.0 < args.lift_height <= 0.3:
+            raise ConfigError(f"--lift-height must be in (0, 0.3] m, got {args.lift_height}")
+        out = prepare_out_dir(args.out)
+    except (SceneSetError, ConfigError) as e:
+        return _err(str(e))
+    spec = ArmCheckSpec(args.scenes, args.lift_height, args.per_ring)
+    try:
+        run_arm_check(spec, list(range(args.seed_base, args.seed_base + args.episodes)), out, workers=args.workers)
+    except ValueError as e:
+        return _err(str(e))
+    command = (f"acevis scenes arm-check --scenes {args.scenes} --episodes {args.episodes} --seed-base {args.seed_base} "
+               f"--lift-height {args.lift_height:g} --per-ring {args.per_ring} --out {args.out}")
+    print(write_arm_check_report(out, command).read_text())
     return 0
 
 

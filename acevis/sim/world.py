@@ -316,8 +316,14 @@ class SimWorld:
         return self.scene.physx_system.pack()
 
     def restore_state(self, state: bytes) -> None:
-        """Restore a :meth:`save_state` snapshot (poses, velocities, joint positions)."""
-        self.scene.physx_system.unpack(state)
+        """Restore a :meth:`save_state` snapshot (poses, velocities, joint positions). A snapshot of
+        another set of bodies (one taken before a body or articulation joined the scene) is refused:
+        PhysX would unpack it into the wrong bodies without a word."""
+        system = self.scene.physx_system
+        if len(state) != len(system.pack()):
+            raise ValueError(f"SimWorld.restore_state: the snapshot ({len(state)} bytes) is of another set of bodies "
+                             f"than the scene now holds; save the state after every body has joined")
+        system.unpack(state)
 
     def scene_objects(self, target: str | None = None) -> list[SceneObject]:
         """The table and the objects for display (meshes in their frames and current poses)."""

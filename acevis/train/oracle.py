@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from acevis.core.grasp import GraspSet
 
 from acevis.core.geometry import look_at, task_frame_for_bbox
 
@@ -75,6 +78,31 @@ def ring_views(centre: NDArray[np.floating], polar_deg: float, n_azimuth: int, d
     return np.asarray(look_at(eyes, np.broadcast_to(c, eyes.shape)), np.float64).reshape(k, 4, 4)
 
 
+@dataclass
+class LabelledRings:
+    """What :meth:`GraspOracle.label` found on one instance: the counts, the target's name, and per
+    view (``ring_of[i]`` its ring, deg) the labeller's dict: ``v`` (3,) the approach (world),
+    ``centres`` (C, 3) world metres, ``angle`` (C,) the in-plane angle tried last or that
+    succeeded, ``label`` (C,) uint8 1 where the floating hand lifted the target."""
+
+    result: OracleResult
+    target: str
+    views: list[dict[str, Any]]
+    ring_of: list[float]
+
+    def successes(self, ring: float) -> GraspSet:
+        """The successful floating-hand grasps of ``ring`` (world frame), views in ring order."""
+        from acevis.core.grasp import W_MAX, GraspSet, rotation_from_view_angle
+
+        idx = [(v, int(c)) for v, p in zip(self.views, self.ring_of, strict=True) if p == ring
+               for c in np.flatnonzero(v["label"])]
+        if not idx:
+            return GraspSet.empty()
+        centres = np.stack([v["centres"][c] for v, c in idx])
+        R = rotation_from_view_angle(np.stack([v["v"] for v, _ in idx]), np.array([v["angle"][c] for v, c in idx]))
+        return GraspSet(centres, R, np.full(len(idx), W_MAX), np.ones(len(idx)))
+
+
 class GraspOracle:
     """The labeller's grasp stages on a :class:`~acevis.sim.SimSource`'s instances (see module
     docstring). ``sim``: the evaluation's SimConfig (its scenes, lift, pre-grasp; noise is off), or
@@ -101,6 +129,10 @@ class GraspOracle:
 
     def check(self, seed: int) -> OracleResult:
         """Reset the source to ``seed``'s instance and try grasps from every ring."""
+        return self.label(seed).result
+
+    def label(self, seed: int) -> LabelledRings:
+        """:meth:`check` with the labelled grasps kept: every view's centres, angles and labels."""
         from acevis.train.geometric import sample_surface
 
         t0 = time.perf_counter()
@@ -127,11 +159,11 @@ class GraspOracle:
             res.succeeded[p] = res.succeeded.get(p, 0) + int(np.sum(v["label"]))
         res.trials = lab.stats.get("physics_trials", 0) - trials0
         res.seconds = time.perf_counter() - t0
-        return res
+        return LabelledRings(res, str(target.name), views, ring_of)
 
     def close(self) -> None:
         if self._owns_source:
             self.source.close()
 
 
-__all__ = ["ORACLE_POLAR_DEG", "TOP_DOWN_MAX_DEG", "GraspOracle", "OracleResult", "ring_views"]
+__all__ = ["ORACLE_POLAR_DEG", "TOP_DOWN_MAX_DEG", "GraspOracle", "LabelledRings", "OracleResult", "ring_views"]

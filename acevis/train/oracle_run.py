@@ -68,44 +68,48 @@ def read_oracle_rows(path: Path) -> list[dict[str, str]]:
 
 
 def run_oracle(scenes: str, seeds: Sequence[int], out: Path, lift_height: float = 0.05, workers: int = 2,
-               progress: bool = True) -> list[dict[str, Any]]:
+               progress: bool = True) -> None:
     """Check every seed of ``seeds`` not yet in ``out/oracle.csv`` (appended as they finish)."""
+    meta = {"scenes": scenes, "lift_height": lift_height, "polar_deg": list(ORACLE_POLAR_DEG),
+            "top_down_max_deg": TOP_DOWN_MAX_DEG}
+    append_rows(OracleSpec(scenes, lift_height), seeds, Path(out), "oracle", COLUMNS, meta, workers, progress,
+                desc="oracle instances")
+
+
+def append_rows(spec: Any, seeds: Sequence[int], out: Path, name: str, columns: list[str], meta: dict[str, Any],
+                workers: int, progress: bool, desc: str) -> None:
+    """The resumable loop of a per-instance check: ``spec.make_worker().run(seed)`` (a row or a list of
+    rows) for every seed not yet in ``out/NAME.csv``, appended as each instance finishes; ``out/NAME.json``
+    keeps ``meta`` and refuses a folder checked with other settings."""
     from tqdm import tqdm
 
     from acevis.eval.executors import InlineExecutor, ProcessExecutor
 
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "oracle.csv"
-    meta = {"scenes": scenes, "lift_height": lift_height, "polar_deg": list(ORACLE_POLAR_DEG),
-            "top_down_max_deg": TOP_DOWN_MAX_DEG}
-    meta_path = out / "oracle.json"
+    path = out / f"{name}.csv"
+    meta_path = out / f"{name}.json"
     if meta_path.exists() and json.loads(meta_path.read_text()) != meta:
-        raise ValueError(f"{out} holds an oracle check with other settings ({meta_path}); use another --out")
+        raise ValueError(f"{out} holds a check with other settings ({meta_path}); use another --out")
     meta_path.write_text(json.dumps(meta, indent=1))
     done = {int(r["seed"]) for r in read_oracle_rows(path)}
     todo = [int(s) for s in seeds if int(s) not in done]
-    spec = OracleSpec(scenes, lift_height)
     ex: Any = InlineExecutor(spec) if workers <= 0 else ProcessExecutor(spec, min(workers, max(1, len(todo))))
-    new: list[dict[str, Any]] = []
     write_header = not path.exists() or path.stat().st_size == 0
-    with path.open("a", newline="") as f, tqdm(total=len(todo), desc="oracle instances", unit="scene",
+    with path.open("a", newline="") as f, tqdm(total=len(todo), desc=desc, unit="scene",
                                                 disable=not progress, dynamic_ncols=True) as bar:
-        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         if write_header:
             w.writeheader()
         try:
-            for _seed, row in ex.run(todo):
-                w.writerow(row)
+            for _seed, result in ex.run(todo):
+                w.writerows(result if isinstance(result, list) else [result])
                 f.flush()
-                new.append(row)
                 bar.update(1)
         except BaseException:
             ex.close(cancel=True)
             raise
         else:
             ex.close()
-    return new
 
 
 def write_oracle_report(out: Path) -> Path:
@@ -165,4 +169,4 @@ def oracle_report(rows: list[dict[str, str]]) -> str:
 
 
 __all__ = ["ANY_BAR", "COLUMNS", "TOP_DOWN_BAR", "FamilyCheck", "OracleSpec", "family_checks", "OracleWorker", "oracle_report", "read_oracle_rows",
-           "run_oracle", "write_oracle_report"]
+           "append_rows", "run_oracle", "write_oracle_report"]

@@ -19,12 +19,13 @@ from acevis.core.views import breyer_candidate_views, view_direction
 class DetectorChoice:
     """Which grasp detector a policy uses."""
 
-    detector: Literal["geometric", "model", "6dof"] = "geometric"
+    detector: Literal["geometric", "model", "checked", "6dof"] = "geometric"
     """Grasp detector on the TSDF: 'geometric' (model-free antipodal), 'model' (the ACE-NBV network,
-    approach = the current camera's axis) or '6dof' (the learned GIGA-style network, any approach,
-    VGN's selection: the baselines' own detector in ``--preset table1-paper``)."""
+    approach = the current camera's axis), 'checked' (the network's grasps that pass the geometric
+    detector's tests on the same TSDF, :mod:`acevis.core.checked`) or '6dof' (the learned GIGA-style
+    network, any approach, VGN's selection: the baselines' own detector in ``--preset table1-paper``)."""
     checkpoint: str = ""
-    """Model checkpoint for detector=model ('' = the shipped one)."""
+    """Model checkpoint for detector=model or checked ('' = the shipped one)."""
     detector_checkpoint: str = ""
     """Checkpoint of the 6-DoF network for detector=6dof ('' = the shipped one)."""
     detector_quality: Literal["calibrated", "raw"] = "calibrated"
@@ -69,11 +70,16 @@ def make_detector(kind: str, device: str = "cpu", checkpoint: str = "", detector
         from acevis.core.antipodal import AntipodalDetector
 
         return AntipodalDetector()
-    if kind == "model":
+    if kind in ("model", "checked"):
         from acevis.core.imagine import ModelGraspDetector
 
-        return ModelGraspDetector(checkpoint=checkpoint or None, device=device)
-    raise ValueError(f"unknown detector {kind!r}: choose 'geometric', 'model' or '6dof'")
+        inner = ModelGraspDetector(checkpoint=checkpoint or None, device=device)
+        if kind == "model":
+            return inner
+        from acevis.core.checked import CheckedModelDetector
+
+        return CheckedModelDetector(inner)
+    raise ValueError(f"unknown detector {kind!r}: choose 'geometric', 'model', 'checked' or '6dof'")
 
 
 class PolicyBase:

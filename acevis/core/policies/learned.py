@@ -130,8 +130,9 @@ def near_visited(poses: NDArray[np.float64], visited: list[NDArray[np.float64]],
 class LearnedPolicyConfig(DetectorChoice, CandidateViewConfig):
     """Shared options of the learned policies (the model, its detector and the candidate views)."""
 
-    detector: Literal["geometric", "model", "6dof"] = "model"
+    detector: Literal["geometric", "model", "checked", "6dof"] = "model"
     """Grasp detector on the TSDF: 'model' (the ACE-NBV network, grasp view = the current view),
+    'checked' (the network's grasps that pass the geometric detector's tests on the same TSDF),
     'geometric' (model-free antipodal) or '6dof' (the learned GIGA-style network, any approach);
     the planner always uses the model."""
     checkpoint: str = ""
@@ -200,11 +201,15 @@ class _LearnedBase(PolicyBase):
         from acevis.core.imagine import resolve_centre_sampling
 
         self.centre_sampling = resolve_centre_sampling(self.model, cfg.centre_sampling)
-        if cfg.detector == "model":
+        if cfg.detector in ("model", "checked"):
             from acevis.core.imagine import ModelGraspDetector
 
             detector: Any = ModelGraspDetector(model=self.model, n_centres=cfg.n_centres,
                                                centre_sampling=self.centre_sampling)
+            if cfg.detector == "checked":
+                from acevis.core.checked import CheckedModelDetector
+
+                detector = CheckedModelDetector(detector)
         else:
             detector = make_detector(cfg.detector, cfg.model_device, detector_checkpoint=cfg.detector_checkpoint,
                                      detector_quality=cfg.detector_quality)

@@ -1,0 +1,263 @@
+"""The arm against the floating hand: do the grasps the labeller's floating hand lifts the target
+with also succeed when the Panda arm executes them? (the work of ``acevis scenes arm-check``).
+
+Per instance (what ``acevis eval`` gets for the seed), :class:`acevis.train.oracle.GraspOracle`
+tries grasps from rings of approach tilt (0, 15, 30, 45, 60 deg from straight down) with the
+floating hand; of each ring's successful ones, up to ``per_ring`` (drawn at random) are then
+executed by the arm (:class:`acevis.sim.execute.ArmGraspExecutor`, the evaluation's execution) from
+the very same settled state. The gap between the two names what the arm loses: unreachable poses
+(``ik_unreachable``), the arm's links touching the clutter at the pre-grasp, closing on nothing or
+letting go on the way up.
+
+The model leg, per ring: the ACE network's best reachable grasp seen from one view of that ring
+(a random azimuth; its TSDF fuses the instance's initial view and that view, rendered at the
+evaluation's 640x480 with its depth noise; the oracle leg renders at 160x120 as ``acevis scenes check``), tried with the floating hand and executed with the arm from the same state. So each
+tilt shows the whole chain: a grasp exists (oracle) -> the model's top-1 is one (hand) -> the arm
+executes it (arm).
+
+``OUT/arm_check.csv`` holds one row per instance and ring (``tried`` grasp centres, ``hand_ok`` of
+them lifted by the floating hand, ``arm_n`` executed by the arm, ``arm_ok`` lifted, ``reasons``
+the arm's outcome of each, ``;``-joined; ``model_q`` the model's best quality (empty if it had no
+reachable grasp), ``model_hand`` / ``model_arm`` 1 where the hand / the arm lifted the target with
+it, ``model_reason`` the arm's outcome); a rerun skips the seeds already there.
+``OUT/arm_check.md`` is the per-tilt table rendered from it.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ARM_CHECK_POLAR_DEG: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0)
+"""Approach tilts checked (degrees from straight down): the candidate views reach 60 deg."""
+ARM_CHECK_SEED_BASE = 3_000_000
+"""Default first seed: outside every evaluation's seeds (acevis eval starts at 1,000,000)."""
+EVAL_WIDTH, EVAL_HEIGHT = 640, 480
+"""The model leg's renders: the evaluation camera's resolution."""
+COLUMNS = ["seed", "family", "ring", "tried", "hand_ok", "arm_n", "arm_ok", "reasons", "model_q", "model_hand",
+           "model_arm", "model_reason"]
+
+
+@dataclass
+class ArmCheckSpec:
+    """What an arm-check worker needs (picklable, :mod:`acevis.eval.executors`)."""
+
+    scenes: str = "packed"
+    lift_height: float = 0.10
+    per_ring: int = 3
+    width: int = 160
+    height: int = 120
+    torch_threads: int = 1
+
+    def make_worker(self) -> ArmVsHand:
+        from acevis.sim.config import SimConfig
+
+        return ArmVsHand(SimConfig(width=self.width, height=self.height, scenes=self.scenes,
+                                   lift_height=self.lift_height), per_ring=self.per_ring)
+
+
+class ArmVsHand:
+    """One SAPIEN source: ``run(seed)`` -> the instance's rows (one per ring, see module docstring)."""
+
+    def __init__(self, sim: Any = None, per_ring: int = 3, polar_deg: tuple[float, ...] = ARM_CHECK_POLAR_DEG,
+                 source: Any = None, n_azimuth: int = 8) -> None:
+        """``sim``: a SimConfig (a source of its own) or ``source``: an open SimSource (not closed here)."""
+        from acevis.train.oracle import GraspOracle
+
+        self.oracle = GraspOracle(sim, polar_deg=polar_deg, n_azimuth=n_azimuth, source=source)
+        self.per_ring = int(per_ring)
+        self.polar_deg = tuple(float(p) for p in polar_deg)
+        self._detector: Any = None
+
+    def _model_grasp(self, setup: Any, ring: float, rng: np.random.Generator) -> Any:
+        """The ACE network's best reachable grasp from one view of ``ring`` (see module docstring), or None."""
+        import torch
+
+        from acevis.core.geometry import task_frame_for_bbox
+        from acevis.core.loop import drop_unreachable
+        from acevis.core.tsdf import TSDFVolume
+        from acevis.core.views import view_direction
+        from acevis.train.oracle import ring_views
+
+        if self._detector is None:
+            from acevis.core.imagine import ModelGraspDetector
+
+            self._detector = ModelGraspDetector()
+        source = self.oracle.source
+        world = source.world
+        bbox = setup.target_bbox
+        T = ring_views(bbox.center, ring, 1, self.oracle.distance, float(rng.uniform(0, 2 * np.pi)))[0]
+        from acevis.core.geometry import CameraIntrinsics
+
+        cfg = source.config
+        intr = CameraIntrinsics.from_fov(EVAL_WIDTH, EVAL_HEIGHT, cfg.fov_y_deg)
+        vol = TSDFVolume(task_frame_for_bbox(bbox))
+        for Tc in (setup.T_world_cam0, T):
+            vol.integrate(world.render_depth(Tc, intr, noise=True), intr, Tc)
+        gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+        grasps = self._detector.detect(vol, bbox, view_direction(T), gen)
+        grasps, _ = drop_unreachable(grasps, source.grasp_reachable)
+        return grasps.best() if len(grasps) else None
+
+    def run(self, seed: int) -> list[dict[str, Any]]:
+        from acevis.core.records import GraspOutcome
+        from acevis.sim.floating import FloatingHandTrials
+
+        lab = self.oracle.label(int(seed))
+        source = self.oracle.source
+        setup = source.reset(int(seed))  # the labeller took the arm out of the physics scene: a new one
+        if setup.info["target"] != lab.target:
+            raise RuntimeError(f"arm check seed {seed}: the second reset chose target {setup.info['target']}, "
+                               f"the first {lab.target} (the instance is not deterministic)")
+        world = source.world
+        hand = FloatingHandTrials(world)
+        hand.hand  # noqa: B018 (the floating hand joins the scene before its state is saved: unpack needs the same bodies)
+        state = world.save_state()
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA53]))
+        rows = []
+        for ring in self.polar_deg:
+            grasps = lab.successes(ring)
+            picks: list[int] = (rng.choice(len(grasps), size=min(self.per_ring, len(grasps)), replace=False).tolist()
+                                if len(grasps) else [])
+            reasons = []
+            for i in picks:
+                world.restore_state(state)
+                res = source.executor.execute(grasps[int(i)], lab.target)
+                reasons.append("success" if res.outcome is GraspOutcome.SUCCESS else str(res.info.get("reason", "failure")))
+            world.restore_state(state)
+            row: dict[str, Any] = {"seed": int(seed), "family": lab.result.family, "ring": f"{ring:g}",
+                                   "tried": lab.result.tried.get(ring, 0), "hand_ok": lab.result.succeeded.get(ring, 0),
+                                   "arm_n": len(reasons), "arm_ok": reasons.count("success"), "reasons": ";".join(reasons),
+                                   "model_q": "", "model_hand": "", "model_arm": "", "model_reason": ""}
+            best = self._model_grasp(setup, ring, rng)
+            world.restore_state(state)
+            if best is not None:
+                from acevis.core.grasp import GraspSet
+
+                trial = hand.run(GraspSet(best.center[None], best.pose[None, :3, :3], np.array([best.width]),
+                                          np.array([best.quality])), lab.target)
+                world.restore_state(state)
+                res = source.executor.execute(best, lab.target)
+                world.restore_state(state)
+                row.update(model_q=f"{best.quality:.4f}", model_hand=int(trial.success[0]),
+                           model_arm=int(res.outcome is GraspOutcome.SUCCESS),
+                           model_reason="success" if res.outcome is GraspOutcome.SUCCESS else str(res.info.get("reason", "failure")))
+            rows.append(row)
+        return rows
+
+    def close(self) -> None:
+        self.oracle.close()
+
+
+def read_arm_rows(path: Path) -> list[dict[str, str]]:
+    """The complete rows of an arm_check.csv (a torn last line is ignored)."""
+    from acevis.train.oracle_run import read_oracle_rows
+
+    return read_oracle_rows(path)
+
+
+def run_arm_check(spec: ArmCheckSpec, seeds: list[int], out: Path, workers: int = 2, progress: bool = True) -> None:
+    """Check every seed of ``seeds`` not yet in ``out/arm_check.csv`` (appended as instances finish)."""
+    from acevis.train.oracle_run import append_rows
+
+    meta = {"scenes": spec.scenes, "lift_height": spec.lift_height, "per_ring": spec.per_ring,
+            "polar_deg": list(ARM_CHECK_POLAR_DEG)}
+    append_rows(spec, seeds, Path(out), "arm_check", COLUMNS, meta, workers, progress, desc="arm check instances")
+
+
+@dataclass(frozen=True)
+class TiltRow:
+    """One ring of the report: ``instances`` checked, ``with_grasp`` of them where the floating hand
+    lifted the target from this tilt; ``arm_n`` of those grasps executed by the arm, ``arm_ok`` lifted;
+    the arm's failure ``reasons``."""
+
+    ring: float
+    instances: int
+    with_grasp: int
+    hand_ok: int
+    tried: int
+    arm_n: int
+    arm_ok: int
+    reasons: Counter[str]
+    model_n: int = 0
+    """Instances where the model had a reachable grasp from this tilt's view ..."""
+    model_hand: int = 0
+    """... how many of them the floating hand lifted the target with ..."""
+    model_arm: int = 0
+    """... and the arm."""
+    model_q: float = float("nan")
+    """The model's mean best quality over ``model_n``."""
+    model_reasons: Counter[str] = field(default_factory=Counter)
+
+
+def tilt_rows(rows: list[dict[str, str]]) -> list[TiltRow]:
+    """Per ring present in ``rows`` (of an arm_check.csv), by tilt."""
+    out = []
+    for ring in sorted({float(r["ring"]) for r in rows}):
+        rr = [r for r in rows if float(r["ring"]) == ring]
+        reasons: Counter[str] = Counter(x for r in rr for x in r["reasons"].split(";") if x and x != "success")
+        mm = [r for r in rr if r.get("model_q")]
+        out.append(TiltRow(ring, len(rr), sum(int(r["hand_ok"]) > 0 for r in rr), sum(int(r["hand_ok"]) for r in rr),
+                           sum(int(r["tried"]) for r in rr), sum(int(r["arm_n"]) for r in rr),
+                           sum(int(r["arm_ok"]) for r in rr), reasons, len(mm), sum(int(r["model_hand"]) for r in mm),
+                           sum(int(r["model_arm"]) for r in mm),
+                           float(np.mean([float(r["model_q"]) for r in mm])) if mm else float("nan"),
+                           Counter(r["model_reason"] for r in mm if r["model_reason"] != "success")))
+    return out
+
+
+def arm_check_report(rows: list[dict[str, str]], command: str = "") -> str:
+    """The markdown of ``OUT/arm_check.md`` for ``rows`` of an arm_check.csv."""
+    from acevis.eval.metrics import wilson
+
+    seeds = {r["seed"] for r in rows}
+    lines = [f"# The arm against the floating hand ({len(seeds)} instances)\n",
+             "Per approach tilt: the share of instances where the labeller's floating hand lifted the target "
+             "from that ring (the physics oracle), and of those successful grasps, how many the Panda arm "
+             "lifts when it executes the same grasp from the same settled state (the evaluation's execution). "
+             "Wilson 95 % intervals.\n"]
+    if command:
+        lines += [f"    {command}\n"]
+    lines += ["## The same grasps: floating hand, then arm\n",
+              "| tilt (deg) | instances | a hand grasp exists (oracle) | hand grasps (of centres tried) | arm executed | "
+              "arm lifts the target | the arm's failures |", "|---:|---:|---:|---:|---:|---:|---|"]
+    tilts = tilt_rows(rows)
+    for t in tilts:
+        e, a = wilson(t.with_grasp, t.instances), wilson(t.arm_ok, t.arm_n)
+        lines.append(f"| {t.ring:g} | {t.instances} | {_pct(e)} | {t.hand_ok} ({t.tried}) | {t.arm_n} | "
+                     f"{_pct(a) if t.arm_n else '-'} | {_why(t.reasons)} |")
+    lines += ["\n## The model's best grasp from a view of that tilt\n",
+              "Per instance, the ACE network's best reachable grasp from one view of the ring (TSDF of the initial "
+              "view and that view); success counted over all instances (no reachable grasp counts as a miss), "
+              "beside the oracle.\n",
+              "| tilt (deg) | instances | oracle | model had a grasp | its mean quality | hand lifts with it | "
+              "arm lifts with it | arm - oracle (points) | the arm's failures |",
+              "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for t in tilts:
+        e, h, a = wilson(t.with_grasp, t.instances), wilson(t.model_hand, t.instances), wilson(t.model_arm, t.instances)
+        lines.append(f"| {t.ring:g} | {t.instances} | {_pct(e)} | {t.model_n} | {t.model_q:.3f} | {_pct(h)} | {_pct(a)} | "
+                     f"{100 * (a.value - e.value):+.1f} | {_why(t.model_reasons)} |")
+    return "\n".join(lines) + "\n"
+
+
+def _pct(w: Any) -> str:
+    return f"{100 * w.value:.1f} % [{100 * w.lo:.1f}, {100 * w.hi:.1f}]"
+
+
+def _why(reasons: Counter[str]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in reasons.most_common()) or "-"
+
+
+def write_arm_check_report(out: Path, command: str = "") -> Path:
+    """``out/arm_check.md`` from ``out/arm_check.csv``; returns its path."""
+    md = Path(out) / "arm_check.md"
+    md.write_text(arm_check_report(read_arm_rows(Path(out) / "arm_check.csv"), command))
+    return md
+
+
+__all__ = ["ARM_CHECK_POLAR_DEG", "ARM_CHECK_SEED_BASE", "COLUMNS", "ArmCheckSpec", "ArmVsHand", "TiltRow",
+           "arm_check_report", "read_arm_rows", "run_arm_check", "tilt_rows", "write_arm_check_report"]

@@ -1,0 +1,102 @@
+"""The arm-against-hand check (acevis scenes arm-check): the per-tilt table counts what its rows say
+(generated rows), a killed check resumes without repeating instances, and in SAPIEN the arm
+executes the floating hand's own successful grasps from the same settled state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from acevis.train.arm_check import COLUMNS, arm_check_report, tilt_rows
+
+REASONS = ["success", "closed_empty", "collision_pregrasp", "ik_unreachable", "slipped"]
+
+
+@st.composite
+def ring_rows(draw):
+    rows = []
+    for seed in range(draw(st.integers(1, 6))):
+        for ring in ("0", "45"):
+            tried = draw(st.integers(0, 40))
+            hand_ok = draw(st.integers(0, tried))
+            reasons = draw(st.lists(st.sampled_from(REASONS), max_size=min(3, hand_ok)))
+            model = draw(st.booleans())
+            rows.append({"seed": str(seed), "family": "packed", "ring": ring, "tried": str(tried),
+                         "hand_ok": str(hand_ok), "arm_n": str(len(reasons)),
+                         "arm_ok": str(reasons.count("success")), "reasons": ";".join(reasons),
+                         "model_q": f"{draw(st.floats(0, 1)):.4f}" if model else "",
+                         "model_hand": str(int(draw(st.booleans()))) if model else "",
+                         "model_arm": str(int(draw(st.booleans()))) if model else "",
+                         "model_reason": draw(st.sampled_from(REASONS)) if model else ""})
+    return rows
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows=ring_rows())
+def test_the_tilt_table_counts_its_rows(rows):
+    tilts = {t.ring: t for t in tilt_rows(rows)}
+    assert sorted(tilts) == [0.0, 45.0]
+    for ring, t in tilts.items():
+        rr = [r for r in rows if float(r["ring"]) == ring]
+        assert t.instances == len(rr)
+        assert t.with_grasp == sum(int(r["hand_ok"]) > 0 for r in rr)
+        assert t.arm_n == sum(len([x for x in r["reasons"].split(";") if x]) for r in rr)
+        assert t.arm_ok + sum(t.reasons.values()) == t.arm_n
+        mm = [r for r in rr if r["model_q"]]
+        assert t.model_n == len(mm) and t.model_arm == sum(int(r["model_arm"]) for r in mm)
+        assert sum(t.model_reasons.values()) == sum(r["model_reason"] != "success" for r in mm)
+    text = arm_check_report(rows)
+    assert text.count("\n| 0 |") == 2 and text.count("\n| 45 |") == 2  # both tables, one line per tilt
+    t0 = tilts[0.0]
+    assert f"| 0 | {t0.instances} | " in text
+
+
+def test_a_torn_last_line_is_not_an_instance(tmp_path):
+    from acevis.train.arm_check import read_arm_rows
+
+    path = tmp_path / "arm_check.csv"
+    path.write_text(",".join(COLUMNS) + "\n1,packed,0,16,2,2,2,success;success,0.9,1,1,success\n2,packed,0,16")
+    assert [r["seed"] for r in read_arm_rows(path)] == ["1"]
+
+
+# --- in SAPIEN ----------------------------------------------------------------------------------
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_the_arm_executes_the_hands_own_successful_grasps(tmp_path):
+    """One packed instance: the rows' counts agree with each other, the arm lifts most of the
+    floating hand's top-down successes, and a rerun of the check on the same folder adds nothing."""
+    from acevis.sim import SimConfig, SimSource
+    from acevis.train.arm_check import ArmVsHand
+
+    src = SimSource(SimConfig(width=160, height=120))
+    try:
+        check = ArmVsHand(per_ring=3, polar_deg=(0.0, 45.0), source=src, n_azimuth=4)
+        rows = check.run(3_000_000)
+    finally:
+        src.close()
+    assert [r["ring"] for r in rows] == ["0", "45"]
+    for r in rows:
+        assert 0 <= r["arm_ok"] <= r["arm_n"] == min(3, r["hand_ok"]) and r["hand_ok"] <= r["tried"]
+        assert len([x for x in r["reasons"].split(";") if x]) == r["arm_n"]
+        assert r["model_q"] == "" or 0.0 <= float(r["model_q"]) <= 1.0
+    top = rows[0]
+    assert top["hand_ok"] > 0 and top["arm_ok"] >= top["arm_n"] - 1, top
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_the_check_resumes_without_repeating_instances(tmp_path):
+    from acevis.train.arm_check import ArmCheckSpec, read_arm_rows, run_arm_check
+
+    spec = ArmCheckSpec(per_ring=1)
+    run_arm_check(spec, [3_000_001], tmp_path, workers=1, progress=False)
+    first = read_arm_rows(tmp_path / "arm_check.csv")
+    run_arm_check(spec, [3_000_001], tmp_path, workers=1, progress=False)
+    assert read_arm_rows(tmp_path / "arm_check.csv") == first and len(first) == 5
+    with pytest.raises(ValueError, match="other settings"):
+        run_arm_check(ArmCheckSpec(per_ring=2), [3_000_001], tmp_path, workers=1, progress=False)
+    assert np.all([int(r["arm_n"]) <= 1 for r in first])
