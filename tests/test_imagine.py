@@ -116,3 +116,30 @@ def test_rescore_on_the_same_tsdf_reproduces_the_detection(setup):
     np.testing.assert_allclose(again.qualities, gs.qualities, atol=1e-6)  # best first, same numbers
     np.testing.assert_allclose(again.centers, shuffled.centers[again.extras["index"]])
     np.testing.assert_allclose(again.rotations[:, :, 2], shuffled.rotations[again.extras["index"], :, 2], atol=1e-9)
+
+
+def test_imagination_with_the_c_kernels_equals_the_torch_code(monkeypatch):
+    """The shipped checkpoint on the bench scene (16 views x 512 centres, 40x30 depth): the tri-plane
+    sampling and the depth grid's trilinear lookups in the C kernels (acevis.core.ckernel) give the
+    torch code's qualities, angles, widths and depth within 1e-5 (in fact bit for bit)."""
+    from acevis.bench.model import _scene
+    from acevis.core.ckernel import kernels
+    from acevis.core.model import load_model
+
+    if kernels() is None:
+        pytest.skip("no C compiler: the torch path is the only one")
+    torch.manual_seed(0)
+    model = load_model()
+    bbox, intr, vol = _scene()
+    views = breyer_candidate_views(bbox)
+    centres = bbox.lo + np.random.default_rng(1).uniform(0, 1, (512, 3)) * bbox.size
+    got = {}
+    for flag in ("0", "1"):
+        monkeypatch.setenv("ACEVIS_CKERNEL", flag)
+        feats = encode_volume(model, vol)
+        got[flag] = imagine(model, feats, bbox, views, intr, depth_hw=(30, 40), centres=centres)
+    a, b = got["0"], got["1"]
+    for name in ("qualities", "angles", "widths"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), atol=1e-5, rtol=0, err_msg=name)
+    assert a.depth is not None and b.depth is not None and (a.depth > 0).mean() > 0.1
+    np.testing.assert_allclose(b.depth, a.depth, atol=1e-5, rtol=0)

@@ -200,3 +200,27 @@ def test_use_nvs_false_has_no_depth_branch():
     assert m.sdf_decoder is None and m.variance is None
     with pytest.raises(RuntimeError, match="use_nvs=False"):
         m.sdf(torch.zeros(1, 3, 32, 40, 40), torch.zeros(1, 4, 3))
+
+
+def test_triplane_sampling_kernel_equals_the_embedding_bag(monkeypatch):
+    """:func:`sample_triplane` and its max-pool in the C kernel against the torch code: bit for bit,
+    points inside and outside the cube (border), several volumes."""
+    from acevis.core.ckernel import kernels
+    from acevis.core.model.encoder import sample_triplane, sample_triplane_max
+
+    if kernels() is None:
+        pytest.skip("no C compiler")
+    g = torch.Generator().manual_seed(3)
+    planes = torch.randn(2, 3, 32, 12, 12, generator=g)
+    pts = (torch.rand(2, 4000, 3, generator=g) - 0.5) * 1.3
+    out = {}
+    with torch.no_grad():
+        for flag in ("0", "1"):
+            monkeypatch.setenv("ACEVIS_CKERNEL", flag)
+            out[flag] = (sample_triplane(planes, pts), sample_triplane_max(planes, pts, 8))
+    assert torch.equal(out["0"][0], out["1"][0])
+    assert torch.equal(out["0"][1], out["1"][1])
+    assert out["1"][1].shape == (2, 500, 96)
+    planes.requires_grad_(True)  # with autograd the torch code runs (the kernel has no backward)
+    sample_triplane(planes, pts).sum().backward()
+    assert planes.grad is not None and planes.grad.abs().sum() > 0

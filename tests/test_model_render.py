@@ -116,3 +116,19 @@ def test_grid_sdf_fn_interpolates_linear_field():
     got = grid_sdf_fn(field)(p)
     want = 0.3 * p[..., 0] - 0.2 * p[..., 1] + 0.5 * p[..., 2]
     torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
+
+
+def test_grid_sdf_fn_kernel_equals_grid_sample(monkeypatch):
+    from acevis.core.ckernel import kernels
+
+    if kernels() is None:
+        pytest.skip("no C compiler")
+    g = torch.Generator().manual_seed(5)
+    field = torch.randn(2, 1, 9, 9, 9, generator=g)
+    p = (torch.rand(2, 5000, 3, generator=g) - 0.5) * 1.3  # some outside the cube: the border value
+    got = {}
+    for flag in ("0", "1"):
+        monkeypatch.setenv("ACEVIS_CKERNEL", flag)
+        with torch.no_grad():
+            got[flag] = grid_sdf_fn(field)(p)
+    assert torch.equal(got["0"], got["1"])

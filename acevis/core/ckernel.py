@@ -162,6 +162,102 @@ void depth_stats(const float *d, int64_t F, int64_t H, int64_t W, float lo, floa
     *minimum = mn;
 }
 
+static inline float unnormalize_border(float coord, int64_t size) {
+    /* grid_sampler_compute_source_index: align_corners=False, padding_mode="border" */
+    float x = ((coord + 1.0f) * (float)size - 1.0f) / 2.0f;
+    float hi = (float)(size - 1);
+    x = x > 0.0f ? x : 0.0f;  /* clip_coordinates: min(size - 1, max(x, 0)) */
+    return x < hi ? x : hi;
+}
+
+/* F.grid_sample(grid (B, 1, G, G, G), points * 2, bilinear, border, align_corners=False) at points
+   (B, N, 3) (x -> W, y -> H, z -> D), as ATen's grid_sampler_3d_cpu_impl computes it: out (B, N). */
+void grid_sample_border(const float *grid, int64_t B, int64_t G, const float *pts, int64_t N, float *out) {
+    int64_t plane = G * G * G;
+    for (int64_t b = 0; b < B; b++) {
+        const float *g = grid + b * plane;
+        for (int64_t n = 0; n < N; n++) {
+            const float *p = pts + 3 * (b * N + n);
+            float ix = unnormalize_border(p[0] * 2.0f, G);
+            float iy = unnormalize_border(p[1] * 2.0f, G);
+            float iz = unnormalize_border(p[2] * 2.0f, G);
+            int64_t x0 = (int64_t)floorf(ix), y0 = (int64_t)floorf(iy), z0 = (int64_t)floorf(iz);
+            int64_t x1 = x0 + 1, y1 = y0 + 1, z1 = z0 + 1;
+            float tnw = ((float)x1 - ix) * ((float)y1 - iy) * ((float)z1 - iz);
+            float tne = (ix - (float)x0) * ((float)y1 - iy) * ((float)z1 - iz);
+            float tsw = ((float)x1 - ix) * (iy - (float)y0) * ((float)z1 - iz);
+            float tse = (ix - (float)x0) * (iy - (float)y0) * ((float)z1 - iz);
+            float bnw = ((float)x1 - ix) * ((float)y1 - iy) * (iz - (float)z0);
+            float bne = (ix - (float)x0) * ((float)y1 - iy) * (iz - (float)z0);
+            float bsw = ((float)x1 - ix) * (iy - (float)y0) * (iz - (float)z0);
+            float bse = (ix - (float)x0) * (iy - (float)y0) * (iz - (float)z0);
+            int xin = x1 < G, yin = y1 < G, zin = z1 < G;
+            float acc = 0.0f;
+            acc += g[(z0 * G + y0) * G + x0] * tnw;
+            if (xin) acc += g[(z0 * G + y0) * G + x1] * tne;
+            if (yin) acc += g[(z0 * G + y1) * G + x0] * tsw;
+            if (xin && yin) acc += g[(z0 * G + y1) * G + x1] * tse;
+            if (zin) acc += g[(z1 * G + y0) * G + x0] * bnw;
+            if (zin && xin) acc += g[(z1 * G + y0) * G + x1] * bne;
+            if (zin && yin) acc += g[(z1 * G + y1) * G + x0] * bsw;
+            if (zin && xin && yin) acc += g[(z1 * G + y1) * G + x1] * bse;
+            out[b * N + n] = acc;
+        }
+    }
+}
+
+/* Tri-plane point features as acevis.core.model.encoder.sample_triplane computes them (grid_sample's
+   bilinear, align_corners=False, border, over plane_table's padded rows), for points (B, N, 3):
+   out (B, N / group, 3, C) = the max over each run of `group` consecutive points (1: the features
+   themselves). table: (B * 3 * (R+1)^2, C). The 4 corners are summed in embedding_bag's order with
+   fused multiply-adds (fbgemm's kernel). */
+void triplane_sample(const float *table, int64_t B, int64_t R, int64_t C, const float *pts, int64_t N, int64_t group,
+                     float *out) {
+    int64_t S = R + 1;
+    float half = (float)(R - 1) * 0.5f, top = (float)(R - 1), Rf = (float)R;
+    float acc[3 * 256];
+    for (int64_t b = 0; b < B; b++) {
+        for (int64_t n = 0; n < N; n++) {
+            const float *p = pts + 3 * (b * N + n);
+            float f[3], g[3];
+            int64_t i0[3];
+            for (int a = 0; a < 3; a++) {
+                float x = p[a] * Rf + half;
+                x = x > 0.0f ? x : 0.0f;
+                x = x < top ? x : top;
+                float fl = floorf(x);
+                i0[a] = (int64_t)fl;
+                f[a] = x - fl;
+                g[a] = 1.0f - f[a];
+            }
+            int64_t base[3] = {(b * 3 + 0) * S * S + i0[0] * S + i0[1], (b * 3 + 1) * S * S + i0[0] * S + i0[2],
+                               (b * 3 + 2) * S * S + i0[1] * S + i0[2]};
+            /* plane (rows a, columns c): corners (r0 c0, r0 c1, r1 c0, r1 c1) = (ga gc, ga fc, fa gc, fa fc) */
+            const int ra[3] = {0, 0, 1}, ca[3] = {1, 2, 2};
+            int first = (n % group) == 0;
+            float *o = out + ((b * N + n) / group) * 3 * C;
+            for (int pl = 0; pl < 3; pl++) {
+                float w0 = g[ra[pl]] * g[ca[pl]], w1 = g[ra[pl]] * f[ca[pl]];
+                float w2 = f[ra[pl]] * g[ca[pl]], w3 = f[ra[pl]] * f[ca[pl]];
+                const float *r0 = table + base[pl] * C, *r1 = r0 + C, *r2 = r0 + S * C, *r3 = r2 + C;
+                float *a = acc + pl * C;
+                for (int64_t c = 0; c < C; c++) {
+                    float v = fmaf(w0, r0[c], 0.0f);
+                    v = fmaf(w1, r1[c], v);
+                    v = fmaf(w2, r2[c], v);
+                    a[c] = fmaf(w3, r3[c], v);
+                }
+            }
+            float *oo = o;
+            if (first) {
+                memcpy(oo, acc, (size_t)(3 * C) * sizeof(float));
+            } else {
+                for (int64_t c = 0; c < 3 * C; c++) oo[c] = acc[c] > oo[c] || acc[c] != acc[c] ? acc[c] : oo[c];
+            }
+        }
+    }
+}
+
 /* One trilinear sample of the 2-channel grid ch (2, R, R, R) (tsdf * observed, observed) at grid_sample
    coordinates (gx -> k, gy -> j, gz -> i; align_corners=True, zero padding), as ATen's
    grid_sampler_3d_cpu_impl computes it. */
@@ -344,6 +440,21 @@ void march_first_crossing(const float *ch, const float *tsdf, const float *weigh
 """
 
 
+def _arch_flags() -> list[str]:
+    """``-mavx2 -mfma`` on an x86 CPU that has both (the kernels' loops vectorise; fmaf becomes one
+    instruction), else nothing. Part of the cached library's name, so a CPU without them never loads
+    a build that uses them."""
+    import platform
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return []
+    try:
+        words = set(Path("/proc/cpuinfo").read_text(errors="replace").split())
+    except OSError:
+        return []
+    return ["-mavx2", "-mfma"] if {"avx2", "fma"} <= words else []
+
+
 def _compiler() -> str | None:
     cc = os.environ.get("CC") or "cc"
     return shutil.which(cc) or shutil.which("gcc") or shutil.which("clang")
@@ -357,7 +468,8 @@ def _cache_dir() -> Path:
 
 
 def _build(cc: str) -> Path:
-    tag = hashlib.sha256((SOURCE + " ".join(CFLAGS) + cc + sys.platform).encode()).hexdigest()[:16]
+    flags = CFLAGS + _arch_flags()
+    tag = hashlib.sha256((SOURCE + " ".join(flags) + cc + sys.platform).encode()).hexdigest()[:16]
     out_dir = _cache_dir()
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -371,7 +483,7 @@ def _build(cc: str) -> Path:
         src = Path(tmp) / "kernels.c"
         src.write_text(SOURCE)
         so = Path(tmp) / "kernels.so"
-        subprocess.run([cc, *CFLAGS, "-o", str(so), str(src), "-lm"], check=True, capture_output=True, timeout=120)
+        subprocess.run([cc, *flags, "-o", str(so), str(src), "-lm"], check=True, capture_output=True, timeout=120)
         os.replace(so, lib)  # atomic: concurrent workers each build and the last one wins
     return lib
 
@@ -397,6 +509,10 @@ def _load() -> ctypes.CDLL | None:
     lib.tsdf_integrate.restype = None
     lib.depth_stats.argtypes = [p, i64, i64, i64, f32, f32, p, p]
     lib.depth_stats.restype = None
+    lib.grid_sample_border.argtypes = [p, i64, i64, p, i64, p]
+    lib.grid_sample_border.restype = None
+    lib.triplane_sample.argtypes = [p, i64, i64, i64, p, i64, i64, p]
+    lib.triplane_sample.restype = None
     lib.march_first_crossing.argtypes = [p, p, p, i64, ctypes.c_int, p, f32, ctypes.c_int, p, p, p, p, p, i64, p, p]
     lib.march_first_crossing.restype = None
     return lib

@@ -204,8 +204,47 @@ def sample_triplane(planes: torch.Tensor, points: torch.Tensor, table: torch.Ten
         raise ValueError(f"sample_triplane: points must be (B={B}, N, 3), got {tuple(points.shape)}")
     table = plane_table(planes) if table is None else table
     N = points.shape[1]
+    fast = _sample_kernel(table, B, R, C, points, 1)
+    if fast is not None:
+        return fast
     parts = []
     for i in range(0, max(N, 1), _POINTS_PER_SLICE):
         idx, w = _bilinear_bags(points[:, i : i + _POINTS_PER_SLICE], R)
         parts.append(_WeightedBags.apply(table, idx, w).view(B, -1, 3, C))
     return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
+
+
+def _sample_kernel(table: torch.Tensor, B: int, R: int, C: int, points: torch.Tensor, group: int) -> torch.Tensor | None:
+    """:func:`sample_triplane` in the C kernel (:mod:`acevis.core.ckernel`: the same bilinear weights
+    and embedding-bag sums, without the index and weight tensors), max-pooled over runs of ``group``
+    points: ``(B, N / group, 3, C)``; None where it does not apply (autograd needs the graph, not a
+    float32 CPU tensor, no compiler)."""
+    if (torch.is_grad_enabled() and (table.requires_grad or points.requires_grad)) or table.dtype != torch.float32 \
+            or points.dtype != torch.float32 or table.device.type != "cpu" or C > 256:
+        return None
+    from acevis.core.ckernel import kernels
+
+    lib = kernels()
+    if lib is None:
+        return None
+    tab = table.detach().contiguous()
+    pts = points.detach().contiguous()
+    N = pts.shape[1]
+    out = torch.empty((B, N // group, 3, C), dtype=torch.float32)
+    lib.triplane_sample(tab.data_ptr(), B, R, C, pts.data_ptr(), N, group, out.data_ptr())
+    return out
+
+
+def sample_triplane_max(planes: torch.Tensor, points: torch.Tensor, group: int,
+                        table: torch.Tensor | None = None) -> torch.Tensor:
+    """The max of :func:`sample_triplane` over runs of ``group`` consecutive points (``N`` a multiple
+    of it): ``(B, N / group, 3 * C)``, the C_ray max-pool, in one pass where the kernel applies."""
+    B, _, C, R, _ = planes.shape
+    table = plane_table(planes) if table is None else table
+    N = points.shape[1]
+    if N % group:
+        raise ValueError(f"sample_triplane_max: {N} points are not runs of {group}")
+    fast = _sample_kernel(table, B, R, C, points, group)
+    if fast is not None:
+        return fast.reshape(B, N // group, 3 * C)
+    return sample_triplane(planes, points, table).reshape(B, N // group, group, 3 * C).amax(2)

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from acevis.core.model.config import ModelConfig
-from acevis.core.model.encoder import plane_table, sample_triplane
+from acevis.core.model.encoder import plane_table, sample_triplane, sample_triplane_max
 
 
 def reference_axes_torch(view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -122,7 +122,7 @@ class GraspDecoder(nn.Module):
         if not cfg.use_geo_ray:
             return [v, sample_triplane(planes, centres, table).reshape(B, M, -1)]
         ray, geo = ray_and_cuboid_points(centres, v, cfg)  # (B, M, n_ray, 3), (B, M, 9, 3)
-        c_ray = sample_triplane(planes, ray.reshape(B, -1, 3), table).reshape(B, M, cfg.n_ray, -1).amax(2)
+        c_ray = sample_triplane_max(planes, ray.reshape(B, -1, 3), cfg.n_ray, table)  # (B, M, 96)
         c_geo = sample_triplane(planes, geo.reshape(B, -1, 3), table).reshape(B, M, -1)
         return [v, c_ray, c_geo]
 
