@@ -132,3 +132,32 @@ def test_grid_sdf_fn_kernel_equals_grid_sample(monkeypatch):
         with torch.no_grad():
             got[flag] = grid_sdf_fn(field)(p)
     assert torch.equal(got["0"], got["1"])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_render_grid_kernel_equals_the_torch_render(seed):
+    """The NeuS render over a cached SDF grid in one C kernel pass per ray against
+    ``model.render(..., sdf_fn=grid_sdf_fn(grid))``: depth and opacity within 1e-5 (normalised units),
+    the same hits, on smooth random fields (a sphere plus noise) and rays from outside and inside."""
+    from acevis.core.ckernel import kernels
+    from acevis.core.model.render import render_grid_kernel
+
+    if kernels() is None:
+        pytest.skip("no C compiler")
+    g = torch.Generator().manual_seed(seed)
+    G = 24
+    r = (torch.arange(G, dtype=torch.float32) + 0.5) / G - 0.5
+    zz, yy, xx = torch.meshgrid(r, r, r, indexing="ij")
+    field = (torch.sqrt(xx**2 + yy**2 + zz**2) - 0.2 + 0.02 * torch.randn(G, G, G, generator=g))[None, None]
+    model = ACENBVModel(ModelConfig()).eval()
+    o = ((torch.rand(1, 3000, 3, generator=g) - 0.5) * 2.0).contiguous()
+    d = torch.nn.functional.normalize(-o + 0.2 * torch.randn(1, 3000, 3, generator=g), dim=-1)
+    c = model.cfg
+    with torch.no_grad():
+        ref = model.render(torch.zeros(1, 3, 32, 40, 40), o, d, training=False, sdf_fn=grid_sdf_fn(field), perturb=False)
+        got = render_grid_kernel(field, o, d, float(model.inv_s), c.n_uniform_infer, c.n_importance_infer,
+                                 c.n_up_steps_infer, c.up_sample_inv_s)
+    assert got is not None
+    assert torch.equal(got["hit"], ref["hit"]) and ref["hit"].float().mean() > 0.3
+    torch.testing.assert_close(got["depth"], ref["depth"], atol=1e-5, rtol=0)
+    torch.testing.assert_close(got["weight_sum"], ref["weight_sum"], atol=1e-5, rtol=0)

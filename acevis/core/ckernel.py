@@ -258,6 +258,107 @@ void triplane_sample(const float *table, int64_t B, int64_t R, int64_t C, const 
     }
 }
 
+static inline float grid_border_at(const float *g, int64_t G, float px, float py, float pz) {
+    float ix = unnormalize_border(px * 2.0f, G), iy = unnormalize_border(py * 2.0f, G), iz = unnormalize_border(pz * 2.0f, G);
+    int64_t x0 = (int64_t)floorf(ix), y0 = (int64_t)floorf(iy), z0 = (int64_t)floorf(iz);
+    int64_t x1 = x0 + 1, y1 = y0 + 1, z1 = z0 + 1;
+    float tnw = ((float)x1 - ix) * ((float)y1 - iy) * ((float)z1 - iz);
+    float tne = (ix - (float)x0) * ((float)y1 - iy) * ((float)z1 - iz);
+    float tsw = ((float)x1 - ix) * (iy - (float)y0) * ((float)z1 - iz);
+    float tse = (ix - (float)x0) * (iy - (float)y0) * ((float)z1 - iz);
+    float bnw = ((float)x1 - ix) * ((float)y1 - iy) * (iz - (float)z0);
+    float bne = (ix - (float)x0) * ((float)y1 - iy) * (iz - (float)z0);
+    float bsw = ((float)x1 - ix) * (iy - (float)y0) * (iz - (float)z0);
+    float bse = (ix - (float)x0) * (iy - (float)y0) * (iz - (float)z0);
+    int xin = x1 < G, yin = y1 < G, zin = z1 < G;
+    float acc = 0.0f;
+    acc += g[(z0 * G + y0) * G + x0] * tnw;
+    if (xin) acc += g[(z0 * G + y0) * G + x1] * tne;
+    if (yin) acc += g[(z0 * G + y1) * G + x0] * tsw;
+    if (xin && yin) acc += g[(z0 * G + y1) * G + x1] * tse;
+    if (zin) acc += g[(z1 * G + y0) * G + x0] * bnw;
+    if (zin && xin) acc += g[(z1 * G + y0) * G + x1] * bne;
+    if (zin && yin) acc += g[(z1 * G + y1) * G + x0] * bsw;
+    if (zin && xin && yin) acc += g[(z1 * G + y1) * G + x1] * bse;
+    return acc;
+}
+
+static inline float linspace_at(float a, float b, int64_t n, int64_t i) {
+    /* torch.linspace: start + i * step in the first half, end - (n - 1 - i) * step in the second */
+    if (n == 1) return a;
+    float step = (b - a) / (float)(n - 1);
+    return i < n / 2 ? a + step * (float)i : b - step * (float)(n - 1 - i);
+}
+
+/* NeuS weights of samples t (S) with sdf values s at sharpness inv_s: w (S - 1), as
+   acevis.core.model.render.alpha_to_weights(neus_alpha(...)). */
+static void neus_weights(const float *s, int64_t S, float inv_s, float *w) {
+    float trans = 1.0f;
+    float prev = 1.0f / (1.0f + expf(-(s[0] * inv_s)));
+    for (int64_t j = 0; j + 1 < S; j++) {
+        float nxt = 1.0f / (1.0f + expf(-(s[j + 1] * inv_s)));
+        float alpha = (prev - nxt + 1e-5f) / (prev + 1e-5f);
+        alpha = alpha < 0.0f ? 0.0f : (alpha > 1.0f ? 1.0f : alpha);
+        w[j] = alpha * trans;
+        trans = trans * (1.0f - alpha + 1e-7f);
+        prev = nxt;
+    }
+}
+
+/* acevis.core.model.render.render_depth without gradients or jitter, with sdf_fn = the grid_sdf_fn of
+   grid (1, 1, G, G, G): depth and weight_sum per ray (rays (N, 3) o + t d from near to far). */
+void neus_render_grid(const float *grid, int64_t G, const float *o, const float *d, const float *near, const float *far,
+                      int64_t N, float inv_s, int64_t n_u, int64_t n_i, int64_t n_up, float up_inv_s,
+                      float *depth, float *wsum_out) {
+    int64_t S_max = n_u + n_up * n_i;
+    float t[1024], sd[1024], w[1024], cdf[1024], tn[1024], sn[1024], tm[1024], sm[1024];
+    if (S_max > 1024) return;
+    for (int64_t r = 0; r < N; r++) {
+        const float *oo = o + 3 * r, *dd = d + 3 * r;
+        float a = near[r], span = far[r] - near[r];
+        int64_t S = n_u;
+        for (int64_t k = 0; k < n_u; k++) {
+            t[k] = a + span * linspace_at(0.0f, 1.0f, n_u, k);
+            sd[k] = grid_border_at(grid, G, oo[0] + t[k] * dd[0], oo[1] + t[k] * dd[1], oo[2] + t[k] * dd[2]);
+        }
+        for (int64_t it = 0; it < n_up && n_i > 0; it++) {
+            neus_weights(sd, S, up_inv_s * (float)(1 << it), w);
+            float tot = 0.0f;
+            for (int64_t j = 0; j + 1 < S; j++) { w[j] += 1e-5f; tot += w[j]; }
+            cdf[0] = 0.0f;
+            float run = 0.0f;
+            for (int64_t j = 0; j + 1 < S; j++) { run += w[j] / tot; cdf[j + 1] = run; }
+            int64_t idx = 0;
+            for (int64_t k = 0; k < n_i; k++) {
+                float u = linspace_at(0.5f / (float)n_i, 1.0f - 0.5f / (float)n_i, n_i, k);
+                while (idx < S && cdf[idx] <= u) idx++;  /* searchsorted(right=True), u increasing */
+                int64_t below = idx - 1 < 0 ? 0 : idx - 1, above = idx > S - 1 ? S - 1 : idx;
+                float cb = cdf[below], ca = cdf[above], den = ca - cb < 1e-5f ? 1.0f : ca - cb;
+                tn[k] = t[below] + (u - cb) / den * (t[above] - t[below]);
+                sn[k] = grid_border_at(grid, G, oo[0] + tn[k] * dd[0], oo[1] + tn[k] * dd[1], oo[2] + tn[k] * dd[2]);
+            }
+            /* merge the two sorted runs (the importance samples are nondecreasing) */
+            int64_t p = 0, q = 0, m = 0;
+            while (p < S || q < n_i) {
+                if (q >= n_i || (p < S && t[p] <= tn[q])) { tm[m] = t[p]; sm[m++] = sd[p++]; }
+                else { tm[m] = tn[q]; sm[m++] = sn[q++]; }
+            }
+            S += n_i;
+            memcpy(t, tm, (size_t)S * sizeof(float));
+            memcpy(sd, sm, (size_t)S * sizeof(float));
+        }
+        neus_weights(sd, S, inv_s, w);
+        float ws = 0.0f, dep = 0.0f;
+        for (int64_t j = 0; j + 1 < S; j++) {
+            ws += w[j];
+            dep += w[j] * (0.5f * (t[j + 1] + t[j]));
+        }
+        float rest = 1.0f - ws;
+        depth[r] = dep + (rest > 0.0f ? rest : 0.0f) * far[r];
+        wsum_out[r] = ws;
+    }
+}
+
 /* One trilinear sample of the 2-channel grid ch (2, R, R, R) (tsdf * observed, observed) at grid_sample
    coordinates (gx -> k, gy -> j, gz -> i; align_corners=True, zero padding), as ATen's
    grid_sampler_3d_cpu_impl computes it. */
@@ -513,6 +614,8 @@ def _load() -> ctypes.CDLL | None:
     lib.grid_sample_border.restype = None
     lib.triplane_sample.argtypes = [p, i64, i64, i64, p, i64, i64, p]
     lib.triplane_sample.restype = None
+    lib.neus_render_grid.argtypes = [p, i64, p, p, p, p, i64, f32, i64, i64, i64, f32, p, p]
+    lib.neus_render_grid.restype = None
     lib.march_first_crossing.argtypes = [p, p, p, i64, ctypes.c_int, p, f32, ctypes.c_int, p, p, p, p, p, i64, p, p]
     lib.march_first_crossing.restype = None
     return lib

@@ -260,7 +260,15 @@ def imagine_depth(
         fn = grid_sdf_fn(feats.sdf_grid)
     elif mode != "exact":
         raise ValueError(f"imagine_depth: mode must be 'grid' or 'exact', got {mode!r}")
-    out = model.render(feats.planes, o, d, training=False, sdf_fn=fn, perturb=False)
+    out = None
+    if mode == "grid" and feats.sdf_grid is not None:  # the same render, one C kernel pass per ray
+        from acevis.core.model.render import render_grid_kernel
+
+        c = model.cfg
+        out = render_grid_kernel(feats.sdf_grid, o, d, float(model.inv_s), c.n_uniform_infer, c.n_importance_infer,
+                                 c.n_up_steps_infer, c.up_sample_inv_s)
+    if out is None:
+        out = model.render(feats.planes, o, d, training=False, sdf_fn=fn, perturb=False)
     depth = out["depth"] * feats.size
     depth = torch.where(out["hit"] & (out["weight_sum"] > min_opacity), depth, torch.zeros_like(depth))
     return depth.reshape(K, intrinsics.height, intrinsics.width).float().cpu().numpy()

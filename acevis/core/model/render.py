@@ -156,3 +156,34 @@ def render_depth(
     wsum = w.sum(-1)
     depth = (w * mids).sum(-1) + (1.0 - wsum).clamp(min=0.0) * far
     return {"depth": depth, "weight_sum": wsum, "t": t, "weights": w, "sdf": sdf}
+
+
+def render_grid_kernel(sdf_grid: torch.Tensor, o: torch.Tensor, d: torch.Tensor, inv_s: float, n_uniform: int,
+                       n_importance: int, n_up_steps: int, up_inv_s: float) -> dict[str, torch.Tensor] | None:
+    """What ``model.render(planes, o, d, training=False, sdf_fn=grid_sdf_fn(sdf_grid), perturb=False)``
+    returns for ``depth``, ``weight_sum`` and ``hit`` (rays ``(1, R, 3)``), each ray rendered in one
+    pass of the C kernel (:mod:`acevis.core.ckernel`: the same samples, weights and importance
+    sampling, float32; equal to the torch code within float rounding, tested). None where it does not
+    apply (autograd, a batch of volumes, not a float32 CPU grid, no compiler)."""
+    from acevis.core.ckernel import kernels
+
+    if torch.is_grad_enabled() or sdf_grid.shape[0] != 1 or o.shape[0] != 1 or sdf_grid.dtype != torch.float32 \
+            or sdf_grid.device.type != "cpu" or n_uniform + n_up_steps * n_importance > 1024:
+        return None
+    lib = kernels()
+    if lib is None:
+        return None
+    tn, tf, hit = ray_cube_intersect(o, d)
+    far = torch.where(hit, tf, tn + 1e-3)
+    oc = o[0].to(torch.float32).contiguous()
+    dc = d[0].to(torch.float32).contiguous()
+    near_c, far_c = tn[0].contiguous(), far[0].contiguous()
+    n = oc.shape[0]
+    depth = torch.empty(n, dtype=torch.float32)
+    wsum = torch.empty(n, dtype=torch.float32)
+    grid = sdf_grid.detach().contiguous()
+    lib.neus_render_grid(grid.data_ptr(), grid.shape[-1], oc.data_ptr(), dc.data_ptr(), near_c.data_ptr(),
+                         far_c.data_ptr(), n, float(inv_s), n_uniform, n_importance, n_up_steps, float(up_inv_s),
+                         depth.data_ptr(), wsum.data_ptr())
+    depth = torch.where(hit[0], depth, torch.zeros_like(depth))
+    return {"depth": depth[None], "weight_sum": wsum[None], "hit": hit}
