@@ -8,7 +8,7 @@ import csv
 import math
 
 import pytest
-from browser import free_port, untrained_model_scorer
+from browser import free_port, untrained_model_scorer, wait_until
 from test_eval_fixtures import SeededSource, policy_factory
 
 from acevis.core.loop import LoopConfig
@@ -200,3 +200,73 @@ def test_a_hard_scene_evaluation_filters_by_family():
     two = folder.query("top-view corner tall-neighbours", page_size=1000)
     assert two.total == 120 and {r.family for r in two.rows} == {"corner", "tall-neighbours"}
     assert "families: shelf" in folder.query("attic").problems[0]
+
+
+# -- the dashboard ----------------------------------------------------------------------------------
+
+def test_the_dashboard_charts_are_the_evaluations_numbers(eval_dir):
+    from acevis.eval.metrics import summarize
+    from acevis.viewer.dashboard_charts import figures, t_max_of
+
+    folder = EvalFolder(eval_dir)
+    figs = dict(figures(folder))
+    assert list(figs) == ["episodes", "rates", "k_views", "views"]
+    sums = summarize([r.raw for r in folder.rows], t_max_of(folder), folder.policies)
+    sr = next(t for t in figs["rates"].data if t.name == "SR")
+    assert list(sr.x) == folder.policies and list(sr.y) == pytest.approx([100 * s.sr.value for s in sums])
+    points = [(cd, y) for t in figs["episodes"].data for cd, y in zip(t.customdata, t.y, strict=True)]
+    assert sorted(cd for cd, _ in points) == sorted(f"{r.policy} {r.seed}" for r in folder.rows)
+    assert {t.name for t in figs["episodes"].data} == {r.outcome for r in folder.rows}
+    assert "click" in figs["episodes"].data[0].hovertemplate and "seed" in figs["episodes"].data[0].text[0]
+
+
+def test_every_plot_the_evaluation_wrote_is_shown_and_table_md_is_a_real_table(tmp_path, eval_dir):
+    from acevis.viewer.dashboard_charts import other_plots
+    from acevis.viewer.md_html import markdown_html, table_rows
+
+    synthetic_csv(tmp_path / "episodes.csv", n_seeds=3, policies=("a", "b"))
+    for name in ("rates.png", "threshold_sweep.png", "calibration.png"):
+        (tmp_path / name).write_bytes(b"")
+    assert [p.name for p in other_plots(EvalFolder(tmp_path))] == ["calibration.png", "threshold_sweep.png"]
+    md = EvalFolder(eval_dir).table_md
+    html = markdown_html(md)
+    md_rows = sum(1 for line in md.splitlines() if line.startswith("|") and not set(line) <= set("|-: "))
+    n_tables = html.count("<table")
+    assert n_tables >= 2 and table_rows(html) == md_rows - n_tables  # one <tr> per markdown row
+    assert "white-space:nowrap" in html and "<th" in html and "|" not in html.replace("&#x27;", "")
+
+
+def test_the_dashboard_opens_an_episode_typed_or_clicked_and_makes_room_for_it(eval_dir):
+    from acevis.viewer.app import ViewerApp
+    from acevis.viewer.dashboard import find_row
+
+    folder = EvalFolder(eval_dir)
+    row = next(r for r in folder.rows if r.recording is not None)
+    app = ViewerApp([], port=0, scorers=[], warm_up=False, evaluation=folder,
+                    eval_factories={"policy_factory": policy_factory, "trusted_source": SOURCE})
+    try:
+        dash = app.evaluation.dashboard
+        assert app.playback.play.visible is False and app.playback.step.visible is False  # no episode: no controls
+        assert len(dash.charts) == 4 and dash.minimized is False
+        dash.open_box.value = "nope 5"
+        assert "no policy 'nope'" in dash.status.content and app.episode is None
+        dash.open_box.value = f"{row.policy} 5"
+        assert "no episode has seed 5: this evaluation's" in dash.status.content
+        dash.open_box.value = f"{row.policy} {row.seed}"  # what a click on its point types
+        assert wait_until(lambda: app.episode is not None and app.episode.start.setup.seed == row.seed, 120)
+        assert wait_until(lambda: dash.minimized, 30) and dash.open_box.value == ""
+        assert app.playback.play.visible is True
+        dash.show()
+        assert dash.minimized is False
+        assert find_row(folder, f"row {row.index}") is row
+    finally:
+        app.close()
+
+
+def test_with_an_episode_open_from_the_start_the_dashboard_waits_minimized(eval_dir):
+    from browser import viewer_episode
+
+    from acevis.viewer.app import ViewerApp
+
+    with ViewerApp([viewer_episode(t_max=2)], port=0, scorers=[], warm_up=False, evaluation=EvalFolder(eval_dir)) as app:
+        assert app.evaluation.dashboard.minimized and app.playback.play.visible

@@ -1,4 +1,5 @@
-"""Browsing an evaluation in real headless Chromium: `acevis view EVAL_DIR` shows the table; typing a
+"""Browsing an evaluation in real headless Chromium: `acevis view EVAL_DIR` shows the table and the
+dashboard (charts left of the 3D view; a click on a point opens its episode); typing a
 filter narrows the rows, a click on a recorded row replays it, a click on an unrecorded row
 re-runs it with logging and replays that, and two policies on one seed open side by side with
 linked step sliders."""
@@ -157,6 +158,15 @@ def test_filter_click_replay_rerun_and_compare_in_the_page(eval_dir):
         app.close()
 
 
+CLICK_TARGET_JS = """() => {
+  const gd = document.querySelector('.js-plotly-plot');
+  const t = gd.data.findIndex(tr => tr.name === 'failure');
+  const [policy, seed] = gd.data[t].customdata[0].split(' ');
+  return [t, 0, `${policy} · seed ${seed}`];
+}"""
+"""(trace, point, label) of the first failure's point in the episode chart."""
+
+
 def test_acevis_view_on_an_eval_folder_opens_the_table(eval_dir):
     port = free_port()
     exe = shutil.which("acevis", path=str(Path(sys.executable).parent)) or "acevis"
@@ -177,10 +187,21 @@ def test_acevis_view_on_an_eval_folder_opens_the_table(eval_dir):
             url = m.group(1) if m else None
             time.sleep(0.1)
         assert url is not None, "".join(err)
-        with chromium_page(url) as page:
+        with chromium_page(url, width=1600, height=1000) as page:
             shown(page, "8 of 8 episodes match").wait_for()
             assert row_buttons(page).count() == 8
-            shown(page, "pick an episode in the Evaluation tab").wait_for()
+            shown(page, "pick an episode in the dashboard or the Evaluation tab").wait_for()
+            assert page.get_by_role("slider", name="step").count() == 0  # no step controls for no episode
+            # the dashboard: interactive charts in the main area, left of the 3D view
+            page.locator(".js-plotly-plot").nth(3).wait_for()
+            box = page.locator(".js-plotly-plot").first.bounding_box()
+            assert box["x"] < 200 and box["width"] > 600, box  # docked left, wide
+            # a click on a failure's point (recorded: --log failures) opens that episode
+            trace, point, label = page.evaluate(CLICK_TARGET_JS)
+            dot = page.locator(".js-plotly-plot").first.locator(".scatterlayer .trace").nth(trace).locator(".point")
+            dot.nth(point).click(force=True)
+            shown(page, re.compile(rf"{re.escape(label)} · failure \(row \d+\)")).wait_for()
+            assert page.evaluate("window.acevisPlotClicks") == 1
     finally:
         proc.send_signal(signal.SIGINT)
         try:

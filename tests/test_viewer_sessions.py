@@ -117,6 +117,7 @@ def test_the_page_gets_the_key_guard_first_in_its_head_gzip_or_not():
     from websockets.http11 import Response
 
     from acevis.viewer.page_keys import KEY_GUARD_JS, inject
+    from acevis.viewer.plot_clicks import PLOT_CLICK_JS
 
     page = b"<!doctype html><html><head><title>x</title></head><body></body></html>"
     for zipped in (False, True):
@@ -125,7 +126,7 @@ def test_the_page_gets_the_key_guard_first_in_its_head_gzip_or_not():
                                          "Content-Encoding": "gzip" if zipped else "identity"}), body)
         out = inject(r)
         got = gzip.decompress(out.body) if zipped else out.body
-        assert got.startswith(b"<!doctype html><html><head>" + KEY_GUARD_JS.encode())
+        assert got.startswith(b"<!doctype html><html><head>" + KEY_GUARD_JS.encode() + PLOT_CLICK_JS.encode())
         assert int(out.headers["Content-Length"]) == len(out.body)
         assert inject(out).body == out.body  # once only
     js = Response(200, "OK", Headers({"Content-Type": "application/javascript"}), b"<head>")
@@ -134,9 +135,11 @@ def test_the_page_gets_the_key_guard_first_in_its_head_gzip_or_not():
 
 
 @pytest.mark.skipif(shutil.which("node") is None, reason="needs node to parse the script")
-def test_the_key_guard_is_valid_javascript(tmp_path):
+def test_the_page_scripts_are_valid_javascript(tmp_path):
     from acevis.viewer.page_keys import KEY_GUARD_JS
+    from acevis.viewer.plot_clicks import PLOT_CLICK_JS
 
-    js = tmp_path / "guard.js"
-    js.write_text(KEY_GUARD_JS.removeprefix("<script>").removesuffix("</script>"))
-    subprocess.run(["node", "--check", str(js)], check=True, capture_output=True)
+    for name, script in (("guard", KEY_GUARD_JS), ("clicks", PLOT_CLICK_JS)):
+        js = tmp_path / f"{name}.js"
+        js.write_text(script.removeprefix("<script>").removesuffix("</script>"))
+        subprocess.run(["node", "--check", str(js)], check=True, capture_output=True)

@@ -1,5 +1,7 @@
 """What the Evaluation tab's clicks do to the app: open a row's recording as an episode (once;
-again it is just shown), re-run a row with logging, and put two rows side by side."""
+again it is just shown), re-run a row with logging, and put two rows side by side; the
+evaluation's dashboard (:mod:`acevis.viewer.dashboard`) opens rows the same way and makes room for
+the 3D view when one opens."""
 
 from __future__ import annotations
 
@@ -23,6 +25,10 @@ class EvalLinks:
         self._opened: dict[Path, Any] = getattr(getattr(app, "app", None), "opened_recordings", {})
         self.last_rerun: Any = None
         self.panel = EvalPanel(gui, folder, self.open_row, self.rerun, self.compare)
+        from acevis.viewer.dashboard import EvalDashboard
+
+        self.dashboard = EvalDashboard(gui, folder, lambda row: self.panel.click(row))
+        self.panel.show_dashboard.on_click(lambda _e: self.dashboard.show())
 
     def episode_of(self, row: EvalRow) -> Any:
         """The :class:`~acevis.viewer.episodes.ViewerEpisode` of ``row``'s recording (loaded once)."""
@@ -45,6 +51,7 @@ class EvalLinks:
             app.set_episode(app.episodes.index(ep))
         else:
             app.add_episode(ep, show=True)
+        self.dashboard.hide()  # the 3D view gets the page
 
     def rerun(self, row: EvalRow) -> str:
         """Re-run ``row`` with logging; returns what happened (shown in the panel)."""

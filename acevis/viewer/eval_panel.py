@@ -1,5 +1,6 @@
 """The Evaluation tab: an ``acevis eval`` folder's episodes as a sortable, filterable, paged table
-of row buttons, its result plots and table, and what a click on a row does.
+of row buttons, and what a click on a row does (the result plots and table are in the dashboard,
+:mod:`acevis.viewer.dashboard`).
 
 A click on a row replays that episode's recording; a row without one is re-run once with logging
 (:mod:`acevis.viewer.rerun_episode`: the evaluation's own worker, seeded) and then replayed. "compare
@@ -90,13 +91,8 @@ class EvalPanel:
                                              initial_value="(pick a row first)", disabled=True)
         self.compare_btn = gui.add_button("compare side by side", icon="columns", disabled=True,
                                           hint="the selected row and this policy on the same seed, steps linked")
-        if folder.plots:
-            with gui.add_folder("result plots", expand_by_default=False):
-                for p in folder.plots:
-                    gui.add_image(_read_png(p), label=p.name, format="png")
-        if folder.table_md:
-            with gui.add_folder("table.md", expand_by_default=False):
-                gui.add_markdown(folder.table_md)
+        self.show_dashboard = gui.add_button("show the dashboard", icon="chart-dots",
+                                             hint="the result charts, every plot and table.md, left of the 3D view")
         for i, b in enumerate(self.buttons):
             b.on_click(self._row_cb(i))
         self.filter.on_update(lambda _e: self.refresh(0))
@@ -208,7 +204,8 @@ def _details(r: EvalRow) -> str:
     return "| | |\n|---|---|\n" + "\n".join(cells) + f"\n| recording | {rec} |"
 
 
-def _read_png(path: Any) -> Any:
+def read_png(path: Any) -> Any:
+    """The PNG at ``path`` as an (h, w, 3) uint8 array."""
     from PIL import Image
 
     with Image.open(path) as im:

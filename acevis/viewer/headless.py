@@ -103,11 +103,14 @@ def open_tab(page: Any, name: str, timeout: float = 120.0) -> None:
             raise TimeoutError(f"the {name!r} tab did not open within {timeout:.0f} s")
 
 
-def text_box(page: Any) -> Any:
-    """The first visible text box of the app's own panels (the Evaluation tab's filter there).
-    viser's connection box (its value is the ``ws://`` server address) is a text input too and is
-    visible for a moment while the page connects: a locator resolved then would wait on it."""
-    return page.locator("input.mantine-TextInput-input:visible:not([value^='ws://'])").first
+def text_box(page: Any, label: str = "filter") -> Any:
+    """The visible text box labelled ``label`` (default the Evaluation tab's filter). viser's
+    connection box (its value is the ``ws://`` server address) is a text input too and is visible
+    for a moment while the page connects, and the dashboard has its own ("open episode"): the box is
+    found from its label, the nearest element around the label that holds an input."""
+    lab = page.get_by_text(label, exact=True).locator("visible=true").first
+    return lab.locator("xpath=ancestor::*[.//input[contains(@class, 'mantine-TextInput-input')]][1]"
+                       "//input[contains(@class, 'mantine-TextInput-input')]").first
 
 
 def wait_until(pred: Callable[[], bool], timeout: float = 20.0, interval: float = 0.05) -> bool:

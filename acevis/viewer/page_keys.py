@@ -32,9 +32,14 @@ KEY_GUARD_JS = (
 """The listener :func:`inject` adds; it counts what it kept in ``window.acevisKeysKept`` (tests)."""
 
 
-def inject(response: Any) -> Any:
-    """``response`` (a ``websockets`` HTTP response) with :data:`KEY_GUARD_JS` first in its
-    ``<head>`` when it is a 200 HTML page (gzip or not), else unchanged."""
+def inject(response: Any, scripts: tuple[str, ...] | None = None) -> Any:
+    """``response`` (a ``websockets`` HTTP response) with ``scripts`` (default :data:`KEY_GUARD_JS`
+    and the chart clicks' :data:`~acevis.viewer.plot_clicks.PLOT_CLICK_JS`) first in its ``<head>``
+    when it is a 200 HTML page (gzip or not), else unchanged."""
+    if scripts is None:
+        from acevis.viewer.plot_clicks import PLOT_CLICK_JS
+
+        scripts = (KEY_GUARD_JS, PLOT_CLICK_JS)
     if response is None or getattr(response, "status_code", 0) != 200:
         return response
     headers = response.headers
@@ -44,7 +49,7 @@ def inject(response: Any) -> Any:
     body = gzip.decompress(response.body) if zipped else bytes(response.body)
     if b"acevis.viewer.page_keys" in body or b"<head>" not in body:
         return response
-    body = body.replace(b"<head>", b"<head>" + KEY_GUARD_JS.encode(), 1)
+    body = body.replace(b"<head>", b"<head>" + "".join(scripts).encode(), 1)
     payload = gzip.compress(body) if zipped else body
     del headers["Content-Length"]
     headers["Content-Length"] = str(len(payload))

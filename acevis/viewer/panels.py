@@ -67,6 +67,12 @@ class PlaybackPanel:
         self.step.visible = n > 1
         self.step.marks = tuple((i, str(i)) for i in range(n)) if n <= 12 else None
 
+    def show_controls(self, on: bool) -> None:
+        """Show (or, with no episode, hide) the step slider, play button and speed."""
+        self.play.visible = self.fps.visible = on
+        if not on:
+            self.step.visible = False
+
     def set_playing(self, playing: bool) -> None:
         self.play.label = "pause" if playing else "play"
         self.play.icon = "player-pause" if playing else "player-play"

@@ -10,7 +10,7 @@ recoloured), ``viewer_rescore.png`` (the re-scoring table: recorded, re-scored w
 recording's own config, difference, information gain), ``viewer_episode.png`` (the last step with
 the executed grasp, the Plot tab) and, with an evaluation folder (default
 ``docs/results/table1`` when it exists), ``viewer_eval.png`` (its table filtered to "ace-nbv
-failures").
+failures") and ``viewer_dashboard.png`` (its dashboard: the result charts left of the 3D view).
 """
 
 from __future__ import annotations
@@ -119,6 +119,10 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
             time.sleep(1.0)
             _scroll_to(page, "filter")
             shot("viewer_eval.png")
+            click(page.get_by_role("button", name="show the dashboard"))
+            page.locator(".js-plotly-plot").nth(3).wait_for(timeout=120000)
+            time.sleep(1.0)
+            shot("viewer_dashboard.png")
     return written
 
 

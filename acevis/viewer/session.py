@@ -120,9 +120,12 @@ class Session:
             self.playback.follow.visible = any(e.live for e in app.episodes)
             st = start or ViewerState()
             self.set_episode(st.episode, step=st.step, propagate=False)
+            if self.evaluation is not None:
+                self.evaluation.dashboard.hide()  # an episode is open: the 3D view gets the page
         else:
-            self.status.content = ("pick an episode in the Evaluation tab" if app.eval_folder is not None
+            self.status.content = ("pick an episode in the dashboard or the Evaluation tab" if app.eval_folder is not None
                                    else "no episode loaded yet: waiting for a run") + app.problems_markdown()
+            self.playback.show_controls(False)  # no step controls for no episode
 
     # -- what is on screen -----------------------------------------------------------------------
     @property
@@ -197,6 +200,7 @@ class Session:
             ep = self.episode
             assert ep is not None
             self.sync_labels()
+            self.playback.show_controls(True)
             self.playback.recording.value = ep.label
             self.layers.show_episode(ep)
             self.summary.show(ep)
