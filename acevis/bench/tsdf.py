@@ -9,11 +9,17 @@ from functools import partial
 
 import numpy as np
 
-from acevis.bench import BenchOptions, BenchResult, time_call
+from acevis.bench import BenchOptions, BenchResult, time_call, time_samples
 from acevis.core.geometry import Bbox, CameraIntrinsics, invert, task_frame_for_bbox
 from acevis.core.views import breyer_candidate_views, sphere_views
 
 AREA = "tsdf"
+
+
+def _best(fn: Callable[[], object], repeat: int) -> float:
+    """The best wall time of ``repeat`` runs: on a shared machine the closest to the call's own cost
+    (the model bench's convention; the same for every figure and its peer)."""
+    return min(time_samples(fn, repeat))
 
 
 def _then(f: Callable[[], object], g: Callable[[], object]) -> Callable[[], None]:
@@ -40,7 +46,9 @@ def _box_depth(intr: CameraIntrinsics, T_world_cam: np.ndarray, lo: np.ndarray, 
     return s.reshape(intr.height, intr.width).astype(np.float32)
 
 
-def _open3d_integrate(depths: np.ndarray, intr: CameraIntrinsics, poses: np.ndarray, T_world_task: np.ndarray):
+def _open3d_integrator(intr: CameraIntrinsics, T_world_task: np.ndarray) -> Callable[[np.ndarray, np.ndarray], None]:
+    """``integrate(depths, poses)`` into one Open3D UniformTSDFVolume over the same cube (created once,
+    as ours is: the timed calls are the integration and the image wrapping it needs)."""
     import open3d as o3d
 
     vol = o3d.pipelines.integration.UniformTSDFVolume(
@@ -50,11 +58,14 @@ def _open3d_integrate(depths: np.ndarray, intr: CameraIntrinsics, poses: np.ndar
     )
     pinhole = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
     color = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))  # type: ignore[call-overload]
-    for d, T in zip(depths, poses, strict=True):
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            color, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=3.0, convert_rgb_to_intensity=False)
-        vol.integrate(rgbd, pinhole, invert(T))
-    return vol
+
+    def integrate(depths: np.ndarray, poses: np.ndarray) -> None:
+        for d, T in zip(depths, poses, strict=True):
+            rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+                color, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=3.0, convert_rgb_to_intensity=False)
+            vol.integrate(rgbd, pinhole, invert(T))
+
+    return integrate
 
 
 def run(opts: BenchOptions) -> list[BenchResult]:
@@ -90,22 +101,40 @@ def run(opts: BenchOptions) -> list[BenchResult]:
         vol.integrate(depths, cam, poses)
         sync()
 
-    t_one = time_call(one, repeat)
-    t_b8 = time_call(batch8, max(2, repeat // 3))
+    from acevis.core.ckernel import ENV_SWITCH, kernels
+
+    how = "C kernel" if kernels() is not None and str(dev) == "cpu" else "torch"
+    t_one = _best(one, repeat)
+    t_b8 = _best(batch8, max(2, repeat // 3))
+    before = os.environ.get(ENV_SWITCH)
+    os.environ[ENV_SWITCH] = "0"  # the torch code, as before the kernel
     try:
-        t_o3d: float | None = time_call(lambda: _open3d_integrate(depths[:1], cam, poses[:1], T_world_task), repeat)
-        t_o3d8: float | None = time_call(lambda: _open3d_integrate(depths, cam, poses, T_world_task), max(2, repeat // 3))
+        t_one_t = _best(one, repeat)
+        t_b8_t = _best(batch8, max(2, repeat // 3))
+    finally:
+        if before is None:
+            os.environ.pop(ENV_SWITCH, None)
+        else:
+            os.environ[ENV_SWITCH] = before
+    try:
+        o3d_int = _open3d_integrator(cam, T_world_task)
+        t_o3d: float | None = _best(lambda: o3d_int(depths[:1], poses[:1]), repeat)
+        t_o3d8: float | None = _best(lambda: o3d_int(depths, poses), max(2, repeat // 3))
     except ImportError:
         t_o3d = t_o3d8 = None
-    peer = "open3d UniformTSDFVolume, same run (volume creation included)"
-    out.append(BenchResult(AREA, "integrate torch, 1 frame 640x480 (40^3 / 0.3 m)", t_one * 1e3, "ms", threads,
+    peer = "open3d UniformTSDFVolume, same run"
+    out.append(BenchResult(AREA, f"integrate ({how}), 1 frame 640x480 (40^3 / 0.3 m)", t_one * 1e3, "ms",
+                           f"best run; {threads}",
                            limit=None if t_o3d is None else t_o3d * 1e3, limit_label=peer))
-    out.append(BenchResult(AREA, "integrate torch, 8 frames in one call, per frame", t_b8 / 8 * 1e3, "ms",
+    out.append(BenchResult(AREA, f"integrate ({how}), 8 frames in one call, per frame", t_b8 / 8 * 1e3, "ms",
                            f"{t_b8 * 1e3:.1f} ms per call", limit=None if t_o3d8 is None else t_o3d8 / 8 * 1e3,
                            limit_label="open3d, 8 frames one after another, same run"))
+    out.append(BenchResult(AREA, "  integrate, the torch code (before the kernel), 1 frame", t_one_t * 1e3, "ms",
+                           f"8 frames in one call: {t_b8_t / 8 * 1e3:.2f} ms per frame", limit=t_one * 1e3,
+                           limit_label=f"{how}, same run"))
     if t_o3d is not None and t_o3d8 is not None:
         out.append(BenchResult(AREA, "integrate open3d UniformTSDFVolume, 1 frame", t_o3d * 1e3, "ms",
-                               "includes volume creation"))
+                               "volume created once; its own threads"))
         out.append(BenchResult(AREA, "integrate open3d, 8 frames sequentially, per frame", t_o3d8 / 8 * 1e3, "ms"))
     else:
         out.append(BenchResult(AREA, "integrate open3d", float("nan"), "ms", "open3d not installed"))
@@ -150,17 +179,17 @@ def run(opts: BenchOptions) -> list[BenchResult]:
         intr = cam.scaled(w, h)
         n_rays = len(cands) * w * h
         with torch_threads(1):
-            t = time_call(_then(partial(raycast, vol, cands, intr, mode=mode), sync), repeat)
+            t = _best(_then(partial(raycast, vol, cands, intr, mode=mode), sync), repeat)
             o, d, t0, t1, dt, n_steps = _rays(grid, Tc, intr, 0.5, 0.0, 10.0)
-            t_old = time_call(_then(partial(_raycast_torch, grid, len(Tc), h, w, o, d, t0, t1, dt, n_steps, 0.5, mode,
+            t_old = _best(_then(partial(_raycast_torch, grid, len(Tc), h, w, o, d, t0, t1, dt, n_steps, 0.5, mode,
                                             False, 4_000_000), sync), max(2, repeat // 5) if w > 40 else repeat)
         out.append(BenchResult(AREA, f"ray casting, {len(cands)} views {w}x{h}, {mode}, 1 thread", n_rays / t / 1e6,
-                               "M rays/s", f"{t * 1e3:.2f} ms median; {kernel}", limit=2.0,
+                               "M rays/s", f"{t * 1e3:.2f} ms, best run; {kernel}", limit=2.0,
                                limit_label="target per core"))
         out.append(BenchResult(AREA, "  same rays, torch block march (the previous code), 1 thread", n_rays / t_old / 1e6,
-                               "M rays/s", f"{t_old * 1e3:.1f} ms median; the kernel is {t_old / t:.1f}x faster",
+                               "M rays/s", f"{t_old * 1e3:.1f} ms, best run; the kernel is {t_old / t:.1f}x faster",
                                limit=n_rays / t / 1e6, limit_label="the kernel, same run"))
-    t2 = time_call(_then(partial(raycast, vol, cands, cam.scaled(160, 120)), sync), repeat)
+    t2 = _best(_then(partial(raycast, vol, cands, cam.scaled(160, 120)), sync), repeat)
     out.append(BenchResult(AREA, f"ray casting, {len(cands)} views 160x120, trilinear, {torch.get_num_threads()} threads",
-                           len(cands) * 160 * 120 / t2 / 1e6, "M rays/s", f"{t2 * 1e3:.2f} ms median"))
+                           len(cands) * 160 * 120 / t2 / 1e6, "M rays/s", f"{t2 * 1e3:.2f} ms, best run"))
     return out
