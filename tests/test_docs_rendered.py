@@ -43,3 +43,27 @@ def test_table1_as_the_paper_ran_it_matches_its_data():
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_table1_paper.py"), "--check"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr + out.stdout
+
+
+def test_table1_in_readme_page_and_card_matches_its_data():
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_table1.py"), "--check"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr + out.stdout
+    assert len((ROOT / "README.md").read_text().splitlines()) < 200
+    assert len((ROOT / "acevis" / "core" / "model" / "CARD.md").read_text().splitlines()) <= 150
+
+
+def test_a_changed_table1_number_is_caught(tmp_path, monkeypatch):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("render_table1", ROOT / "scripts" / "render_table1.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for name in ("README", "PAGE", "CARD"):
+        fake = tmp_path / getattr(mod, name).name
+        fake.write_text(getattr(mod, name).read_text())
+        monkeypatch.setattr(mod, name, fake)
+    monkeypatch.setattr(sys, "argv", ["render_table1.py", "--check"])
+    assert mod.main() == 0
+    mod.CARD.write_text(mod.CARD.read_text().replace("**ace-nbv 90.0 %", "**ace-nbv 91.0 %", 1))
+    assert mod.main() == 1
