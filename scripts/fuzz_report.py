@@ -42,7 +42,9 @@ WHAT = {
            "a non-zero exit and a last stderr line that names the value",
     "options": "every option a config class puts on a command line (every command; every policy's on acevis run), "
                "generated from the parsers with its type's bad values (nan, inf, 1e30, empty, text, two numbers, bad "
-               "choices): refused by argparse or the config class, naming the field (tests/test_fuzz_options.py)",
+               "choices): refused by argparse or the config class, naming the field; and every number option a command adds "
+               "itself (--workers, --episodes, --seed, --port, --tf-tolerance, ...) with nan, inf, +-1e30, -1, empty, "
+               "text: refused by its own type saying what it expects (tests/test_fuzz_options.py)",
     "summary": "16 seeded one-bit flips inside the sample episode's MCAP summary section (schemas, indexes, "
                "statistics): read (must say corrupt, all steps from the data section) and recovered whole",
     "summary-recover": "the same variants through acevis recover (a complete copy with every step)",

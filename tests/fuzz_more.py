@@ -146,7 +146,8 @@ def episodes_csv_cases(tmp: Path) -> Iterator[Outcome]:
 
 
 def option_cases(tmp: Path) -> Iterator[Outcome]:
-    """The bad values generated from every command's config-class options (tests/test_fuzz_options.py)."""
+    """The bad values generated from every command's config-class options, then from every number option a
+    command adds itself (--workers, --seed, --port, ...; tests/test_fuzz_options.py)."""
     import argparse
 
     from test_fuzz_options import CASES
@@ -172,3 +173,17 @@ def option_cases(tmp: Path) -> Iterator[Outcome]:
             yield Outcome("options", case, "traceback", f"{type(e).__name__}: {e}"[:200])
         else:
             yield Outcome("options", case, "silent", f"{value!r} accepted")
+    from test_fuzz_options import NUMERIC, NUMERIC_BAD
+
+    for cmd, _argv, action in NUMERIC:  # the number options a command adds itself
+        for value in NUMERIC_BAD:
+            case = f"{cmd} {action.option_strings[0]} {value!r}"
+            try:
+                action.type(value)
+            except (argparse.ArgumentTypeError, ValueError) as e:
+                ok = "expected" in str(e) and "\n" not in str(e)
+                yield Outcome("options", case, "error" if ok else "unclear", str(e)[:200])
+            except Exception as e:  # noqa: BLE001
+                yield Outcome("options", case, "traceback", f"{type(e).__name__}: {e}"[:200])
+            else:
+                yield Outcome("options", case, "silent", f"{value!r} accepted")

@@ -73,3 +73,55 @@ def test_a_bad_value_is_refused_naming_its_field(case, action, value):
     with pytest.raises(ConfigError) as err:
         cls(**{field: parsed})
     assert field in str(err.value), f"{case}: the error does not name {field!r}: {err.value}"
+
+
+# --- the options a command adds itself (counts, seeds, ports, tolerances) -----------------------
+
+NUMERIC_BAD = ("nan", "inf", "-inf", "1e30", "-1e30", "", "abc", "1,2", "-1", "99999999999999999999")
+"""Bad for every number option here; -1 too: no count, seed, port or tolerance is negative."""
+
+
+def command_actions() -> list[tuple[str, list[str], argparse.Action]]:
+    """(command, argv, action) for every option of every command (and subcommand) that is not a
+    config-class field and takes one value."""
+    out = []
+
+    def walk(name: str, argv: list[str], parser: argparse.ArgumentParser, seen: set[str]) -> None:
+        for a in parser._actions:  # noqa: SLF001
+            if isinstance(a, argparse._SubParsersAction):  # noqa: SLF001
+                for sub_name, sub in a.choices.items():
+                    walk(f"{name} {sub_name}", argv, sub, set())
+            elif a.option_strings and a.nargs is None and not getattr(a, "acevis_field", None) \
+                    and a.option_strings[0] not in seen and not isinstance(a, argparse._HelpAction):  # noqa: SLF001
+                seen.add(a.option_strings[0])
+                out.append((name, argv, a))
+
+    for name in COMMANDS:
+        for argv in ([["--policy", p] for p in policy_names()] if name == "run" else [[]]):
+            parser, _ = _command_parser(name, argv)
+            walk(name, argv, parser, set())
+    return out
+
+
+COMMAND_ACTIONS = command_actions()
+NUMERIC = [(c, argv, a) for c, argv, a in COMMAND_ACTIONS if a.type is not None and a.type is not str]
+
+
+def test_no_number_option_takes_a_bare_int_or_float():
+    """A bare ``type=int``/``float`` accepts nan, inf or -1; every number option checks its range."""
+    bare = [f"{c} {a.option_strings[0]}" for c, _, a in COMMAND_ACTIONS if a.type in (int, float)]
+    assert not bare, f"options with a bare int/float type (use acevis.config.int_at_least / float_in): {bare}"
+    assert len(NUMERIC) >= 15  # --workers, --episodes, --seed, --port, --tf-tolerance, ... of every command
+
+
+@pytest.mark.parametrize("cmd,action", [(c, a) for c, _, a in NUMERIC],
+                         ids=[f"{c} {a.option_strings[0]}" for c, _, a in NUMERIC])
+def test_a_bad_number_is_refused_with_the_range_it_wants(cmd, action):
+    """The option's own type refuses every bad value with a message that says what it expects."""
+    for value in NUMERIC_BAD:
+        with pytest.raises((argparse.ArgumentTypeError, ValueError)) as err:
+            action.type(value)
+        msg = str(err.value)
+        assert msg.strip() and "expected" in msg and "\n" not in msg, f"{cmd} {action.option_strings[0]} {value!r}: {msg!r}"
+    if action.default is not None and not isinstance(action.default, str):
+        assert action.type(str(action.default)) == action.default  # the default itself passes its own check

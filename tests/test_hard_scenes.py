@@ -207,7 +207,6 @@ def test_paper_totals_are_the_papers_table_2():
 @pytest.mark.parametrize("argv, expect", [
     (["scenes", "check", "--scenes", "hard:attic", "--out", "X"], "unknown scene set 'hard:attic'"),
     (["scenes", "check", "--scenes", "packed", "--out", "X"], "not packed"),
-    (["scenes", "check", "--lift-height", "nan", "--out", "X"], "--lift-height must be in (0, 0.3]"),
     (["scenes", "pictures", "--out", "x.jpg"], "--out must be a .png file"),
 ])
 def test_scenes_command_refuses_bad_values_in_one_line(argv, expect, capsys, tmp_path, monkeypatch):

@@ -19,11 +19,11 @@ import json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from acevis.config import add_config_arguments
+    from acevis.config import add_config_arguments, int_at_least
     from acevis.train.datagen import DatagenConfig
 
     p.add_argument("--out", required=True, help="output directory (shards + manifest.json)")
-    p.add_argument("--workers", type=int, default=1,
+    p.add_argument("--workers", type=int_at_least(0), default=1,
                    help="worker processes, one SAPIEN world each (default 1; 0 = in this process; with --ray: actors)")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run the shards on a Ray cluster: 'auto' (a running cluster), 'local', or host:port")

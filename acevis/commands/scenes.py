@@ -27,7 +27,7 @@ import sys
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from acevis.config import int_at_least
+    from acevis.config import float_in, int_at_least
     from acevis.eval.spec import DEFAULT_SEED_BASE
     from acevis.train.arm_check import ARM_CHECK_SEED_BASE
 
@@ -39,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        help="instances: seeds SEED_BASE .. SEED_BASE+N-1, as `acevis eval --episodes N` (default 300)")
     check.add_argument("--seed-base", type=int_at_least(0), default=DEFAULT_SEED_BASE, metavar="S",
                        help=f"seed of instance 0 (default {DEFAULT_SEED_BASE}, as acevis eval)")
-    check.add_argument("--lift-height", type=float, default=0.05, metavar="M",
+    check.add_argument("--lift-height", type=float_in(0.0, 0.3, lo_open=True, unit="m"), default=0.05, metavar="M",
                        help="lift (m) a trial must achieve (default 0.05, as --preset table2)")
     check.add_argument("--workers", type=int_at_least(1), default=2, metavar="W", help="processes (default 2)")
     check.add_argument("--out", default="out/oracle", metavar="DIR", help="output folder (default out/oracle)")
@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     arm.add_argument("--episodes", type=int_at_least(1), default=60, metavar="N", help="instances (default 60)")
     arm.add_argument("--seed-base", type=int_at_least(0), default=ARM_CHECK_SEED_BASE, metavar="S",
                      help=f"seed of instance 0 (default {ARM_CHECK_SEED_BASE}, outside every evaluation's seeds)")
-    arm.add_argument("--lift-height", type=float, default=0.10, metavar="M",
+    arm.add_argument("--lift-height", type=float_in(0.0, 0.3, lo_open=True, unit="m"), default=0.10, metavar="M",
                      help="lift (m) both must achieve (default 0.10, as --preset table1; table2 uses 0.05)")
     arm.add_argument("--per-ring", type=int_at_least(1), default=3, metavar="K",
                      help="successful hand grasps per tilt the arm executes (default 3)")
@@ -96,8 +96,6 @@ def _check(args: argparse.Namespace) -> int:
         check_scene_set(args.scenes)
         if args.scenes == "packed":
             raise SceneSetError("the oracle check is for the hard scene sets (hard, hard:FAMILY), not packed")
-        if not 0.0 < args.lift_height <= 0.3:
-            raise ConfigError(f"--lift-height must be in (0, 0.3] m, got {args.lift_height}")
         out = prepare_out_dir(args.out)
     except (SceneSetError, ConfigError) as e:
         return _err(str(e))
@@ -115,8 +113,6 @@ def _arm_check(args: argparse.Namespace) -> int:
 
     try:
         check_scene_set(args.scenes)
-        if not 0.0 < args.lift_height <= 0.3:
-            raise ConfigError(f"--lift-height must be in (0, 0.3] m, got {args.lift_height}")
         out = prepare_out_dir(args.out)
     except (SceneSetError, ConfigError) as e:
         return _err(str(e))
