@@ -12,6 +12,8 @@ is reported beside it.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import torch
 
@@ -99,6 +101,19 @@ def run(opts: BenchOptions) -> list[BenchResult]:
 
                 t_b0, b_b0 = _times(lambda: batched(False), repeat=rep)
                 t_b1, b_b1 = _times(lambda: batched(True), repeat=rep)
+                from acevis.core.ckernel import ENV_SWITCH, kernels
+
+                old_env = os.environ.get(ENV_SWITCH)
+                os.environ[ENV_SWITCH] = "0"  # the torch code, as before the C kernels
+                try:
+                    _, b_t0 = _times(lambda: batched(False), repeat=max(2, rep // 2))
+                    _, b_t1 = _times(lambda: batched(True), repeat=max(2, rep // 2))
+                finally:
+                    if old_env is None:
+                        os.environ.pop(ENV_SWITCH, None)
+                    else:
+                        os.environ[ENV_SWITCH] = old_env
+                how = "C kernels" if kernels() is not None else "no C compiler: torch"
                 t_v0, b_v0 = _times(lambda: per_view(False), repeat=max(2, rep // 3))
                 t_v1, b_v1 = _times(lambda: per_view(True), repeat=max(2, rep // 3))
             mm = _matmul_gflops(rep * 2)
@@ -117,12 +132,16 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                 BenchResult("model", f"imagine 16 views x 512 centres, batched, no depth ({pt}), best", b_b0 * 1e3, "ms",
                             f"{fl0 / 1e9:.2f} GFLOP; target <= 1/0.75 of the limit; " + med.format(t_b0 * 1e3, rep),
                             limit=fl0 / (mm_p * 1e9) * 1e3, limit_label=at_mm),
+                BenchResult("model", f"  same, the torch code without the C kernels ({pt}), best", b_t0 * 1e3, "ms",
+                            "ACEVIS_CKERNEL=0, same run", limit=b_b0 * 1e3, limit_label=how),
                 BenchResult("model", f"  same, one view at a time ({pt}), best", b_v0 * 1e3, "ms",
                             f"batched {b_v0 / b_b0:.1f}x faster; " + med.format(t_v0 * 1e3, max(2, rep // 3)),
                             limit=b_b0 * 1e3, limit_label="batched, same run"),
                 BenchResult("model", f"imagine + 40x30 depth per view, batched ({pt}), best", b_b1 * 1e3, "ms",
                             f"{fl1 / 1e9:.2f} GFLOP; target <= 1/0.6 of the limit; " + med.format(t_b1 * 1e3, rep),
                             limit=fl1 / (mm_p * 1e9) * 1e3, limit_label=at_mm),
+                BenchResult("model", f"  same, the torch code without the C kernels ({pt}), best", b_t1 * 1e3, "ms",
+                            "ACEVIS_CKERNEL=0, same run", limit=b_b1 * 1e3, limit_label=how),
                 BenchResult("model", f"  same, one view at a time ({pt}), best", b_v1 * 1e3, "ms",
                             f"batched {b_v1 / b_b1:.1f}x faster; " + med.format(t_v1 * 1e3, max(2, rep // 3)),
                             limit=b_b1 * 1e3, limit_label="batched, same run"),
