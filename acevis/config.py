@@ -6,6 +6,11 @@ A config is a dataclass whose fields carry a docstring-like ``help`` in their me
 options and :func:`config_from_args` builds the dataclass back; :func:`parse_assignments` reads
 ``KEY=VALUE`` strings (``--policy-arg``) against the same fields. Both convert text with the one
 parser of typed values, :func:`parse_value`.
+
+It also holds :class:`ConfigError` and the value checks (:func:`check_range`, :func:`check_ranges`,
+:func:`check_device`) that every layer uses, so it imports nothing from acevis: it is the
+dependency-free base of the layers (``tests/test_layers.py``); parsers of option values that need
+a layer above it live with their users (``acevis.commands.options.parse_bbox``).
 """
 
 from __future__ import annotations
@@ -18,10 +23,7 @@ import textwrap
 import types
 import typing
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, TypeVar
-
-if TYPE_CHECKING:
-    from acevis.core.geometry import Bbox
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
@@ -109,21 +111,6 @@ def int_at_least(lo: int) -> Any:
 
 non_negative_int = int_at_least(0)
 positive_int = int_at_least(1)
-
-
-def parse_bbox(text: str, option: str = "--bbox") -> Bbox:
-    """The command-line option ``option``'s target box, ``x0,y0,z0,x1,y1,z1`` in metres (base
-    frame), as a :class:`acevis.core.geometry.Bbox`; :class:`ConfigError`, one line naming the
-    option and the value, when it is not six numbers or not a box (upper <= lower on an axis)."""
-    from acevis.core.geometry import Bbox
-
-    try:
-        return Bbox.parse(text)
-    except ValueError as e:
-        msg = " ".join(str(e).split())
-        if repr(text) not in msg:
-            msg = f"{msg} (got {text!r})"
-        raise ConfigError(f"{option}: {msg}") from e
 
 
 def prepare_out_dir(path: str | Any, what: str = "--out") -> Any:

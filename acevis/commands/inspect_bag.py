@@ -66,7 +66,8 @@ def main(args: argparse.Namespace) -> int:
     import dataclasses
     import math
 
-    from acevis.config import ConfigError, parse_bbox
+    from acevis.commands.options import parse_bbox
+    from acevis.config import ConfigError
     from acevis.record.bag import BagTopics
     from acevis.record.bag_inspect import format_report, inspect_bag
     from acevis.record.bag_reader import BagError

@@ -98,7 +98,8 @@ def build_source(args: argparse.Namespace, spec: SourceSpec | None = None) -> An
     scene's --sim-* options, a bag's --bbox/--*-topic/--*-frame/--tf-tolerance/--allow-truncated."""
     import dataclasses
 
-    from acevis.config import config_from_args, parse_bbox
+    from acevis.commands.options import parse_bbox
+    from acevis.config import config_from_args
     from acevis.sources import BagOptions, parse_source
 
     spec = spec or parse_source(args.source)

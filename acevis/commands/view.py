@@ -131,7 +131,8 @@ def main(args: argparse.Namespace) -> int:
         console.print(note)
     bbox = None
     if args.bbox:
-        from acevis.config import ConfigError, parse_bbox
+        from acevis.commands.options import parse_bbox
+        from acevis.config import ConfigError
 
         try:
             bbox = parse_bbox(args.bbox)

@@ -21,7 +21,7 @@ from acevis.core.records import EpisodeEnd, EpisodeStart, StepRecord
 from acevis.record import layout as L
 from acevis.record import proto
 from acevis.record.encoding import mcap as E
-from acevis.record.sinks import resolve_output
+from acevis.record.output import resolve_output
 
 
 class McapSink:

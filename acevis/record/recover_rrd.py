@@ -19,7 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from acevis.record.recover import RRD_MAGIC, RecoverError, Recovery, recovered_path
+from acevis.record.recovery import RRD_MAGIC, RecoverError, Recovery, recovered_path
+from acevis.record.rrd_reader import read_rrd, rerun_cli, rerun_first_error
 
 RRD_HEADER_BYTES = 12
 """``RRF2`` + version (4 bytes) + encoding options (4 bytes)."""
@@ -63,8 +64,6 @@ def rrd_frames(path: Path) -> RrdFrames:
 
 
 def _rerun(args: list[str], stdin: Any = None, timeout: float = 600.0) -> subprocess.CompletedProcess[str]:
-    from acevis.record.rrd_reader import rerun_cli
-
     exe = rerun_cli()
     try:
         return subprocess.run([exe, *args], stdin=stdin, capture_output=True, text=True, timeout=timeout,  # type: ignore[arg-type]
@@ -73,20 +72,9 @@ def _rerun(args: list[str], stdin: Any = None, timeout: float = 600.0) -> subpro
         raise RecoverError(f"the rerun command ({exe}) is not installed: pip install rerun-sdk") from e
 
 
-def _first_error(text: str) -> str:
-    """The first meaningful line of rerun's stderr (not its log noise or backtrace)."""
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    for ln in lines:
-        if "panicked" in ln or "err=" in ln or ln.startswith("Error"):
-            return ln[:300]
-    return (lines[0] if lines else "no output")[:300]
-
-
 def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
     """Rewrite the complete frames of the ``.rrd`` ``src`` as a file that passes ``rerun rrd
     verify`` at ``dst`` (default :func:`recovered_path`); a file that already passes is left alone."""
-    from acevis.record.rrd_reader import read_rrd
-
     src = Path(src)
     size = src.stat().st_size
     fr = rrd_frames(src)
@@ -113,11 +101,11 @@ def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
             prefix.close()
         if res.returncode != 0:
             raise RecoverError(f"{src}: rerun cannot decode its first {fr.kept_bytes} bytes "
-                               f"({_first_error(res.stderr)}): the file is damaged inside, not only cut short; "
+                               f"({rerun_first_error(res.stderr)}): the file is damaged inside, not only cut short; "
                                "the exact data is in the run's .mcap (recover that)")
         ver = _rerun(["rrd", "verify", str(tmp)], timeout=timeout)
         if ver.returncode != 0:
-            raise RecoverError(f"{src}: the rewritten file fails rerun rrd verify ({_first_error(ver.stderr)})")
+            raise RecoverError(f"{src}: the rewritten file fails rerun rrd verify ({rerun_first_error(ver.stderr)})")
         contents = _read_checked(tmp, read_rrd)
         rec.steps = contents.steps()
         if contents.damaged_steps:

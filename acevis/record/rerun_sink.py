@@ -16,7 +16,7 @@ from acevis.core.records import EpisodeEnd, EpisodeStart, StepRecord
 from acevis.record import layout as L
 from acevis.record.encoding import rrd as E
 from acevis.record.encoding.rrd import default_blueprint
-from acevis.record.sinks import resolve_output
+from acevis.record.output import resolve_output
 
 __all__ = ["RerunSink", "default_blueprint"]
 

@@ -193,9 +193,7 @@ def _crashes_rerun(path: Path) -> str | None:
     except (OSError, subprocess.TimeoutExpired) as e:
         return None if isinstance(e, FileNotFoundError) else f"{type(e).__name__}: {e}"
     if res.returncode >= RERUN_CRASH or res.returncode < 0:
-        from acevis.record.recover_rrd import _first_error
-
-        return f"exit {res.returncode}: {_first_error(res.stderr)}"
+        return f"exit {res.returncode}: {rerun_first_error(res.stderr)}"
     return None
 
 
@@ -329,6 +327,15 @@ def check_step_digests(c: RrdContents) -> None:
 def _is_index(f: Any) -> bool:
     md = f.metadata or {}
     return md.get(b"rerun:kind") == b"index"
+
+
+def rerun_first_error(text: str) -> str:
+    """The first meaningful line of rerun's stderr (not its log noise or backtrace)."""
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    for ln in lines:
+        if "panicked" in ln or "err=" in ln or ln.startswith("Error"):
+            return ln[:300]
+    return (lines[0] if lines else "no output")[:300]
 
 
 def rerun_cli() -> str:

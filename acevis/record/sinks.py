@@ -1,5 +1,5 @@
-"""The sinks a run writes: ``<out>/episode.rrd`` and ``<out>/episode.mcap``, each on its own thread;
-and where a sink given a path or a folder writes (:func:`resolve_output`)."""
+"""The sinks a run writes: ``<out>/episode.rrd`` and ``<out>/episode.mcap``, each on its own thread
+(where a sink given a path or a folder writes: :func:`acevis.record.output.resolve_output`)."""
 
 from __future__ import annotations
 
@@ -7,16 +7,6 @@ from pathlib import Path
 from typing import Any
 
 from acevis.core.protocols import MultiSink, Sink, ThreadedSink
-
-
-def resolve_output(path: str | Path, default_name: str, suffix: str, episode_id: str) -> Path:
-    """The file to write: ``path`` itself, ``path/default_name`` for a folder (existing, or given
-    without the suffix), with ``{episode_id}`` substituted; its folder is created."""
-    p = Path(str(path).replace("{episode_id}", episode_id))
-    if p.is_dir() or p.suffix != suffix:
-        p = p / default_name
-    p.parent.mkdir(parents=True, exist_ok=True)
-    return p
 
 
 def make_sinks(
