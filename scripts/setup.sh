@@ -61,7 +61,9 @@ if command -v dpkg-query >/dev/null 2>&1; then
   fi
   # runtime libraries the wheels link against (open3d: libusb, GL, X11, glib; sapien: udev, vulkan).
   # A fresh Debian 12 lacks some of them; scripts/check_system_libs.py proves the list complete.
-  RUNTIME_PKGS="libusb-1.0-0 libgl1 libegl1 libglx0 libopengl0 libglib2.0-0 libx11-6 libxext6 libsm6 libice6 libudev1 libgomp1"
+  # gcc + libc6-dev: acevis.core.ckernel compiles its C kernels (ray march, TSDF, imagination) on first
+  # use; without a compiler the torch code runs instead (the same results, slower).
+  RUNTIME_PKGS="libusb-1.0-0 libgl1 libegl1 libglx0 libopengl0 libglib2.0-0 libx11-6 libxext6 libsm6 libice6 libudev1 libgomp1 gcc libc6-dev"
   missing=""
   for pkg in $RUNTIME_PKGS; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"
