@@ -68,15 +68,18 @@ class BenchResult:
                 "limit": self.limit, "limit_label": self.limit_label, "ratio": self.ratio}
 
 
-def matmul_gflops(threads: int, repeat: int = 10, n: int = 1024, dtype: torch.dtype | None = None) -> float:
+def matmul_gflops(threads: int, repeat: int = 10, n: int = 1024, dtype: torch.dtype | None = None,
+                  clock: Callable[[], float] | None = None) -> float:
     """torch's ``n x n`` matmul rate (GFLOP/s, best of ``repeat``) on ``threads`` threads: the
-    machine's attainable dense rate, the yardstick of the model figures."""
+    machine's attainable dense rate, the yardstick of the model figures. ``clock`` defaults to
+    :data:`CPU_CLOCK` on one thread, wall time on more."""
     import torch
 
     dt = torch.float32 if dtype is None else dtype
+    clk = clock if clock is not None else (CPU_CLOCK if threads == 1 else time.perf_counter)
     with torch_threads(threads):
         a, b = torch.randn(n, n, dtype=dt), torch.randn(n, n, dtype=dt)
-        best = min(time_samples(lambda: a @ b, repeat=repeat, warmup=2))
+        best = min(time_samples(lambda: a @ b, repeat=repeat, warmup=2, clock=clk))
     return 2 * n**3 / best / 1e9
 
 
@@ -113,22 +116,46 @@ def machine_info(quick: bool = False) -> dict[str, object]:
         "python": platform.python_version(),
         "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M"),
         "load_avg": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
-        "matmul_gflops_1_thread": matmul_gflops(1, rep),
+        "matmul_gflops_1_thread": matmul_gflops(1, rep),  # CPU time (one thread)
     }
     info[f"matmul_gflops_{threads}_threads"] = matmul_gflops(threads, rep) if threads > 1 else info["matmul_gflops_1_thread"]
     return info
 
 
-def time_samples(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> list[float]:
-    """Wall times of ``fn()`` in seconds, ``repeat`` runs after ``warmup`` untimed runs."""
+def time_samples(fn: Callable[[], object], repeat: int = 10, warmup: int = 1,
+                 clock: Callable[[], float] = time.perf_counter) -> list[float]:
+    """Times of ``fn()`` in seconds by ``clock`` (wall time; :data:`CPU_CLOCK` for single-threaded
+    work), ``repeat`` runs after ``warmup`` untimed runs."""
     for _ in range(warmup):
         fn()
     samples = []
     for _ in range(max(1, repeat)):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        samples.append(time.perf_counter() - t0)
+        samples.append(clock() - t0)
     return samples
+
+
+CPU_CLOCK: Callable[[], float] = time.process_time
+"""The process's CPU seconds: for work on one thread (torch at 1 thread, the C kernels) the call's own
+cost, which other processes on a shared machine disturb far less than wall time (they still share
+caches and cores). Figures measured with it say "CPU time"; their limits are measured the same way."""
+
+
+def interleaved(fns: list[Callable[[], object]], repeat: int = 10, warmup: int = 1,
+                clock: Callable[[], float] = time.perf_counter) -> list[list[float]]:
+    """Times of each of ``fns`` by ``clock``, run in turns (a, b, c, a, b, c, ...) so that a figure
+    and its peer see the same machine load; one list of ``repeat`` samples per function."""
+    for _ in range(warmup):
+        for f in fns:
+            f()
+    out: list[list[float]] = [[] for _ in fns]
+    for _ in range(max(1, repeat)):
+        for f, samples in zip(fns, out, strict=True):
+            t0 = clock()
+            f()
+            samples.append(clock() - t0)
+    return out
 
 
 def time_call(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> float:

@@ -13,20 +13,38 @@ is reported beside it.
 from __future__ import annotations
 
 import os
+import statistics
+import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from acevis.bench import BenchOptions, BenchResult, time_samples, torch_threads
+from acevis.bench import CPU_CLOCK, BenchOptions, BenchResult, interleaved, time_samples, torch_threads
 
 
-def _times(fn, repeat: int, warmup: int = 1) -> tuple[float, float]:
-    """(median, best) wall time of ``fn()`` in seconds. On a shared machine the best run is the
-    closest to the call's own cost; both are reported."""
-    import statistics
-
-    ts = time_samples(fn, repeat, warmup)
+def _times(fn, repeat: int, warmup: int = 1, clock: Callable[[], float] = time.perf_counter) -> tuple[float, float]:
+    """(median, best) time of ``fn()`` in seconds by ``clock``. On a shared machine the best run is
+    the closest to the call's own cost; both are reported."""
+    ts = time_samples(fn, repeat, warmup, clock)
     return statistics.median(ts), min(ts)
+
+
+def _with_env(fn: Callable[[], object], name: str, value: str) -> Callable[[], object]:
+    """``fn`` run with the environment variable ``name`` set to ``value`` (restored after)."""
+
+    def run() -> object:
+        old = os.environ.get(name)
+        os.environ[name] = value
+        try:
+            return fn()
+        finally:
+            if old is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = old
+
+    return run
 
 
 def _scene():
@@ -49,10 +67,10 @@ def _scene():
     return bbox, intr, vol
 
 
-def _matmul_gflops(repeat: int, dtype: torch.dtype = torch.float32) -> float:
+def _matmul_gflops(repeat: int, dtype: torch.dtype = torch.float32, clock: Callable[[], float] = time.perf_counter) -> float:
     n = 1024
     a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
-    _, best = _times(lambda: a @ b, repeat=repeat, warmup=2)
+    _, best = _times(lambda: a @ b, repeat=repeat, warmup=2, clock=clock)
     return 2 * n**3 / best / 1e9
 
 
@@ -82,10 +100,11 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     precision = set_inference_precision(model)  # what every consumer runs: $ACEVIS_PRECISION, else auto
     for threads in sorted({1, default_threads}):
         with torch_threads(threads):
-            tag = f"{threads} thread{'s' if threads > 1 else ''}"
+            tag = f"{threads} thread{'s, wall time' if threads > 1 else ', CPU time'}"
+            clk = CPU_CLOCK if threads == 1 else time.perf_counter
             with torch.no_grad():
                 feats = encode_volume(model, vol)
-                t_enc, b_enc = _times(lambda: encode_volume(model, vol), repeat=rep)
+                t_enc, b_enc = _times(lambda: encode_volume(model, vol), repeat=rep, clock=clk)
 
                 def batched(depth, feats=feats):
                     feats.sdf_grid = None  # the depth grid is decoded anew every step, count it
@@ -99,25 +118,20 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                         imagine(model, feats, bbox, views[k : k + 1], intr, depth_hw=(30, 40) if depth else None,
                                 centres=centres)
 
-                t_b0, b_b0 = _times(lambda: batched(False), repeat=rep)
-                t_b1, b_b1 = _times(lambda: batched(True), repeat=rep)
                 from acevis.core.ckernel import ENV_SWITCH, kernels
 
-                old_env = os.environ.get(ENV_SWITCH)
-                os.environ[ENV_SWITCH] = "0"  # the torch code, as before the C kernels
-                try:
-                    _, b_t0 = _times(lambda: batched(False), repeat=max(2, rep // 2))
-                    _, b_t1 = _times(lambda: batched(True), repeat=max(2, rep // 2))
-                finally:
-                    if old_env is None:
-                        os.environ.pop(ENV_SWITCH, None)
-                    else:
-                        os.environ[ENV_SWITCH] = old_env
+                # each figure in turns with the same call on the torch code (ACEVIS_CKERNEL=0, the code
+                # before the C kernels): both see the same load
+                s0, s0t, s1, s1t = interleaved([lambda: batched(False), _with_env(lambda: batched(False), ENV_SWITCH, "0"),
+                                                lambda: batched(True), _with_env(lambda: batched(True), ENV_SWITCH, "0")],
+                                               repeat=rep, clock=clk)
+                t_b0, b_b0, b_t0 = statistics.median(s0), min(s0), min(s0t)
+                t_b1, b_b1, b_t1 = statistics.median(s1), min(s1), min(s1t)
                 how = "C kernels" if kernels() is not None else "no C compiler: torch"
-                t_v0, b_v0 = _times(lambda: per_view(False), repeat=max(2, rep // 3))
-                t_v1, b_v1 = _times(lambda: per_view(True), repeat=max(2, rep // 3))
-            mm = _matmul_gflops(rep * 2)
-            mm_p = _matmul_gflops(rep * 2, DTYPES[precision]) if precision != "fp32" else mm
+                t_v0, b_v0 = _times(lambda: per_view(False), repeat=max(2, rep // 3), clock=clk)
+                t_v1, b_v1 = _times(lambda: per_view(True), repeat=max(2, rep // 3), clock=clk)
+            mm = _matmul_gflops(rep * 2, clock=clk)
+            mm_p = _matmul_gflops(rep * 2, DTYPES[precision], clk) if precision != "fp32" else mm
             n_rays = K * 30 * 40
             samples = cfg.n_uniform_infer + cfg.n_up_steps_infer * cfg.n_importance_infer
             fl0 = model_flops(cfg, K * N)
@@ -133,7 +147,7 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                             f"{fl0 / 1e9:.2f} GFLOP; target <= 1/0.75 of the limit; " + med.format(t_b0 * 1e3, rep),
                             limit=fl0 / (mm_p * 1e9) * 1e3, limit_label=at_mm),
                 BenchResult("model", f"  same, the torch code without the C kernels ({pt}), best", b_t0 * 1e3, "ms",
-                            "ACEVIS_CKERNEL=0, same run", limit=b_b0 * 1e3, limit_label=how),
+                            "ACEVIS_CKERNEL=0, in turns with the kernels' runs", limit=b_b0 * 1e3, limit_label=how),
                 BenchResult("model", f"  same, one view at a time ({pt}), best", b_v0 * 1e3, "ms",
                             f"batched {b_v0 / b_b0:.1f}x faster; " + med.format(t_v0 * 1e3, max(2, rep // 3)),
                             limit=b_b0 * 1e3, limit_label="batched, same run"),
@@ -141,7 +155,7 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                             f"{fl1 / 1e9:.2f} GFLOP; target <= 1/0.6 of the limit; " + med.format(t_b1 * 1e3, rep),
                             limit=fl1 / (mm_p * 1e9) * 1e3, limit_label=at_mm),
                 BenchResult("model", f"  same, the torch code without the C kernels ({pt}), best", b_t1 * 1e3, "ms",
-                            "ACEVIS_CKERNEL=0, same run", limit=b_b1 * 1e3, limit_label=how),
+                            "ACEVIS_CKERNEL=0, in turns with the kernels' runs", limit=b_b1 * 1e3, limit_label=how),
                 BenchResult("model", f"  same, one view at a time ({pt}), best", b_v1 * 1e3, "ms",
                             f"batched {b_v1 / b_b1:.1f}x faster; " + med.format(t_v1 * 1e3, max(2, rep // 3)),
                             limit=b_b1 * 1e3, limit_label="batched, same run"),
@@ -161,9 +175,9 @@ def run(opts: BenchOptions) -> list[BenchResult]:
             if other:  # the same call in the other precision (ACEVIS_PRECISION chooses)
                 with torch.no_grad():
                     set_inference_precision(model, other)
-                    t_o, b_o = _times(lambda: batched(False), repeat=rep)
+                    t_o, b_o = _times(lambda: batched(False), repeat=rep, clock=clk)
                     set_inference_precision(model, precision)
-                mm_o = mm if other == "fp32" else _matmul_gflops(rep * 2, DTYPES[other])
+                mm_o = mm if other == "fp32" else _matmul_gflops(rep * 2, DTYPES[other], clk)
                 out.append(BenchResult("model", f"  no depth in {other} instead ({tag}), best", b_o * 1e3, "ms",
                                        f"{fl0 / b_o / 1e9 / mm_o * 100:.0f} % of {other} matmul; {b_o / b_b0:.2f}x the "
                                        f"{precision} call; " + med.format(t_o * 1e3, rep)))

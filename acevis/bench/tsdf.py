@@ -9,7 +9,7 @@ from functools import partial
 
 import numpy as np
 
-from acevis.bench import BenchOptions, BenchResult, time_call, time_samples
+from acevis.bench import CPU_CLOCK, BenchOptions, BenchResult, interleaved, time_call, time_samples
 from acevis.core.geometry import Bbox, CameraIntrinsics, invert, task_frame_for_bbox
 from acevis.core.views import breyer_candidate_views, sphere_views
 
@@ -104,24 +104,34 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     from acevis.core.ckernel import ENV_SWITCH, kernels
 
     how = "C kernel" if kernels() is not None and str(dev) == "cpu" else "torch"
-    t_one = _best(one, repeat)
-    t_b8 = _best(batch8, max(2, repeat // 3))
-    before = os.environ.get(ENV_SWITCH)
-    os.environ[ENV_SWITCH] = "0"  # the torch code, as before the kernel
-    try:
-        t_one_t = _best(one, repeat)
-        t_b8_t = _best(batch8, max(2, repeat // 3))
-    finally:
-        if before is None:
-            os.environ.pop(ENV_SWITCH, None)
-        else:
-            os.environ[ENV_SWITCH] = before
+    def torch_code(fn: Callable[[], object]) -> Callable[[], None]:
+        def run() -> None:  # the torch code, as before the kernel (ACEVIS_CKERNEL=0)
+            before = os.environ.get(ENV_SWITCH)
+            os.environ[ENV_SWITCH] = "0"
+            try:
+                fn()
+            finally:
+                if before is None:
+                    os.environ.pop(ENV_SWITCH, None)
+                else:
+                    os.environ[ENV_SWITCH] = before
+
+        return run
+
+    # ours, the torch code and Open3D in turns (the same load for all three), wall time: Open3D runs
+    # on its own threads
     try:
         o3d_int = _open3d_integrator(cam, T_world_task)
-        t_o3d: float | None = _best(lambda: o3d_int(depths[:1], poses[:1]), repeat)
-        t_o3d8: float | None = _best(lambda: o3d_int(depths, poses), max(2, repeat // 3))
+        peers1: list[Callable[[], object]] = [lambda: o3d_int(depths[:1], poses[:1])]
+        peers8: list[Callable[[], object]] = [lambda: o3d_int(depths, poses)]
     except ImportError:
-        t_o3d = t_o3d8 = None
+        peers1 = peers8 = []
+    s1 = interleaved([one, torch_code(one), *peers1], repeat)
+    s8 = interleaved([batch8, torch_code(batch8), *peers8], max(2, repeat // 3))
+    t_one, t_one_t = min(s1[0]), min(s1[1])
+    t_b8, t_b8_t = min(s8[0]), min(s8[1])
+    t_o3d: float | None = min(s1[2]) if peers1 else None
+    t_o3d8: float | None = min(s8[2]) if peers8 else None
     peer = "open3d UniformTSDFVolume, same run"
     out.append(BenchResult(AREA, f"integrate ({how}), 1 frame 640x480 (40^3 / 0.3 m)", t_one * 1e3, "ms",
                            f"best run; {threads}",
@@ -178,18 +188,24 @@ def run(opts: BenchOptions) -> list[BenchResult]:
     for w, h, mode in cases:
         intr = cam.scaled(w, h)
         n_rays = len(cands) * w * h
-        with torch_threads(1):
-            t = _best(_then(partial(raycast, vol, cands, intr, mode=mode), sync), repeat)
+        with torch_threads(1):  # per core: CPU time, the kernel and the previous code in turns
             o, d, t0, t1, dt, n_steps = _rays(grid, Tc, intr, 0.5, 0.0, 10.0)
-            t_old = _best(_then(partial(_raycast_torch, grid, len(Tc), h, w, o, d, t0, t1, dt, n_steps, 0.5, mode,
-                                            False, 4_000_000), sync), max(2, repeat // 5) if w > 40 else repeat)
-        out.append(BenchResult(AREA, f"ray casting, {len(cands)} views {w}x{h}, {mode}, 1 thread", n_rays / t / 1e6,
-                               "M rays/s", f"{t * 1e3:.2f} ms, best run; {kernel}", limit=2.0,
+            old = _then(partial(_raycast_torch, grid, len(Tc), h, w, o, d, t0, t1, dt, n_steps, 0.5, mode, False,
+                                4_000_000), sync)
+            new = _then(partial(raycast, vol, cands, intr, mode=mode), sync)
+            if w > 40:  # the previous code takes seconds here: fewer of its runs
+                ts_new = time_samples(new, repeat, clock=CPU_CLOCK)
+                ts_old = time_samples(old, max(2, repeat // 5), clock=CPU_CLOCK)
+            else:
+                ts_new, ts_old = interleaved([new, old], repeat, clock=CPU_CLOCK)
+            t, t_old = min(ts_new), min(ts_old)
+        out.append(BenchResult(AREA, f"ray casting, {len(cands)} views {w}x{h}, {mode}, 1 thread (CPU time)", n_rays / t / 1e6,
+                               "M rays/s", f"{t * 1e3:.2f} ms CPU time, best run; {kernel}", limit=2.0,
                                limit_label="target per core"))
         out.append(BenchResult(AREA, "  same rays, torch block march (the previous code), 1 thread", n_rays / t_old / 1e6,
-                               "M rays/s", f"{t_old * 1e3:.1f} ms, best run; the kernel is {t_old / t:.1f}x faster",
+                               "M rays/s", f"{t_old * 1e3:.1f} ms CPU time, best run; the kernel is {t_old / t:.1f}x faster",
                                limit=n_rays / t / 1e6, limit_label="the kernel, same run"))
     t2 = _best(_then(partial(raycast, vol, cands, cam.scaled(160, 120)), sync), repeat)
-    out.append(BenchResult(AREA, f"ray casting, {len(cands)} views 160x120, trilinear, {torch.get_num_threads()} threads",
+    out.append(BenchResult(AREA, f"ray casting, {len(cands)} views 160x120, trilinear, {torch.get_num_threads()} threads (wall time)",
                            len(cands) * 160 * 120 / t2 / 1e6, "M rays/s", f"{t2 * 1e3:.2f} ms, best run"))
     return out
