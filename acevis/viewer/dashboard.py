@@ -19,8 +19,9 @@ from acevis.viewer.plot_clicks import OPEN_LABEL
 
 PANEL_WIDTH = 880
 """Width of the docked dashboard (CSS pixels)."""
-CHART_ASPECT = 2.4
-"""Width / height of each chart."""
+CHART_ASPECT = 0.42
+"""Height / width of each chart (viser's page draws a Plotly chart ``width * aspect`` tall,
+whatever its docstring says)."""
 
 
 def find_row(folder: EvalFolder, text: str) -> EvalRow | str:

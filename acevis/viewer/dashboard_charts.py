@@ -119,7 +119,7 @@ def episodes_figure(folder: EvalFolder) -> Any:
 
 
 def _compact(fig: Any) -> Any:
-    fig.update_layout(margin={"l": 50, "r": 10, "t": 40, "b": 40}, height=340, template="plotly_white",
+    fig.update_layout(margin={"l": 50, "r": 10, "t": 40, "b": 40}, template="plotly_white",
                       legend={"orientation": "h", "y": -0.2})
     return fig
 

@@ -53,7 +53,8 @@ class PlaybackPanel:
         self.step = gui.add_slider("step", min=0, max=1, step=1, initial_value=0,
                                    hint="the step (view) of the episode shown")
         self.step_text = gui.add_markdown("")
-        with gui.add_folder("play", expand_by_default=True):
+        self.play_folder = gui.add_folder("play", expand_by_default=True)
+        with self.play_folder:
             self.play = gui.add_button("play", icon="player-play", hint="step through the episode")
             self.fps = gui.add_slider("steps per second", min=0.25, max=4.0, step=0.25, initial_value=1.0)
             self.follow = gui.add_checkbox("follow the live run", initial_value=True, visible=False,
@@ -69,7 +70,7 @@ class PlaybackPanel:
 
     def show_controls(self, on: bool) -> None:
         """Show (or, with no episode, hide) the step slider, play button and speed."""
-        self.play.visible = self.fps.visible = on
+        self.play.visible = self.fps.visible = self.play_folder.visible = on
         if not on:
             self.step.visible = False
 
