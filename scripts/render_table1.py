@@ -4,6 +4,9 @@ the README's table, the headline table of docs/results/table1.md and the model c
 
     .venv/bin/python scripts/render_table1.py [--check]
 
+Also the per-tilt section of docs/results/table1.md, the card's per-tilt row and the arm check's own page
+(docs/results/arm_check/arm_check.md), from docs/results/arm_check/arm_check.csv (`acevis scenes arm-check`).
+
 Reads docs/results/table1/ (`acevis eval --preset table1`, 8 policies x 400 scenes: episodes.csv,
 config.json), the two confirmatory runs docs/results/table1-confirm/ and table1-confirm2/ (their
 episodes.csv left the tree: the SRs come from each run's table.csv, the paired counts from each
@@ -52,6 +55,7 @@ PAGE = RESULTS / "table1.md"
 CARD = ROOT / "acevis" / "core" / "model" / "CARD.md"
 START, END = "<!-- table1:start (scripts/render_table1.py) -->", "<!-- table1:end -->"
 CARD_START, CARD_END = "<!-- table1-eval:start (scripts/render_table1.py) -->", "<!-- table1-eval:end -->"
+TILT_START, TILT_END = "<!-- arm-check:start (scripts/render_table1.py) -->", "<!-- arm-check:end -->"
 
 README_NAMES = {"breyer-ig": "Breyer's information gain", "ace-nbv-no-geo-ray": "ACE-NBV w/o C_geo, C_ray",
                 "ace-nbv-no-nvs": "ACE-NBV w/o view synthesis", "ace-nbv": "ACE-NBV",
@@ -74,8 +78,11 @@ its end marker one more: in 6 the card stays at its 150."""
 
 BLOCK_START = re.compile(r"^(?:[-+*](?:\s|$)|\d+[.)](?:\s|$)|#|>|\||=+\s*$)")
 
-ROWS = ("executed grasps succeed", "calibration: cross-validated ECE", "calibration in the loop")
+ROWS = ("executed grasps succeed", "calibration: cross-validated ECE", "calibration in the loop",
+        "... by approach tilt")
 """The first cells of the card's evaluation rows that are rendered here."""
+ARM_CHECK = RESULTS / "arm_check"
+"""`acevis scenes arm-check` (the per-tilt row: the oracle, the model's top-1 and the arm's execution)."""
 
 
 def pct(x: float) -> str:
@@ -172,6 +179,7 @@ def card_block(sums: dict, n: int, committed: str) -> str:
         ROWS[2]: f"| {ROWS[2]}: ECE of ace-nbv's executed grasps | {loop.n} grasps of Table 1 | {loop.ece:.3f} (mean q "
                  f"{loop.mean_q:.3f}, success {pct(loop.success)}; noise floor p95 {loop.noise_floor_p95:.3f}) |",
     }
+    rendered[ROWS[3]] = tilt_row()
     old = committed[committed.index(CARD_START) + len(CARD_START):committed.index(CARD_END)].strip("\n")
     table = []
     for line in old.splitlines():
@@ -195,6 +203,114 @@ def card_block(sums: dict, n: int, committed: str) -> str:
     return "\n".join([CARD_START, *table, "", *wrap(para, PARA_LINES), CARD_END])
 
 
+def tilt_row() -> str:
+    """The card's per-tilt row from docs/results/arm_check/arm_check.csv."""
+    from acevis.eval.metrics import wilson
+    from acevis.train.arm_check import read_arm_rows, tilt_rows
+
+    rows = read_arm_rows(ARM_CHECK / "arm_check.csv")
+    tilts = tilt_rows(rows)
+
+    def series(vals: list[float]) -> str:
+        return " / ".join(f"{100 * v:.0f}" for v in vals) + " %"
+
+    n = len({r["seed"] for r in rows})
+    model = series([wilson(t.model_arm, t.instances).value for t in tilts])
+    oracle = series([wilson(t.with_grasp, t.instances).value for t in tilts])
+    arm = series([t.arm_ok / t.arm_n if t.arm_n else float("nan") for t in tilts])
+    angles = " / ".join(f"{t.ring:g}" for t in tilts)
+    return (f"| {ROWS[3]} {angles} deg ([`acevis scenes arm-check`](../../../docs/results/arm_check/arm_check.md)) | "
+            f"{n} fresh scenes | the model's best grasp from a view of that tilt, executed by the arm: **{model}**; a "
+            f"grasp exists (floating-hand oracle): {oracle}; the arm lifts {arm} of the floating hand's own successful "
+            f"grasps |")
+
+
+def tilt_section() -> tuple[str, str]:
+    """(table1.md's per-tilt block, docs/results/arm_check/arm_check.md) from the arm check's CSV."""
+    from acevis.train.arm_check import arm_check_report, check_command, read_arm_rows
+
+    rows = read_arm_rows(ARM_CHECK / "arm_check.csv")
+    command = check_command(ARM_CHECK.relative_to(ROOT))
+    report = arm_check_report(rows, command)
+    tables = report[report.index("## The same grasps"):].replace("## ", "#### ")
+    block = "\n".join([
+        TILT_START,
+        f"### Side grasps by approach tilt: a grasp exists, the arm executes it, the model does not find it ({len({r['seed'] for r in rows})} fresh scenes)",
+        "",
+        "Is it the arm or the model that fails from the side? Per approach tilt, on fresh packed scenes (the "
+        "evaluation's instances of seeds outside every table): the labeller's floating hand tries grasps from rings of "
+        "views (the physics oracle), the Panda arm executes up to four of its successful grasps per ring from the very "
+        "same settled state, and the ACE network's best reachable grasp from one view of the ring (TSDF of the "
+        "initial view and that view, 640x480 with the evaluation's noise) is tried by both. The oracle's column "
+        "counts one view at 0 deg against eight at the other tilts, so it undercounts top-down grasps.",
+        "",
+        "```",
+        command,
+        "```",
+        "",
+        tables.rstrip("\n"),
+        "",
+        confident_line(),
+        "",
+        *other_grasps_table(),
+        TILT_END,
+    ])
+    return block, report
+
+
+OTHER_GRASPS = (("table1-checked", "detector=checked: the network's grasps that pass the geometric tests"),
+                ("table1-ace-6dof", "detector=6dof: the GIGA-style 6-DoF network's grasps"))
+"""Runs of Table 1's scenes with other grasps for the same policies, stopped early (partial)."""
+
+
+def other_grasps_table() -> list[str]:
+    """The same policies with other grasps on Table 1's first scenes, paired against Table 1's own episodes."""
+    from acevis.eval.metrics import wilson
+
+    ref = {(r["policy"], r["seed"]): r for r in read_rows(RUN / "episodes.csv")}
+    out = ["#### The same views with other grasps (Table 1's first scenes, runs stopped early)", "",
+           "| grasps | policy | scenes | SR [95 %] | FR | AR | views | the same scenes with its own grasps | "
+           "better / worse (paired) | exact McNemar p |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for folder, what in OTHER_GRASPS:
+        rows = read_rows(RESULTS / folder / "episodes.csv")
+        for pol in dict.fromkeys(r["policy"] for r in rows):
+            rr = [r for r in rows if r["policy"] == pol]
+            base = [ref[(pol, r["seed"])] for r in rr]
+            ok = [r["outcome"] == "success" for r in rr]
+            ok0 = [r["outcome"] == "success" for r in base]
+            n = len(rr)
+            w, w0 = wilson(sum(ok), n), wilson(sum(ok0), n)
+            better = sum(a and not b for a, b in zip(ok, ok0, strict=True))
+            worse = sum(b and not a for a, b in zip(ok, ok0, strict=True))
+            fr = sum(r["outcome"] == "failure" for r in rr) / n
+            ar = sum(r["outcome"] == "aborted" for r in rr) / n
+            views = sum(int(r["n_views"]) for r in rr) / n
+            out.append(f"| [{what}]({folder}/) | {pol} | {n} | {ci(w)} | {pct(fr)} | {pct(ar)} | {views:.2f} | "
+                       f"{pct(w0.value)} | {better} / {worse} | {mcnemar_exact(better, worse):.1g} |")
+    return out + ["", "Both lose to the network's own grasps: the geometric tests turn failures into aborts and take "
+                  "successes with them; the 6-DoF network's calibrated quality rarely reaches the stop rule's 0.9, so "
+                  "ACE-NBV looks until its last view and then grasps worse. `make demo` keeps ACE-NBV's own grasps."]
+
+
+def confident_line() -> str:
+    """How often the executed grasps of Table 1 with calibrated q >= 0.9 succeeded, per policy."""
+    from acevis.eval.metrics import wilson
+
+    rows = [r for r in read_rows(RUN / "episodes.csv") if r.get("executed_quality")]
+    parts, below = [], []
+    for pol in TABLE1_POLICIES:
+        hi = [r for r in rows if r["policy"] == pol and float(r["executed_quality"]) >= 0.9]
+        if hi:
+            w = wilson(sum(r["outcome"] == "success" for r in hi), len(hi))
+            parts.append(f"{pol} {pct(w.value)} of {len(hi)}")
+            if w.value < 0.95:
+                below.append(pol)
+    bar = "every policy" + (f" but {', '.join(below)}" if below else "")
+    return ("Where the learned detector is confident its grasps are precise: of Table 1's executed grasps with "
+            "calibrated q >= 0.9, " + ", ".join(parts) + f" succeeded (the bar of 95 %: {bar}). What the arm misses "
+            "from the side are grasps the network does not find: from a tilted view its best grasp is rarely that confident.")
+
+
 def wrap(text: str, max_lines: int) -> list[str]:
     """``text`` in at most ``max_lines`` lines, none of which Markdown would read as a list, heading,
     quote or table row."""
@@ -206,7 +322,7 @@ def wrap(text: str, max_lines: int) -> list[str]:
 
 
 def render(card_text: str) -> tuple[str, str, str]:
-    """(README block, table1.md block, card block)."""
+    """(README block, table1.md block, card block); the per-tilt blocks: :func:`tilt_section`."""
     sums, order, n = shared_table()
     readme = "\n".join([
         START,
@@ -238,14 +354,18 @@ def main() -> int:
         print(f"render_table1: {CARD} has no {CARD_START} ... {CARD_END} block", file=sys.stderr)
         return 2
     readme, page, card = render(texts[CARD])
+    tilt_block, tilt_page = tilt_section()
     wanted = []
     for path, (start, end, block) in ((README, (START, END, readme)), (PAGE, (START, END, page)),
+                                      (PAGE, (TILT_START, TILT_END, tilt_block)),
                                       (CARD, (CARD_START, CARD_END, card))):
         new = with_block(texts[path], start, end, block)
         if new is None:
             print(f"render_table1: {path} has no {start} ... {end} block", file=sys.stderr)
             return 2
+        texts[path] = new
         wanted.append((path, new))
+    wanted = list({p: t for p, t in wanted}.items()) + [(ARM_CHECK / "arm_check.md", tilt_page)]
     return write_or_check("render_table1", wanted, args.check)
 
 

@@ -121,9 +121,7 @@ def _arm_check(args: argparse.Namespace) -> int:
         run_arm_check(spec, list(range(args.seed_base, args.seed_base + args.episodes)), out, workers=args.workers)
     except ValueError as e:
         return _err(str(e))
-    command = (f"acevis scenes arm-check --scenes {args.scenes} --episodes {args.episodes} --seed-base {args.seed_base} "
-               f"--lift-height {args.lift_height:g} --per-ring {args.per_ring} --out {args.out}")
-    print(write_arm_check_report(out, command).read_text())
+    print(write_arm_check_report(out).read_text())
     return 0
 
 

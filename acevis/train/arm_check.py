@@ -44,7 +44,7 @@ COLUMNS = ["seed", "family", "ring", "tried", "hand_ok", "arm_n", "arm_ok", "rea
 
 @dataclass
 class ArmCheckSpec:
-    """What an arm-check worker needs (picklable, :mod:`acevis.eval.executors`)."""
+    """What an arm-check worker needs (picklable, :mod:`acevis.executors`)."""
 
     scenes: str = "packed"
     lift_height: float = 0.10
@@ -252,12 +252,24 @@ def _why(reasons: Counter[str]) -> str:
     return ", ".join(f"{k} {v}" for k, v in reasons.most_common()) or "-"
 
 
-def write_arm_check_report(out: Path, command: str = "") -> Path:
-    """``out/arm_check.md`` from ``out/arm_check.csv``; returns its path."""
+def check_command(out: Path) -> str:
+    """The ``acevis scenes arm-check`` command that reproduces ``out`` (its settings from
+    ``out/arm_check.json``, its seeds from the CSV)."""
+    import json
+
+    meta = json.loads((Path(out) / "arm_check.json").read_text())
+    seeds = sorted({int(r["seed"]) for r in read_arm_rows(Path(out) / "arm_check.csv")})
+    first, n = (seeds[0], len(seeds)) if seeds else (ARM_CHECK_SEED_BASE, 0)
+    return (f"acevis scenes arm-check --scenes {meta['scenes']} --episodes {n} --seed-base {first} "
+            f"--lift-height {meta['lift_height']:g} --per-ring {meta['per_ring']} --out {Path(out).as_posix()}")
+
+
+def write_arm_check_report(out: Path) -> Path:
+    """``out/arm_check.md`` from ``out/arm_check.csv`` (and the command from its settings); returns its path."""
     md = Path(out) / "arm_check.md"
-    md.write_text(arm_check_report(read_arm_rows(Path(out) / "arm_check.csv"), command))
+    md.write_text(arm_check_report(read_arm_rows(Path(out) / "arm_check.csv"), check_command(out)))
     return md
 
 
 __all__ = ["ARM_CHECK_POLAR_DEG", "ARM_CHECK_SEED_BASE", "COLUMNS", "ArmCheckSpec", "ArmVsHand", "TiltRow",
-           "arm_check_report", "read_arm_rows", "run_arm_check", "tilt_rows", "write_arm_check_report"]
+           "arm_check_report", "check_command", "read_arm_rows", "run_arm_check", "tilt_rows", "write_arm_check_report"]
