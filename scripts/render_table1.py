@@ -235,9 +235,10 @@ def tilt_section() -> tuple[str, str]:
     tables = report[report.index("## The same grasps"):].replace("## ", "#### ")
     block = "\n".join([
         TILT_START,
-        f"### Side grasps by approach tilt: a grasp exists, the arm executes it, the model does not find it ({len({r['seed'] for r in rows})} fresh scenes)",
+        "### Side grasps by approach tilt: a grasp exists, the arm executes it, the model does not find it",
         "",
-        "Is it the arm or the model that fails from the side? Per approach tilt, on fresh packed scenes (the "
+        f"Is it the arm or the model that fails from the side? Per approach tilt, on {len({r['seed'] for r in rows})} "
+        "fresh packed scenes (the "
         "evaluation's instances of seeds outside every table): the labeller's floating hand tries grasps from rings of "
         "views (the physics oracle), the Panda arm executes up to four of its successful grasps per ring from the very "
         "same settled state, and the ACE network's best reachable grasp from one view of the ring (TSDF of the "
