@@ -46,7 +46,7 @@ def machine_text(m: dict) -> str:
     load = m.get("load_avg")
     load_s = f", load average {load:.1f} at the start" if isinstance(load, (int, float)) else ""
     return (f"{m.get('cpu')}, {m.get('cores')} cores, torch {m.get('torch')} with {m.get('torch_threads')} threads, "
-            f"Python {m.get('python')}; torch fp32 matmul (1024^2) {mm}, measured in the same run{load_s}; "
+            f"Python {m.get('python')}; torch fp32 matmul (1024^2) {mm} (1 thread: CPU time), measured in the same run{load_s}; "
             f"{m.get('date_utc')} UTC")
 
 
@@ -84,13 +84,16 @@ def render() -> tuple[str, str]:
     data = json.loads(DATA.read_text())
     m, results = data["machine"], data["results"]
     areas = ",".join(dict.fromkeys(r["area"] for r in results))
-    cmd = f"`acevis bench --only {areas} --json {DATA.relative_to(ROOT)}`"
+    cmd = f"`acevis bench --only {areas} --json docs/results/{DATA.name}`"
     page = "\n".join([
         "# Performance", "",
         "<!-- rendered by scripts/render_performance.py from docs/results/performance.json: do not edit -->", "",
         f"Measured by {cmd}, rendered by `scripts/render_performance.py`. Every figure stands beside",
         "its limit or peer measured in the same run (the matmul rate, Open3D, the previous",
-        "algorithm on the same rays) or its target; ratio = value / limit (for times, above 1 is slower).", "",
+        "algorithm on the same rays) or its target; ratio = value / limit (for times, above 1 is slower).",
+        "The ray casting, TSDF integration, tri-plane sampling and imagined-depth rendering run in small C",
+        "kernels compiled on first use (`acevis/core/ckernel.py`); the rows marked as the torch code or the",
+        "previous code are the same calls with `ACEVIS_CKERNEL=0`, the code before the kernels, in the same run.", "",
         f"**Machine:** {machine_text(m)}.", "",
         "## Against the limit or the peer", "", headline(results), "",
         "## Every figure of the run", "", everything(results),

@@ -67,3 +67,9 @@ def test_a_changed_table1_number_is_caught(tmp_path, monkeypatch):
     assert mod.main() == 0
     mod.CARD.write_text(mod.CARD.read_text().replace("**ace-nbv 90.0 %", "**ace-nbv 91.0 %", 1))
     assert mod.main() == 1
+
+
+def test_the_performance_page_matches_its_bench_json():
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_performance.py"), "--check"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr + out.stdout
