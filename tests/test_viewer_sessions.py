@@ -143,3 +143,13 @@ def test_the_page_scripts_are_valid_javascript(tmp_path):
         js = tmp_path / f"{name}.js"
         js.write_text(script.removeprefix("<script>").removesuffix("</script>"))
         subprocess.run(["node", "--check", str(js)], check=True, capture_output=True)
+
+
+def test_sessions_share_the_step_geometry_they_compute(app):
+    a, b = connect(app), connect(app)
+    a.set_step(2)
+    keys = set(app.geometry)
+    assert any(k[1] == 2 and k[2] == "mesh" for k in keys)
+    b.set_step(2)  # the same step in another tab: drawn from the shared cache, nothing new computed
+    assert set(app.geometry) == keys
+    assert b.layers.drawn["tsdf_mesh"] == a.layers.drawn["tsdf_mesh"]

@@ -83,6 +83,10 @@ class ViewerApp:
         self.problems: list[tuple[str, str]] = list(problems or [])
         self.eval_folder = evaluation
         self.eval_factories = dict(eval_factories or {})
+        from acevis.viewer.layers import GeometryCache
+
+        self.geometry = GeometryCache(128)
+        """Step geometry (meshes, voxels, clouds) shared by every session's layers."""
         self.opened_recordings: dict[Any, ViewerEpisode] = {}
         """Recordings the Evaluation tabs have opened, by path (loaded once for every session)."""
         self._lock = threading.RLock()

@@ -63,30 +63,38 @@ FRUSTUM_SCALE = 0.03
 """Size of drawn camera frustums (metres, viser's frustum scale)."""
 
 
-class _LRU(OrderedDict[Any, Any]):
+class GeometryCache(OrderedDict[Any, Any]):
+    """Geometry derived from steps (mesh, voxels, cloud) by ``(episode key, step, kind)``, the
+    ``size`` most recent; thread-safe, so every browser's session can share one (a second tab on a
+    step pays only the re-send)."""
+
     def __init__(self, size: int) -> None:
         super().__init__()
         self.size = size
+        self._guard = threading.Lock()
 
     def get_or(self, key: Any, make: Callable[[], Any]) -> Any:
-        if key in self:
-            self.move_to_end(key)
-            return self[key]
-        val = make()
-        self[key] = val
-        while len(self) > self.size:
-            self.popitem(last=False)
+        with self._guard:
+            if key in self:
+                self.move_to_end(key)
+                return self[key]
+        val = make()  # outside the lock: two sessions may both compute a new step once
+        with self._guard:
+            self[key] = val
+            while len(self) > self.size:
+                self.popitem(last=False)
         return val
 
 
 class SceneLayers:
     """Draws episodes and their steps into a viser server's scene (see module docstring).
 
-    ``on_candidate_click(k)`` is called when a candidate frustum is clicked in the browser.
+    ``on_candidate_click(k)`` is called when a candidate frustum is clicked in the browser;
+    ``cache``: the step geometry cache to use (shared by the app's sessions; default its own).
     """
 
     def __init__(self, server: Any, on_candidate_click: Callable[[int], None] | None = None,
-                 max_grasps: int = 25) -> None:
+                 max_grasps: int = 25, cache: GeometryCache | None = None) -> None:
         self.server = server
         self.scene = server.scene
         self.on_candidate_click = on_candidate_click
@@ -95,7 +103,7 @@ class SceneLayers:
         self.roots = {name: self.scene.add_frame(f"/{name}", show_axes=False, visible=self.visible[name])
                       for name in LAYER_NAMES}
         self._handles: dict[str, list[Any]] = {name: [] for name in LAYER_NAMES}
-        self._cache = _LRU(64)
+        self._cache = cache if cache is not None else GeometryCache(64)
         self._lock = threading.RLock()
         self.drawn: dict[str, dict[str, Any]] = {name: {} for name in LAYER_NAMES}
         self.episode_key: str | None = None

@@ -87,7 +87,8 @@ class Session:
         self._play_thread: threading.Thread | None = None
         gui = client.gui
         self.status = gui.add_markdown("")
-        self.layers = SceneLayers(client, on_candidate_click=self.select_candidate, max_grasps=app.max_grasps)
+        self.layers = SceneLayers(client, on_candidate_click=self.select_candidate, max_grasps=app.max_grasps,
+                                  cache=app.geometry)
         self.playback = PlaybackPanel(gui, self.labels())
         self.share = gui.add_checkbox("share step and recording with other tabs", initial_value=bool(app.shared),
                                       hint="off: this tab is yours alone; on: its step and recording follow (and "
