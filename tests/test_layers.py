@@ -79,7 +79,7 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
 """Layer -> the other layers it may import (a layer is ``acevis.X``: a top-level module or subpackage)."""
 
 ALLOWED_MODULES: dict[str, frozenset[str]] = {
-    "acevis.train": frozenset({"acevis.eval.metrics", "acevis.eval.executors"}),
+    "acevis.train": frozenset({"acevis.eval.metrics"}),
 }
 """Single modules of an otherwise forbidden layer that a layer may import, with the reason in the
 module docstring (train's reports quote eval's Wilson intervals)."""

@@ -150,11 +150,11 @@ def main(args: argparse.Namespace) -> int:
     from acevis.config import config_from_args, config_to_dict
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import UnknownPolicyError
-    from acevis.eval.executors import WorkerCrashedError
     from acevis.eval.recording import RecordingUnavailableError
     from acevis.eval.runner import PolicySetupError, ResumeMismatchError, evaluate, resolve_policy_configs
     from acevis.eval.spec import EvalConfig
     from acevis.eval.worker import WorkerSetupError
+    from acevis.executors import WorkerCrashedError
 
     names = [n.strip() for n in args.policies.split(",") if n.strip()]
     preset_name = args.preset

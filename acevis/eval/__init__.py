@@ -9,7 +9,7 @@ Public API::
     write_report("out/eval")                 # recompute table and plots from episodes.csv
 
 Modules: :mod:`~acevis.eval.spec` (EvalConfig, identity), :mod:`~acevis.eval.worker` (one
-episode on a worker-local source), :mod:`~acevis.eval.executors` (inline / processes / Ray),
+episode on a worker-local source), :mod:`~acevis.executors` (inline / processes / Ray; shared with datagen),
 :mod:`~acevis.eval.store` (episodes.csv), :mod:`~acevis.eval.metrics` (SR/FR/AR, k-views SR,
 intervals), :mod:`~acevis.eval.report` (table.md, table.csv, plots), :mod:`~acevis.eval.runner`
 (:func:`evaluate`).

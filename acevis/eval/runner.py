@@ -201,7 +201,7 @@ def _hardware() -> dict[str, Any]:
 
 
 def _make_executor(cfg: EvalConfig, spec: WorkerSpec, n_tasks: int) -> Any:
-    from acevis.eval.executors import InlineExecutor, ProcessExecutor, RayExecutor
+    from acevis.executors import InlineExecutor, ProcessExecutor, RayExecutor
 
     if cfg.ray:
         return RayExecutor(spec, cfg.workers or None, cfg.ray)

@@ -75,7 +75,7 @@ class WorkerSpec:
     """Intra-op threads per worker (cores / workers: no oversubscription)."""
 
     def make_worker(self) -> EpisodeWorker:
-        """The worker an executor keeps per process (see :mod:`acevis.eval.executors`)."""
+        """The worker an executor keeps per process (see :mod:`acevis.executors`)."""
         return EpisodeWorker(self)
 
 

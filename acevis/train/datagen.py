@@ -152,7 +152,7 @@ def label_shard(lab: SceneLabeller, cfg: DatagenConfig, i: int) -> tuple[dict[st
 
 @dataclass
 class DatagenSpec:
-    """What a datagen worker needs (picklable): see :mod:`acevis.eval.executors`."""
+    """What a datagen worker needs (picklable): see :mod:`acevis.executors`."""
 
     cfg: DatagenConfig
     torch_threads: int = 1
@@ -216,7 +216,7 @@ def run_datagen(cfg: DatagenConfig, out: str | Path, workers: int = 1, show_prog
     """
     from tqdm import tqdm
 
-    from acevis.eval.executors import InlineExecutor, ProcessExecutor, RayExecutor
+    from acevis.executors import InlineExecutor, ProcessExecutor, RayExecutor
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -28,7 +28,7 @@ COLUMNS = ["seed", "family", "any", "top_down", "trials", "seconds",
 
 @dataclass
 class OracleSpec:
-    """What an oracle worker needs (picklable, :mod:`acevis.eval.executors`)."""
+    """What an oracle worker needs (picklable, :mod:`acevis.executors`)."""
 
     scenes: str
     lift_height: float = 0.05
@@ -83,7 +83,7 @@ def append_rows(spec: Any, seeds: Sequence[int], out: Path, name: str, columns: 
     keeps ``meta`` and refuses a folder checked with other settings."""
     from tqdm import tqdm
 
-    from acevis.eval.executors import InlineExecutor, ProcessExecutor
+    from acevis.executors import InlineExecutor, ProcessExecutor
 
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{name}.csv"

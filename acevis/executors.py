@@ -5,6 +5,10 @@ builds once per process and keeps for many tasks (:class:`WorkerSpecLike`: the e
 :class:`acevis.eval.worker.WorkerSpec` runs episodes, datagen's
 :class:`acevis.train.datagen.DatagenSpec` labels shards) -- and yield ``(task, result)`` pairs as
 tasks finish (completion order). Only the caller (the parent) writes results.
+
+A neutral module: evaluation (:mod:`acevis.eval`) and data generation (:mod:`acevis.train`) both
+run their tasks here, so neither borrows from the other; it imports nothing of acevis but
+:mod:`acevis.config` (``tests/test_layers.py``).
 """
 
 from __future__ import annotations
