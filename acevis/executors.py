@@ -192,7 +192,7 @@ class RayExecutor:
         try:
             import ray
         except ImportError as e:
-            raise RuntimeError("--ray needs the ray package: pip install 'acevis[eval]'") from e
+            raise RuntimeError("--ray needs the ray package: pip install 'acevis[ray]'") from e
         self.ray = ray
         if not ray.is_initialized():
             try:

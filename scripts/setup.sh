@@ -102,11 +102,11 @@ else
     "$VENV/bin/pip" install "torch==2.13.0" 2>&1 | grep --line-buffered -E "^(Collecting|Installing|Successfully|ERROR)" || true
     "$VENV/bin/python" -c "import torch" || { echo "torch install failed" >&2; exit 1; }
   fi
-  say "installing acevis and its extras (sim, record, eval, viewer, dev): ~100 packages, 5-7 min on 2 cores"
+  say "installing acevis and its extras (sim, record, eval, viewer, ray, dev): ~100 packages, 5-7 min on 2 cores"
   "$VENV/bin/pip" install -e ".[all,dev]" 2>&1 \
     | grep --line-buffered -E "^(Collecting|Building|Installing|Successfully|ERROR)" \
     | awk '{ n++; if ($1 == "Collecting") printf "[setup]   %3d  %s\n", n, $2; else print "[setup]   " $0; fflush() }' || true
-  "$VENV/bin/python" -c "import acevis, sapien, rerun, viser, open3d" || { echo "acevis install failed" >&2; exit 1; }
+  "$VENV/bin/python" -c "import acevis, sapien, rerun, viser, open3d, ray, pytest" || { echo "acevis install failed" >&2; exit 1; }
   say "checking the system libraries every installed shared object needs"
   "$VENV/bin/python" scripts/check_system_libs.py "$VENV" || exit 1
   echo "$want" > "$STAMP"
