@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from conftest import render_sphere_on_plane
 
 from acevis.core.centres import DEFAULT_CENTRES, MAX_DEPTH_IN, observed_surface, sample_view_centres
 from acevis.core.geometry import Bbox, CameraIntrinsics, look_at, task_frame_for_bbox
 from acevis.core.tsdf import TSDFVolume
-from tests.conftest import render_sphere_on_plane
 
 CENTRE = np.array([0.5, 0.0, 0.04])
 RADIUS = 0.04

@@ -27,7 +27,7 @@ def grown(bbox: Bbox) -> Bbox:
 
 @pytest.fixture(scope="module")
 def setup(request):
-    from tests.conftest import observed_sphere
+    from conftest import observed_sphere
 
     torch.manual_seed(0)
     model = ACENBVModel().eval()

@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import render_sphere_on_plane
 
 from acevis.core.geometry import Bbox, CameraIntrinsics, invert, look_at, task_frame_for_bbox
 from acevis.core.model import ACENBVModel, ModelConfig
 from acevis.core.model.network import grid_sdf_fn
 from acevis.core.model.render import camera_rays_task, ray_cube_intersect, render_depth
-from tests.conftest import render_sphere_on_plane
 
 SIZE = 0.30
 VOXEL = SIZE / 40
