@@ -33,7 +33,7 @@ USER_ERRORS: tuple[str, ...] = (
     "acevis.eval.runner:ResumeMismatchError", "acevis.eval.runner:PolicySetupError",
     "acevis.core.model.checkpoint:CheckpointError", "acevis.core.policies.learned:VariantMismatchError",
     "acevis.core.policies:UnknownPolicyError", "acevis.train.dataset:DatasetError", "acevis.record.recover:RecoverError",
-    "acevis.record.serialize:RecordFormatError", "acevis.record.bag_reader:BagError", "acevis.sim.hard_scenes:SceneSetError",
+    "acevis.record.serialize:RecordFormatError", "acevis.bag.reader:BagError", "acevis.sim.hard_scenes:SceneSetError",
     "acevis.eval.thresholds:ThresholdError", "acevis.viewer.evaluation:EvalFolderError",
     "acevis.viewer.episodes:RecordingError", "acevis.core.tsdf:DepthImageError",
 )

@@ -5,8 +5,8 @@ their episodes from, named by one spec string parsed once.
 spec                source
 ==================  ===========================================================================
 ``sim``             the SAPIEN Panda scene (:class:`acevis.sim.SimSource`; options: ``SimConfig``)
-``bag:PATH``        a recorded ROS 2 bag, MCAP or sqlite3 (:class:`acevis.record.bag_source.
-                    BagSource`; options: :class:`BagOptions`)
+``bag:PATH``        a recorded ROS 2 bag, MCAP or sqlite3 (:class:`acevis.bag.BagSource`;
+                    options: :class:`BagOptions`)
 ``MODULE:FACTORY``  any importable zero-argument callable returning a
                     :class:`~acevis.core.protocols.Source` (it must import in the workers too)
 ==================  ===========================================================================
@@ -17,7 +17,7 @@ Usage::
     factory = spec.factory(BagOptions(allow_truncated=True))  # picklable, zero-argument
     source = factory()                                    # the Source (close() it)
 
-This module sits above core, sim and record (like :mod:`acevis.config`): core never imports it,
+This module sits above core, sim, record and bag (``tests/test_layers.py``): core never imports it,
 and the SAPIEN and bag layers are imported only when a factory is called. A new kind is one
 :func:`register_source_kind` call with a function ``(spec, options) -> factory``.
 """
@@ -33,8 +33,8 @@ from typing import TYPE_CHECKING, Any
 from acevis.config import ConfigError
 
 if TYPE_CHECKING:
+    from acevis.bag.writer import BagTopics
     from acevis.core.geometry import Bbox
-    from acevis.record.bag import BagTopics
     from acevis.sim.config import SimConfig
 
 SourceFactory = Callable[[], Any]
@@ -172,7 +172,7 @@ class BagOptions:
     target_bbox: Bbox | None = None
     """The target in the bag's base frame; None: the bbox stored in the bag's acevis metadata."""
     topics: BagTopics | None = None
-    """Topic and frame names (None: :class:`acevis.record.bag.BagTopics` defaults)."""
+    """Topic and frame names (None: :class:`acevis.bag.writer.BagTopics` defaults)."""
     tf_tolerance_s: float | None = None
     """How far (s) from a /tf sample a depth frame's pose may be taken (None: BagSource's default)."""
     allow_truncated: bool = False
@@ -181,13 +181,13 @@ class BagOptions:
 
 @dataclass
 class BagSourceFactory:
-    """Builds a :class:`acevis.record.bag_source.BagSource` on ``path`` (picklable)."""
+    """Builds a :class:`acevis.bag.source.BagSource` on ``path`` (picklable)."""
 
     path: str
     options: BagOptions = field(default_factory=BagOptions)
 
     def __call__(self) -> Any:
-        from acevis.record.bag_source import BagSource
+        from acevis.bag.source import BagSource
 
         o = self.options
         extra: dict[str, Any] = {} if o.tf_tolerance_s is None else {"tf_tolerance_s": float(o.tf_tolerance_s)}

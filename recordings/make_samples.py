@@ -83,6 +83,7 @@ def main() -> int:
 
     # read everything back
     import acevis.record as record
+    from acevis.bag import BagSource
 
     ep = record.open(ep_dir / "episode.mcap")
     assert ep.complete, f"{ep_dir / 'episode.mcap'}: incomplete ({ep.problem})"
@@ -90,7 +91,7 @@ def main() -> int:
     assert rrd.steps() == [s.step for s in ep.steps], (rrd.steps(), [s.step for s in ep.steps])
     assert record.verify_rrd(ep_dir / "episode.rrd").returncode == 0
     check_reproduces(ep_dir / "episode.mcap")
-    src = record.BagSource(bag, min_translation=0.0, min_rotation_deg=0.0)
+    src = BagSource(bag, min_translation=0.0, min_rotation_deg=0.0)
     setup = src.reset(0)
 
     def mb(f: Path) -> str:

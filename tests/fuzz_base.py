@@ -68,7 +68,7 @@ def make_bag(tmp: Path, compression: str = "none") -> BagFixture:
     """Five views of the sphere scene (whole-millimetre depth) as a ROS 2 bag, several chunks."""
     from record_fixtures import sphere_bag_views
 
-    from acevis.record.bag import write_bag
+    from acevis.bag.writer import write_bag
 
     bbox, obs = sphere_bag_views()
     poses = np.stack([o.T_world_cam for o in obs])

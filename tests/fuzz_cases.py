@@ -106,7 +106,7 @@ def mcap_cases(tmp: Path, seed: int = 20261216, n_cuts: int = 8, n_flips: int = 
 
 def bag_cases(tmp: Path, seed: int = 14, n_cuts: int = 6, n_flips: int = 14) -> Iterator[Outcome]:
     """A bag cut short and bit-flipped, opened as a BagSource strictly and with allow_truncated."""
-    from acevis.record.bag_source import BagError, BagSource
+    from acevis.bag.source import BagError, BagSource
 
     for comp in ("none", "zstd"):
         fx = make_bag(tmp, comp)
@@ -133,8 +133,8 @@ def topic_cases(tmp: Path) -> Iterator[Outcome]:
     import dataclasses
 
     import acevis.record as record
-    from acevis.record.bag import BagTopics
-    from acevis.record.bag_source import BagError, BagSource
+    from acevis.bag.source import BagError, BagSource
+    from acevis.bag.writer import BagTopics
     from acevis.record.serialize import RecordFormatError
 
     fx = make_bag(tmp, "zstd")

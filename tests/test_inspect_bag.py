@@ -9,9 +9,9 @@ import pytest
 from bag_fixtures import INTR, observations
 from record_fixtures import BBOX
 
+from acevis.bag.rosbags_writer import RosbagsWriter, write_rosbags_bag
+from acevis.bag.writer import HAND_FRAME, T_HAND_CAMERA_DEFAULT, write_bag
 from acevis.cli import main
-from acevis.record.bag import HAND_FRAME, T_HAND_CAMERA_DEFAULT, write_bag
-from acevis.record.bag_rosbags import RosbagsWriter, write_rosbags_bag
 
 RAW = "/camera/depth/image_rect_raw"
 PNG = "16UC1; compressedDepth png"
@@ -150,8 +150,8 @@ def test_text_report_and_unreadable_input(obs, tmp_path, capsys):
 
 
 def test_view_spread_covers_the_arc_across_180_deg():
+    from acevis.bag.report import view_spread
     from acevis.core.geometry import look_at
-    from acevis.record.bag_inspect import view_spread
 
     c = np.array([0.5, 0.0, 0.0])
     az = np.radians([170.0, -170.0, -150.0, 90.0])  # the widest gap (240 deg) lies between -150 and 90
@@ -175,7 +175,7 @@ RS4_INFO = "/camera/camera/depth/camera_info"
 
 
 def _rs4_bag(obs, path, **kw):
-    from acevis.record.bag import BagTopics
+    from acevis.bag.writer import BagTopics
 
     return write_bag(path, obs, topics=BagTopics(depth_topic=RS4, info_topic=RS4_INFO), target_bbox=BBOX, **kw)
 
@@ -216,7 +216,7 @@ def test_the_only_depth_topic_and_its_camera_info_are_picked_and_the_verdict_com
     assert [r.getMessage() for r in caplog.records] == [f"{bag}: {rep['picked_note']}"]
     assert bare.topics.info_topic == RS4_INFO and np.array_equal(bare.depth(3), src.depth(3))
     # sqlite3 with only the compressedDepth twin recorded: the raw name is picked, its twin read
-    from acevis.record.bag import BagTopics
+    from acevis.bag.writer import BagTopics
 
     db3 = write_rosbags_bag(
         tmp_path / "rs4db", obs, depth_format=PNG, topics=BagTopics(depth_topic=RS4, info_topic=RS4_INFO),
@@ -235,7 +235,7 @@ def test_the_only_depth_topic_and_its_camera_info_are_picked_and_the_verdict_com
 
 
 def test_ambiguous_topics_give_one_line_listing_the_candidates(obs, tmp_path, capsys):
-    from acevis.record.bag_source import BagError, BagSource
+    from acevis.bag.source import BagError, BagSource
 
     aligned = "/camera/camera/aligned_depth_to_color/image_raw"
     two = _rs4_bag(obs[:2], tmp_path / "two.mcap", more_depth_topics=[aligned])
@@ -250,7 +250,7 @@ def test_ambiguous_topics_give_one_line_listing_the_candidates(obs, tmp_path, ca
     rc, rep = _report(capsys, str(two), "--depth-topic", aligned)  # named: the only CameraInfo is read
     assert rc == 0 and rep["picked"] == {"--info-topic": RS4_INFO}
     # two CameraInfo topics, neither beside the depth topic: one line naming them
-    from acevis.record.bag import BagTopics
+    from acevis.bag.writer import BagTopics
 
     color = "/camera/camera/color/camera_info"
     infos = write_bag(

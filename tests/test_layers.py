@@ -24,6 +24,9 @@ What must hold:
      eval, train, viewer, bench, commands or cli;
    - ``acevis.sim`` and ``acevis.record`` import only core and the base (record also
      ``acevis.provenance``); neither imports the other;
+   - ``acevis.bag`` (recorded ROS 2 sessions, a source beside sim) builds on record (the MCAP
+     scanner, the record format) and core; record never imports bag, sim and bag never each other;
+   - ``acevis.sources`` (the source registry) sits above core, sim, record and bag;
    - ``acevis.executors`` (the process pool / Ray executors) imports only the base, so eval and
      train share it without borrowing from each other;
    - ``acevis.eval`` and ``acevis.train`` are peers: neither imports the other, except that train
@@ -65,7 +68,7 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "acevis.executors": BASE,
     "acevis.sim": CORE,
     "acevis.record": CORE | {"acevis.provenance"},
-    "acevis.bag": CORE | {"acevis.record"},
+    "acevis.bag": CORE | {"acevis.record", "acevis.provenance"},
     "acevis.sources": CORE | {"acevis.sim", "acevis.record", "acevis.bag"},
     "acevis.eval": CORE | {"acevis.provenance", "acevis.presets", "acevis.sim", "acevis.record", "acevis.bag",
                            "acevis.sources", "acevis.executors"},

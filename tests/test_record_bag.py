@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from acevis.bag.source import BagError, BagSource
+from acevis.bag.tf_buffer import TFBuffer, TransformLookupError
+from acevis.bag.writer import MSGDEFS, BagTopics, camera_info_msg, depth_image_msg, write_bag
 from acevis.core.geometry import look_at, task_frame_for_bbox
 from acevis.core.protocols import Source, UnreachableViewError
 from acevis.core.records import GraspOutcome
 from acevis.core.tsdf import TSDFVolume
-from acevis.record.bag import MSGDEFS, BagTopics, camera_info_msg, depth_image_msg, write_bag
-from acevis.record.bag_source import BagError, BagSource
-from acevis.record.tf_buffer import TFBuffer, TransformLookupError
 from acevis.record.transforms import matrix_to_quaternion, quaternion_to_matrix
 
 
@@ -123,7 +123,7 @@ def _custom_bag(path: Path, obs, *, encoding="16UC1", tf=True, info=True, frame=
     """A bag written with mcap_ros2's own Writer (another writer than ours)."""
     from mcap_ros2.writer import Writer
 
-    from acevis.record.bag import _tf
+    from acevis.bag.writer import _tf
 
     with open(path, "wb") as f:
         w = Writer(f)

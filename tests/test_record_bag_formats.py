@@ -12,11 +12,11 @@ import pytest
 from bag_fixtures import INTR, POSES, fuse, observations
 from record_fixtures import BBOX
 
-from acevis.record.bag import HAND_FRAME, T_HAND_CAMERA_DEFAULT, BagTopics, write_bag
-from acevis.record.bag_rosbags import RosbagsWriter, write_rosbags_bag
-from acevis.record.bag_source import BagError, BagSource
-from acevis.record.depth_codecs import quantisation_params
-from acevis.record.tf_buffer import TFBuffer, TransformLookupError
+from acevis.bag.depth_codecs import quantisation_params
+from acevis.bag.rosbags_writer import RosbagsWriter, write_rosbags_bag
+from acevis.bag.source import BagError, BagSource
+from acevis.bag.tf_buffer import TFBuffer, TransformLookupError
+from acevis.bag.writer import HAND_FRAME, T_HAND_CAMERA_DEFAULT, BagTopics, write_bag
 
 RAW = "/camera/depth/image_rect_raw"
 
@@ -52,7 +52,7 @@ FORMATS = [
 def test_each_format_fuses_the_same_tsdf_as_raw_depth(storage, fmt, obs, reference, tmp_path, caplog):
     ref, (t_ref, w_ref) = reference
     bag = write_rosbags_bag(tmp_path / "bag", obs, storage=storage, depth_format=fmt, target_bbox=BBOX)
-    with caplog.at_level(logging.INFO, logger="acevis.record.bag_source"):
+    with caplog.at_level(logging.INFO, logger="acevis.bag.source"):
         src = BagSource(bag, min_translation=0.0, min_rotation_deg=0.0)  # bbox from metadata.yaml custom_data
     compressed = "compressedDepth" in fmt
     assert src.storage == storage and src.encoding == fmt and len(src.frames) == len(obs)
@@ -187,8 +187,8 @@ def test_named_topics_db3_files_and_clear_errors(obs, tmp_path):
 def test_a_simulated_episode_through_every_compressed_format(tmp_path):
     """SAPIEN views (the initial view and reachable candidates) in a raw bag, converted to sqlite3 +
     compressedDepth PNG and RVL by rosbags: the same poses, the same TSDF."""
+    from acevis.bag.rosbags_writer import convert_bag
     from acevis.core.views import breyer_candidate_views
-    from acevis.record.bag_rosbags import convert_bag
     from acevis.sim import SimSource
     from acevis.sim.config import SimConfig
 

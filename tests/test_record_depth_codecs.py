@@ -8,7 +8,7 @@ import struct
 import numpy as np
 import pytest
 
-from acevis.record.depth_codecs import (
+from acevis.bag.depth_codecs import (
     PNG_SIGNATURE,
     CompressedDepthFormat,
     DepthCodecError,

@@ -208,9 +208,9 @@ def test_readers_reject_what_is_not_an_episode(tmp_path):
     junk.write_bytes(b"not an mcap file at all")
     with pytest.raises(RecordFormatError, match="not an MCAP file"):
         record.open(junk)
+    from acevis.bag.writer import write_bag
     from acevis.core.geometry import CameraIntrinsics, look_at
     from acevis.core.records import Observation
-    from acevis.record.bag import write_bag
 
     intr = CameraIntrinsics.from_fov(8, 6, 40.0)
     bag = write_bag(tmp_path / "bag.mcap", [Observation(np.ones((6, 8), np.float32), intr, look_at([0, 0, 1], [0, 0, 0]))])

@@ -162,12 +162,12 @@ def _write(p: Path, data: bytes) -> Path:
 def test_run_allow_truncated_warns_what_is_dropped(tmp_path, capsys):
     import conftest
 
+    from acevis.bag.writer import write_bag
     from acevis.cli import _command_parser
     from acevis.commands.run import build_source
     from acevis.core.geometry import Bbox, CameraIntrinsics
     from acevis.core.records import Observation
     from acevis.core.views import circle_views
-    from acevis.record.bag import write_bag
 
     c, r = np.array([0.5, 0.0, 0.04]), 0.04
     bbox = Bbox.from_arrays(c - r, c + r)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+import acevis.bag as bag
 import acevis.record as record
 
 SAMPLES = Path(__file__).resolve().parent.parent / "recordings"
@@ -22,7 +23,7 @@ def test_sample_episode_opens():
 
 
 def test_sample_session_bag_replays():
-    src = record.BagSource(SAMPLES / "session.mcap")  # target bbox from the bag's metadata
+    src = bag.BagSource(SAMPLES / "session.mcap")  # target bbox from the bag's metadata
     views = src.recorded_views()
     assert len(views) >= 4 and src.encoding == "16UC1"
     o = src.observe(views[-1])

@@ -8,6 +8,7 @@ import torch
 from analytic_source import AnalyticSource
 from record_fixtures import assert_same
 
+import acevis.bag as bag
 import acevis.record as record
 from acevis.core.grasp import GraspSet
 from acevis.core.loop import LoopConfig, run_episode
@@ -53,21 +54,49 @@ def test_make_sinks_records_the_loop_exactly(tmp_path):
 
 
 def test_make_sinks_options(tmp_path):
-    s = record.make_sinks(tmp_path, rrd=False, threaded=False, mcap_options={"compression": "lz4"})
+    s = record.make_sinks(tmp_path, ["mcap"], threaded=False, options={"mcap": {"compression": "lz4"}})
     assert [type(x).__name__ for x in s.sinks] == ["McapSink"] and s.sinks[0].compression == "lz4"
     s.close()
-    assert record.make_sinks(tmp_path, rrd=False, mcap=False).sinks == []
+    assert record.make_sinks(tmp_path, []).sinks == []
+
+
+def test_the_sink_registry_names_its_kinds_and_takes_new_ones(tmp_path, monkeypatch):
+    import pytest
+
+    from acevis.config import ConfigError
+    from acevis.record import sinks as S
+
+    assert list(S.SINK_KINDS) == ["rrd", "mcap"] and S.DEFAULT_SINKS == ("rrd", "mcap")
+    assert [S.SINK_KINDS[k].file_name for k in S.DEFAULT_SINKS] == ["episode.rrd", "episode.mcap"]
+    with pytest.raises(ConfigError, match=r"unknown sink 'csv'; the sinks are: rrd \(episode.rrd"):
+        record.make_sinks(tmp_path / "x", ["mcap", "csv"])
+    with pytest.raises(S.UnknownSinkError, match="unknown sink 'rdd'"):
+        record.make_sinks(tmp_path / "x", ["mcap"], options={"rdd": {}})
+    assert not (tmp_path / "x").exists()  # nothing made before the names are checked
+
+    monkeypatch.setattr(S, "SINK_KINDS", dict(S.SINK_KINDS))
+    made = []
+
+    @S.register_sink_kind("list", "episode.list", "records kept in memory")
+    def _list_sink(path, **options):
+        made.append((path, options))
+        return ListSink()
+
+    sinks = record.make_sinks(tmp_path, ["list"], threaded=False, options={"list": {"a": 1}})
+    assert made == [(tmp_path / "episode.list", {"a": 1})] and isinstance(sinks.sinks[0], ListSink)
+    with pytest.raises(ValueError, match="registered twice"):
+        S.register_sink_kind("list", "episode.list", "again")(lambda path, **o: ListSink())
 
 
 def test_export_session_writes_a_replayable_bag(tmp_path):
-    from acevis.record.export import export_session
+    from acevis.bag.export import export_session
 
     policy = make_policy("fixed-traj", n_views=3)
     policy.detector = Centre()
     res = export_session(AnalyticSource(), policy, 0, tmp_path / "s.mcap", views="both",
                          loop_config=LoopConfig(t_max=3), record_dir=tmp_path / "rec")
     assert res.n_episode_views == 3 and res.n_frames > 3 and res.outcome == "success"
-    src = record.BagSource(res.path, min_translation=0.0, min_rotation_deg=0.0)  # bbox from the bag
+    src = bag.BagSource(res.path, min_translation=0.0, min_rotation_deg=0.0)  # bbox from the bag
     assert len(src.recorded_views()) == res.n_frames
     ex = src.execute(src.reset(0) and _g(src))
     assert ex.outcome is GraspOutcome.NOT_EXECUTABLE and ex.info["session_outcome"] == "success"
@@ -103,7 +132,7 @@ def test_export_bag_command_on_the_sapien_scene(tmp_path, capsys):
                "--sim-width", "160", "--sim-height", "120", "--t-max", "2"])
     assert rc == 0
     assert (out / "metadata.yaml").exists()
-    src = record.BagSource(out, min_translation=0.0, min_rotation_deg=0.0)
+    src = bag.BagSource(out, min_translation=0.0, min_rotation_deg=0.0)
     assert len(src.recorded_views()) == 2 and src.intrinsics.width == 160
     assert src.encoding == "16UC1" and (src.depth(0) > 0).mean() > 0.5
     assert "depth frames" in capsys.readouterr().out

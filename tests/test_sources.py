@@ -71,10 +71,10 @@ def test_factories_are_picklable_and_build_the_source():
 def test_a_bag_spec_builds_the_bag_source_with_its_options(tmp_path):
     import conftest
 
+    from acevis.bag.writer import write_bag
     from acevis.core.geometry import Bbox, CameraIntrinsics
     from acevis.core.records import Observation
     from acevis.core.views import circle_views
-    from acevis.record.bag import write_bag
 
     c, r = np.array([0.5, 0.0, 0.04]), 0.04
     bbox = Bbox.from_arrays(c - r, c + r)

@@ -6,7 +6,7 @@ sensor_msgs/Image depth (16UC1 mm by default, or 32FC1 m), sensor_msgs/CameraInf
 plus the grasp outcome and the target bbox (so `acevis run --source bag:...` needs no --bbox).
 Replay it with the same engine: `acevis run --source bag:OUT --policy fixed-traj`. The episode
 runs on `--source` (default sim; or MODULE:FACTORY, see acevis/sources.py); the work is
-acevis.record.export.export_session.
+acevis.bag.export.export_session.
 
 --views episode: the views the policy took; candidates: the initial view and every reachable
 candidate view around the target (Breyer et al.'s sphere), seen before the episode; both
@@ -31,9 +31,9 @@ EXPORT_SOURCE_KINDS = ("sim", "factory")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from acevis.bag.export import EXPORT_VIEWS
     from acevis.config import add_config_arguments, non_negative_int
     from acevis.core.loop import LoopConfig
-    from acevis.record.export import EXPORT_VIEWS
     from acevis.sources import describe_sources
 
     p.add_argument("--out", required=True, help="the bag: a .mcap file, or a folder (rosbag2 layout with metadata.yaml)")
@@ -58,10 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from acevis.bag.export import export_session
     from acevis.config import ConfigError, config_from_args, config_to_dict
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import UnknownPolicyError, make_policy, parse_policy_args
-    from acevis.record.export import export_session
     from acevis.sources import SourceSpecError, parse_source
 
     t0 = time.perf_counter()

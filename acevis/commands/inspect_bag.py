@@ -66,12 +66,12 @@ def main(args: argparse.Namespace) -> int:
     import dataclasses
     import math
 
+    from acevis.bag.reader import BagError
+    from acevis.bag.report import format_report, inspect_bag
+    from acevis.bag.session import TF_TOLERANCE_S
+    from acevis.bag.writer import BagTopics
     from acevis.commands.options import parse_bbox
     from acevis.config import ConfigError
-    from acevis.record.bag import BagTopics
-    from acevis.record.bag_inspect import format_report, inspect_bag
-    from acevis.record.bag_reader import BagError
-    from acevis.record.bag_session import TF_TOLERANCE_S
 
     tol = TF_TOLERANCE_S if args.tf_tolerance is None else args.tf_tolerance
     if not math.isfinite(tol) or tol < 0:

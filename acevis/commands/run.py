@@ -109,7 +109,7 @@ def build_source(args: argparse.Namespace, spec: SourceSpec | None = None) -> An
         return spec.factory(config_from_args(SimConfig, args, prefix="sim-"))()
     if spec.kind != "bag":
         return spec.factory()()
-    from acevis.record.bag import BagTopics
+    from acevis.bag.writer import BagTopics
 
     bbox = parse_bbox(args.bbox) if args.bbox else None
     over = {k: getattr(args, k) for k in ("depth_topic", "info_topic", "camera_frame", "base_frame") if getattr(args, k)}
@@ -202,7 +202,7 @@ def main(args: argparse.Namespace) -> int:
 
     from acevis.record import make_sinks
 
-    sinks = make_sinks(out, rrd=args.rrd, mcap=args.mcap, threaded=True)
+    sinks = make_sinks(out, [k for k, on in (("rrd", args.rrd), ("mcap", args.mcap)) if on], threaded=True)
     from acevis.core.protocols import MultiSink
 
     live = None
@@ -223,7 +223,7 @@ def main(args: argparse.Namespace) -> int:
             f"best q {rec.best_quality:.2f}, {rec.stop_reason.value}"
         )
 
-    from acevis.record.bag_reader import BagError  # a recorded frame that does not decode, found mid-episode
+    from acevis.bag.reader import BagError  # a recorded frame that does not decode, found mid-episode
 
     try:
         result = run_episode(source, policy, args.seed, sinks, loop_cfg, run_config, provenance(), on_step)

@@ -151,7 +151,7 @@ def main(args: argparse.Namespace) -> int:
             failed.append((str(p), e.reason))  # named on the page too
             continue
         if args.allow_truncated and is_bag(p):
-            from acevis.record.bag import BagTopics
+            from acevis.bag.writer import BagTopics
             from acevis.record.recover import damage_notes
 
             for n in damage_notes(p, BagTopics().depth_topic):

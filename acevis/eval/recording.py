@@ -28,7 +28,8 @@ def make_episode_sinks(folder: str | Path, threaded: bool = True, fmt: str = "bo
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    return make_sinks(folder, rrd=fmt in ("both", "rrd"), mcap=fmt in ("both", "mcap"), threaded=threaded)
+    kinds = {"both": ("rrd", "mcap"), "rrd": ("rrd",), "mcap": ("mcap",)}[fmt]
+    return make_sinks(folder, kinds, threaded=threaded)
 
 
 def warm_up_recording() -> None:

@@ -1,19 +1,18 @@
-"""Recordings: Rerun and MCAP sinks, readers that give the logged records back, recorded sessions.
+"""Recordings: Rerun and MCAP sinks, readers that give the logged records back.
 
 Public API (heavy backends are imported on first use)::
 
-    from acevis.record import McapSink, RerunSink, make_sinks, open, read_rrd, BagSource, write_bag
+    from acevis.record import McapSink, RerunSink, make_sinks, open, read_rrd
 
     sinks = make_sinks("out/ep0")                 # ThreadedSink(RerunSink) + ThreadedSink(McapSink)
     run_episode(source, policy, seed, sinks); sinks.close()
     ep = open("out/ep0/episode.mcap")             # Episode(start, steps, end): the records, exactly
     rrd = read_rrd("out/ep0/episode.rrd")         # entity paths, depth images, scalars of the .rrd
-    src = BagSource("session.mcap", bbox)         # a recorded ROS 2 session as a Source
-    write_bag("sim.mcap", observations)           # observations as a ROS 2 bag (MCAP)
 
 Layouts (topics, frames, entity paths, timelines): :mod:`acevis.record.layout`. What the sinks
 write is built by the pure encoders of :mod:`acevis.record.encoding` (record -> messages), in the
-colours of :mod:`acevis.record.palette` (the web app uses the same).
+colours of :mod:`acevis.record.palette` (the web app uses the same). Recorded ROS 2 sessions (bags)
+are read and written by :mod:`acevis.bag`, which imports this package, never the reverse.
 """
 
 from __future__ import annotations
@@ -23,8 +22,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from acevis.record.bag import BagTopics, write_bag
-    from acevis.record.bag_source import BagError, BagSource
     from acevis.record.mcap_reader import Episode, read_episode, recover
     from acevis.record.mcap_sink import McapSink
     from acevis.record.rerun_sink import RerunSink
@@ -43,15 +40,11 @@ _LAZY = {
     "RrdContents": "acevis.record.rrd_reader",
     "RecordFormatError": "acevis.record.serialize",
     "make_sinks": "acevis.record.sinks",
-    "BagSource": "acevis.record.bag_source",
-    "BagError": "acevis.record.bag_source",
-    "BagTopics": "acevis.record.bag",
-    "write_bag": "acevis.record.bag",
 }
 
 __all__ = [
-    "BagError", "BagSource", "BagTopics", "Episode", "McapSink", "RecordFormatError", "RerunSink", "RrdContents",
-    "make_sinks", "open", "read_episode", "read_rrd", "recover", "verify_rrd", "write_bag",
+    "Episode", "McapSink", "RecordFormatError", "RerunSink", "RrdContents", "make_sinks", "open", "read_episode",
+    "read_rrd", "recover", "verify_rrd",
 ]
 
 

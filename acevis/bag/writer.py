@@ -54,7 +54,7 @@ class BagTopics:
     pick_topics: bool = True
     """When ``depth_topic`` / ``info_topic`` keep their defaults and were not recorded, read the
     bag's only depth topic / CameraInfo instead (realsense-ros 4.x records
-    ``/camera/camera/depth/image_rect_raw``); see :func:`acevis.record.bag_session.pick_topics`.
+    ``/camera/camera/depth/image_rect_raw``); see :func:`acevis.bag.session.pick_topics`.
     A topic that differs from its default was named by the user and is never replaced."""
     outcome_topic: str = "/acevis/outcome"
     """Optional std_msgs/String (JSON {"outcome": ...}) with the recorded grasp outcome."""

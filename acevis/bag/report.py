@@ -1,7 +1,7 @@
 """What a recorded session offers before a run: the report of ``acevis inspect-bag``.
 
-:func:`inspect_bag` loads the bag as :class:`~acevis.record.bag_source.BagSource` would
-(:func:`acevis.record.bag_session.load_session`: same topics, frames and time tolerance) and
+:func:`inspect_bag` loads the bag as :class:`~acevis.bag.source.BagSource` would
+(:func:`acevis.bag.session.load_session`: same topics, frames and time tolerance) and
 returns a JSON-ready dict:
 
 * ``storage``, ``files``, ``size_bytes``, ``topics`` (name, type, count);
@@ -16,7 +16,7 @@ returns a JSON-ready dict:
   the bag, else a centre estimated from the sampled depth): polar angle from the base frame's +z,
   azimuth (the arc they cover), distance, and how many views see the centre;
 * ``picked`` (``--depth-topic``/``--info-topic`` -> topic read in place of an unrecorded
-  default, see :func:`acevis.record.bag_session.pick_topics`) and ``picked_note`` (one line);
+  default, see :func:`acevis.bag.session.pick_topics`) and ``picked_note`` (one line);
 * ``missing`` (blocking: the run would fail or see nothing) and ``warnings``; ``can_serve``;
   ``command``: the ``acevis run`` command line that replays the session with what this report
   used (its topic, frame, tolerance and bbox flags), None when it cannot serve.
@@ -31,9 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from acevis.core.geometry import Bbox
-from acevis.record.bag import BagTopics
-from acevis.record.bag_session import (
+from acevis.bag.session import (
     TF_TOLERANCE_S,
     BagSession,
     Finding,
@@ -41,6 +39,8 @@ from acevis.record.bag_session import (
     load_session,
     select_moving,
 )
+from acevis.bag.writer import BagTopics
+from acevis.core.geometry import Bbox
 
 
 def view_spread(T_base_cam: NDArray[np.float64], centre: NDArray[np.floating]) -> dict[str, Any]:

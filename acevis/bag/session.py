@@ -1,16 +1,16 @@
 """Load what a recorded session offers the engine: depth frames, camera info, TF, camera poses.
 
-:func:`load_session` reads a bag (:mod:`acevis.record.bag_reader`), picks the depth topic
-(:func:`acevis.record.bag_depth.resolve_depth_topic`; when the default topics were not recorded,
+:func:`load_session` reads a bag (:mod:`acevis.bag.reader`), picks the depth topic
+(:func:`acevis.bag.depth.resolve_depth_topic`; when the default topics were not recorded,
 the bag's only depth topic and its CameraInfo: :func:`pick_topics`), builds the TF tree from /tf and
 /tf_static, and poses every depth frame: ``T_base_cam`` (4, 4) at the frame's header stamp,
-looked up with the tolerance ``tf_tolerance_s`` (see :mod:`acevis.record.tf_buffer`: each moving
+looked up with the tolerance ``tf_tolerance_s`` (see :mod:`acevis.bag.tf_buffer`: each moving
 transform is interpolated between samples at most 2 x tolerance apart, or held from a sample
 within the tolerance; a frame with neither is skipped and counted, never given a far pose).
 
 Problems are collected as :class:`Finding` rather than raised, so that ``acevis inspect-bag`` can
-list them all; :class:`~acevis.record.bag_source.BagSource` raises the first blocking one.
-Only files that cannot be read at all raise :class:`~acevis.record.bag_reader.BagError` here.
+list them all; :class:`~acevis.bag.source.BagSource` raises the first blocking one.
+Only files that cannot be read at all raise :class:`~acevis.bag.reader.BagError` here.
 """
 
 from __future__ import annotations
@@ -24,9 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from acevis.core.geometry import CameraIntrinsics, rotation_angle
-from acevis.record.bag import BagTopics
-from acevis.record.bag_depth import (
+from acevis.bag.depth import (
     COMPRESSED,
     IMAGE,
     DepthTopic,
@@ -36,9 +34,11 @@ from acevis.record.bag_depth import (
     encoding_of,
     resolve_depth_topic,
 )
-from acevis.record.bag_reader import BagContents, read_bag
+from acevis.bag.reader import BagContents, read_bag
+from acevis.bag.tf_buffer import TFBuffer, TransformLookupError
+from acevis.bag.writer import BagTopics
+from acevis.core.geometry import CameraIntrinsics, rotation_angle
 from acevis.record.mcap_reader import RawMessage
-from acevis.record.tf_buffer import TFBuffer, TransformLookupError
 
 TF_TOLERANCE_S = 0.05
 """Default time tolerance (s) between a depth frame's stamp and the /tf samples that pose it: a
@@ -140,7 +140,7 @@ def pick_topics(topics: dict[str, str], tp: BagTopics, where: str | Path = "") -
 
     ``topics``: the bag's topic -> type. Only a topic left at its :class:`BagTopics` default (and
     ``tp.pick_topics``) is replaced: depth by the bag's only depth topic
-    (:func:`~acevis.record.bag_depth.depth_candidates`), camera info by the only CameraInfo, or,
+    (:func:`~acevis.bag.depth.depth_candidates`), camera info by the only CameraInfo, or,
     among several, the one in the depth topic's namespace (``/camera/camera/depth/camera_info``
     for ``/camera/camera/depth/image_rect_raw``). Two or more candidates and no rule to choose
     give ``problem``: one line listing them and the flag that chooses."""

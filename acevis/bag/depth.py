@@ -3,7 +3,7 @@
 * ``sensor_msgs/msg/Image``: ``16UC1``/``mono16`` (units of ``depth_scale`` m, RealSense: mm) or
   ``32FC1`` metres, any row step, either byte order.
 * ``sensor_msgs/msg/CompressedImage`` with a compressedDepth ``format`` (PNG or RVL, 16UC1 or
-  32FC1 inverse depth; see :mod:`acevis.record.depth_codecs`).
+  32FC1 inverse depth; see :mod:`acevis.bag.depth_codecs`).
 
 All give ``depth (H, W) float32`` metres with 0 where the camera had no return. When the named
 raw topic (``/camera/depth/image_rect_raw``) was not recorded but ``<topic>/compressedDepth`` was,
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from acevis.record.depth_codecs import DepthCodecError, decode_compressed_depth, parse_format
+from acevis.bag.depth_codecs import DepthCodecError, decode_compressed_depth, parse_format
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"

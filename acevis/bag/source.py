@@ -10,7 +10,7 @@ otherwise, :meth:`resolve_views` marks only recorded poses reachable, and :meth:
 Accepts a ``.mcap`` file, a rosbag2 folder in MCAP or sqlite3 storage (``metadata.yaml`` +
 ``*.mcap`` / ``*.db3``), with depth as ``sensor_msgs/Image`` (16UC1, 32FC1) or image_transport
 ``compressedDepth`` (PNG or RVL; ``<depth_topic>/compressedDepth`` is found by itself). No ROS
-install: see :mod:`acevis.record.bag_session` for how frames are read and posed, including the
+install: see :mod:`acevis.bag.session` for how frames are read and posed, including the
 time tolerance between depth and /tf stamps (``tf_tolerance_s``).
 """
 
@@ -24,14 +24,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.bag.depth import SUPPORTED_ENCODINGS, DepthMessageError
+from acevis.bag.reader import BagError
+from acevis.bag.session import TF_TOLERANCE_S, load_session, select_moving
+from acevis.bag.writer import BagTopics
 from acevis.core.geometry import Bbox
 from acevis.core.grasp import Grasp
 from acevis.core.protocols import ExecutionResult, ResolvedViews, UnreachableViewError
 from acevis.core.records import EpisodeSetup, GraspOutcome, Observation
-from acevis.record.bag import BagTopics
-from acevis.record.bag_depth import SUPPORTED_ENCODINGS, DepthMessageError
-from acevis.record.bag_reader import BagError
-from acevis.record.bag_session import TF_TOLERANCE_S, load_session, select_moving
 from acevis.record.mcap_reader import RawMessage
 
 log = logging.getLogger(__name__)
@@ -99,7 +99,7 @@ class BagSource:
 
     def _frames_seeing(self, bbox: Bbox) -> int:
         """How many recorded frames have the bbox centre in front of the camera and inside the image."""
-        from acevis.record.bag_session import frames_seeing
+        from acevis.bag.session import frames_seeing
 
         return int(frames_seeing(self._T, self.intrinsics, bbox.center).sum())
 

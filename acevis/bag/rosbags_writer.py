@@ -1,6 +1,6 @@
 """Write rosbag2 bags with the ``rosbags`` package: sqlite3 or MCAP storage, raw or compressed depth.
 
-Another writer than :func:`acevis.record.bag.write_bag` (which writes MCAP with ``mcap_ros2``):
+Another writer than :func:`acevis.bag.writer.write_bag` (which writes MCAP with ``mcap_ros2``):
 messages are built from rosbags' ROS 2 Humble typestore and serialised by it, in a rosbag2
 folder (``metadata.yaml`` + ``<name>_0.db3`` or ``.mcap``) as ``ros2 bag record`` lays it out.
 Depth goes out as ROS drivers publish it: ``sensor_msgs/Image`` (``16UC1`` units of
@@ -11,7 +11,7 @@ The target bbox goes into ``metadata.yaml``'s ``custom_data`` (``acevis.target_b
 
 Make a compressed sqlite3 session from the sample bag (3.6 MB, so it is not shipped):
 
-    python -m acevis.record.bag_rosbags recordings/session.mcap out/session-sqlite \
+    python -m acevis.bag.rosbags_writer recordings/session.mcap out/session-sqlite \
         --storage sqlite3 --depth-format "16UC1; compressedDepth png"
     acevis inspect-bag out/session-sqlite
 """
@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.bag.depth_codecs import encode_compressed_depth, parse_format
+from acevis.bag.writer import HAND_FRAME, T_HAND_CAMERA_DEFAULT, BagTopics, _bbox_in_base
 from acevis.core.geometry import Bbox, CameraIntrinsics, invert
 from acevis.core.records import Observation
-from acevis.record.bag import HAND_FRAME, T_HAND_CAMERA_DEFAULT, BagTopics, _bbox_in_base
-from acevis.record.depth_codecs import encode_compressed_depth, parse_format
 from acevis.record.transforms import matrix_to_quaternion
 
 RAW_FORMATS = ("16UC1", "32FC1")
@@ -189,7 +189,7 @@ def write_rosbags_bag(
 ) -> Path:
     """Write ``observations`` (world-frame camera poses) as a rosbag2 folder; returns the folder.
 
-    The same content as :func:`acevis.record.bag.write_bag` (``/tf`` base -> hand at every frame,
+    The same content as :func:`acevis.bag.writer.write_bag` (``/tf`` base -> hand at every frame,
     ``/tf_static`` hand -> camera, camera info with every image, one frame every ``period_s``),
     written by rosbags in ``storage`` with depth in ``depth_format``; ``target_bbox`` (world frame)
     is stored in the base frame as ``custom_data`` ``acevis.target_bbox``. ``path`` must not exist."""
@@ -226,7 +226,7 @@ def convert_bag(
     with depth in ``depth_format``: every posed depth frame (16-bit depth is written back in the
     same units, so 16UC1 -> 16UC1 is lossless), its camera pose, the camera info and the bbox
     (``target_bbox`` in the base frame, default: the one stored in ``src``)."""
-    from acevis.record.bag_source import BagSource
+    from acevis.bag.source import BagSource
 
     s = BagSource(src, target_bbox, topics=topics, min_translation=0.0, min_rotation_deg=0.0)
     obs = [
@@ -239,9 +239,9 @@ def convert_bag(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m acevis.record.bag_rosbags SRC DST [--storage] [--depth-format] [--bbox]``: :func:`convert_bag`."""
+    """``python -m acevis.bag.rosbags_writer SRC DST [--storage] [--depth-format] [--bbox]``: :func:`convert_bag`."""
     p = argparse.ArgumentParser(
-        prog="python -m acevis.record.bag_rosbags",
+        prog="python -m acevis.bag.rosbags_writer",
         description="Rewrite a bag (any format acevis reads) as a rosbag2 folder written by "
         "rosbags, in sqlite3 or MCAP storage, with raw or compressedDepth depth.",
     )

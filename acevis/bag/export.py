@@ -2,7 +2,7 @@
 
 :func:`export_session` runs one episode of a policy on any :class:`~acevis.core.protocols.Source`
 and hands its depth views (and, on request, every reachable candidate view of the freshly reset
-scene) to :func:`acevis.record.bag.write_bag`; :class:`acevis.record.bag_source.BagSource` reads
+scene) to :func:`acevis.bag.writer.write_bag`; :class:`acevis.bag.source.BagSource` reads
 the bag back (``acevis run --source bag:PATH``). The bag's ``/tf_static`` hand -> camera mount is
 the source's own when it has a wrist camera on an arm (:func:`hand_camera_mount`).
 """
@@ -42,7 +42,7 @@ class ExportResult:
 def hand_camera_mount(source: Source) -> NDArray[np.float64] | None:
     """``T_hand_cam`` (4, 4): the wrist camera's mount on the hand when ``source`` has an arm and
     says where its camera sits (``SimSource.T_hand_cam``), else None (the bag then takes
-    :data:`acevis.record.bag.T_HAND_CAMERA_DEFAULT`)."""
+    :data:`acevis.bag.writer.T_HAND_CAMERA_DEFAULT`)."""
     mount = getattr(source, "T_hand_cam", None)
     return None if mount is None else np.asarray(mount, dtype=np.float64)
 
@@ -76,9 +76,9 @@ def export_session(
     ``encoding``: depth as 16UC1 millimetres or 32FC1 metres; ``record_dir``: also write the
     episode's episode.rrd/.mcap there; ``outcome``: store the executed grasp's outcome in the bag.
     Raises ValueError for an unknown ``views``."""
+    from acevis.bag.writer import write_bag
     from acevis.core.loop import run_episode
     from acevis.provenance import provenance
-    from acevis.record.bag import write_bag
 
     if views not in EXPORT_VIEWS:
         raise ValueError(f"views must be episode, candidates or both, got {views!r}")
