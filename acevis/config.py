@@ -19,6 +19,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import math
 import textwrap
 import types
 import typing
@@ -106,6 +107,25 @@ def int_at_least(lo: int) -> Any:
         return v
 
     parse.__name__ = f"int>={lo}"
+    return parse
+
+
+def float_in(lo: float, hi: float, lo_open: bool = False, unit: str = "") -> Any:
+    """argparse type: a finite number in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``), with a one-line
+    error naming the range (and ``unit``)."""
+    left = "(" if lo_open else "["
+    where = f"{left}{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number in {where}, got {text!r}") from None
+        if not math.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
+            raise argparse.ArgumentTypeError(f"expected a number in {where}, got {text}")
+        return v
+
+    parse.__name__ = f"number in {where}"
     return parse
 
 

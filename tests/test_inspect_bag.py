@@ -127,8 +127,10 @@ def test_text_report_and_unreadable_input(obs, tmp_path, capsys):
     assert main(["inspect-bag", str(tmp_path / "nope.mcap")]) == 2
     err = capsys.readouterr().err.strip()
     assert err == f"acevis inspect-bag: {tmp_path / 'nope.mcap'}: no such file or folder"
-    assert main(["inspect-bag", str(raw), "--tf-tolerance", "-1"]) == 2
-    assert "--tf-tolerance must be a number of seconds >= 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["inspect-bag", str(raw), "--tf-tolerance", "-1"])
+    assert exit_.value.code == 2
+    assert "--tf-tolerance: expected a number in [0, 10] s, got -1" in capsys.readouterr().err
     # depth that does not decode is found before a run, naming the topic, frame and field
     with RosbagsWriter(tmp_path / "bogus", depth_format=PNG) as w:
         w.tf("panda_link0", "camera_depth_optical_frame", obs[0].T_world_cam, 1)

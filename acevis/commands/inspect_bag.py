@@ -30,6 +30,8 @@ import sys
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from acevis.config import float_in
+
     p.add_argument("path", help="the bag: a .mcap file, or a rosbag2 folder (MCAP or sqlite3 storage)")
     p.add_argument("--bbox", default=None, help="target bbox x0,y0,z0,x1,y1,z1 in the base frame (metres)")
     p.add_argument(
@@ -54,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-frame", default=None, help="robot base / world frame (default panda_link0)")
     p.add_argument(
         "--tf-tolerance",
-        type=float,
+        type=float_in(0.0, 10.0, unit="s"),
         default=None,
         metavar="SECONDS",
         help="how far from a /tf sample a frame's pose may be taken (default 0.05 s)",
@@ -64,7 +66,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     import dataclasses
-    import math
 
     from acevis.bag.reader import BagError
     from acevis.bag.report import format_report, inspect_bag
@@ -73,13 +74,7 @@ def main(args: argparse.Namespace) -> int:
     from acevis.commands.options import parse_bbox
     from acevis.config import ConfigError
 
-    tol = TF_TOLERANCE_S if args.tf_tolerance is None else args.tf_tolerance
-    if not math.isfinite(tol) or tol < 0:
-        print(
-            f"acevis inspect-bag: --tf-tolerance must be a number of seconds >= 0, got {args.tf_tolerance!r}",
-            file=sys.stderr,
-        )
-        return 2
+    tol = TF_TOLERANCE_S if args.tf_tolerance is None else args.tf_tolerance  # its range: float_in
     over = {
         k: getattr(args, k)
         for k in ("depth_topic", "info_topic", "camera_frame", "base_frame")

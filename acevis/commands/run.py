@@ -41,7 +41,7 @@ def _peek(argv: list[str] | None, flag: str, default: str) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> None:
-    from acevis.config import add_config_arguments, non_negative_int
+    from acevis.config import add_config_arguments, float_in, non_negative_int
     from acevis.core.loop import LoopConfig
     from acevis.core.policies import get_spec, policy_specs
     from acevis.sources import describe_sources
@@ -74,7 +74,7 @@ def add_arguments(p: argparse.ArgumentParser, argv: list[str] | None = None) -> 
                      "/camera/depth/camera_info, else the bag's only CameraInfo or the one beside the depth topic")
     bag.add_argument("--camera-frame", default=None, help="optical frame of the depth camera")
     bag.add_argument("--base-frame", default=None, help="robot base / world frame")
-    bag.add_argument("--tf-tolerance", type=float, default=0.05, metavar="SECONDS",
+    bag.add_argument("--tf-tolerance", type=float_in(0.0, 10.0, unit="s"), default=0.05, metavar="SECONDS",
                      help="how far from a /tf sample a depth frame's pose may be taken (default 0.05 s); frames "
                      "beyond it are skipped and counted. `acevis inspect-bag PATH` shows what a bag offers")
     bag.add_argument("--allow-truncated", action="store_true",
