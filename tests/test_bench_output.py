@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from acevis.bench import BenchResult, machine_info
 from acevis.commands.bench import machine_line, results_table, write_json
 
@@ -28,3 +30,28 @@ def test_results_carry_their_limit_and_ratio(tmp_path):
     assert data["machine"]["cpu"] == machine["cpu"]
     assert data["results"][0]["limit"] == 2.0 and data["results"][0]["ratio"] == 1.5
     assert data["results"][1]["limit"] is None
+
+
+@pytest.mark.sim
+def test_eval_breakdown_parts_sum_to_the_episode(tmp_path):
+    """`acevis bench --only eval`'s breakdown on one quick Table-1 episode: every part present and
+    non-negative, and together the episode's time (the worker's own ``wall_time``) within 5 % +
+    50 ms: the parts are exclusive (a wrapped call inside another counts once). No timing asserts."""
+    pytest.importorskip("sapien")
+    from acevis.bench.evaluation import PARTS, summarize, time_table1_episodes
+
+    got = time_table1_episodes(["top-view"], 1, tmp_path, warm_up=False)
+    assert len(got) == 1
+    t = got[0]
+    assert set(t.parts) == set(PARTS) and set(t.parts_cpu) == set(PARTS)
+    assert all(v >= 0.0 for v in t.parts.values()), t.parts
+    assert t.parts["render"] > 0 and t.parts["tsdf"] > 0 and t.parts["model"] > 0 and t.parts["physics"] > 0
+    assert t.parts["logging"] == 0.0  # --log none, as Table 1 ran
+    total = sum(t.parts.values())
+    assert abs(total - t.wall) < 1e-9
+    assert abs(total - t.row_wall) <= 0.05 * t.row_wall + 0.05, (total, t.row_wall)
+    results = summarize(got, ["top-view"], 1, "none")
+    names = {r.name for r in results}
+    assert {f"episode time: {p}" for p in PARTS} <= names
+    projected = [r for r in results if r.name.startswith("projected Table 1")]
+    assert projected and all(r.limit == 25.0 and r.unit == "min" for r in projected)

@@ -26,10 +26,11 @@ AREAS: dict[str, str] = {
     "model": "acevis.bench.model",
     "record": "acevis.bench.record",
     "eval": "acevis.bench.evaluation",
+    "eval-workers": "acevis.bench.evaluation:run_workers",
     "viewer": "acevis.bench.viewer",
     "datagen": "acevis.bench.datagen",
 }
-"""Area name -> module; ``acevis bench --only a,b`` picks some."""
+"""Area name -> module (its ``run``) or ``module:function``; ``acevis bench --only a,b`` picks some."""
 
 
 @dataclass

@@ -2,7 +2,8 @@
 
 Areas: tsdf (integration torch vs Open3D), sim (depth render, grasp trial, IK), loop (episode
 wall time), model (imagination batched vs per view, GFLOP/s), record (logging cost), eval
-(episodes per hour), viewer (imagine latency, load time). Areas whose module is missing are
+(Table-1 episodes per hour, where an episode's time goes, Table 1's projected time), eval-workers
+(1 vs 2 workers, logging cost), viewer (imagine latency, load time). Areas whose module is missing are
 reported as such. Each figure prints beside its limit or peer measured in the same run and their
 ratio; ``--json PATH`` writes ``{"machine": ..., "results": [...]}`` (:func:`acevis.bench.machine_info`:
 CPU, threads, matmul GFLOP/s of the same run), the file ``scripts/render_performance.py`` renders
@@ -43,17 +44,20 @@ def main(args: argparse.Namespace) -> int:
     console.print(machine_line(machine))
     results: list[BenchResult] = []
     for area in areas:
+        module_name, _, func = AREAS[area].partition(":")
         try:
-            module = importlib.import_module(AREAS[area])
+            module = importlib.import_module(module_name)
         except ModuleNotFoundError as e:
-            if e.name == AREAS[area]:
+            if e.name == module_name:
                 console.print(f"[yellow]{area}: no benchmark module yet[/yellow]")
                 continue
             raise
         with console.status(f"benchmarking {area} ..."):
-            got = module.run(opts)
+            got = getattr(module, func or "run")(opts)
         results.extend(got)
         console.print(results_table(area, got))
+        if area == "eval":
+            console.print(breakdown_table(got))
     if args.json:
         write_json(args.json, machine, results)
     return 0
@@ -77,6 +81,20 @@ def results_table(area: str, got: list):
         lim = "" if r.limit is None else f"{r.limit:.4g} {r.unit}" + (f" ({r.limit_label})" if r.limit_label else "")
         ratio = "" if r.ratio is None else f"{r.ratio:.2f}"
         table.add_row(r.name, f"{r.value:.4g}", r.unit, lim, ratio, r.note)
+    return table
+
+
+def breakdown_table(got: list):
+    """The eval area's episode-time breakdown: part, seconds per episode, share, a bar."""
+    from rich.table import Table
+
+    from acevis.bench.evaluation import breakdown_rows
+
+    table = Table(title="acevis bench: eval, where a Table-1 episode's wall time goes", show_lines=False)
+    for col in ("part", "s / episode", "share", ""):
+        table.add_column(col, justify="right" if col in ("s / episode", "share") else "left")
+    for part, seconds, share in breakdown_rows(got):
+        table.add_row(part, f"{seconds:.3f}", f"{100 * share:.1f} %", "#" * max(0, round(40 * share)))
     return table
 
 
