@@ -55,3 +55,37 @@ def test_eval_breakdown_parts_sum_to_the_episode(tmp_path):
     assert {f"episode time: {p}" for p in PARTS} <= names
     projected = [r for r in results if r.name.startswith("projected Table 1")]
     assert projected and all(r.limit == 25.0 and r.unit == "min" for r in projected)
+
+
+def test_part_timer_counts_nested_calls_once_and_restores():
+    """PartTimer: a wrapped call inside another counts for its own part only (the parts never
+    overlap), instance and class wraps are undone by restore. No timing asserts."""
+    import time
+
+    from acevis.bench.evaluation import PARTS, PartTimer
+
+    class Robot:
+        def ik(self) -> int:
+            return sum(range(20000))
+
+    class Policy:
+        def __init__(self, robot: Robot) -> None:
+            self.robot = robot
+
+        def plan(self) -> int:
+            return self.robot.ik() + self.robot.ik()
+
+    robot, policy = Robot(), Policy(Robot())
+    timer = PartTimer()
+    timer.wrap(Robot, "ik", "ik")          # a class's function
+    timer.wrap(policy, "plan", "model")    # an instance's method
+    w0 = time.perf_counter()
+    assert policy.plan() == 2 * sum(range(20000)) and robot.ik() == sum(range(20000))
+    total = time.perf_counter() - w0
+    assert set(timer.wall) == set(PARTS) and all(v >= 0.0 for v in timer.wall.values())
+    assert timer.wall["ik"] > 0 and sum(timer.wall.values()) <= total
+    timer.restore()
+    assert "plan" not in policy.__dict__ and Robot.ik.__name__ == "ik" and not hasattr(Robot.ik, "__wrapped__")
+    before = dict(timer.wall)
+    policy.plan()
+    assert timer.wall == before
