@@ -159,7 +159,7 @@ def test_datagen_and_train_configs_refuse_out_of_range_numbers(data):
     import dataclasses
     import math
 
-    from acevis.train.datagen import DATAGEN_RANGES, DatagenConfig
+    from acevis.train.datagen_config import DATAGEN_RANGES, DatagenConfig
     from acevis.train.trainer import TRAIN_RANGES, TrainConfig
 
     cls, ranges = data.draw(st.sampled_from([(DatagenConfig, DATAGEN_RANGES), (TrainConfig, TRAIN_RANGES)]))

@@ -13,8 +13,10 @@ What must hold:
 
 1. Module-level imports form no cycle (a cycle there is an import-order bug waiting to happen).
 2. Module- and function-level imports together form no cycle either (a circle between two modules
-   means one of them holds what both need). ``lazy`` registries (the policy and bench registries
-   name their submodules as strings, which register themselves) and ``typing`` imports are left out.
+   means one of them holds what both need), nor do they with the ``typing`` imports added (a type
+   one module needs from another that imports it lives apart from both: ``acevis.sim.objects``,
+   ``acevis.train.datagen_config``). Only ``lazy`` registries are left out: the policy and bench
+   registries name their submodules as strings, and those import the registry to register.
 3. The layers of DESIGN.md (data flows down, never up), for every kind of import, ``typing``
    included: each layer imports only the layers of :data:`MAY_IMPORT`. In words:
 
@@ -289,6 +291,13 @@ def test_module_and_function_level_imports_form_no_cycle():
     edges = [e for e in _package_edges() if e.kind in ("module", "function")]
     cycles = find_cycles(edges)
     assert not cycles, "import circles (module + function level):\n" + "\n".join(
+        describe_cycle(c, edges) for c in cycles)
+
+
+def test_no_circle_even_through_type_checking_imports():
+    edges = [e for e in _package_edges() if e.kind in ("module", "function", "typing")]
+    cycles = find_cycles(edges)
+    assert not cycles, "import circles (module + function + TYPE_CHECKING):\n" + "\n".join(
         describe_cycle(c, edges) for c in cycles)
 
 

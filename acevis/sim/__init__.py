@@ -24,7 +24,7 @@ _LAZY = {
     "SimSource": "acevis.sim.source",
     "SimWorld": "acevis.sim.world",
     "DepthFrame": "acevis.sim.world",
-    "SimObject": "acevis.sim.world",
+    "SimObject": "acevis.sim.objects",
     "FloatingHandTrials": "acevis.sim.floating",
     "TrialResults": "acevis.sim.floating",
     "TrialTiming": "acevis.sim.floating",

@@ -22,7 +22,7 @@ from acevis.sim.poses import to_sapien
 from acevis.sim.render_raycast import MeshInstance, RaycastDepthRenderer
 
 if TYPE_CHECKING:
-    from acevis.sim.world import SimObject
+    from acevis.sim.objects import SimObject
 
 TABLE_LABEL = 1
 OBJECT_LABEL0 = 2

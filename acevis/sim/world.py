@@ -33,17 +33,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from acevis.core.geometry import Bbox, CameraIntrinsics, transform_points
+from acevis.core.geometry import CameraIntrinsics
 from acevis.core.records import SceneObject
 from acevis.sim.clutter import PlacedObject, sample_packed_layout
 from acevis.sim.config import SimConfig
 from acevis.sim.engine import RENDER_FIX_HINT, Engine, get_engine, new_physics_scene
 from acevis.sim.noise import DepthNoise
-from acevis.sim.poses import from_sapien, rpy_deg_pose, to_sapien
+from acevis.sim.objects import SimObject
+from acevis.sim.poses import rpy_deg_pose, to_sapien
 from acevis.sim.render_bodies import OBJECT_LABEL0, TABLE_LABEL, RenderBodies
 from acevis.sim.render_raycast import MeshInstance
 from acevis.sim.robot import HOME_QPOS, PandaArm
-from acevis.sim.shapes import ShapeSpec, box_mesh
+from acevis.sim.shapes import box_mesh
 
 log = logging.getLogger(__name__)
 
@@ -53,36 +54,6 @@ TABLE_CENTER = (0.45, 0.0, -0.025)
 """Table box centre: near edge at x = -0.2, so the robot base stands on the table by its edge."""
 T_WORLD_TABLE = np.array([[1.0, 0, 0, TABLE_CENTER[0]], [0, 1.0, 0, TABLE_CENTER[1]],
                           [0, 0, 1.0, TABLE_CENTER[2]], [0, 0, 0, 1.0]])
-
-
-@dataclass
-class SimObject:
-    """A clutter object: ``label`` in the segmentation, ``shape`` (mesh in the object frame), its
-    physics ``entity``/``body`` and its ``render_entity`` in the render scene (None without one);
-    ``static``: a fixture (shelf board, wall) that never moves and is never a target."""
-
-    name: str
-    label: int
-    shape: ShapeSpec
-    entity: Any
-    body: Any
-    render_entity: Any = None
-    render_body: Any = None
-    static: bool = False
-
-    @property
-    def T_world_obj(self) -> NDArray[np.float64]:
-        """Current pose (4, 4)."""
-        return from_sapien(self.entity.get_pose())
-
-    def world_vertices(self) -> NDArray[np.float64]:
-        """Mesh vertices (V, 3) in the world at the current pose."""
-        return transform_points(self.T_world_obj, self.shape.vertices)
-
-    def bbox(self) -> Bbox:
-        """Axis-aligned world bounding box of the mesh at the current pose."""
-        v = self.world_vertices()
-        return Bbox.from_arrays(v.min(0), v.max(0))
 
 
 @dataclass

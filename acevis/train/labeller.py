@@ -37,7 +37,7 @@ from acevis.core.tsdf import TSDFVolume
 from acevis.train.dataset import SceneRecord
 
 if TYPE_CHECKING:
-    from acevis.train.datagen import DatagenConfig
+    from acevis.train.datagen_config import DatagenConfig
 
 
 def widest_run_order(feasible: NDArray[np.bool_], k: int) -> list[int]:
