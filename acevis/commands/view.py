@@ -44,6 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--token", default=None, help="serve only to requests carrying this token (8-128 characters "
                    "A-Z a-z 0-9 . _ ~ -); default: none on loopback, a generated one on any other --host")
+    p.add_argument("--shared", action="store_true",
+                   help="every tab follows the others' step and recording (default: each tab is its own session; a tab "
+                   "can still tick 'share step and recording with other tabs')")
     p.add_argument("--checkpoint", default=None, help="ACE-NBV checkpoint for 'imagine' (default: the shipped one)")
     p.add_argument("--device", default="cpu", help="torch device for the model (cpu or cuda)")
     p.add_argument("--no-model", action="store_true", help="do not load the model (information gain only)")
@@ -175,7 +178,7 @@ def main(args: argparse.Namespace) -> int:
         console.print(f"[yellow]note[/yellow]: {n}")
     app = ViewerApp(episodes, host=args.host, port=args.port, scorers=scorers, notes=notes, token=token,
                     evaluation=evaluation, eval_factories={"trusted_source": args.source} if args.source else None,
-                    problems=failed)
+                    problems=failed, shared=args.shared)
     moved = f" (port {args.port} was taken)" if app.server.get_port() != args.port and args.port != 0 else ""
     print(f"acevis viewer at {app.url}{moved}: open it in a browser; Ctrl-C to quit", flush=True)
     if app.network_urls or not is_loopback(args.host):

@@ -10,7 +10,8 @@ recoloured), ``viewer_rescore.png`` (the re-scoring table: recorded, re-scored w
 recording's own config, difference, information gain), ``viewer_episode.png`` (the last step with
 the executed grasp, the Plot tab) and, with an evaluation folder (default
 ``docs/results/table1`` when it exists), ``viewer_eval.png`` (its table filtered to "ace-nbv
-failures") and ``viewer_dashboard.png`` (its dashboard: the result charts left of the 3D view).
+failures") and ``viewer_dashboard.png`` (the folder alone, as ``acevis view DIR`` opens it: the
+result charts left of the 3D view).
 """
 
 from __future__ import annotations
@@ -119,11 +120,23 @@ def take(app: Any, out: Path, step: int | None = None, width: int = 1600, height
             time.sleep(1.0)
             _scroll_to(page, "filter")
             shot("viewer_eval.png")
-            click(page.get_by_role("button", name="show the dashboard"))
-            page.locator(".js-plotly-plot").nth(3).wait_for(timeout=120000)
-            time.sleep(1.0)
-            shot("viewer_dashboard.png")
     return written
+
+
+def take_dashboard(app: Any, out: Path, width: int = 1600, height: int = 1000) -> Path:
+    """``out/viewer_dashboard.png``: what ``acevis view EVAL_DIR`` opens on (``app`` holds only the
+    evaluation folder): the result charts left of the 3D view, the Evaluation tab beside them."""
+    from acevis.viewer.headless import chromium_page, dismiss_notifications
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "viewer_dashboard.png"
+    with chromium_page(app.url, width, height) as page:
+        if not app.wait_for_client(60):
+            raise SystemExit("screenshots: the browser did not connect")
+        page.locator(".js-plotly-plot").nth(3).wait_for(timeout=180000)  # the fourth chart drawn
+        dismiss_notifications(page)
+        path.write_bytes(_settle(page))
+    return path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -163,6 +176,12 @@ def main(argv: list[str] | None = None) -> int:
         files = take(app, Path(args.out), args.step, args.width, args.height)
     finally:
         app.close()
+    if evaluation is not None:
+        board = ViewerApp([], port=0, evaluation=EvalFolder(args.eval))  # as `acevis view EVAL_DIR` opens
+        try:
+            files.append(take_dashboard(board, Path(args.out), args.width, 1000))
+        finally:
+            board.close()
     for f in files:
         print(f)
     return 0
