@@ -102,10 +102,11 @@ def test_bad_calibration_dicts_are_named():
 
 
 def test_checkpoint_round_trip_and_every_consumer_sees_calibrated_qualities(tmp_path):
+    from conftest import observed_sphere
+
     from acevis.core.imagine import ModelGraspDetector, imagine
     from acevis.core.model.checkpoint import CheckpointError, load_model, read_metadata, save_checkpoint
     from acevis.core.views import breyer_candidate_views
-    from tests.conftest import observed_sphere
 
     torch.manual_seed(0)
     raw = ACENBVModel().eval()
