@@ -44,8 +44,9 @@ GRASP_DELAY_S = 0.15
 
 
 @dataclass
-class StepContext:
-    """What the panel needs from the app about the step on screen."""
+class ShownStep:
+    """What the panel needs from the app about the step on screen (not the loop's
+    :class:`acevis.core.loop.StepContext`, what a policy sees when it plans)."""
 
     key: Any
     """Cache key of the step (episode key, step index)."""
@@ -71,7 +72,7 @@ class ImaginePanel:
     """
 
     def __init__(self, server: Any, gui: Any, scorers: list[ViewScorer], notes: list[str],
-                 context: Callable[[], StepContext | None],
+                 context: Callable[[], ShownStep | None],
                  recolour: Callable[[NDArray[np.float64] | None, str], None] | None = None) -> None:
         self.server = server
         self.scene = server.scene
@@ -279,7 +280,7 @@ class ImaginePanel:
         self.last_query = res
         return res
 
-    def _show_query(self, res: ScoreResult, scorer: ViewScorer, ctx: StepContext) -> None:
+    def _show_query(self, res: ScoreResult, scorer: ViewScorer, ctx: ShownStep) -> None:
         v: ViewResult = res.views[0]
         where = {"browser": "your browser's view (its camera is hidden while you look through it)",
                  "gizmo": "the blue query camera", "chosen": "the step's chosen view"}.get(self.query_from,
@@ -346,7 +347,7 @@ class ImaginePanel:
         if h is not None:
             h.remove()
 
-    def replay_for(self, ctx: StepContext) -> tuple[Any, str]:
+    def replay_for(self, ctx: ShownStep) -> tuple[Any, str]:
         """The episode's :class:`~acevis.viewer.replay.PolicyReplay` (built once), or (None, why not)."""
         from acevis.viewer.replay import PolicyReplay, ReplayUnavailable
 

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from acevis.viewer.episodes import ViewerEpisode
 from acevis.viewer.framing import PANEL_SHARE, frame_scene, scene_points
-from acevis.viewer.imagine_panel import ImaginePanel, StepContext
+from acevis.viewer.imagine_panel import ImaginePanel, ShownStep
 from acevis.viewer.layers import SceneLayers
 from acevis.viewer.panels import (
     NONE_OPTION,
@@ -184,11 +184,11 @@ class Session:
             self.layers.max_grasps = int(self.layer_panel.n_grasps.value)
             self.refresh()
 
-    def _step_context(self) -> StepContext | None:
+    def _step_context(self) -> ShownStep | None:
         ep, rec = self.episode, self.record
         if ep is None or rec is None or ep.start is None:
             return None
-        return StepContext((ep.key, rec.step), rec, ep.start.setup.target_bbox, ep.label, ep.start, ep)
+        return ShownStep((ep.key, rec.step), rec, ep.start.setup.target_bbox, ep.label, ep.start, ep)
 
     # -- state changes --------------------------------------------------------------------------
     def set_episode(self, index: int, step: int = 0, propagate: bool = True) -> None:
