@@ -62,7 +62,7 @@ kept (:class:`StageCounts`):
    observed-ness of the contacts), a side-approach factor for near-horizontal approaches, and
    ``(1 - u) ** unobserved_penalty``. The weights are calibrated on SAPIEN packed scenes (arm
    execution): over 120 evaluation episodes, executed grasps with q >= 0.9 succeeded 98-100 %
-   (docs/results/detector_calibration.md). Width = central contact distance + ``width_margin``,
+   (docs/history/detector-calibration-2026-12.md). Width = central contact distance + ``width_margin``,
    clipped to [0, ``max_width``].
 
 Known bias: a projective TSDF fused from views all around bleeds thin objects' faces outward by

@@ -78,7 +78,7 @@ class GeometricDetectorConfig:
     worse angle between a contact normal, or the face's tilt across the pad, and the closing axis;
     theta beyond the cone is rejected). w = 1: the factor falls to 0 at the cone's edge; on SAPIEN
     (friction 0.8, a 39 deg cone) grasps with antipodality < 0.4 still succeeded ~98 %.
-    Calibrated values of all score weights: docs/results/detector_calibration.md."""
+    Calibrated values of all score weights: docs/history/detector-calibration-2026-12.md."""
     patch_weight: float = 0.05
     """Score factor ``1 - w (1 - patch)``, patch = share of the pad lines near the centre touching
     observed surface at the contact (single views: typically 0.5-0.7; on SAPIEN it hardly changed
