@@ -225,3 +225,32 @@ def test_target_bbox_matches_depth(source):
     pts = depth_to_points(depth, setup.intrinsics, setup.T_world_cam0)
     grown = Bbox.from_arrays(setup.target_bbox.lo - 2e-3, setup.target_bbox.hi + 2e-3)
     assert grown.contains(pts).sum() >= setup.info["target_visible_pixels"] * 0.8
+
+
+def test_a_pushing_hand_decides_by_the_lift_and_agrees_wherever_nothing_was_touched(source):
+    """approach_contact='push' (the arm's rule) never reports collision_approach, and every trial
+    that touched nothing on the way in ends exactly as with 'fail' (the same physics until then)."""
+    import torch
+
+    from acevis.core.centres import observed_surface, sample_view_centres
+    from acevis.core.geometry import look_at, task_frame_for_bbox
+    from acevis.core.tsdf import TSDFVolume
+    from acevis.sim.floating import FloatingHandTrials, TrialTiming
+
+    setup = source.reset(11)
+    world = source.world
+    target = world.object(setup.info["target"])
+    bbox = target.bbox()
+    T = look_at(bbox.center + np.array([0.28, 0.0, 0.28]), bbox.center)  # a 45 deg view of the target
+    vol = TSDFVolume(task_frame_for_bbox(bbox))
+    vol.integrate(world.render_depth(T, noise=False), world.intrinsics, T)
+    centres = sample_view_centres(observed_surface(vol, bbox), bbox, T[None, :3, 2], 48, torch.Generator().manual_seed(0))[0]
+    R = rotation_from_view_angle(np.broadcast_to(T[:3, 2], centres.shape), np.linspace(0, np.pi, len(centres), endpoint=False))
+    grasps = GraspSet(centres, R, np.full(len(centres), 0.08), np.ones(len(centres)))
+    strict = FloatingHandTrials(world).run(grasps, target.name)
+    push = FloatingHandTrials(world, TrialTiming(approach_contact="push")).run(grasps, target.name)
+    assert "collision_approach" in strict.reasons  # the case the rule is about occurs here
+    assert "collision_approach" not in push.reasons
+    for a, b in zip(strict.reasons, push.reasons, strict=True):
+        if a != "collision_approach":
+            assert a == b

@@ -52,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      help="lift (m) both must achieve (default 0.10, as --preset table1; table2 uses 0.05)")
     arm.add_argument("--per-ring", type=int_at_least(1), default=3, metavar="K",
                      help="successful hand grasps per tilt the arm executes (default 3)")
+    arm.add_argument("--hand-approach", choices=("fail", "push"), default="fail",
+                     help="the floating hand on a contact on the way in: fail (as the datagen labels, VGN) or push "
+                     "(goes on as the arm does; the lift decides)")
     arm.add_argument("--workers", type=int_at_least(1), default=2, metavar="W", help="processes (default 2)")
     arm.add_argument("--out", default="out/arm_check", metavar="DIR", help="output folder (default out/arm_check)")
     pics = sub.add_parser("pictures", help="one instance of each family from the initial view and from the side (PNG)")
@@ -116,7 +119,7 @@ def _arm_check(args: argparse.Namespace) -> int:
         out = prepare_out_dir(args.out)
     except (SceneSetError, ConfigError) as e:
         return _err(str(e))
-    spec = ArmCheckSpec(args.scenes, args.lift_height, args.per_ring)
+    spec = ArmCheckSpec(args.scenes, args.lift_height, args.per_ring, hand_approach=args.hand_approach)
     try:
         run_arm_check(spec, list(range(args.seed_base, args.seed_base + args.episodes)), out, workers=args.workers)
     except ValueError as e:

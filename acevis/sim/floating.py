@@ -29,7 +29,8 @@ One trial (grasp frame: +z approach, +y closing axis, origin between the finger 
 is placed with :data:`acevis.sim.hand.SIM_GRIPPER`): the hand appears at the pre-grasp pose
 ``pregrasp_distance`` (5 cm) back along -z, fully open (8 cm); any contact there -> failure
 ("collision_pregrasp"). It approaches the grasp pose at 0.2 m/s; any contact on the way ->
-failure ("collision_approach", as VGN). The fingers close (40 N each), the hand lifts
+failure ("collision_approach", as VGN; ``TrialTiming.approach_contact="push"`` goes on as the arm
+does). The fingers close (40 N each), the hand lifts
 ``lift_height`` (10 cm) along world +z, holds 0.1 s. Success: the target rose by at least half
 the lift while touching a finger, and the fingers are not closed on nothing (opening > 2 mm).
 Physics at ``SimConfig.timestep`` (1/240 s); ~330 steps per trial.
@@ -39,7 +40,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,6 +77,11 @@ class TrialTiming:
     """Closing: the fingers count as stopped below this opening speed (m/s) ..."""
     settled_finger_steps: int = 6
     """... for this many steps in a row (after at least a quarter of close_time)."""
+    approach_contact: Literal["fail", "push"] = "fail"
+    """A contact on the way in: 'fail' ends the trial ("collision_approach", as VGN labels), 'push'
+    goes on as the arm's execution does (it never stops on contact) and the lift decides. On the
+    ACE network's best grasps the arm lifts 9-14 points more than a 'fail' hand at every tilt
+    (docs/results/table1.md, the per-tilt section)."""
 
 
 @dataclass
@@ -254,7 +260,7 @@ class FloatingHandTrials:
         for k in range(1, n_app + 1):  # the rotation targets are q_pre's (set by teleport) throughout
             hand.set_position_targets((q_pre + (q_grasp - q_pre) * (k / n_app))[:3])
             self._step(1)
-            if k % tm.contact_check_every == 0 or k == n_app:
+            if tm.approach_contact == "fail" and (k % tm.contact_check_every == 0 or k == n_app):
                 if touching_pairs(w.scene, hand.ids):
                     return False, "collision_approach", hand.width(), None
         z0 = {o.name: o.T_world_obj[2, 3] for o in w.objects}

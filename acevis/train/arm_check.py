@@ -52,23 +52,30 @@ class ArmCheckSpec:
     width: int = 160
     height: int = 120
     torch_threads: int = 1
+    hand_approach: str = "fail"
+    """The floating hand's rule for a contact on the way in (:class:`acevis.sim.floating.TrialTiming`
+    ``approach_contact``): 'fail' as the datagen labels, 'push' as the arm."""
 
     def make_worker(self) -> ArmVsHand:
         from acevis.sim.config import SimConfig
 
         return ArmVsHand(SimConfig(width=self.width, height=self.height, scenes=self.scenes,
-                                   lift_height=self.lift_height), per_ring=self.per_ring)
+                                   lift_height=self.lift_height), per_ring=self.per_ring,
+                         hand_approach=self.hand_approach)
 
 
 class ArmVsHand:
     """One SAPIEN source: ``run(seed)`` -> the instance's rows (one per ring, see module docstring)."""
 
     def __init__(self, sim: Any = None, per_ring: int = 3, polar_deg: tuple[float, ...] = ARM_CHECK_POLAR_DEG,
-                 source: Any = None, n_azimuth: int = 8) -> None:
-        """``sim``: a SimConfig (a source of its own) or ``source``: an open SimSource (not closed here)."""
+                 source: Any = None, n_azimuth: int = 8, hand_approach: str = "fail") -> None:
+        """``sim``: a SimConfig (a source of its own) or ``source``: an open SimSource (not closed here);
+        ``hand_approach``: the floating hand's rule for a contact on the way in ('fail' or 'push')."""
         from acevis.train.oracle import GraspOracle
 
-        self.oracle = GraspOracle(sim, polar_deg=polar_deg, n_azimuth=n_azimuth, source=source)
+        self.oracle = GraspOracle(sim, polar_deg=polar_deg, n_azimuth=n_azimuth, source=source,
+                                  approach_contact=hand_approach)
+        self.hand_approach = hand_approach
         self.per_ring = int(per_ring)
         self.polar_deg = tuple(float(p) for p in polar_deg)
         self._detector: Any = None
@@ -105,7 +112,7 @@ class ArmVsHand:
 
     def run(self, seed: int) -> list[dict[str, Any]]:
         from acevis.core.records import GraspOutcome
-        from acevis.sim.floating import FloatingHandTrials
+        from acevis.sim.floating import FloatingHandTrials, TrialTiming
 
         lab = self.oracle.label(int(seed))
         source = self.oracle.source
@@ -114,7 +121,7 @@ class ArmVsHand:
             raise RuntimeError(f"arm check seed {seed}: the second reset chose target {setup.info['target']}, "
                                f"the first {lab.target} (the instance is not deterministic)")
         world = source.world
-        hand = FloatingHandTrials(world)
+        hand = FloatingHandTrials(world, TrialTiming(approach_contact=self.hand_approach))  # type: ignore[arg-type]
         hand.hand  # noqa: B018 (the floating hand joins the scene before its state is saved: unpack needs the same bodies)
         state = world.save_state()
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA53]))
@@ -164,8 +171,10 @@ def run_arm_check(spec: ArmCheckSpec, seeds: list[int], out: Path, workers: int 
     """Check every seed of ``seeds`` not yet in ``out/arm_check.csv`` (appended as instances finish)."""
     from acevis.train.oracle_run import append_rows
 
-    meta = {"scenes": spec.scenes, "lift_height": spec.lift_height, "per_ring": spec.per_ring,
-            "polar_deg": list(ARM_CHECK_POLAR_DEG)}
+    meta: dict[str, Any] = {"scenes": spec.scenes, "lift_height": spec.lift_height, "per_ring": spec.per_ring,
+                            "polar_deg": list(ARM_CHECK_POLAR_DEG)}
+    if spec.hand_approach != "fail":  # folders checked before the option existed ran with 'fail'
+        meta["hand_approach"] = spec.hand_approach
     append_rows(spec, seeds, Path(out), "arm_check", COLUMNS, meta, workers, progress, desc="arm check instances")
 
 
@@ -261,7 +270,9 @@ def check_command(out: Path) -> str:
     seeds = sorted({int(r["seed"]) for r in read_arm_rows(Path(out) / "arm_check.csv")})
     first, n = (seeds[0], len(seeds)) if seeds else (ARM_CHECK_SEED_BASE, 0)
     return (f"acevis scenes arm-check --scenes {meta['scenes']} --episodes {n} --seed-base {first} "
-            f"--lift-height {meta['lift_height']:g} --per-ring {meta['per_ring']} --out {Path(out).as_posix()}")
+            f"--lift-height {meta['lift_height']:g} --per-ring {meta['per_ring']}"
+            + (f" --hand-approach {meta['hand_approach']}" if meta.get("hand_approach", "fail") != "fail" else "")
+            + f" --out {Path(out).as_posix()}")
 
 
 def write_arm_check_report(out: Path) -> Path:

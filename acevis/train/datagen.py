@@ -131,7 +131,8 @@ def check_resume(out: Path, cfg: DatagenConfig) -> dict[int, dict[str, Any]]:
     man = json.loads((out / "manifest.json").read_text())
     prev = man.get("config", {})
     keep = {k: v for k, v in asdict(cfg).items() if k != "scenes"}
-    diff = {k: (prev.get(k), v) for k, v in keep.items() if prev.get(k) != v}
+    default = asdict(DatagenConfig())  # a setting newer than the manifest: it ran with the default
+    diff = {k: (prev.get(k, default[k]), v) for k, v in keep.items() if prev.get(k, default[k]) != v}
     if man.get("datagen_version", 1) != DATAGEN_VERSION:
         diff["datagen_version"] = (man.get("datagen_version", 1), DATAGEN_VERSION)
     if diff:

@@ -5,6 +5,7 @@ data generation (:mod:`acevis.train.datagen`) and by the scene labeller it runs
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 DATAGEN_RANGES: dict[str, tuple[float | None, float | None, bool]] = {
     "scenes": (1, 10_000_000, True), "seed": (0, 2**63 - 1, True), "scenes_per_shard": (1, 10_000, True),
@@ -65,10 +66,15 @@ class DatagenConfig:
     """Spacing of the surface samples of the geometric rejection (m)."""
     renderer: str = "auto"
     """SAPIEN depth renderer: auto, vulkan or raycast (open3d)."""
+    approach_contact: Literal["fail", "push"] = "fail"
+    """A hand trial touching anything on the way in: 'fail' (VGN's labels) or 'push' (go on as the
+    arm's execution does; the lift decides): :class:`acevis.sim.floating.TrialTiming`."""
 
     def __post_init__(self) -> None:
         from acevis.config import ConfigError, check_ranges
 
         check_ranges(self, DATAGEN_RANGES)
+        if self.approach_contact not in ("fail", "push"):
+            raise ConfigError(f"DatagenConfig.approach_contact must be 'fail' or 'push', got {self.approach_contact!r}")
         if self.distance_min > self.distance_max:
             raise ConfigError(f"DatagenConfig.distance_min ({self.distance_min}) exceeds distance_max ({self.distance_max})")

@@ -98,7 +98,8 @@ class SceneLabeller:
         self.cfg = cfg
         self.world = world if world is not None else SimWorld(
             SimConfig(width=cfg.width, height=cfg.height, noise=False, renderer=cfg.renderer))  # type: ignore[arg-type]
-        self.trials = FloatingHandTrials(self.world, TrialTiming(lift_speed=cfg.lift_speed), detach_arm=True)
+        self.trials = FloatingHandTrials(self.world, TrialTiming(lift_speed=cfg.lift_speed,
+                                                                 approach_contact=cfg.approach_contact), detach_arm=True)
         self.intr: CameraIntrinsics = self.world.intrinsics
         self.target_intr = strided_intrinsics(self.intr, cfg.target_stride)
         self.boxes = RejectionBoxes.for_gripper(SIM_GRIPPER, self.world.config.pregrasp_distance)

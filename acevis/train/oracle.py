@@ -110,7 +110,7 @@ class GraspOracle:
 
     def __init__(self, sim: Any = None, polar_deg: tuple[float, ...] = ORACLE_POLAR_DEG, n_azimuth: int = 8,
                  distance: float = 0.4, centres_per_view: int = 16, n_angles: int = 6,
-                 max_trials_per_centre: int = 2, source: Any = None) -> None:
+                 max_trials_per_centre: int = 2, source: Any = None, approach_contact: str = "fail") -> None:
         from acevis.sim import SimSource
         from acevis.train.datagen import DatagenConfig
         from acevis.train.labeller import SceneLabeller
@@ -121,7 +121,8 @@ class GraspOracle:
         self.source = source if source is not None else SimSource(sim.replace(noise=False))
         sim = self.source.config
         cfg = DatagenConfig(width=sim.width, height=sim.height, centres_per_view=centres_per_view, n_angles=n_angles,
-                            max_trials_per_centre=max_trials_per_centre, noise=False)
+                            max_trials_per_centre=max_trials_per_centre, noise=False,
+                            approach_contact=approach_contact)  # type: ignore[arg-type]
         self.labeller = SceneLabeller(cfg, world=self.source.world)
         self.polar_deg = tuple(float(p) for p in polar_deg)
         self.n_azimuth = int(n_azimuth)
