@@ -270,7 +270,7 @@ def test_every_step_carries_a_digest_that_reads_back(sample_rrd):
     assert c.verified_steps == [s.step for s in ep.steps] and not c.damaged_steps
 
 
-@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("seed", range(24))
 def test_a_flipped_bit_is_a_clear_error_a_named_damaged_step_or_harmless(sample_rrd, tmp_path, seed):
     """Rerun's format has no checksums: a flip is refused in one line, or the step it hit is named
     and left out (its depth and mesh never served changed), or it hit nothing the digest covers;

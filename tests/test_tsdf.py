@@ -161,8 +161,9 @@ def _both_paths(monkeypatch, T_world_task, frames, intr):
 
 @needs_kernel
 def test_kernel_integration_equals_the_torch_code(sphere_scene, small_camera, monkeypatch):
-    """Weights equal, tsdf within 2e-6 (the voxel's camera coordinates are the same float32 sums in
-    another order: torch's bmm)."""
+    """Weights equal, tsdf within 1e-5 of the truncation (the voxel's camera coordinates are the same
+    float32 sums in another order than torch's bmm, whose own order depends on its threads: 2.2e-6
+    seen in a fresh clone under load; the hypothesis test below has the same bound)."""
     center, radius, bbox, render = sphere_scene
     poses = np.stack([look_at([0.25, -0.1, 0.30], center), look_at([0.6, 0.25, 0.35], center),
                       look_at([0.4, 0.4, 0.45], center)])
@@ -171,7 +172,7 @@ def test_kernel_integration_equals_the_torch_code(sphere_scene, small_camera, mo
     frames = [(depths[0], poses[0]), (depths[1:], poses[1:])]  # one frame, then a batch of two
     k, t = _both_paths(monkeypatch, T, frames, small_camera)
     np.testing.assert_array_equal(k.weight.numpy(), t.weight.numpy())
-    np.testing.assert_allclose(k.tsdf.numpy(), t.tsdf.numpy(), atol=2e-6, rtol=0)
+    np.testing.assert_allclose(k.tsdf.numpy(), t.tsdf.numpy(), atol=1e-5, rtol=0)
     assert k.weight.sum() > 10000
 
 

@@ -282,8 +282,9 @@ def _digest_value(c: RrdContents, entity: str, component: str, dtype: Any, step:
 
 def check_step_digests(c: RrdContents) -> None:
     """Recompute every step's digest from what was read (:func:`acevis.record.encoding.rrd.digest_of`);
-    a step that does not match is named in ``c.damaged_steps`` (one warning for the file) and its
-    rows leave ``c.entities``. Recordings made before digests existed verify nothing."""
+    a step that does not match, or whose data read back without its digest, is named in
+    ``c.damaged_steps`` (one warning for the file) and its rows leave ``c.entities``. Recordings made
+    before digests existed verify nothing."""
     from acevis.record.encoding.rrd import DIGEST_PARTS, digest_of
 
     dig = c.entities.get(L.RR_STEP_DIGEST)
@@ -315,6 +316,14 @@ def check_step_digests(c: RrdContents) -> None:
             c.damaged_steps[step] = "its depth, TSDF mesh, best quality or candidate maps differ from what was written"
         else:
             c.verified_steps.append(step)
+    # a step whose data read back but whose digest did not (the flip hit the digest itself)
+    known = set(c.verified_steps) | set(c.damaged_steps)
+    for ent in c.entities.values():
+        for rows in ent.rows.values():
+            for s, _ in rows:
+                if s is not None and s >= 0 and s not in known:
+                    c.damaged_steps[s] = "its step digest did not read back"
+                    known.add(s)
     if c.damaged_steps:
         for ent in c.entities.values():
             for comp, rows in ent.rows.items():
