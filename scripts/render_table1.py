@@ -253,10 +253,40 @@ def tilt_section() -> tuple[str, str]:
         "",
         confident_line(),
         "",
+        *hand_rule_table(),
+        "",
         *other_grasps_table(),
         TILT_END,
     ])
     return block, report
+
+
+ARM_CHECK_PUSH = RESULTS / "arm_check_push"
+"""The same check with the floating hand pushing through contacts on the way in, as the arm does."""
+
+
+def hand_rule_table() -> list[str]:
+    """The labels' rule against the arm: the datagen hand ('fail' on any approach contact) and a hand
+    that pushes on as the arm does, on the same scenes (the push run's seeds)."""
+    from acevis.train.arm_check import check_command, read_arm_rows, tilt_rows
+
+    push_rows = read_arm_rows(ARM_CHECK_PUSH / "arm_check.csv")
+    seeds = {r["seed"] for r in push_rows}
+    fail_rows = [r for r in read_arm_rows(ARM_CHECK / "arm_check.csv") if r["seed"] in seeds]
+    fail, push = tilt_rows(fail_rows), tilt_rows(push_rows)
+    out = [f"#### The labels' rule against the arm ({len(seeds)} of the scenes, "
+           f"`{check_command(ARM_CHECK_PUSH.relative_to(ROOT))}`)", "",
+           "The datagen labels fail a floating-hand trial on any contact during the approach (VGN's rule); the arm "
+           "pushes on. With a hand that pushes on too, its verdict on the network's grasps matches the arm's, and "
+           "the arm still lifts the extra grasps it labels successful: relabelling with it is the next step.", "",
+           "| tilt (deg) | centres labelled successful: fail / push | the network's grasps (each pair: the same grasps), hand (fail) / arm | "
+           "hand (push) / arm | the arm lifts the push hand's successes |", "|---:|---:|---:|---:|---:|"]
+    for f, p in zip(fail, push, strict=True):
+        out.append(f"| {f.ring:g} | {pct(f.hand_ok / f.tried)} / {pct(p.hand_ok / p.tried)} | "
+                   f"{pct(f.model_hand / f.instances)} / {pct(f.model_arm / f.instances)} | "
+                   f"{pct(p.model_hand / p.instances)} / {pct(p.model_arm / p.instances)} | "
+                   f"{pct(p.arm_ok / p.arm_n) if p.arm_n else '-'} |")
+    return out
 
 
 OTHER_GRASPS = (("table1-checked", "detector=checked: the network's grasps that pass the geometric tests"),
