@@ -75,3 +75,15 @@ def observed_sphere(eye=(0.2, 0.0, 0.35)):
     T0 = look_at(list(eye), centre)
     vol.integrate(render_sphere_on_plane(intr, T0, centre, 0.04), intr, T0)
     return bbox, intr, vol, T0
+
+
+KERNELS_OFF = "the C kernels are off (no C compiler, or ACEVIS_CKERNEL=0): the torch code is the only path"
+"""Why a kernel-against-torch test skips; set-up installs gcc, so CI runs them."""
+
+
+def skip_without_kernels() -> None:
+    """Skip the calling test when :func:`acevis.core.ckernel.kernels` has none to compare."""
+    from acevis.core.ckernel import kernels
+
+    if kernels() is None:
+        pytest.skip(KERNELS_OFF)

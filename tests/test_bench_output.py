@@ -37,7 +37,7 @@ def test_eval_breakdown_parts_sum_to_the_episode(tmp_path):
     """`acevis bench --only eval`'s breakdown on one quick Table-1 episode: every part present and
     non-negative, and together the episode's time (the worker's own ``wall_time``) within 5 % +
     50 ms: the parts are exclusive (a wrapped call inside another counts once). No timing asserts."""
-    pytest.importorskip("sapien")
+    pytest.importorskip("sapien", reason="the eval bench runs SAPIEN episodes (the sim extra; CI installs it)")
     from acevis.bench.evaluation import PARTS, summarize, time_table1_episodes
 
     got = time_table1_episodes(["top-view"], 1, tmp_path, warm_up=False)

@@ -122,12 +122,12 @@ def test_imagination_with_the_c_kernels_equals_the_torch_code(monkeypatch):
     """The shipped checkpoint on the bench scene (16 views x 512 centres, 40x30 depth): the tri-plane
     sampling and the depth grid's trilinear lookups in the C kernels (acevis.core.ckernel) give the
     torch code's qualities, angles, widths and depth within 1e-5 (in fact bit for bit)."""
+    from conftest import skip_without_kernels
+
     from acevis.bench.model import _scene
-    from acevis.core.ckernel import kernels
     from acevis.core.model import load_model
 
-    if kernels() is None:
-        pytest.skip("no C compiler: the torch path is the only one")
+    skip_without_kernels()
     torch.manual_seed(0)
     model = load_model()
     bbox, intr, vol = _scene()

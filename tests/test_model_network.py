@@ -205,11 +205,11 @@ def test_use_nvs_false_has_no_depth_branch():
 def test_triplane_sampling_kernel_equals_the_embedding_bag(monkeypatch):
     """:func:`sample_triplane` and its max-pool in the C kernel against the torch code: bit for bit,
     points inside and outside the cube (border), several volumes."""
-    from acevis.core.ckernel import kernels
+    from conftest import skip_without_kernels
+
     from acevis.core.model.encoder import sample_triplane, sample_triplane_max
 
-    if kernels() is None:
-        pytest.skip("no C compiler")
+    skip_without_kernels()
     g = torch.Generator().manual_seed(3)
     planes = torch.randn(2, 3, 32, 12, 12, generator=g)
     pts = (torch.rand(2, 4000, 3, generator=g) - 0.5) * 1.3

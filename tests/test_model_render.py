@@ -119,10 +119,9 @@ def test_grid_sdf_fn_interpolates_linear_field():
 
 
 def test_grid_sdf_fn_kernel_equals_grid_sample(monkeypatch):
-    from acevis.core.ckernel import kernels
+    from conftest import skip_without_kernels
 
-    if kernels() is None:
-        pytest.skip("no C compiler")
+    skip_without_kernels()
     g = torch.Generator().manual_seed(5)
     field = torch.randn(2, 1, 9, 9, 9, generator=g)
     p = (torch.rand(2, 5000, 3, generator=g) - 0.5) * 1.3  # some outside the cube: the border value
@@ -139,11 +138,11 @@ def test_render_grid_kernel_equals_the_torch_render(seed):
     """The NeuS render over a cached SDF grid in one C kernel pass per ray against
     ``model.render(..., sdf_fn=grid_sdf_fn(grid))``: depth and opacity within 1e-5 (normalised units),
     the same hits, on smooth random fields (a sphere plus noise) and rays from outside and inside."""
-    from acevis.core.ckernel import kernels
+    from conftest import skip_without_kernels
+
     from acevis.core.model.render import render_grid_kernel
 
-    if kernels() is None:
-        pytest.skip("no C compiler")
+    skip_without_kernels()
     g = torch.Generator().manual_seed(seed)
     G = 24
     r = (torch.arange(G, dtype=torch.float32) + 0.5) / G - 0.5

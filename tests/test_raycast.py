@@ -127,6 +127,7 @@ def test_bad_poses_are_rejected(volume, small_camera):
 
 # --- the C kernel (empty-space skipping) against the torch march over whole rays --------------------------
 
+from conftest import KERNELS_OFF  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
@@ -134,7 +135,7 @@ from acevis.core import raycast as rc  # noqa: E402
 from acevis.core.ckernel import kernels  # noqa: E402
 from acevis.core.geometry import CameraIntrinsics  # noqa: E402
 
-needs_kernel = pytest.mark.skipif(kernels() is None, reason="no C compiler: the torch path is the only one")
+needs_kernel = pytest.mark.skipif(kernels() is None, reason=KERNELS_OFF)
 
 
 def _random_grid(seed: int, R: int, kind: str, observed: float) -> rc.GridTensors:

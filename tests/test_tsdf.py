@@ -138,12 +138,13 @@ def test_intrinsics_scaling_keeps_the_field_of_view():
 
 # --- the C kernel against the torch integration it replaces -----------------------------------------------
 
+from conftest import KERNELS_OFF  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from acevis.core.ckernel import kernels  # noqa: E402
 
-needs_kernel = pytest.mark.skipif(kernels() is None, reason="no C compiler: the torch path is the only one")
+needs_kernel = pytest.mark.skipif(kernels() is None, reason=KERNELS_OFF)
 
 
 def _both_paths(monkeypatch, T_world_task, frames, intr):

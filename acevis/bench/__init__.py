@@ -164,6 +164,27 @@ def time_call(fn: Callable[[], object], repeat: int = 10, warmup: int = 1) -> fl
     return statistics.median(time_samples(fn, repeat, warmup))
 
 
+def torch_code(fn: Callable[[], object]) -> Callable[[], object]:
+    """``fn`` with the C kernels off (``ACEVIS_CKERNEL=0``: the torch code they replaced), the
+    environment as it was after each call: the peer a kernel's figure is timed in turns with."""
+    import os
+
+    from acevis.core.ckernel import ENV_SWITCH
+
+    def run() -> object:
+        before = os.environ.get(ENV_SWITCH)
+        os.environ[ENV_SWITCH] = "0"
+        try:
+            return fn()
+        finally:
+            if before is None:
+                os.environ.pop(ENV_SWITCH, None)
+            else:
+                os.environ[ENV_SWITCH] = before
+
+    return run
+
+
 @contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """Run the block with ``n`` torch CPU threads (a benchmark's own setting: ``acevis bench`` is the

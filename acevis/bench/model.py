@@ -12,7 +12,6 @@ is reported beside it.
 
 from __future__ import annotations
 
-import os
 import statistics
 import time
 from collections.abc import Callable
@@ -20,7 +19,15 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from acevis.bench import CPU_CLOCK, BenchOptions, BenchResult, interleaved, time_samples, torch_threads
+from acevis.bench import (
+    CPU_CLOCK,
+    BenchOptions,
+    BenchResult,
+    interleaved,
+    time_samples,
+    torch_code,
+    torch_threads,
+)
 
 
 def _times(fn, repeat: int, warmup: int = 1, clock: Callable[[], float] = time.perf_counter) -> tuple[float, float]:
@@ -28,23 +35,6 @@ def _times(fn, repeat: int, warmup: int = 1, clock: Callable[[], float] = time.p
     the closest to the call's own cost; both are reported."""
     ts = time_samples(fn, repeat, warmup, clock)
     return statistics.median(ts), min(ts)
-
-
-def _with_env(fn: Callable[[], object], name: str, value: str) -> Callable[[], object]:
-    """``fn`` run with the environment variable ``name`` set to ``value`` (restored after)."""
-
-    def run() -> object:
-        old = os.environ.get(name)
-        os.environ[name] = value
-        try:
-            return fn()
-        finally:
-            if old is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = old
-
-    return run
 
 
 def _scene():
@@ -118,12 +108,12 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                         imagine(model, feats, bbox, views[k : k + 1], intr, depth_hw=(30, 40) if depth else None,
                                 centres=centres)
 
-                from acevis.core.ckernel import ENV_SWITCH, kernels
+                from acevis.core.ckernel import kernels
 
                 # each figure in turns with the same call on the torch code (ACEVIS_CKERNEL=0, the code
                 # before the C kernels): both see the same load
-                s0, s0t, s1, s1t = interleaved([lambda: batched(False), _with_env(lambda: batched(False), ENV_SWITCH, "0"),
-                                                lambda: batched(True), _with_env(lambda: batched(True), ENV_SWITCH, "0")],
+                s0, s0t, s1, s1t = interleaved([lambda: batched(False), torch_code(lambda: batched(False)),
+                                                lambda: batched(True), torch_code(lambda: batched(True))],
                                                repeat=rep, clock=clk)
                 t_b0, b_b0, b_t0 = statistics.median(s0), min(s0), min(s0t)
                 t_b1, b_b1, b_t1 = statistics.median(s1), min(s1), min(s1t)

@@ -101,23 +101,10 @@ def run(opts: BenchOptions) -> list[BenchResult]:
         vol.integrate(depths, cam, poses)
         sync()
 
-    from acevis.core.ckernel import ENV_SWITCH, kernels
+    from acevis.bench import torch_code
+    from acevis.core.ckernel import kernels
 
     how = "C kernel" if kernels() is not None and str(dev) == "cpu" else "torch"
-    def torch_code(fn: Callable[[], object]) -> Callable[[], None]:
-        def run() -> None:  # the torch code, as before the kernel (ACEVIS_CKERNEL=0)
-            before = os.environ.get(ENV_SWITCH)
-            os.environ[ENV_SWITCH] = "0"
-            try:
-                fn()
-            finally:
-                if before is None:
-                    os.environ.pop(ENV_SWITCH, None)
-                else:
-                    os.environ[ENV_SWITCH] = before
-
-        return run
-
     # ours, the torch code and Open3D in turns (the same load for all three), wall time: Open3D runs
     # on its own threads
     try:

@@ -170,38 +170,42 @@ static inline float unnormalize_border(float coord, int64_t size) {
     return x < hi ? x : hi;
 }
 
+/* One point (x -> W, y -> H, z -> D) of a (G, G, G) grid, bilinear, border, align_corners=False, in
+   ATen's grid_sampler_3d_cpu_impl order. */
+static inline float grid_border_at(const float *g, int64_t G, float px, float py, float pz) {
+    float ix = unnormalize_border(px * 2.0f, G), iy = unnormalize_border(py * 2.0f, G), iz = unnormalize_border(pz * 2.0f, G);
+    int64_t x0 = (int64_t)floorf(ix), y0 = (int64_t)floorf(iy), z0 = (int64_t)floorf(iz);
+    int64_t x1 = x0 + 1, y1 = y0 + 1, z1 = z0 + 1;
+    float tnw = ((float)x1 - ix) * ((float)y1 - iy) * ((float)z1 - iz);
+    float tne = (ix - (float)x0) * ((float)y1 - iy) * ((float)z1 - iz);
+    float tsw = ((float)x1 - ix) * (iy - (float)y0) * ((float)z1 - iz);
+    float tse = (ix - (float)x0) * (iy - (float)y0) * ((float)z1 - iz);
+    float bnw = ((float)x1 - ix) * ((float)y1 - iy) * (iz - (float)z0);
+    float bne = (ix - (float)x0) * ((float)y1 - iy) * (iz - (float)z0);
+    float bsw = ((float)x1 - ix) * (iy - (float)y0) * (iz - (float)z0);
+    float bse = (ix - (float)x0) * (iy - (float)y0) * (iz - (float)z0);
+    int xin = x1 < G, yin = y1 < G, zin = z1 < G;
+    float acc = 0.0f;
+    acc += g[(z0 * G + y0) * G + x0] * tnw;
+    if (xin) acc += g[(z0 * G + y0) * G + x1] * tne;
+    if (yin) acc += g[(z0 * G + y1) * G + x0] * tsw;
+    if (xin && yin) acc += g[(z0 * G + y1) * G + x1] * tse;
+    if (zin) acc += g[(z1 * G + y0) * G + x0] * bnw;
+    if (zin && xin) acc += g[(z1 * G + y0) * G + x1] * bne;
+    if (zin && yin) acc += g[(z1 * G + y1) * G + x0] * bsw;
+    if (zin && xin && yin) acc += g[(z1 * G + y1) * G + x1] * bse;
+    return acc;
+}
+
 /* F.grid_sample(grid (B, 1, G, G, G), points * 2, bilinear, border, align_corners=False) at points
-   (B, N, 3) (x -> W, y -> H, z -> D), as ATen's grid_sampler_3d_cpu_impl computes it: out (B, N). */
+   (B, N, 3), as ATen computes it: out (B, N). */
 void grid_sample_border(const float *grid, int64_t B, int64_t G, const float *pts, int64_t N, float *out) {
     int64_t plane = G * G * G;
     for (int64_t b = 0; b < B; b++) {
         const float *g = grid + b * plane;
         for (int64_t n = 0; n < N; n++) {
             const float *p = pts + 3 * (b * N + n);
-            float ix = unnormalize_border(p[0] * 2.0f, G);
-            float iy = unnormalize_border(p[1] * 2.0f, G);
-            float iz = unnormalize_border(p[2] * 2.0f, G);
-            int64_t x0 = (int64_t)floorf(ix), y0 = (int64_t)floorf(iy), z0 = (int64_t)floorf(iz);
-            int64_t x1 = x0 + 1, y1 = y0 + 1, z1 = z0 + 1;
-            float tnw = ((float)x1 - ix) * ((float)y1 - iy) * ((float)z1 - iz);
-            float tne = (ix - (float)x0) * ((float)y1 - iy) * ((float)z1 - iz);
-            float tsw = ((float)x1 - ix) * (iy - (float)y0) * ((float)z1 - iz);
-            float tse = (ix - (float)x0) * (iy - (float)y0) * ((float)z1 - iz);
-            float bnw = ((float)x1 - ix) * ((float)y1 - iy) * (iz - (float)z0);
-            float bne = (ix - (float)x0) * ((float)y1 - iy) * (iz - (float)z0);
-            float bsw = ((float)x1 - ix) * (iy - (float)y0) * (iz - (float)z0);
-            float bse = (ix - (float)x0) * (iy - (float)y0) * (iz - (float)z0);
-            int xin = x1 < G, yin = y1 < G, zin = z1 < G;
-            float acc = 0.0f;
-            acc += g[(z0 * G + y0) * G + x0] * tnw;
-            if (xin) acc += g[(z0 * G + y0) * G + x1] * tne;
-            if (yin) acc += g[(z0 * G + y1) * G + x0] * tsw;
-            if (xin && yin) acc += g[(z0 * G + y1) * G + x1] * tse;
-            if (zin) acc += g[(z1 * G + y0) * G + x0] * bnw;
-            if (zin && xin) acc += g[(z1 * G + y0) * G + x1] * bne;
-            if (zin && yin) acc += g[(z1 * G + y1) * G + x0] * bsw;
-            if (zin && xin && yin) acc += g[(z1 * G + y1) * G + x1] * bse;
-            out[b * N + n] = acc;
+            out[b * N + n] = grid_border_at(g, G, p[0], p[1], p[2]);
         }
     }
 }
@@ -256,31 +260,6 @@ void triplane_sample(const float *table, int64_t B, int64_t R, int64_t C, const 
             }
         }
     }
-}
-
-static inline float grid_border_at(const float *g, int64_t G, float px, float py, float pz) {
-    float ix = unnormalize_border(px * 2.0f, G), iy = unnormalize_border(py * 2.0f, G), iz = unnormalize_border(pz * 2.0f, G);
-    int64_t x0 = (int64_t)floorf(ix), y0 = (int64_t)floorf(iy), z0 = (int64_t)floorf(iz);
-    int64_t x1 = x0 + 1, y1 = y0 + 1, z1 = z0 + 1;
-    float tnw = ((float)x1 - ix) * ((float)y1 - iy) * ((float)z1 - iz);
-    float tne = (ix - (float)x0) * ((float)y1 - iy) * ((float)z1 - iz);
-    float tsw = ((float)x1 - ix) * (iy - (float)y0) * ((float)z1 - iz);
-    float tse = (ix - (float)x0) * (iy - (float)y0) * ((float)z1 - iz);
-    float bnw = ((float)x1 - ix) * ((float)y1 - iy) * (iz - (float)z0);
-    float bne = (ix - (float)x0) * ((float)y1 - iy) * (iz - (float)z0);
-    float bsw = ((float)x1 - ix) * (iy - (float)y0) * (iz - (float)z0);
-    float bse = (ix - (float)x0) * (iy - (float)y0) * (iz - (float)z0);
-    int xin = x1 < G, yin = y1 < G, zin = z1 < G;
-    float acc = 0.0f;
-    acc += g[(z0 * G + y0) * G + x0] * tnw;
-    if (xin) acc += g[(z0 * G + y0) * G + x1] * tne;
-    if (yin) acc += g[(z0 * G + y1) * G + x0] * tsw;
-    if (xin && yin) acc += g[(z0 * G + y1) * G + x1] * tse;
-    if (zin) acc += g[(z1 * G + y0) * G + x0] * bnw;
-    if (zin && xin) acc += g[(z1 * G + y0) * G + x1] * bne;
-    if (zin && yin) acc += g[(z1 * G + y1) * G + x0] * bsw;
-    if (zin && xin && yin) acc += g[(z1 * G + y1) * G + x1] * bse;
-    return acc;
 }
 
 static inline float linspace_at(float a, float b, int64_t n, int64_t i) {

@@ -58,6 +58,8 @@ PARK_Z = 10.0
 ARM_PARK = trans(0.0, 0.0, -20.0)
 """Where the arm's base goes while floating-hand trials run."""
 CLOSED_EMPTY_WIDTH = 0.002
+ApproachContact = Literal["fail", "push"]
+"""What a trial does on a contact on the way in (:attr:`TrialTiming.approach_contact`)."""
 
 
 @dataclass
@@ -77,7 +79,7 @@ class TrialTiming:
     """Closing: the fingers count as stopped below this opening speed (m/s) ..."""
     settled_finger_steps: int = 6
     """... for this many steps in a row (after at least a quarter of close_time)."""
-    approach_contact: Literal["fail", "push"] = "fail"
+    approach_contact: ApproachContact = "fail"
     """A contact on the way in: 'fail' ends the trial ("collision_approach", as VGN labels), 'push'
     goes on as the arm's execution does (it never stops on contact) and the lift decides. On the
     ACE network's best grasps the arm lifts 9-14 points more than a 'fail' hand at every tilt

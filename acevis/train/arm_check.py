@@ -28,9 +28,12 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from acevis.sim.floating import ApproachContact
 
 ARM_CHECK_POLAR_DEG: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0)
 """Approach tilts checked (degrees from straight down): the candidate views reach 60 deg."""
@@ -52,7 +55,7 @@ class ArmCheckSpec:
     width: int = 160
     height: int = 120
     torch_threads: int = 1
-    hand_approach: str = "fail"
+    hand_approach: ApproachContact = "fail"
     """The floating hand's rule for a contact on the way in (:class:`acevis.sim.floating.TrialTiming`
     ``approach_contact``): 'fail' as the datagen labels, 'push' as the arm."""
 
@@ -68,7 +71,7 @@ class ArmVsHand:
     """One SAPIEN source: ``run(seed)`` -> the instance's rows (one per ring, see module docstring)."""
 
     def __init__(self, sim: Any = None, per_ring: int = 3, polar_deg: tuple[float, ...] = ARM_CHECK_POLAR_DEG,
-                 source: Any = None, n_azimuth: int = 8, hand_approach: str = "fail") -> None:
+                 source: Any = None, n_azimuth: int = 8, hand_approach: ApproachContact = "fail") -> None:
         """``sim``: a SimConfig (a source of its own) or ``source``: an open SimSource (not closed here);
         ``hand_approach``: the floating hand's rule for a contact on the way in ('fail' or 'push')."""
         from acevis.train.oracle import GraspOracle
@@ -121,7 +124,7 @@ class ArmVsHand:
             raise RuntimeError(f"arm check seed {seed}: the second reset chose target {setup.info['target']}, "
                                f"the first {lab.target} (the instance is not deterministic)")
         world = source.world
-        hand = FloatingHandTrials(world, TrialTiming(approach_contact=self.hand_approach))  # type: ignore[arg-type]
+        hand = FloatingHandTrials(world, TrialTiming(approach_contact=self.hand_approach))
         hand.hand  # noqa: B018 (the floating hand joins the scene before its state is saved: unpack needs the same bodies)
         state = world.save_state()
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA53]))

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from acevis.core.grasp import GraspSet
+    from acevis.sim.floating import ApproachContact
 
 from acevis.core.geometry import look_at, task_frame_for_bbox
 
@@ -110,7 +111,7 @@ class GraspOracle:
 
     def __init__(self, sim: Any = None, polar_deg: tuple[float, ...] = ORACLE_POLAR_DEG, n_azimuth: int = 8,
                  distance: float = 0.4, centres_per_view: int = 16, n_angles: int = 6,
-                 max_trials_per_centre: int = 2, source: Any = None, approach_contact: str = "fail") -> None:
+                 max_trials_per_centre: int = 2, source: Any = None, approach_contact: ApproachContact = "fail") -> None:
         from acevis.sim import SimSource
         from acevis.train.datagen import DatagenConfig
         from acevis.train.labeller import SceneLabeller
@@ -122,7 +123,7 @@ class GraspOracle:
         sim = self.source.config
         cfg = DatagenConfig(width=sim.width, height=sim.height, centres_per_view=centres_per_view, n_angles=n_angles,
                             max_trials_per_centre=max_trials_per_centre, noise=False,
-                            approach_contact=approach_contact)  # type: ignore[arg-type]
+                            approach_contact=approach_contact)
         self.labeller = SceneLabeller(cfg, world=self.source.world)
         self.polar_deg = tuple(float(p) for p in polar_deg)
         self.n_azimuth = int(n_azimuth)
