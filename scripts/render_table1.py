@@ -14,10 +14,22 @@ run's compare.md, summed, and are checked against table1-confirm2/compare_pooled
 shipped checkpoints' calibration metadata (acevis/core/model/weights/*.pt). The paper's columns are
 the paper's Table 1 of scripts/render_table1_paper.py (PAPER_TABLE1, copied from ace-nbv.tex).
 
-The card's evaluation table keeps, as committed, the rows no file in the tree holds the data of
-(the held-out AUC and depth of round 1, executed success by tilt): rows whose first cell is one of
-ROWS below are rendered, the others pass through. The two ablation p-values of the card's paragraph
-(paired on calibration samples that are not in the tree) are ABLATION_P below.
+The card's evaluation table: rows whose first cell is one of ROWS below are rendered, any other
+row passes through as committed. The held-out rows (grasp-quality AUC, imagined depth) come from the
+tracked ledger checkpoints/rounds/ledger.jsonl (`scripts/data_round.sh`): the line of the full model
+whose data hash, step, starting checkpoint and validation AUC are the shipped checkpoint's own
+(`read_metadata(...)["meta"]`, checked here), its ``held_out.best`` (`acevis train --evaluate` on
+every sample of the round's held-out scenes: 2,406 in round 1). The checkpoint's own ``meta.metrics``
+disagree (AUC 0.941, depth 1.14 cm) because they are the trainer's validation on at most 200 of
+those samples (``val_max_samples``), the figure it picked the best step by; the ledger's is the full
+held-out set, measured after training, so it is the one shown. Both are of the network before
+calibration (the shipped file's ``calibrated_from_sha256``).
+
+The ablations' paired comparison in the card's paragraph (the full model's executed grasps against
+each ablation's on the same 1,200 calibration sets, exact McNemar) is computed from the per-sample
+files of that calibration, docs/results/round1-rings60/calibration_samples*.csv (`acevis calibrate`,
+commit 8e0af2f), checked against the shipped checkpoints' calibration metadata (their sample counts
+and success rates, and the fitted map in calibration*.json).
 --check: exit 1 when a committed file differs from a fresh render.
 """
 
@@ -67,10 +79,13 @@ CARD_NAMES = {"ace-nbv-no-nvs": "w/o novel view synthesis", "ace-nbv-no-geo-ray"
 CARD_OTHERS = ("top-view", "giga-nbv", "ace-nbv-no-nvs", "ace-nbv-no-geo-ray", "breyer-ig")
 """The policies the card's paragraph names after ace-nbv, in its order."""
 
-ABLATION_P = {"ace_nbv_no_nvs": "0.043", "ace_nbv_no_geo_ray": "0.005"}
-"""Exact McNemar p of the full model's executed grasps against each ablation's on the same 1,200
-calibration sets (the per-sample files of that calibration are not in the tree; the success rates are
-the checkpoints' own metadata)."""
+ABLATIONS = ("ace_nbv_no_nvs", "ace_nbv_no_geo_ray")
+"""The shipped ablation checkpoints the card's paragraph compares the full model with."""
+CAL_RUN = RESULTS / "round1-rings60"
+"""The shipped checkpoints' calibration (`acevis calibrate`): calibration{,_no_nvs,_no_geo_ray}.json and
+calibration_samples*.csv, one row per observation set with the arm's outcome."""
+LEDGER = ROOT / "checkpoints" / "rounds" / "ledger.jsonl"
+"""One line per data round and variant (`scripts/data_round.sh`): held-out metrics before and after."""
 
 PARA_LINES = 6
 """The card's Table-1 paragraph had 7 lines; the block's start marker took the blank line under "## Evaluation",
@@ -79,7 +94,7 @@ its end marker one more: in 6 the card stays at its 150."""
 BLOCK_START = re.compile(r"^(?:[-+*](?:\s|$)|\d+[.)](?:\s|$)|#|>|\||=+\s*$)")
 
 ROWS = ("executed grasps succeed", "calibration: cross-validated ECE", "calibration in the loop",
-        "... by approach tilt")
+        "... by approach tilt", "grasp-quality AUC", "imagined-depth L1")
 """The first cells of the card's evaluation rows that are rendered here."""
 ARM_CHECK = RESULTS / "arm_check"
 """`acevis scenes arm-check` (the per-tilt row: the oracle, the model's top-1 and the arm's execution)."""
@@ -163,9 +178,75 @@ def checkpoint_calibration(name: str) -> dict:
     return obj["calibration"]["info"]
 
 
+def shipped_round() -> dict:
+    """The ledger line of the shipped full model: the one whose data hash, step, starting checkpoint and
+    validation AUC are those the checkpoint embeds."""
+    from acevis.core.model.checkpoint import read_metadata
+
+    meta = read_metadata(WEIGHTS / "ace_nbv.pt")["meta"]
+    key = (meta.get("data_hash"), meta.get("step"), (meta.get("train_config") or {}).get("init_from"),
+           (meta.get("metrics") or {}).get("auc"))
+    lines = [json.loads(line) for line in LEDGER.read_text().splitlines() if line.strip()]
+    hits = [d for d in lines if d.get("variant", "ace_nbv") == "ace_nbv"
+            and (d.get("data_hash"), d.get("step"), d.get("init"), d.get("val_auc")) == key]
+    if len(hits) != 1:
+        raise SystemExit(f"render_table1: {len(hits)} lines of {LEDGER} match the shipped ace_nbv.pt "
+                         f"(data hash {str(key[0])[:12]}..., step {key[1]}, from {key[2]}): want one")
+    return hits[0]
+
+
+def held_out_rows() -> dict[str, str]:
+    """The card's AUC and imagined-depth rows from the shipped round's ledger line."""
+    d = shipped_round()
+    best = d["held_out"]["best"]
+    data = (f"round {d['round']}'s held-out scenes (`acevis train --evaluate`, "
+            f"[ledger](../../../checkpoints/rounds/ledger.jsonl)), {best['val_samples']:,} samples")
+    depth_cm = 100 * best["depth_l1_unseen_target_m"]
+    return {
+        ROWS[4]: f"| {ROWS[4]} (target >= 0.90) | {data} | **{best['auc']:.3f}** (top-1 {pct(best['top1'])}, "
+                 f"oracle {pct(best['top1_oracle'])}) |",
+        ROWS[5]: f"| {ROWS[5]}, unseen views, inside the target bbox (target <= 1 cm) | the same | {depth_cm:.2f} cm"
+                 f"{' (missed)' if depth_cm > 1.0 else ''} |",
+    }
+
+
+def ablation_pairs() -> dict[str, tuple[float, int, int]]:
+    """Per ablation (its arm success rate, sets only the full model's grasp succeeded on, sets only the
+    ablation's did) from the calibration's per-sample files, checked against the checkpoints."""
+    def outcomes(suffix: str, ck: str) -> dict[tuple[str, str], bool]:
+        path = CAL_RUN / f"calibration_samples{suffix}.csv"
+        with path.open() as f:
+            out = {(r["seed"], r["set"]): r["arm_success"] == "1" for r in csv.DictReader(f)}
+        info = checkpoint_calibration(ck)
+        fitted = json.loads((CAL_RUN / f"calibration{suffix}.json").read_text())["calibration"]
+        shipped = {k: v for k, v in checkpoint_calibration_map(ck).items() if k != "info"}
+        if (len(out) != info["samples"] or abs(sum(out.values()) / len(out) - info["success_rate"]) > 1e-12
+                or {k: v for k, v in fitted.items() if k != "info"} != shipped):
+            raise SystemExit(f"render_table1: {path} is not the calibration of the shipped {ck}.pt")
+        return out
+
+    full = outcomes("", "ace_nbv")
+    res = {}
+    for ck in ABLATIONS:
+        other = outcomes(ck.removeprefix("ace_nbv"), ck)
+        if other.keys() != full.keys():
+            raise SystemExit(f"render_table1: {ck}'s calibration sets are not the full model's")
+        b = sum(full[k] and not other[k] for k in full)
+        c = sum(other[k] and not full[k] for k in full)
+        res[ck] = (sum(other.values()) / len(other), b, c)
+    return res
+
+
+def checkpoint_calibration_map(name: str) -> dict:
+    """The calibration a shipped checkpoint carries (read safely, hashes checked)."""
+    from acevis.core.model.checkpoint import read_metadata
+
+    return read_metadata(WEIGHTS / f"{name}.pt")["calibration"]
+
+
 def card_block(sums: dict, n: int, committed: str) -> str:
     cal = checkpoint_calibration("ace_nbv")
-    abl = {k: checkpoint_calibration(k) for k in ABLATION_P}
+    abl = ablation_pairs()
     rows = read_rows(RUN / "episodes.csv")
     loop = next(c for c in loop_calibration([r for r in rows if r["policy"] == "ace-nbv"], ["ace-nbv"])
                 if c.policy == "ace-nbv")
@@ -180,6 +261,7 @@ def card_block(sums: dict, n: int, committed: str) -> str:
                  f"{loop.mean_q:.3f}, success {pct(loop.success)}; noise floor p95 {loop.noise_floor_p95:.3f}) |",
     }
     rendered[ROWS[3]] = tilt_row()
+    rendered.update(held_out_rows())
     old = committed[committed.index(CARD_START) + len(CARD_START):committed.index(CARD_END)].strip("\n")
     table = []
     for line in old.splitlines():
@@ -190,7 +272,7 @@ def card_block(sums: dict, n: int, committed: str) -> str:
     table += rendered.values()  # a rendered row the committed table lacks goes last
     a, cf = sums["ace-nbv"], confirm_pooled()
     others = ", ".join(f"{CARD_NAMES.get(p, p)} {pct(sums[p].sr.value)}" for p in CARD_OTHERS)
-    ab = "; ".join(f"{pct(abl[k]['success_rate'])} {w}, p = {ABLATION_P[k]}"
+    ab = "; ".join(f"{pct(abl[k][0])} {w}, {abl[k][1]} / {abl[k][2]}, p = {mcnemar_exact(abl[k][1], abl[k][2]):.2g}"
                    for k, w in (("ace_nbv_no_nvs", "w/o NVS"), ("ace_nbv_no_geo_ray", "w/o C_geo and C_ray")))
     para = (
         f"Table 1 (`--preset table1`, {n} scenes per policy, the learned detector for every policy; "
@@ -199,7 +281,7 @@ def card_block(sums: dict, n: int, committed: str) -> str:
         f"On {cf['n']:,} fresh scenes declared beforehand: **ace-nbv {pct(cf['ace'])} against one top-down view's "
         f"{pct(cf['top'])}, {100 * cf['d']:+.1f} points [{100 * cf['lo']:+.1f}, {100 * cf['hi']:+.1f}], "
         f"p = {cf['p']:.1g}**. On the same {cal['samples']:,} calibration sets the full model's grasps beat both "
-        f"ablations' ({ab}; exact McNemar).")
+        f"ablations' ({ab}; exact McNemar, [per set](../../../{CAL_RUN.relative_to(ROOT)}/)).")
     return "\n".join([CARD_START, *table, "", *wrap(para, PARA_LINES), CARD_END])
 
 
@@ -344,10 +426,10 @@ def confident_line() -> str:
 
 def wrap(text: str, max_lines: int) -> list[str]:
     """``text`` in at most ``max_lines`` lines, none of which Markdown would read as a list, heading,
-    quote or table row."""
+    quote or table row (nor one that starts with the "= " of a broken "p = ...")."""
     for width in range(128, 100, -1):
         lines = textwrap.wrap(text, width=width, break_long_words=False, break_on_hyphens=False)
-        if len(lines) <= max_lines and not any(BLOCK_START.match(line) for line in lines):
+        if len(lines) <= max_lines and not any(BLOCK_START.match(line) or line.startswith("= ") for line in lines):
             return lines
     raise SystemExit(f"render_table1: the card's paragraph does not fit in {max_lines} lines")
 
