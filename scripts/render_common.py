@@ -4,6 +4,7 @@ files or (``--check``) say which committed ones are stale."""
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -17,12 +18,40 @@ def with_block(text: str, start: str, end: str, block: str) -> str | None:
     return text[: text.index(start)] + block + text[text.index(end) + len(end):]
 
 
+MARKER = re.compile(r"<!-- ([\w.-]+):start\b[^>]*-->")
+
+
+def where_differs(committed: str, wanted: str) -> str:
+    """Which rendered blocks (``<!-- NAME:start ... -->`` to ``<!-- NAME:end -->``) of a page differ, and
+    the first line that does: what ``--check`` says of a stale file."""
+    def blocks(text: str) -> dict[str, str]:
+        out = {}
+        for m in MARKER.finditer(text):
+            end = text.find(f"<!-- {m[1]}:end -->", m.end())
+            out[m[1]] = text[m.end():end] if end >= 0 else text[m.end():]
+        return out
+
+    old, new = blocks(committed), blocks(wanted)
+    names = [k for k in new if old.get(k) != new[k]]
+    a, b = committed.splitlines(), wanted.splitlines()
+    i = next((i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y), min(len(a), len(b)))
+    x, y = (a[i] if i < len(a) else "(end of file)"), (b[i] if i < len(b) else "(end of file)")
+    j = next((j for j, (u, v) in enumerate(zip(x, y, strict=False)) if u != v), min(len(x), len(y)))
+    lo = max(0, j - 40)
+    line = f"line {i + 1}, column {j + 1}: committed {x[lo:j + 60]!r}, rendered {y[lo:j + 60]!r}"
+    return (f"block {', '.join(names)}" if names else "outside the rendered blocks" if new else "the page") + f"; {line}"
+
+
 def write_or_check(name: str, wanted: list[tuple[Path, str]], check: bool) -> int:
-    """Write every ``(path, text)``, or with ``check`` return 1 naming those whose committed text differs."""
+    """Write every ``(path, text)``, or with ``check`` return 1 naming those whose committed text differs
+    (each with the block and the first line that differ)."""
     if check:
-        stale = [str(p) for p, want in wanted if not p.exists() or p.read_text() != want]
+        stale = [(p, want) for p, want in wanted if not p.exists() or p.read_text() != want]
+        for p, want in stale:
+            what = where_differs(p.read_text(), want) if p.exists() else "missing"
+            print(f"{name}: stale: {p}: {what}", file=sys.stderr)
         if stale:
-            print(f"{name}: stale: " + ", ".join(stale) + f" (run scripts/{name}.py)", file=sys.stderr)
+            print(f"{name}: the committed pages disagree with their data: run scripts/{name}.py", file=sys.stderr)
             return 1
         return 0
     for p, text in wanted:

@@ -1,6 +1,7 @@
-"""The numbers in docs/results/table2.md and the README's Table-2 block are rendered from the data
-they come from (scripts/render_table2.py): a committed page that no longer matches a fresh render
-of the committed files fails here, so nothing is retyped by hand and nothing goes stale."""
+"""The numbers of README.md, the model cards, docs/results/*.md, docs/performance.md and docs/guide.md
+that come from a data file are rendered from it by the scripts/render_*.py: a committed page that no
+longer matches a fresh render of the committed files fails here, naming the file and the block that
+differ, so nothing is retyped by hand and nothing goes stale."""
 
 from __future__ import annotations
 
@@ -8,13 +9,52 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
+RENDERERS = sorted(p.name for p in (ROOT / "scripts").glob("render_*.py") if p.name != "render_common.py")
 
 
-def test_table2_page_and_readme_block_match_their_data():
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_table2.py"), "--check"],
+def test_every_renderer_is_checked():
+    assert {"render_table1.py", "render_table1_paper.py", "render_table2.py", "render_grasp6d_card.py",
+            "render_performance.py", "render_prose.py"} <= set(RENDERERS)
+
+
+@pytest.mark.parametrize("script", RENDERERS)
+def test_the_committed_pages_match_their_data(script):
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / script), "--check"],
                          capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr + out.stdout
+    assert out.returncode == 0, (f"scripts/{script} --check: a committed page disagrees with the data it is rendered "
+                                 f"from (run scripts/{script} and commit the pages):\n{out.stderr}{out.stdout}")
+
+
+def test_the_pages_stay_short():
+    assert len((ROOT / "README.md").read_text().splitlines()) < 200
+    assert len((ROOT / "acevis" / "core" / "model" / "CARD.md").read_text().splitlines()) <= 150
+
+
+def load(script: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(script, ROOT / "scripts" / f"{script}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_a_stale_page_is_named_with_its_block(tmp_path, monkeypatch, capsys):
+    mod = load("render_prose")
+    for name in ("README", "GUIDE"):
+        fake = tmp_path / getattr(mod, name).name
+        fake.write_text(getattr(mod, name).read_text())
+        monkeypatch.setattr(mod, name, fake)
+    monkeypatch.setattr(sys, "argv", ["render_prose.py", "--check"])
+    assert mod.main() == 0
+    mod.GUIDE.write_text(mod.GUIDE.read_text().replace("5,371 -> 10,732", "5,371 -> 10,733", 1))
+    capsys.readouterr()
+    assert mod.main() == 1
+    err = capsys.readouterr().err
+    assert f"{mod.GUIDE}: block bench-areas; line " in err and "10,733" in err and str(mod.README) not in err
 
 
 def test_a_changed_number_is_caught(tmp_path, monkeypatch):
@@ -32,28 +72,7 @@ def test_a_changed_number_is_caught(tmp_path, monkeypatch):
     assert mod.main() == 1
 
 
-def test_the_6dof_detector_card_matches_its_checkpoint():
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_grasp6d_card.py"), "--check"],
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr + out.stdout
-    assert len((ROOT / "acevis" / "core" / "model" / "CARD.md").read_text().splitlines()) <= 150
-
-
-def test_table1_as_the_paper_ran_it_matches_its_data():
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_table1_paper.py"), "--check"],
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr + out.stdout
-
-
-def test_table1_in_readme_page_and_card_matches_its_data():
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_table1.py"), "--check"],
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr + out.stdout
-    assert len((ROOT / "README.md").read_text().splitlines()) < 200
-    assert len((ROOT / "acevis" / "core" / "model" / "CARD.md").read_text().splitlines()) <= 150
-
-
-def test_a_changed_table1_number_is_caught(tmp_path, monkeypatch):
+def test_a_changed_table1_number_is_caught(tmp_path, monkeypatch, capsys):
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("render_table1", ROOT / "scripts" / "render_table1.py")
@@ -67,9 +86,10 @@ def test_a_changed_table1_number_is_caught(tmp_path, monkeypatch):
     assert mod.main() == 0
     mod.CARD.write_text(mod.CARD.read_text().replace("**ace-nbv 90.0 %", "**ace-nbv 91.0 %", 1))
     assert mod.main() == 1
+    mod.CARD.write_text(mod.CARD.read_text().replace("**ace-nbv 91.0 %", "**ace-nbv 90.0 %", 1)
+                        .replace("2,406 samples", "2,407 samples", 1))  # the held-out rows, from the ledger
+    capsys.readouterr()
+    assert mod.main() == 1
+    assert f"{mod.CARD}: block table1-eval" in capsys.readouterr().err
 
 
-def test_the_performance_page_matches_its_bench_json():
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "render_performance.py"), "--check"],
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr + out.stdout
