@@ -10,6 +10,7 @@
 #   bash scripts/data_round.sh                     # the next round (from the ledger), 300 scenes
 #   ROUND=0 SCENES=4 STEPS=5 OUT=out/rounds DATA=out/rounds/data RUNS=out/rounds/runs bash scripts/data_round.sh   # a quick look
 #   VARIANT=ace_nbv_no_nvs bash scripts/data_round.sh    # an ablation through the same rounds (same seeds, same steps)
+#   APPROACH=push bash scripts/data_round.sh            # labels whose hand pushes through approach contacts, as the arm
 #
 # VARIANT (ace_nbv, ace_nbv_no_nvs, ace_nbv_no_geo_ray) names the model: an ablation's round N trains on
 # the seeds of the full model's round N (its ledger line must exist; the data is regenerated if lost,
@@ -18,7 +19,9 @@
 #
 # Seeds: from SEED on, each round after the last one in the ledger (SEED 200000: clear of v1 training 100000.., v2 100000..102499,
 # calibration 500000.., evaluation 1000000..). Each stage resumes (datagen and train --resume).
-# Settings: VARIANT=ace_nbv ROUND SCENES=300 STEPS=1500 SEED=200000 JOBS=2 THREADS=2 OUT=checkpoints/rounds DATA=data/rounds RUNS=runs/rounds
+# APPROACH (fail, push) is the labels' rule for a hand touching anything on the way in (acevis datagen
+# --approach-contact; rounds 0-3 used fail, VGN's labels); an ablation's round takes its full model's.
+# Settings: VARIANT=ace_nbv ROUND SCENES=300 STEPS=1500 SEED=200000 APPROACH=fail JOBS=2 THREADS=2 OUT=checkpoints/rounds DATA=data/rounds RUNS=runs/rounds
 set -euo pipefail
 cd "$(dirname "$0")/.."
 {
@@ -34,6 +37,8 @@ ACEVIS=${ACEVIS:-.venv/bin/acevis}
 PY=${PY:-.venv/bin/python}
 LEDGER="$OUT/ledger.jsonl"
 VARIANT=${VARIANT:-ace_nbv}
+APPROACH=${APPROACH:-fail}
+case "$APPROACH" in fail|push) ;; *) echo "data_round: APPROACH must be fail or push, got '$APPROACH'" >&2; exit 2 ;; esac
 case "$VARIANT" in
     ace_nbv) FLAGS=() ;;
     ace_nbv_no_nvs) FLAGS=(--no-use-nvs) ;;
@@ -58,7 +63,7 @@ if [ "$VARIANT" = ace_nbv ]; then
 else
     FULL=$(lines ace_nbv | grep "\"round\": $ROUND," || true)
     [ -n "$FULL" ] || { echo "data_round: $VARIANT round $ROUND trains on the full model's round $ROUND, which is not in $LEDGER (run: bash scripts/data_round.sh)" >&2; exit 1; }
-    read -r FIRST SCENES STEPS < <(echo "$FULL" | "$PY" -c 'import json,sys; d=json.loads(sys.stdin.read()); print(d["seeds"][0], d["seeds"][1]-d["seeds"][0]+1, d["steps"])')
+    read -r FIRST SCENES STEPS APPROACH < <(echo "$FULL" | "$PY" -c 'import json,sys; d=json.loads(sys.stdin.read()); print(d["seeds"][0], d["seeds"][1]-d["seeds"][0]+1, d["steps"], d.get("approach_contact", "fail"))')
 fi
 RUN_DIR="$RUNS/r$ROUND"; [ "$VARIANT" = ace_nbv ] || RUN_DIR="$RUNS/r$ROUND-$VARIANT"
 CKPT="$OUT/${VARIANT}_r$ROUND.pt"
@@ -69,8 +74,8 @@ trap 'stop_children' EXIT
 run() { "$@" & wait $!; }
 say() { printf '\n== %s: %s\n' "$(date -u +%H:%M:%S)" "$*"; }
 
-say "round $ROUND: datagen $SCENES scenes from seed $FIRST into $DATA/r$ROUND"
-run "$ACEVIS" datagen --scenes "$SCENES" --seed "$FIRST" --out "$DATA/r$ROUND" --workers "$JOBS"
+say "round $ROUND: datagen $SCENES scenes from seed $FIRST into $DATA/r$ROUND (approach contacts: $APPROACH)"
+run "$ACEVIS" datagen --scenes "$SCENES" --seed "$FIRST" --out "$DATA/r$ROUND" --workers "$JOBS" --approach-contact "$APPROACH"
 say "round $ROUND: fine-tune $INIT ($VARIANT) for $STEPS steps"
 run "$ACEVIS" train --data "$DATA/r$ROUND" --out "$RUN_DIR" --init-from "$INIT" --resume ${FLAGS[@]+"${FLAGS[@]}"} \
     --max-steps "$STEPS" --epochs 100000 --grasps-per-sample 32 --rays-per-sample 64 --lr-schedule plateau \
@@ -84,11 +89,11 @@ run "$ACEVIS" train --data "$DATA/r$ROUND" --out "$RUN_DIR/eval_best" --evaluate
     > "$RUN_DIR/eval_best.txt"
 cp "$BEST" "$CKPT"
 (cd "$OUT" && sha256sum "$(basename "$CKPT")" > "$(basename "$CKPT").sha256")
-"$PY" - "$ROUND" "$FIRST" "$SCENES" "$STEPS" "$INIT" "$CKPT" "$RUN_DIR" "$VARIANT" >> "$LEDGER" <<'EOF'
+"$PY" - "$ROUND" "$FIRST" "$SCENES" "$STEPS" "$INIT" "$CKPT" "$RUN_DIR" "$VARIANT" "$APPROACH" >> "$LEDGER" <<'EOF'
 import json, sys
 from pathlib import Path
 from acevis.core.model.checkpoint import read_metadata
-rnd, first, scenes, steps, init, ck, run_dir, variant = sys.argv[1:]
+rnd, first, scenes, steps, init, ck, run_dir, variant, approach = sys.argv[1:]
 meta = read_metadata(ck)["meta"]
 def held_out(name):  # the JSON block that `acevis train --evaluate` prints first
     text = Path(run_dir, f"eval_{name}.txt").read_text()
@@ -96,6 +101,7 @@ def held_out(name):  # the JSON block that `acevis train --evaluate` prints firs
     return {k: m.get(k) for k in ("auc", "top1", "top1_oracle", "val_samples", "depth_l1_unseen_target_m")}
 evals = {k: held_out(k) for k in ("init", "best")}
 print(json.dumps({"round": int(rnd), "variant": variant, "seeds": [int(first), int(first) + int(scenes) - 1], "steps": int(steps),
+                  **({"approach_contact": approach} if approach != "fail" else {}),
                   "init": init, "checkpoint": ck, "step": meta.get("step"), "data_hash": meta.get("data_hash"),
                   "val_auc": (meta.get("metrics") or {}).get("auc"), "held_out": evals}))
 EOF

@@ -61,6 +61,30 @@ def test_a_torn_last_line_is_not_an_instance(tmp_path):
     assert [r["seed"] for r in read_arm_rows(path)] == ["1"]
 
 
+def test_oracle_from_refuses_a_folder_of_other_settings_or_seeds(tmp_path):
+    """--oracle-from: a folder checked with another per_ring, hand rule or without the seeds is refused
+    by name before anything runs."""
+    import json
+
+    from acevis.train.arm_check import ARM_CHECK_POLAR_DEG, ArmCheckSpec, run_arm_check
+
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "arm_check.json").write_text(json.dumps({"scenes": "packed", "lift_height": 0.1, "per_ring": 2,
+                                                    "polar_deg": list(ARM_CHECK_POLAR_DEG)}))
+    (old / "arm_check.csv").write_text(",".join(COLUMNS) + "\n7,packed,0,16,2,2,2,success;success,0.9,1,1,success\n")
+    with pytest.raises(ValueError, match="per_ring is 2"):
+        run_arm_check(ArmCheckSpec(per_ring=3, oracle_from=str(old)), [7], tmp_path / "a", workers=1, progress=False)
+    with pytest.raises(ValueError, match="hand_approach is 'fail'"):
+        run_arm_check(ArmCheckSpec(per_ring=2, oracle_from=str(old), hand_approach="push"), [7], tmp_path / "b",
+                      workers=1, progress=False)
+    with pytest.raises(ValueError, match="1 of the seeds are not there .first 8"):
+        run_arm_check(ArmCheckSpec(per_ring=2, oracle_from=str(old)), [7, 8], tmp_path / "c", workers=1, progress=False)
+    with pytest.raises(ValueError, match="no arm_check.json"):
+        run_arm_check(ArmCheckSpec(oracle_from=str(tmp_path)), [7], tmp_path / "d", workers=1, progress=False)
+    assert not (tmp_path / "a" / "arm_check.csv").exists()
+
+
 # --- in SAPIEN ----------------------------------------------------------------------------------
 
 
@@ -76,8 +100,13 @@ def test_the_arm_executes_the_hands_own_successful_grasps(tmp_path):
     try:
         check = ArmVsHand(per_ring=3, polar_deg=(0.0, 45.0), source=src, n_azimuth=4)
         rows = check.run(3_000_000)
+        # the model leg alone over these rows (--oracle-from): the same views, the same model columns
+        as_read = {(3_000_000, float(r["ring"])): {k: str(v) for k, v in r.items()} for r in rows}
+        again = ArmVsHand(per_ring=3, polar_deg=(0.0, 45.0), source=src, n_azimuth=4,
+                          oracle_rows=as_read).run(3_000_000)
     finally:
         src.close()
+    assert [{k: str(v) for k, v in r.items()} for r in again] == [as_read[(3_000_000, float(r["ring"]))] for r in rows]
     assert [r["ring"] for r in rows] == ["0", "45"]
     for r in rows:
         assert 0 <= r["arm_ok"] <= r["arm_n"] == min(3, r["hand_ok"]) and r["hand_ok"] <= r["tried"]

@@ -55,6 +55,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     arm.add_argument("--hand-approach", choices=("fail", "push"), default="fail",
                      help="the floating hand on a contact on the way in: fail (as the datagen labels, VGN) or push "
                      "(goes on as the arm does; the lift decides)")
+    arm.add_argument("--checkpoint", default=None, metavar="PT",
+                     help="the model leg's network (default: the shipped ace_nbv.pt)")
+    arm.add_argument("--oracle-from", default=None, metavar="DIR",
+                     help="an arm-check folder with the same seeds and settings: reuse its oracle and arm-of-the-hand "
+                     "columns and run only the model leg, on the same views (compares two checkpoints quickly)")
     arm.add_argument("--workers", type=int_at_least(1), default=2, metavar="W", help="processes (default 2)")
     arm.add_argument("--out", default="out/arm_check", metavar="DIR", help="output folder (default out/arm_check)")
     pics = sub.add_parser("pictures", help="one instance of each family from the initial view and from the side (PNG)")
@@ -119,7 +124,15 @@ def _arm_check(args: argparse.Namespace) -> int:
         out = prepare_out_dir(args.out)
     except (SceneSetError, ConfigError) as e:
         return _err(str(e))
-    spec = ArmCheckSpec(args.scenes, args.lift_height, args.per_ring, hand_approach=args.hand_approach)
+    if args.checkpoint is not None:
+        from acevis.core.model.checkpoint import CheckpointError, read_metadata
+
+        try:
+            read_metadata(args.checkpoint)
+        except CheckpointError as e:
+            return _err(f"--checkpoint: {e}")
+    spec = ArmCheckSpec(args.scenes, args.lift_height, args.per_ring, hand_approach=args.hand_approach,
+                        checkpoint=args.checkpoint, oracle_from=args.oracle_from)
     try:
         run_arm_check(spec, list(range(args.seed_base, args.seed_base + args.episodes)), out, workers=args.workers)
     except ValueError as e:

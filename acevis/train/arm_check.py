@@ -21,10 +21,17 @@ the arm's outcome of each, ``;``-joined; ``model_q`` the model's best quality (e
 reachable grasp), ``model_hand`` / ``model_arm`` 1 where the hand / the arm lifted the target with
 it, ``model_reason`` the arm's outcome); a rerun skips the seeds already there.
 ``OUT/arm_check.md`` is the per-tilt table rendered from it.
+
+Another checkpoint against the same instances: ``checkpoint`` names the network of the model leg,
+and ``oracle_from`` (a folder checked before, with the same scenes and settings) copies the oracle and
+arm-of-the-hand columns of each seed and ring from there and runs only the model leg, with the same
+view and generator draws as that run (so the shipped model re-checked this way reproduces the
+folder's model columns, and a new model is compared on the very same views).
 """
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,22 +65,34 @@ class ArmCheckSpec:
     hand_approach: ApproachContact = "fail"
     """The floating hand's rule for a contact on the way in (:class:`acevis.sim.floating.TrialTiming`
     ``approach_contact``): 'fail' as the datagen labels, 'push' as the arm."""
+    checkpoint: str | None = None
+    """The model leg's network (None: the shipped ``ace_nbv.pt``)."""
+    oracle_from: str | None = None
+    """A folder checked before whose oracle and arm-of-the-hand columns are reused (model leg only)."""
 
     def make_worker(self) -> ArmVsHand:
         from acevis.sim.config import SimConfig
 
+        oracle_rows = None
+        if self.oracle_from is not None:
+            oracle_rows = {(int(r["seed"]), float(r["ring"])): r
+                           for r in read_arm_rows(Path(self.oracle_from) / "arm_check.csv")}
         return ArmVsHand(SimConfig(width=self.width, height=self.height, scenes=self.scenes,
                                    lift_height=self.lift_height), per_ring=self.per_ring,
-                         hand_approach=self.hand_approach)
+                         hand_approach=self.hand_approach, checkpoint=self.checkpoint, oracle_rows=oracle_rows)
 
 
 class ArmVsHand:
     """One SAPIEN source: ``run(seed)`` -> the instance's rows (one per ring, see module docstring)."""
 
     def __init__(self, sim: Any = None, per_ring: int = 3, polar_deg: tuple[float, ...] = ARM_CHECK_POLAR_DEG,
-                 source: Any = None, n_azimuth: int = 8, hand_approach: ApproachContact = "fail") -> None:
+                 source: Any = None, n_azimuth: int = 8, hand_approach: ApproachContact = "fail",
+                 checkpoint: str | Path | None = None,
+                 oracle_rows: dict[tuple[int, float], dict[str, str]] | None = None) -> None:
         """``sim``: a SimConfig (a source of its own) or ``source``: an open SimSource (not closed here);
-        ``hand_approach``: the floating hand's rule for a contact on the way in ('fail' or 'push')."""
+        ``hand_approach``: the floating hand's rule for a contact on the way in ('fail' or 'push');
+        ``checkpoint``: the model leg's network (None: the shipped one); ``oracle_rows``: rows of an
+        earlier check by (seed, ring) whose oracle columns are reused (only the model leg runs)."""
         from acevis.train.oracle import GraspOracle
 
         self.oracle = GraspOracle(sim, polar_deg=polar_deg, n_azimuth=n_azimuth, source=source,
@@ -81,6 +100,8 @@ class ArmVsHand:
         self.hand_approach = hand_approach
         self.per_ring = int(per_ring)
         self.polar_deg = tuple(float(p) for p in polar_deg)
+        self.checkpoint = checkpoint
+        self.oracle_rows = oracle_rows
         self._detector: Any = None
 
     def _model_grasp(self, setup: Any, ring: float, rng: np.random.Generator) -> Any:
@@ -96,7 +117,7 @@ class ArmVsHand:
         if self._detector is None:
             from acevis.core.imagine import ModelGraspDetector
 
-            self._detector = ModelGraspDetector()
+            self._detector = ModelGraspDetector(checkpoint=self.checkpoint)
         source = self.oracle.source
         world = source.world
         bbox = setup.target_bbox
@@ -117,6 +138,8 @@ class ArmVsHand:
         from acevis.core.records import GraspOutcome
         from acevis.sim.floating import FloatingHandTrials, TrialTiming
 
+        if self.oracle_rows is not None:
+            return self._run_model_only(int(seed))
         lab = self.oracle.label(int(seed))
         source = self.oracle.source
         setup = source.reset(int(seed))  # the labeller took the arm out of the physics scene: a new one
@@ -143,19 +166,53 @@ class ArmVsHand:
                                    "tried": lab.result.tried.get(ring, 0), "hand_ok": lab.result.succeeded.get(ring, 0),
                                    "arm_n": len(reasons), "arm_ok": reasons.count("success"), "reasons": ";".join(reasons),
                                    "model_q": "", "model_hand": "", "model_arm": "", "model_reason": ""}
-            best = self._model_grasp(setup, ring, rng)
-            world.restore_state(state)
-            if best is not None:
-                from acevis.core.grasp import GraspSet
+            row.update(self._model_leg(setup, ring, rng, hand, state, lab.target))
+            rows.append(row)
+        return rows
 
-                trial = hand.run(GraspSet(best.center[None], best.pose[None, :3, :3], np.array([best.width]),
-                                          np.array([best.quality])), lab.target)
-                world.restore_state(state)
-                res = source.executor.execute(best, lab.target)
-                world.restore_state(state)
-                row.update(model_q=f"{best.quality:.4f}", model_hand=int(trial.success[0]),
-                           model_arm=int(res.outcome is GraspOutcome.SUCCESS),
-                           model_reason="success" if res.outcome is GraspOutcome.SUCCESS else str(res.info.get("reason", "failure")))
+    def _model_leg(self, setup: Any, ring: float, rng: np.random.Generator, hand: Any, state: Any,
+                   target: str) -> dict[str, Any]:
+        """The model columns of one ring: its best grasp tried by the hand, then the arm (state restored)."""
+        from acevis.core.grasp import GraspSet
+        from acevis.core.records import GraspOutcome
+
+        world, executor = self.oracle.source.world, self.oracle.source.executor
+        best = self._model_grasp(setup, ring, rng)
+        world.restore_state(state)
+        if best is None:
+            return {}
+        trial = hand.run(GraspSet(best.center[None], best.pose[None, :3, :3], np.array([best.width]),
+                                  np.array([best.quality])), target)
+        world.restore_state(state)
+        res = executor.execute(best, target)
+        world.restore_state(state)
+        ok = res.outcome is GraspOutcome.SUCCESS
+        return {"model_q": f"{best.quality:.4f}", "model_hand": int(trial.success[0]), "model_arm": int(ok),
+                "model_reason": "success" if ok else str(res.info.get("reason", "failure"))}
+
+    def _run_model_only(self, seed: int) -> list[dict[str, Any]]:
+        """``run`` with the oracle columns copied from ``oracle_rows`` and the same random draws."""
+        from acevis.sim.floating import FloatingHandTrials, TrialTiming
+
+        assert self.oracle_rows is not None
+        source = self.oracle.source
+        setup = source.reset(seed)
+        world = source.world
+        hand = FloatingHandTrials(world, TrialTiming(approach_contact=self.hand_approach))
+        hand.hand  # noqa: B018 (joins the scene before the state is saved, as in run)
+        state = world.save_state()
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA53]))
+        rows = []
+        for ring in self.polar_deg:
+            old = self.oracle_rows.get((seed, ring))
+            if old is None:
+                raise ValueError(f"arm check: seed {seed} ring {ring:g} deg is not in the --oracle-from folder's arm_check.csv")
+            n_ok = int(old["hand_ok"])
+            if n_ok:  # the draw run() makes for the arm's picks, so the model's view is the same
+                rng.choice(n_ok, size=min(self.per_ring, n_ok), replace=False)
+            row: dict[str, Any] = {c: old[c] for c in COLUMNS[:8]}
+            row.update(model_q="", model_hand="", model_arm="", model_reason="")
+            row.update(self._model_leg(setup, ring, rng, hand, state, str(setup.info["target"])))
             rows.append(row)
         return rows
 
@@ -178,6 +235,28 @@ def run_arm_check(spec: ArmCheckSpec, seeds: list[int], out: Path, workers: int 
                             "polar_deg": list(ARM_CHECK_POLAR_DEG)}
     if spec.hand_approach != "fail":  # folders checked before the option existed ran with 'fail'
         meta["hand_approach"] = spec.hand_approach
+    if spec.checkpoint is not None:
+        from acevis.core.model.checkpoint import checkpoint_hash
+
+        meta["checkpoint"] = Path(spec.checkpoint).as_posix()
+        meta["checkpoint_sha256"] = checkpoint_hash(spec.checkpoint)
+    if spec.oracle_from is not None:
+        src = Path(spec.oracle_from)
+        old = json.loads((src / "arm_check.json").read_text()) if (src / "arm_check.json").exists() else None
+        if old is None:
+            raise ValueError(f"--oracle-from {src}: no arm_check.json there (not an arm-check folder)")
+        for key in ("scenes", "lift_height", "per_ring", "polar_deg"):
+            if old.get(key) != meta[key]:
+                raise ValueError(f"--oracle-from {src}: its {key} is {old.get(key)!r}, this check's {meta[key]!r}")
+        if old.get("hand_approach", "fail") != spec.hand_approach:
+            raise ValueError(f"--oracle-from {src}: its hand_approach is {old.get('hand_approach', 'fail')!r}, "
+                             f"this check's {spec.hand_approach!r}")
+        have = {int(r["seed"]) for r in read_arm_rows(src / "arm_check.csv")}
+        missing = sorted(set(int(s) for s in seeds) - have)
+        if missing:
+            raise ValueError(f"--oracle-from {src}: {len(missing)} of the seeds are not there (first {missing[0]}); "
+                             f"check --episodes/--seed-base")
+        meta["oracle_from"] = src.as_posix()
     append_rows(spec, seeds, Path(out), "arm_check", COLUMNS, meta, workers, progress, desc="arm check instances")
 
 
@@ -267,14 +346,14 @@ def _why(reasons: Counter[str]) -> str:
 def check_command(out: Path) -> str:
     """The ``acevis scenes arm-check`` command that reproduces ``out`` (its settings from
     ``out/arm_check.json``, its seeds from the CSV)."""
-    import json
-
     meta = json.loads((Path(out) / "arm_check.json").read_text())
     seeds = sorted({int(r["seed"]) for r in read_arm_rows(Path(out) / "arm_check.csv")})
     first, n = (seeds[0], len(seeds)) if seeds else (ARM_CHECK_SEED_BASE, 0)
     return (f"acevis scenes arm-check --scenes {meta['scenes']} --episodes {n} --seed-base {first} "
             f"--lift-height {meta['lift_height']:g} --per-ring {meta['per_ring']}"
             + (f" --hand-approach {meta['hand_approach']}" if meta.get("hand_approach", "fail") != "fail" else "")
+            + (f" --checkpoint {meta['checkpoint']}" if meta.get("checkpoint") else "")
+            + (f" --oracle-from {meta['oracle_from']}" if meta.get("oracle_from") else "")
             + f" --out {Path(out).as_posix()}")
 
 
