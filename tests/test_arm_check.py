@@ -61,6 +61,30 @@ def test_a_torn_last_line_is_not_an_instance(tmp_path):
     assert [r["seed"] for r in read_arm_rows(path)] == ["1"]
 
 
+@settings(max_examples=60, deadline=None)
+@given(rows=ring_rows(), flips=st.lists(st.booleans(), min_size=12, max_size=12))
+def test_the_paired_comparison_counts_discordant_pairs(rows, flips):
+    """Model B = model A with some outcomes flipped: per ring the discordant counts are the flips, the
+    success counts follow, and a model against itself has p = 1."""
+    from acevis.train.arm_check import paired_tilts
+
+    def ok(r):
+        return bool(r["model_q"]) and r["model_arm"] == "1"
+
+    other = []
+    for i, r in enumerate(rows):
+        r2 = dict(r)
+        if flips[i % len(flips)]:
+            r2.update(model_q="0.5", model_arm="0" if ok(r) else "1")
+        other.append(r2)
+    for t in paired_tilts(rows, other):
+        rr = [(a, b) for a, b in zip(rows, other, strict=True) if float(a["ring"]) == t.ring]
+        assert t.n == len(rr) and t.a_ok == sum(ok(a) for a, _ in rr) and t.b_ok == sum(ok(b) for _, b in rr)
+        assert t.only_a == sum(ok(a) and not ok(b) for a, b in rr) and t.only_b == sum(ok(b) and not ok(a) for a, b in rr)
+        assert t.b_ok - t.a_ok == t.only_b - t.only_a
+    assert all(t.p == 1.0 and t.only_a == t.only_b == 0 for t in paired_tilts(rows, rows))
+
+
 def test_oracle_from_refuses_a_folder_of_other_settings_or_seeds(tmp_path):
     """--oracle-from: a folder checked with another per_ring, hand rule or without the seeds is refused
     by name before anything runs."""

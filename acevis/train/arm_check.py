@@ -335,6 +335,58 @@ def arm_check_report(rows: list[dict[str, str]], command: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
+@dataclass(frozen=True)
+class PairedTilt:
+    """One ring of two model legs on the same instances and views: ``n`` instances, ``a_ok`` / ``b_ok``
+    lifted by the arm with each model's grasp, ``only_a`` / ``only_b`` the discordant pairs, ``p`` the
+    exact McNemar p-value."""
+
+    ring: float
+    n: int
+    a_ok: int
+    b_ok: int
+    only_a: int
+    only_b: int
+    p: float
+
+
+def paired_tilts(a_rows: list[dict[str, str]], b_rows: list[dict[str, str]]) -> list[PairedTilt]:
+    """Per ring, the arm's success with model A's grasp against model B's on the (seed, ring) pairs both
+    folders hold (no reachable grasp counts as a miss, as in the report)."""
+    from acevis.eval.comparisons import mcnemar_exact
+
+    def ok(r: dict[str, str]) -> bool:
+        return bool(r.get("model_q")) and r.get("model_arm") == "1"
+
+    a = {(r["seed"], float(r["ring"])): ok(r) for r in a_rows}
+    b = {(r["seed"], float(r["ring"])): ok(r) for r in b_rows}
+    out = []
+    for ring in sorted({k[1] for k in a.keys() & b.keys()}):
+        keys = [k for k in a.keys() & b.keys() if k[1] == ring]
+        only_a = sum(a[k] and not b[k] for k in keys)
+        only_b = sum(b[k] and not a[k] for k in keys)
+        out.append(PairedTilt(ring, len(keys), sum(a[k] for k in keys), sum(b[k] for k in keys), only_a, only_b,
+                              mcnemar_exact(only_a, only_b)))
+    return out
+
+
+def paired_report(a_rows: list[dict[str, str]], b_rows: list[dict[str, str]], a_name: str, b_name: str) -> str:
+    """The markdown section comparing two model legs per tilt (:func:`paired_tilts`)."""
+    lines = [f"## The model's best grasp, {a_name} against {b_name} (paired: the same instances and views)\n",
+             f"| tilt (deg) | instances | {a_name}: arm lifts | {b_name}: arm lifts | difference (points) | "
+             f"only {a_name} / only {b_name} | exact McNemar p |", "|---:|---:|---:|---:|---:|---:|---:|"]
+    from acevis.eval.comparisons import mcnemar_exact
+
+    tilts = paired_tilts(a_rows, b_rows)
+    n, a_ok, b_ok = sum(t.n for t in tilts), sum(t.a_ok for t in tilts), sum(t.b_ok for t in tilts)
+    only_a, only_b = sum(t.only_a for t in tilts), sum(t.only_b for t in tilts)
+    for label, t in [(f"{t.ring:g}", t) for t in tilts] + (
+            [("all", PairedTilt(float("nan"), n, a_ok, b_ok, only_a, only_b, mcnemar_exact(only_a, only_b)))] if n else []):
+        lines.append(f"| {label} | {t.n} | {100 * t.a_ok / t.n:.1f} % | {100 * t.b_ok / t.n:.1f} % | "
+                     f"{100 * (t.a_ok - t.b_ok) / t.n:+.1f} | {t.only_a} / {t.only_b} | {t.p:.2g} |")
+    return "\n".join(lines) + "\n"
+
+
 def _pct(w: Any) -> str:
     return f"{100 * w.value:.1f} % [{100 * w.lo:.1f}, {100 * w.hi:.1f}]"
 
@@ -360,9 +412,17 @@ def check_command(out: Path) -> str:
 def write_arm_check_report(out: Path) -> Path:
     """``out/arm_check.md`` from ``out/arm_check.csv`` (and the command from its settings); returns its path."""
     md = Path(out) / "arm_check.md"
-    md.write_text(arm_check_report(read_arm_rows(Path(out) / "arm_check.csv"), check_command(out)))
+    rows = read_arm_rows(Path(out) / "arm_check.csv")
+    text = arm_check_report(rows, check_command(out))
+    meta = json.loads((Path(out) / "arm_check.json").read_text())
+    if meta.get("oracle_from"):  # the model it is compared with ran on the same views
+        src = Path(meta["oracle_from"])
+        text += "\n" + paired_report(rows, read_arm_rows(src / "arm_check.csv"),
+                                      Path(meta.get("checkpoint") or "shipped").stem, f"{src.name}'s model")
+    md.write_text(text)
     return md
 
 
-__all__ = ["ARM_CHECK_POLAR_DEG", "ARM_CHECK_SEED_BASE", "COLUMNS", "ArmCheckSpec", "ArmVsHand", "TiltRow",
-           "arm_check_report", "check_command", "read_arm_rows", "run_arm_check", "tilt_rows", "write_arm_check_report"]
+__all__ = ["ARM_CHECK_POLAR_DEG", "ARM_CHECK_SEED_BASE", "COLUMNS", "ArmCheckSpec", "ArmVsHand", "PairedTilt", "TiltRow",
+           "arm_check_report", "check_command", "paired_report", "paired_tilts", "read_arm_rows", "run_arm_check",
+           "tilt_rows", "write_arm_check_report"]
