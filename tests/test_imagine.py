@@ -143,3 +143,26 @@ def test_imagination_with_the_c_kernels_equals_the_torch_code(monkeypatch):
         np.testing.assert_allclose(getattr(b, name), getattr(a, name), atol=1e-5, rtol=0, err_msg=name)
     assert a.depth is not None and b.depth is not None and (a.depth > 0).mean() > 0.1
     np.testing.assert_allclose(b.depth, a.depth, atol=1e-5, rtol=0)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6), K=st.integers(1, 5), N=st.integers(1, 9))
+def test_world_rotations_once_per_view_equal_the_per_grasp_product(seed, K, N):
+    """predict_grasps_world's rotations (reference axes and their world images once per view) against
+    ``R_world_task @ rotation_from_view_angle(views per grasp, angles)``, views near +-x included."""
+    from scipy.spatial.transform import Rotation
+
+    from acevis.core.grasp import rotation_from_view_angle
+    from acevis.core.imagine import _world_rotations
+
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(K, 3))
+    v[0] = [rng.choice([-1.0, 1.0]), 0.1 * rng.normal(), 0.1 * rng.normal()]
+    a = rng.uniform(-np.pi, np.pi, (K, N))
+    Rw = Rotation.random(random_state=seed).as_matrix()
+    ref = Rw @ rotation_from_view_angle(np.broadcast_to(v[:, None], (K, N, 3)), a)
+    np.testing.assert_allclose(_world_rotations(Rw, v, a), ref, atol=1e-12, rtol=0)

@@ -224,3 +224,68 @@ def test_triplane_sampling_kernel_equals_the_embedding_bag(monkeypatch):
     planes.requires_grad_(True)  # with autograd the torch code runs (the kernel has no backward)
     sample_triplane(planes, pts).sum().backward()
     assert planes.grad is not None and planes.grad.abs().sum() > 0
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10**6), B=st.integers(1, 2), M=st.integers(1, 40), chunk=st.sampled_from([None, 1, 7, 16]))
+def test_fused_grasp_features_kernel_equals_the_torch_decoder(seed, B, M, chunk, monkeypatch):
+    """The grasp decoder without autograd with its features in the C kernel (C_ray's max-pool, C_geo's
+    cuboid and the centre written straight into fc_in's rows, one matmul) against the torch code
+    (ACEVIS_CKERNEL=0: the points, embedding-bag samples and block-wise fc_in): the input rows and
+    the outputs within 1e-5, for random planes and weights (nn.Linear's init scale), several volumes, centres in and outside
+    the cube, views near +-x (the other reference axis) and slices of any size."""
+    from conftest import skip_without_kernels
+
+    from acevis.core.model.encoder import plane_table
+
+    skip_without_kernels()
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    cfg = ModelConfig(resolution=12)
+    dec = ACENBVModel(cfg).grasp_decoder.eval()
+    for lin in dec.blocks1:  # zero at init: random at the scale of the others, so every block counts
+        lin.reset_parameters()
+    planes = torch.randn(B, 3, cfg.feat_dim, 12, 12, generator=g)
+    centres = (torch.rand(B, M, 3, generator=g) - 0.5) * 1.2
+    views = torch.randn(B, M, 3, generator=g)
+    views[:, ::3] = torch.tensor([1.0, 0.05, -0.1]) * torch.sign(torch.randn(B, 1, 1, generator=g))
+    out = {}
+    with torch.no_grad():
+        for flag in ("0", "1"):
+            monkeypatch.setenv("ACEVIS_CKERNEL", flag)
+            out[flag] = dec(planes, centres, views, chunk=chunk)
+        ref_rows = torch.cat(dec.features(planes, centres, views), -1)
+        from acevis.core.ckernel import kernels
+
+        lib = kernels()
+        assert lib is not None
+        tab, cen, vie = plane_table(planes).contiguous(), centres.contiguous(), views.contiguous()
+        rows = torch.empty(B, M, cfg.grasp_in_dim)
+        per_volume = 3 * 13 * 13 * cfg.feat_dim * 4
+        for b in range(B):
+            lib.grasp_features(tab.data_ptr() + b * per_volume, 12, cfg.feat_dim, cen[b].data_ptr(), vie[b].data_ptr(),
+                               M, cfg.n_ray, cfg.ray_t_min, cfg.ray_step, 0.5 * cfg.cuboid_side, rows[b].data_ptr(),
+                               cfg.grasp_in_dim)
+    torch.testing.assert_close(rows, ref_rows, atol=1e-5, rtol=1e-5)
+    for k in ("q_logit", "rot", "width"):
+        torch.testing.assert_close(out["1"][k], out["0"][k], atol=1e-5, rtol=1e-5, msg=k)
+
+
+@pytest.mark.parametrize("flag", ["0", "1"])
+def test_a_single_query_leaves_the_weights_alone(flag, monkeypatch):
+    """One grasp query without autograd (``rescore`` of one grasp): fc_in's bias expanded to one row
+    is contiguous, and the in-place trunk once accumulated into it."""
+    monkeypatch.setenv("ACEVIS_CKERNEL", flag)
+    torch.manual_seed(0)
+    m = ACENBVModel().eval()
+    before = {k: v.clone() for k, v in m.state_dict().items()}
+    with torch.no_grad():
+        planes = m.encode(_grid())
+        first = m.predict_grasps(planes, torch.zeros(1, 1, 3), torch.tensor([[[0.0, 0.0, -1.0]]]))["q_logit"]
+        again = m.predict_grasps(planes, torch.zeros(1, 1, 3), torch.tensor([[[0.0, 0.0, -1.0]]]))["q_logit"]
+    assert all(torch.equal(before[k], v) for k, v in m.state_dict().items())
+    assert torch.equal(first, again)

@@ -210,55 +210,134 @@ void grid_sample_border(const float *grid, int64_t B, int64_t G, const float *pt
     }
 }
 
+/* The 3 x C bilinear features (plane, channel) of point p from the plane_table rows tab of one volume
+   (3 (R+1)^2 rows of C): grid_sample's bilinear, align_corners=False, border. The 4 corners are summed
+   in embedding_bag's order with fused multiply-adds (fbgemm's kernel). Inlined where C is a constant
+   (the loops unroll). */
+static inline __attribute__((always_inline)) void triplane_point(const float *tab, int64_t R, int64_t C,
+                                                                 const float *p, float *acc) {
+    int64_t S = R + 1;
+    float half = (float)(R - 1) * 0.5f, top = (float)(R - 1), Rf = (float)R;
+    float f[3], g[3];
+    int64_t i0[3];
+    for (int a = 0; a < 3; a++) {
+        float x = p[a] * Rf + half;
+        x = x > 0.0f ? x : 0.0f;
+        x = x < top ? x : top;
+        float fl = floorf(x);
+        i0[a] = (int64_t)fl;
+        f[a] = x - fl;
+        g[a] = 1.0f - f[a];
+    }
+    int64_t base[3] = {i0[0] * S + i0[1], S * S + i0[0] * S + i0[2], 2 * S * S + i0[1] * S + i0[2]};
+    /* plane (rows a, columns c): corners (r0 c0, r0 c1, r1 c0, r1 c1) = (ga gc, ga fc, fa gc, fa fc) */
+    const int ra[3] = {0, 0, 1}, ca[3] = {1, 2, 2};
+    for (int pl = 0; pl < 3; pl++) {
+        float w0 = g[ra[pl]] * g[ca[pl]], w1 = g[ra[pl]] * f[ca[pl]];
+        float w2 = f[ra[pl]] * g[ca[pl]], w3 = f[ra[pl]] * f[ca[pl]];
+        const float *r0 = tab + base[pl] * C, *r1 = r0 + C, *r2 = r0 + S * C, *r3 = r2 + C;
+        float *a = acc + pl * C;
+        for (int64_t c = 0; c < C; c++) {
+            float v = fmaf(w0, r0[c], 0.0f);
+            v = fmaf(w1, r1[c], v);
+            v = fmaf(w2, r2[c], v);
+            a[c] = fmaf(w3, r3[c], v);
+        }
+    }
+}
+
+/* o = max(o, a) elementwise over n, NaN winning (torch.amax) */
+static inline __attribute__((always_inline)) void max_into(float *o, const float *a, int64_t n) {
+    for (int64_t c = 0; c < n; c++) o[c] = a[c] > o[c] || a[c] != a[c] ? a[c] : o[c];
+}
+
 /* Tri-plane point features as acevis.core.model.encoder.sample_triplane computes them (grid_sample's
    bilinear, align_corners=False, border, over plane_table's padded rows), for points (B, N, 3):
    out (B, N / group, 3, C) = the max over each run of `group` consecutive points (1: the features
-   themselves). table: (B * 3 * (R+1)^2, C). The 4 corners are summed in embedding_bag's order with
-   fused multiply-adds (fbgemm's kernel). */
+   themselves). table: (B * 3 * (R+1)^2, C). */
 void triplane_sample(const float *table, int64_t B, int64_t R, int64_t C, const float *pts, int64_t N, int64_t group,
                      float *out) {
     int64_t S = R + 1;
-    float half = (float)(R - 1) * 0.5f, top = (float)(R - 1), Rf = (float)R;
     float acc[3 * 256];
     for (int64_t b = 0; b < B; b++) {
+        const float *tab = table + b * 3 * S * S * C;
         for (int64_t n = 0; n < N; n++) {
             const float *p = pts + 3 * (b * N + n);
-            float f[3], g[3];
-            int64_t i0[3];
-            for (int a = 0; a < 3; a++) {
-                float x = p[a] * Rf + half;
-                x = x > 0.0f ? x : 0.0f;
-                x = x < top ? x : top;
-                float fl = floorf(x);
-                i0[a] = (int64_t)fl;
-                f[a] = x - fl;
-                g[a] = 1.0f - f[a];
-            }
-            int64_t base[3] = {(b * 3 + 0) * S * S + i0[0] * S + i0[1], (b * 3 + 1) * S * S + i0[0] * S + i0[2],
-                               (b * 3 + 2) * S * S + i0[1] * S + i0[2]};
-            /* plane (rows a, columns c): corners (r0 c0, r0 c1, r1 c0, r1 c1) = (ga gc, ga fc, fa gc, fa fc) */
-            const int ra[3] = {0, 0, 1}, ca[3] = {1, 2, 2};
-            int first = (n % group) == 0;
             float *o = out + ((b * N + n) / group) * 3 * C;
-            for (int pl = 0; pl < 3; pl++) {
-                float w0 = g[ra[pl]] * g[ca[pl]], w1 = g[ra[pl]] * f[ca[pl]];
-                float w2 = f[ra[pl]] * g[ca[pl]], w3 = f[ra[pl]] * f[ca[pl]];
-                const float *r0 = table + base[pl] * C, *r1 = r0 + C, *r2 = r0 + S * C, *r3 = r2 + C;
-                float *a = acc + pl * C;
-                for (int64_t c = 0; c < C; c++) {
-                    float v = fmaf(w0, r0[c], 0.0f);
-                    v = fmaf(w1, r1[c], v);
-                    v = fmaf(w2, r2[c], v);
-                    a[c] = fmaf(w3, r3[c], v);
-                }
-            }
-            float *oo = o;
-            if (first) {
-                memcpy(oo, acc, (size_t)(3 * C) * sizeof(float));
+            if ((n % group) == 0) {
+                triplane_point(tab, R, C, p, o);
             } else {
-                for (int64_t c = 0; c < 3 * C; c++) oo[c] = acc[c] > oo[c] || acc[c] != acc[c] ? acc[c] : oo[c];
+                triplane_point(tab, R, C, p, acc);
+                max_into(o, acc, 3 * C);
             }
         }
+    }
+}
+
+static inline void normalize3(const float *a, float *o) {  /* F.normalize (eps 1e-12) */
+    float n = sqrtf(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+    n = n > 1e-12f ? n : 1e-12f;
+    o[0] = a[0] / n; o[1] = a[1] / n; o[2] = a[2] / n;
+}
+
+static inline void cross3(const float *a, const float *b, float *o) {
+    o[0] = a[1] * b[2] - a[2] * b[1];
+    o[1] = a[2] * b[0] - a[0] * b[2];
+    o[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+static inline __attribute__((always_inline)) void grasp_row(const float *tab, int64_t R, int64_t C, const float *cen,
+                                                            const float *view, int64_t n_ray, float t_min, float t_step,
+                                                            float h, float *row) {
+    int64_t D = 3 * C;
+    float v1[3], v[3], v3[3], e[3], y0r[3], y0[3], x0[3], q[3];
+    float acc[3 * 256];
+    /* the normalisations of the torch code, in its order: GraspDecoder.features, ray_and_cuboid_points,
+       reference_axes_torch */
+    normalize3(view, v1);
+    normalize3(v1, v);
+    normalize3(v, v3);
+    e[0] = fabsf(v3[0]) > 0.9f ? 0.0f : 1.0f;  /* +x, or +y near +-x */
+    e[1] = 1.0f - e[0];
+    e[2] = 0.0f;
+    cross3(v3, e, y0r);
+    normalize3(y0r, y0);
+    cross3(y0, v3, x0);
+    row[0] = v1[0]; row[1] = v1[1]; row[2] = v1[2];
+    float *ray = row + 3, *geo = row + 3 + D;
+    for (int64_t k = 0; k < n_ray; k++) {
+        float t = t_step * (float)k + t_min;
+        for (int a = 0; a < 3; a++) q[a] = cen[a] + t * v[a];
+        if (k == 0) {
+            triplane_point(tab, R, C, q, ray);
+        } else {
+            triplane_point(tab, R, C, q, acc);
+            max_into(ray, acc, D);
+        }
+    }
+    int j = 0;
+    for (int sx = -1; sx <= 1; sx += 2) for (int sy = -1; sy <= 1; sy += 2) for (int sz = -1; sz <= 1; sz += 2, j++) {
+        float a0 = (float)sx * h, a1 = (float)sy * h, a2 = (float)sz * h;
+        for (int a = 0; a < 3; a++) q[a] = cen[a] + ((a0 * x0[a] + a1 * y0[a]) + a2 * v[a]);
+        triplane_point(tab, R, C, q, geo + j * D);
+    }
+    triplane_point(tab, R, C, cen, geo + 8 * D);
+}
+
+/* The grasp decoder's input rows, acevis.core.model.grasp_decoder.GraspDecoder.features fused into one
+   pass (no point, index or weight tensors, no concatenation): for M queries with centres and views
+   (M, 3) (normalised task frame) on one volume (table: its plane_table rows), row m of out (M, ld) =
+   [v (3), C_ray (3C): the max over the n_ray approach-ray samples c + (t_min + k t_step) v, C_geo
+   (9 x 3C): the 8 vertices of the view-aligned cube of half-side h (signs of x0, y0, v, the last
+   fastest) then the centre, each (plane, channel)]. The points' arithmetic follows the torch code's;
+   the sums of the cuboid frame may round differently from its matmul (1 ulp of a point). */
+void grasp_features(const float *table, int64_t R, int64_t C, const float *centres, const float *views, int64_t M,
+                    int64_t n_ray, float t_min, float t_step, float h, float *out, int64_t ld) {
+    for (int64_t m = 0; m < M; m++) {
+        if (C == 32)
+            grasp_row(table, R, 32, centres + 3 * m, views + 3 * m, n_ray, t_min, t_step, h, out + m * ld);
+        else
+            grasp_row(table, R, C, centres + 3 * m, views + 3 * m, n_ray, t_min, t_step, h, out + m * ld);
     }
 }
 
@@ -593,6 +672,8 @@ def _load() -> ctypes.CDLL | None:
     lib.grid_sample_border.restype = None
     lib.triplane_sample.argtypes = [p, i64, i64, i64, p, i64, i64, p]
     lib.triplane_sample.restype = None
+    lib.grasp_features.argtypes = [p, i64, i64, p, p, i64, i64, f32, f32, f32, p, i64]
+    lib.grasp_features.restype = None
     lib.neus_render_grid.argtypes = [p, i64, p, p, p, p, i64, f32, i64, i64, i64, f32, p, p]
     lib.neus_render_grid.restype = None
     lib.march_first_crossing.argtypes = [p, p, p, i64, ctypes.c_int, p, f32, ctypes.c_int, p, p, p, p, p, i64, p, p]

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from acevis.core.centres import SurfacePoints, observed_surface, sample_view_centres
 from acevis.core.geometry import Bbox, CameraIntrinsics, invert, transform_points
-from acevis.core.grasp import GraspSet, rotation_from_view_angle
+from acevis.core.grasp import GraspSet, reference_axes
 from acevis.core.model.network import ACENBVModel, grid_sdf_fn
 from acevis.core.model.render import camera_rays_task
 from acevis.core.records import CandidateView
@@ -157,9 +157,23 @@ def predict_grasps_world(
     q = out["quality"].reshape(K, N).float().cpu().numpy().astype(np.float64)
     a = out["angle"].reshape(K, N).float().cpu().numpy().astype(np.float64)
     w = out["width"].reshape(K, N).float().cpu().numpy().astype(np.float64)
-    R_task = rotation_from_view_angle(np.broadcast_to(v_t[:, None], (K, N, 3)), a)
-    R_world = feats.T_world_task[:3, :3] @ R_task
-    return {"quality": q, "angle": a, "width": w, "rotations": R_world}
+    return {"quality": q, "angle": a, "width": w, "rotations": _world_rotations(feats.T_world_task[:3, :3], v_t, a)}
+
+
+def _world_rotations(R_world_task: NDArray[np.float64], views_task: NDArray[np.float64],
+                     angles: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``R_world_task @ rotation_from_view_angle(views, angles)`` ``(K, N, 3, 3)`` for one view per row
+    (``views_task (K, 3)``, ``angles (K, N)``): the reference axes and their world images once per
+    view, not per grasp (the same rotations within float64 rounding)."""
+    v = views_task / np.linalg.norm(views_task, axis=-1, keepdims=True)
+    x0, y0 = reference_axes(v)
+    wx, wy, wv = (u @ R_world_task.T for u in (x0, y0, v))  # (K, 3) world frame
+    ca, sa = np.cos(angles)[..., None], np.sin(angles)[..., None]
+    out = np.empty(angles.shape + (3, 3))
+    out[..., 0] = ca * wx[:, None] + sa * wy[:, None]
+    out[..., 1] = ca * wy[:, None] - sa * wx[:, None]
+    out[..., 2] = wv[:, None]
+    return out
 
 
 @dataclass

@@ -126,17 +126,23 @@ class GraspDecoder(nn.Module):
         c_geo = sample_triplane(planes, geo.reshape(B, -1, 3), table).reshape(B, M, -1)
         return [v, c_ray, c_geo]
 
-    def _trunk(self, parts: list[torch.Tensor]) -> torch.Tensor:
+    def _trunk(self, parts: list[torch.Tensor], weights: list[torch.Tensor] | None = None) -> torch.Tensor:
         """The residual MLP on channels-last inputs -> raw outputs ``(B, M, 4)``. Without autograd the
-        activations are updated in place (fewer passes over memory), in :attr:`inference_dtype`."""
+        activations are updated in place (fewer passes over memory), in :attr:`inference_dtype`.
+        ``weights``: ``fc_in``'s blocks for ``parts`` (default :meth:`input_weights`)."""
         B, M = parts[0].shape[:2]
         inplace = not torch.is_grad_enabled()
+        weights = self.input_weights() if weights is None else weights
         if inplace and self.inference_dtype != parts[0].dtype:
-            return self._trunk_lowp(parts, self.inference_dtype)
-        h = self.fc_in.bias.expand(B * M, -1)
-        for x, W in zip(parts, self.input_weights(), strict=True):  # fc_in block by block: no concatenation
+            return self._trunk_lowp(parts, self.inference_dtype, weights)
+        h: torch.Tensor | None = None
+        for x, W in zip(parts, weights, strict=True):  # fc_in block by block: no concatenation
             x2 = x.reshape(B * M, -1)
-            h = torch.addmm(h, x2, W.t()) if not (inplace and h.is_contiguous()) else h.addmm_(x2, W.t())
+            if h is None:  # a new tensor (in place on the bias expanded to one row would write fc_in.bias)
+                h = torch.addmm(self.fc_in.bias, x2, W.t())
+            else:
+                h = h.addmm_(x2, W.t()) if inplace else torch.addmm(h, x2, W.t())
+        assert h is not None
         for l0, l1 in zip(cast(list[nn.Linear], list(self.blocks0)), cast(list[nn.Linear], list(self.blocks1)), strict=True):
             if inplace:
                 t = F.linear(F.relu(h), l0.weight, l0.bias)
@@ -146,18 +152,74 @@ class GraspDecoder(nn.Module):
         out = self.fc_out(h.relu_() if inplace else F.relu(h))
         return out.reshape(B, M, 4)
 
-    def _trunk_lowp(self, parts: list[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
+    def _trunk_lowp(self, parts: list[torch.Tensor], dtype: torch.dtype,
+                    weights: list[torch.Tensor] | None = None) -> torch.Tensor:
         """:meth:`_trunk` without autograd with the matmuls in ``dtype`` (bfloat16: oneDNN accumulates
         in fp32; on CPUs with native bf16 dot products, AVX512_BF16 / AMX, about 3x faster than
         fp32). The residual stream stays fp32; the output ``(B, M, 4)`` is fp32."""
         B, M = parts[0].shape[:2]
         h = self.fc_in.bias.expand(B * M, -1).clone()
-        for x, W in zip(parts, self.input_weights(), strict=True):
+        for x, W in zip(parts, self.input_weights() if weights is None else weights, strict=True):
             h.add_(torch.mm(x.reshape(B * M, -1).to(dtype), W.t().to(dtype)))
         for l0, l1 in zip(cast(list[nn.Linear], list(self.blocks0)), cast(list[nn.Linear], list(self.blocks1)), strict=True):
             t = F.linear(F.relu(h).to(dtype), l0.weight.to(dtype), l0.bias.to(dtype))
             h.add_(F.linear(t.relu_(), l1.weight.to(dtype), l1.bias.to(dtype)))
         return self.fc_out(h.relu_()).reshape(B, M, 4)
+
+    def input_weight(self) -> torch.Tensor:
+        """:meth:`input_weights` side by side, ``(H, 963)``: ``fc_in``'s weight for the rows
+        ``[v, C_ray, C_geo (vertex, plane, channel)]`` the fused kernel writes. Kept between calls
+        while ``fc_in.weight`` is unchanged (same storage and version); without autograd only."""
+        W = self.fc_in.weight
+        key = (W.data_ptr(), W._version, W.dtype, W.device)
+        cached = self.__dict__.get("_input_weight_cache")
+        if cached is None or cached[0] != key:
+            cached = (key, torch.cat(self.input_weights(), 1).detach().contiguous())
+            self.__dict__["_input_weight_cache"] = cached
+        return cached[1]
+
+    def _forward_kernel(self, planes: torch.Tensor, table: torch.Tensor, centres: torch.Tensor,
+                        views: torch.Tensor, chunk: int | None) -> dict[str, torch.Tensor] | None:
+        """:meth:`forward` without autograd with :meth:`features` in one C kernel pass per slice of
+        ``chunk`` queries (default 512: the slice's input rows, ``chunk x 963`` floats, and its
+        activations stay in cache), written straight into the rows ``fc_in`` multiplies as one
+        matmul (:meth:`input_weight`). The torch code's features within float rounding (the cuboid
+        frame's sums; tested). None where it does not apply (no C_ray/C_geo, not float32 on the
+        CPU, no compiler): :meth:`forward` then runs the torch code."""
+        cfg = self.cfg
+        if not cfg.use_geo_ray or table.dtype != torch.float32 or table.device.type != "cpu" \
+                or centres.dtype != torch.float32 or views.dtype != torch.float32 or table.shape[1] > 256 \
+                or centres.shape[1] == 0:
+            return None
+        from acevis.core.ckernel import kernels
+
+        lib = kernels()
+        if lib is None:
+            return None
+        B, M = centres.shape[:2]
+        C, R = planes.shape[2], planes.shape[-1]
+        D = cfg.grasp_in_dim
+        step = min(int(chunk or 512), M)
+        tab = table.detach().contiguous()
+        cen = centres.detach().contiguous()
+        vie = views.detach().expand_as(cen).contiguous()
+        W = self.input_weight()
+        parts_w = self.input_weights() if self.inference_dtype != torch.float32 else []
+        cuts = [0, 3, 3 + cfg.point_dim, D]
+        rows = torch.empty(step, D, dtype=torch.float32)
+        per_volume = 3 * (R + 1) ** 2 * C * tab.element_size()
+        outs = []
+        for b in range(B):
+            for i in range(0, M, step):
+                n = min(step, M - i)
+                lib.grasp_features(tab.data_ptr() + b * per_volume, R, C, cen[b, i:].data_ptr(), vie[b, i:].data_ptr(),
+                                   n, cfg.n_ray, cfg.ray_t_min, cfg.ray_step, 0.5 * cfg.cuboid_side, rows.data_ptr(), D)
+                x = rows[:n].view(1, n, D)
+                if self.inference_dtype == torch.float32:
+                    outs.append(self._trunk([x], [W]))
+                else:  # the low-precision matmuls block by block, as on the torch code's parts
+                    outs.append(self._trunk([x[..., a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True)], parts_w))
+        return self._outputs(torch.cat(outs, 1).view(B, M, 4))
 
     def _outputs(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
         return {
@@ -174,9 +236,13 @@ class GraspDecoder(nn.Module):
         """Decode all ``M`` queries; ``chunk`` (default: 2048 without autograd, else all at once)
         processes them in slices so the activations stay in cache."""
         M = centres.shape[1]
+        table = plane_table(planes)
+        if not torch.is_grad_enabled():
+            fused = self._forward_kernel(planes, table, centres, views, chunk)
+            if fused is not None:
+                return fused
         if chunk is None:
             chunk = M if torch.is_grad_enabled() else 2048
-        table = plane_table(planes)
         if M <= chunk:
             return self._outputs(self._trunk(self.features(planes, centres, views, table)))
         outs = [self._trunk(self.features(planes, centres[:, i : i + chunk], views[:, i : i + chunk], table))
