@@ -160,3 +160,43 @@ def test_render_grid_kernel_equals_the_torch_render(seed):
     assert torch.equal(got["hit"], ref["hit"]) and ref["hit"].float().mean() > 0.3
     torch.testing.assert_close(got["depth"], ref["depth"], atol=1e-5, rtol=0)
     torch.testing.assert_close(got["weight_sum"], ref["weight_sum"], atol=1e-5, rtol=0)
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10**6), n=st.integers(1, 45), counts=st.sampled_from([(32, 16, 1), (16, 8, 3), (9, 0, 0), (5, 3, 2)]))
+def test_render_grid_kernel_in_lanes_and_tails_equals_the_torch_render(seed, n, counts):
+    """The render kernel runs 8 rays at a time in AVX2 lanes where the CPU has them and the last
+    ``n % 8`` one by one: any ray count and sample counts against ``model.render(...,
+    sdf_fn=grid_sdf_fn(grid))`` within 1e-5, and every ray the same as when rendered alone (the lanes
+    and the one-by-one loop agree)."""
+    from conftest import skip_without_kernels
+
+    from acevis.core.model.render import render_grid_kernel
+
+    skip_without_kernels()
+    g = torch.Generator().manual_seed(seed)
+    G = 16
+    r = (torch.arange(G, dtype=torch.float32) + 0.5) / G - 0.5
+    zz, yy, xx = torch.meshgrid(r, r, r, indexing="ij")
+    field = (torch.sqrt(xx**2 + yy**2 + zz**2) - 0.25 + 0.03 * torch.randn(G, G, G, generator=g))[None, None]
+    o = ((torch.rand(1, n, 3, generator=g) - 0.5) * 2.2).contiguous()
+    d = torch.nn.functional.normalize(-o + 0.3 * torch.randn(1, n, 3, generator=g), dim=-1)
+    n_u, n_i, n_up = counts
+    cfg = ModelConfig(n_uniform_infer=n_u, n_importance_infer=n_i, n_up_steps_infer=n_up)
+    model = ACENBVModel(cfg).eval()
+    with torch.no_grad():
+        ref = model.render(torch.zeros(1, 3, 32, 40, 40), o, d, training=False, sdf_fn=grid_sdf_fn(field), perturb=False)
+        got = render_grid_kernel(field, o, d, float(model.inv_s), n_u, n_i, n_up, cfg.up_sample_inv_s)
+        one = [render_grid_kernel(field, o[:, i : i + 1], d[:, i : i + 1], float(model.inv_s), n_u, n_i, n_up,
+                                  cfg.up_sample_inv_s) for i in range(0, n, 7)]
+    assert got is not None
+    assert torch.equal(got["hit"], ref["hit"])
+    torch.testing.assert_close(got["depth"], ref["depth"], atol=1e-5, rtol=0)
+    torch.testing.assert_close(got["weight_sum"], ref["weight_sum"], atol=1e-5, rtol=0)
+    for i, alone in zip(range(0, n, 7), one, strict=True):
+        assert alone is not None
+        assert torch.equal(alone["depth"][0, 0], got["depth"][0, i]) and torch.equal(alone["weight_sum"][0, 0], got["weight_sum"][0, i])

@@ -363,6 +363,179 @@ static void neus_weights(const float *s, int64_t S, float inv_s, float *w) {
     }
 }
 
+#if defined(__AVX2__)
+#include <immintrin.h>
+
+/* The AVX2 twin of grid_border_at for 8 points: the same operations lane by lane (IEEE division,
+   no fused multiply-adds, the corners summed in the same order; a corner outside the grid adds 0). */
+static inline __m256 grid_border_at8(const float *g, int64_t G, __m256 px, __m256 py, __m256 pz) {
+    const __m256 one = _mm256_set1_ps(1.0f), two = _mm256_set1_ps(2.0f), zero = _mm256_setzero_ps();
+    const __m256 size = _mm256_set1_ps((float)G), hi = _mm256_set1_ps((float)(G - 1));
+    __m256 c[3] = {_mm256_mul_ps(px, two), _mm256_mul_ps(py, two), _mm256_mul_ps(pz, two)};
+    __m256 i[3], f0[3], f1[3];
+    __m256i q0[3];
+    for (int a = 0; a < 3; a++) {
+        __m256 x = _mm256_div_ps(_mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(c[a], one), size), one), two);
+        x = _mm256_min_ps(_mm256_max_ps(x, zero), hi);  /* x > 0 ? x : 0, then x < hi ? x : hi */
+        i[a] = x;
+        f0[a] = _mm256_floor_ps(x);
+        f1[a] = _mm256_add_ps(f0[a], one);
+        q0[a] = _mm256_cvttps_epi32(f0[a]);
+    }
+    __m256 ax = _mm256_sub_ps(f1[0], i[0]), bx = _mm256_sub_ps(i[0], f0[0]);
+    __m256 ay = _mm256_sub_ps(f1[1], i[1]), by = _mm256_sub_ps(i[1], f0[1]);
+    __m256 az = _mm256_sub_ps(f1[2], i[2]), bz = _mm256_sub_ps(i[2], f0[2]);
+    __m256 w[8] = {_mm256_mul_ps(_mm256_mul_ps(ax, ay), az), _mm256_mul_ps(_mm256_mul_ps(bx, ay), az),
+                   _mm256_mul_ps(_mm256_mul_ps(ax, by), az), _mm256_mul_ps(_mm256_mul_ps(bx, by), az),
+                   _mm256_mul_ps(_mm256_mul_ps(ax, ay), bz), _mm256_mul_ps(_mm256_mul_ps(bx, ay), bz),
+                   _mm256_mul_ps(_mm256_mul_ps(ax, by), bz), _mm256_mul_ps(_mm256_mul_ps(bx, by), bz)};
+    const __m256i Gv = _mm256_set1_epi32((int)G), onei = _mm256_set1_epi32(1);
+    __m256i xin = _mm256_cmpgt_epi32(Gv, _mm256_add_epi32(q0[0], onei));
+    __m256i yin = _mm256_cmpgt_epi32(Gv, _mm256_add_epi32(q0[1], onei));
+    __m256i zin = _mm256_cmpgt_epi32(Gv, _mm256_add_epi32(q0[2], onei));
+    __m256i base = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(q0[2], Gv), q0[1]), Gv), q0[0]);
+    __m256i dy = Gv, dz = _mm256_set1_epi32((int)(G * G));
+    __m256i idx[8] = {base, _mm256_add_epi32(base, onei), _mm256_add_epi32(base, dy),
+                      _mm256_add_epi32(_mm256_add_epi32(base, dy), onei), _mm256_add_epi32(base, dz),
+                      _mm256_add_epi32(_mm256_add_epi32(base, dz), onei), _mm256_add_epi32(_mm256_add_epi32(base, dz), dy),
+                      _mm256_add_epi32(_mm256_add_epi32(_mm256_add_epi32(base, dz), dy), onei)};
+    __m256i all = _mm256_set1_epi32(-1);
+    __m256i m[8] = {all, xin, yin, _mm256_and_si256(xin, yin), zin, _mm256_and_si256(zin, xin),
+                    _mm256_and_si256(zin, yin), _mm256_and_si256(_mm256_and_si256(zin, xin), yin)};
+    __m256 acc = _mm256_add_ps(zero, _mm256_mul_ps(_mm256_i32gather_ps(g, idx[0], 4), w[0]));
+    for (int k = 1; k < 8; k++)
+        acc = _mm256_add_ps(acc, _mm256_mul_ps(_mm256_mask_i32gather_ps(zero, g, idx[k], _mm256_castsi256_ps(m[k]), 4), w[k]));
+    return acc;
+}
+
+static inline __m256 expf8(__m256 x) {  /* expf lane by lane: the scalar kernel's values */
+    float a[8] __attribute__((aligned(32)));
+    _mm256_store_ps(a, x);
+    for (int l = 0; l < 8; l++) a[l] = expf(a[l]);
+    return _mm256_load_ps(a);
+}
+
+/* neus_weights for 8 rays at once, lane-major arrays (sample j of lane l at [8 j + l]) */
+static void neus_weights8(const float *s, int64_t S, float inv_s, float *w, float *sig) {
+    const __m256 one = _mm256_set1_ps(1.0f), zero = _mm256_setzero_ps(), neg = _mm256_set1_ps(-0.0f);
+    const __m256 is = _mm256_set1_ps(inv_s), e5 = _mm256_set1_ps(1e-5f), e7 = _mm256_set1_ps(1e-7f);
+    for (int64_t j = 0; j < S; j++) {
+        __m256 x = _mm256_xor_ps(_mm256_mul_ps(_mm256_load_ps(s + 8 * j), is), neg);
+        _mm256_store_ps(sig + 8 * j, _mm256_div_ps(one, _mm256_add_ps(one, expf8(x))));
+    }
+    __m256 trans = one, prev = _mm256_load_ps(sig);
+    for (int64_t j = 0; j + 1 < S; j++) {
+        __m256 nxt = _mm256_load_ps(sig + 8 * (j + 1));
+        __m256 alpha = _mm256_div_ps(_mm256_add_ps(_mm256_sub_ps(prev, nxt), e5), _mm256_add_ps(prev, e5));
+        __m256 cl = _mm256_blendv_ps(alpha, one, _mm256_cmp_ps(alpha, one, _CMP_GT_OQ));
+        alpha = _mm256_blendv_ps(cl, zero, _mm256_cmp_ps(alpha, zero, _CMP_LT_OQ));
+        _mm256_store_ps(w + 8 * j, _mm256_mul_ps(alpha, trans));
+        trans = _mm256_mul_ps(trans, _mm256_add_ps(_mm256_sub_ps(one, alpha), e7));
+        prev = nxt;
+    }
+}
+
+#define R8_MAX 128
+/* neus_render_grid for the 8 rays r0 .. r0 + 7 in AVX2 lanes: the scalar loop's operations lane by lane
+   (the searchsorted as a count over the nondecreasing cdf, the merge of the two sorted runs by rank),
+   the same values. S_max = n_u + n_up n_i <= R8_MAX. */
+static void neus_render8(const float *grid, int64_t G, const float *o, const float *d, const float *near, const float *far,
+                         int64_t r0, float inv_s, int64_t n_u, int64_t n_i, int64_t n_up, float up_inv_s,
+                         const float *lin_u, const float *lin_i, float *depth, float *wsum_out) {
+    float t[8 * R8_MAX] __attribute__((aligned(32))), sd[8 * R8_MAX] __attribute__((aligned(32)));
+    float w[8 * R8_MAX] __attribute__((aligned(32))), sig[8 * R8_MAX] __attribute__((aligned(32)));
+    float cdf[8 * R8_MAX] __attribute__((aligned(32))), tn[8 * R8_MAX] __attribute__((aligned(32)));
+    float sn[8 * R8_MAX] __attribute__((aligned(32))), tm[8 * R8_MAX] __attribute__((aligned(32)));
+    float sm[8 * R8_MAX] __attribute__((aligned(32)));
+    int32_t pos_u[8 * R8_MAX] __attribute__((aligned(32))), pos_i[8 * R8_MAX] __attribute__((aligned(32)));
+    const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    const __m256i idx3 = _mm256_mullo_epi32(lane, _mm256_set1_epi32(3));
+    const float *ob = o + 3 * r0, *db = d + 3 * r0;
+    __m256 ox = _mm256_i32gather_ps(ob, idx3, 4), oy = _mm256_i32gather_ps(ob + 1, idx3, 4), oz = _mm256_i32gather_ps(ob + 2, idx3, 4);
+    __m256 dx = _mm256_i32gather_ps(db, idx3, 4), dy = _mm256_i32gather_ps(db + 1, idx3, 4), dz = _mm256_i32gather_ps(db + 2, idx3, 4);
+    __m256 a = _mm256_loadu_ps(near + r0), fr = _mm256_loadu_ps(far + r0);
+    __m256 span = _mm256_sub_ps(fr, a);
+    int64_t S = n_u;
+    for (int64_t k = 0; k < n_u; k++) {
+        __m256 tk = _mm256_add_ps(a, _mm256_mul_ps(span, _mm256_set1_ps(lin_u[k])));
+        _mm256_store_ps(t + 8 * k, tk);
+        _mm256_store_ps(sd + 8 * k, grid_border_at8(grid, G, _mm256_add_ps(ox, _mm256_mul_ps(tk, dx)),
+                                                    _mm256_add_ps(oy, _mm256_mul_ps(tk, dy)),
+                                                    _mm256_add_ps(oz, _mm256_mul_ps(tk, dz))));
+    }
+    const __m256 e5 = _mm256_set1_ps(1e-5f), one = _mm256_set1_ps(1.0f);
+    const __m256i onei = _mm256_set1_epi32(1), zeroi = _mm256_setzero_si256();
+    for (int64_t it = 0; it < n_up && n_i > 0; it++) {
+        neus_weights8(sd, S, up_inv_s * (float)(1 << it), w, sig);
+        __m256 tot = _mm256_setzero_ps();
+        for (int64_t j = 0; j + 1 < S; j++) {
+            __m256 wj = _mm256_add_ps(_mm256_load_ps(w + 8 * j), e5);
+            _mm256_store_ps(w + 8 * j, wj);
+            tot = _mm256_add_ps(tot, wj);
+        }
+        __m256 run = _mm256_setzero_ps();
+        _mm256_store_ps(cdf, run);
+        for (int64_t j = 0; j + 1 < S; j++) {
+            run = _mm256_add_ps(run, _mm256_div_ps(_mm256_load_ps(w + 8 * j), tot));
+            _mm256_store_ps(cdf + 8 * (j + 1), run);
+        }
+        const __m256i Sm1 = _mm256_set1_epi32((int)(S - 1));
+        for (int64_t k = 0; k < n_i; k++) {
+            __m256 u = _mm256_set1_ps(lin_i[k]);
+            __m256i cnt = zeroi;  /* searchsorted(right=True) = the count of cdf <= u (cdf nondecreasing) */
+            for (int64_t j = 0; j < S; j++)
+                cnt = _mm256_sub_epi32(cnt, _mm256_castps_si256(_mm256_cmp_ps(_mm256_load_ps(cdf + 8 * j), u, _CMP_LE_OQ)));
+            __m256i below = _mm256_max_epi32(_mm256_sub_epi32(cnt, onei), zeroi), above = _mm256_min_epi32(cnt, Sm1);
+            __m256i ib = _mm256_add_epi32(_mm256_slli_epi32(below, 3), lane), ia = _mm256_add_epi32(_mm256_slli_epi32(above, 3), lane);
+            __m256 cb = _mm256_i32gather_ps(cdf, ib, 4), ca = _mm256_i32gather_ps(cdf, ia, 4);
+            __m256 tb = _mm256_i32gather_ps(t, ib, 4), ta = _mm256_i32gather_ps(t, ia, 4);
+            __m256 diff = _mm256_sub_ps(ca, cb);
+            __m256 den = _mm256_blendv_ps(diff, one, _mm256_cmp_ps(diff, e5, _CMP_LT_OQ));
+            __m256 tk = _mm256_add_ps(tb, _mm256_mul_ps(_mm256_div_ps(_mm256_sub_ps(u, cb), den), _mm256_sub_ps(ta, tb)));
+            _mm256_store_ps(tn + 8 * k, tk);
+            _mm256_store_ps(sn + 8 * k, grid_border_at8(grid, G, _mm256_add_ps(ox, _mm256_mul_ps(tk, dx)),
+                                                        _mm256_add_ps(oy, _mm256_mul_ps(tk, dy)),
+                                                        _mm256_add_ps(oz, _mm256_mul_ps(tk, dz))));
+        }
+        /* merge by rank: uniform p goes after the importance samples below it, importance q after the
+           uniform samples at or below it (the scalar merge takes the uniform sample on ties) */
+        for (int64_t p = 0; p < S; p++) _mm256_store_si256((__m256i *)(pos_u + 8 * p), _mm256_set1_epi32((int)p));
+        for (int64_t q = 0; q < n_i; q++) {
+            __m256 tq = _mm256_load_ps(tn + 8 * q);
+            __m256i above_q = zeroi;  /* uniform samples strictly above tn[q] */
+            for (int64_t p = 0; p < S; p++) {
+                __m256i lt = _mm256_castps_si256(_mm256_cmp_ps(tq, _mm256_load_ps(t + 8 * p), _CMP_LT_OQ));
+                __m256i *pu = (__m256i *)(pos_u + 8 * p);
+                _mm256_store_si256(pu, _mm256_sub_epi32(_mm256_load_si256(pu), lt));
+                above_q = _mm256_sub_epi32(above_q, lt);
+            }
+            _mm256_store_si256((__m256i *)(pos_i + 8 * q), _mm256_sub_epi32(_mm256_set1_epi32((int)(q + S)), above_q));
+        }
+        for (int64_t p = 0; p < S; p++) for (int l = 0; l < 8; l++) {
+            int32_t at = 8 * pos_u[8 * p + l] + l;
+            tm[at] = t[8 * p + l]; sm[at] = sd[8 * p + l];
+        }
+        for (int64_t q = 0; q < n_i; q++) for (int l = 0; l < 8; l++) {
+            int32_t at = 8 * pos_i[8 * q + l] + l;
+            tm[at] = tn[8 * q + l]; sm[at] = sn[8 * q + l];
+        }
+        S += n_i;
+        memcpy(t, tm, (size_t)(8 * S) * sizeof(float));
+        memcpy(sd, sm, (size_t)(8 * S) * sizeof(float));
+    }
+    neus_weights8(sd, S, inv_s, w, sig);
+    __m256 ws = _mm256_setzero_ps(), dep = _mm256_setzero_ps(), half = _mm256_set1_ps(0.5f);
+    for (int64_t j = 0; j + 1 < S; j++) {
+        __m256 wj = _mm256_load_ps(w + 8 * j);
+        ws = _mm256_add_ps(ws, wj);
+        dep = _mm256_add_ps(dep, _mm256_mul_ps(wj, _mm256_mul_ps(half, _mm256_add_ps(_mm256_load_ps(t + 8 * (j + 1)), _mm256_load_ps(t + 8 * j)))));
+    }
+    __m256 rest = _mm256_max_ps(_mm256_sub_ps(one, ws), _mm256_setzero_ps());
+    _mm256_storeu_ps(depth + r0, _mm256_add_ps(dep, _mm256_mul_ps(rest, fr)));
+    _mm256_storeu_ps(wsum_out + r0, ws);
+}
+#endif
+
 /* acevis.core.model.render.render_depth without gradients or jitter, with sdf_fn = the grid_sdf_fn of
    grid (1, 1, G, G, G): depth and weight_sum per ray (rays (N, 3) o + t d from near to far). */
 void neus_render_grid(const float *grid, int64_t G, const float *o, const float *d, const float *near, const float *far,
@@ -371,7 +544,17 @@ void neus_render_grid(const float *grid, int64_t G, const float *o, const float 
     int64_t S_max = n_u + n_up * n_i;
     float t[1024], sd[1024], w[1024], cdf[1024], tn[1024], sn[1024], tm[1024], sm[1024];
     if (S_max > 1024) return;
-    for (int64_t r = 0; r < N; r++) {
+    int64_t r = 0;
+#if defined(__AVX2__)
+    if (S_max <= R8_MAX && N >= 8) {  /* 8 rays at a time in AVX2 lanes, the rest below */
+        float lin_u[R8_MAX], lin_i[R8_MAX];
+        for (int64_t k = 0; k < n_u; k++) lin_u[k] = linspace_at(0.0f, 1.0f, n_u, k);
+        for (int64_t k = 0; k < n_i; k++) lin_i[k] = linspace_at(0.5f / (float)n_i, 1.0f - 0.5f / (float)n_i, n_i, k);
+        for (; r + 8 <= N; r += 8)
+            neus_render8(grid, G, o, d, near, far, r, inv_s, n_u, n_i, n_up, up_inv_s, lin_u, lin_i, depth, wsum_out);
+    }
+#endif
+    for (; r < N; r++) {
         const float *oo = o + 3 * r, *dd = d + 3 * r;
         float a = near[r], span = far[r] - near[r];
         int64_t S = n_u;
