@@ -166,26 +166,36 @@ class GraspDecoder(nn.Module):
             h.add_(F.linear(t.relu_(), l1.weight.to(dtype), l1.bias.to(dtype)))
         return self.fc_out(h.relu_()).reshape(B, M, 4)
 
-    def input_weight(self) -> torch.Tensor:
-        """:meth:`input_weights` side by side, ``(H, 963)``: ``fc_in``'s weight for the rows
-        ``[v, C_ray, C_geo (vertex, plane, channel)]`` the fused kernel writes. Kept between calls
-        while ``fc_in.weight`` is unchanged (same storage and version); without autograd only."""
-        W = self.fc_in.weight
-        key = (W.data_ptr(), W._version, W.dtype, W.device)
-        cached = self.__dict__.get("_input_weight_cache")
+    def fused_weights(self) -> tuple[torch.Tensor, list[torch.Tensor], list[torch.Tensor], torch.Tensor]:
+        """The MLP's layers as ``(in + 1, out)`` matrices with the bias as the last row, for inputs with
+        a trailing column of ones (:meth:`_forward_kernel`: no bias copy before each matmul, the
+        residual add in the second matmul of a block): ``fc_in`` for the rows ``[v, C_ray, C_geo
+        (vertex, plane, channel), 1]`` (:meth:`input_weights`), ``blocks0``, ``blocks1``, ``fc_out``.
+        Kept between calls while no parameter changed (same storage and version)."""
+        params = list(self.parameters())
+        key = tuple((q.data_ptr(), q._version, q.dtype, q.device) for q in params)
+        cached = self.__dict__.get("_fused_weights_cache")
         if cached is None or cached[0] != key:
-            cached = (key, torch.cat(self.input_weights(), 1).detach().contiguous())
-            self.__dict__["_input_weight_cache"] = cached
+            def aug(W: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+                return torch.cat([W, bias[:, None]], 1).t().detach().contiguous()
+
+            l0s = cast(list[nn.Linear], list(self.blocks0))
+            l1s = cast(list[nn.Linear], list(self.blocks1))
+            cached = (key, (aug(torch.cat(self.input_weights(), 1), self.fc_in.bias),
+                            [aug(lin.weight, lin.bias) for lin in l0s], [aug(lin.weight, lin.bias) for lin in l1s],
+                            aug(self.fc_out.weight, self.fc_out.bias)))
+            self.__dict__["_fused_weights_cache"] = cached
         return cached[1]
 
     def _forward_kernel(self, planes: torch.Tensor, table: torch.Tensor, centres: torch.Tensor,
                         views: torch.Tensor, chunk: int | None) -> dict[str, torch.Tensor] | None:
         """:meth:`forward` without autograd with :meth:`features` in one C kernel pass per slice of
-        ``chunk`` queries (default 512: the slice's input rows, ``chunk x 963`` floats, and its
+        ``chunk`` queries (default 512: the slice's input rows, ``chunk x 964`` floats, and its
         activations stay in cache), written straight into the rows ``fc_in`` multiplies as one
-        matmul (:meth:`input_weight`). The torch code's features within float rounding (the cuboid
-        frame's sums; tested). None where it does not apply (no C_ray/C_geo, not float32 on the
-        CPU, no compiler): :meth:`forward` then runs the torch code."""
+        matmul. In fp32 each layer is one matmul over inputs with a column of ones
+        (:meth:`fused_weights`) into preallocated activations, the ReLUs in place: the torch code's
+        outputs within float rounding (tested). None where it does not apply (no C_ray/C_geo, not
+        float32 on the CPU, no compiler): :meth:`forward` then runs the torch code."""
         cfg = self.cfg
         if not cfg.use_geo_ray or table.dtype != torch.float32 or table.device.type != "cpu" \
                 or centres.dtype != torch.float32 or views.dtype != torch.float32 or table.shape[1] > 256 \
@@ -198,28 +208,45 @@ class GraspDecoder(nn.Module):
             return None
         B, M = centres.shape[:2]
         C, R = planes.shape[2], planes.shape[-1]
-        D = cfg.grasp_in_dim
+        D, H = cfg.grasp_in_dim, cfg.grasp_hidden
         step = min(int(chunk or 512), M)
         tab = table.detach().contiguous()
         cen = centres.detach().contiguous()
         vie = views.detach().expand_as(cen).contiguous()
-        W = self.input_weight()
-        parts_w = self.input_weights() if self.inference_dtype != torch.float32 else []
+        lowp = self.inference_dtype != torch.float32
+        parts_w = self.input_weights() if lowp else []
         cuts = [0, 3, 3 + cfg.point_dim, D]
-        rows = torch.empty(step, D, dtype=torch.float32)
+        w_in, w0, w1, w_out = self.fused_weights() if not lowp else (None, [], [], None)
+        rows = torch.empty(step, D + 1, dtype=torch.float32)
+        rows[:, D] = 1.0  # the kernel writes columns 0 .. D-1
+        r = torch.empty(step, H + 1, dtype=torch.float32)  # relu(h), 1
+        t = torch.empty(step, H + 1, dtype=torch.float32)  # relu(block0), 1
+        r[:, H] = 1.0
+        t[:, H] = 1.0
+        h = torch.empty(step, H, dtype=torch.float32)
+        out = torch.empty(B, M, 4, dtype=torch.float32)
         per_volume = 3 * (R + 1) ** 2 * C * tab.element_size()
-        outs = []
         for b in range(B):
             for i in range(0, M, step):
                 n = min(step, M - i)
                 lib.grasp_features(tab.data_ptr() + b * per_volume, R, C, cen[b, i:].data_ptr(), vie[b, i:].data_ptr(),
-                                   n, cfg.n_ray, cfg.ray_t_min, cfg.ray_step, 0.5 * cfg.cuboid_side, rows.data_ptr(), D)
-                x = rows[:n].view(1, n, D)
-                if self.inference_dtype == torch.float32:
-                    outs.append(self._trunk([x], [W]))
-                else:  # the low-precision matmuls block by block, as on the torch code's parts
-                    outs.append(self._trunk([x[..., a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True)], parts_w))
-        return self._outputs(torch.cat(outs, 1).view(B, M, 4))
+                                   n, cfg.n_ray, cfg.ray_t_min, cfg.ray_step, 0.5 * cfg.cuboid_side, rows.data_ptr(),
+                                   D + 1)
+                if lowp:  # the low-precision matmuls block by block, as on the torch code's parts
+                    x = rows[:n, :D].reshape(1, n, D)
+                    out[b, i : i + n] = self._trunk([x[..., a:c] for a, c in zip(cuts[:-1], cuts[1:], strict=True)],
+                                                    parts_w)[0]
+                    continue
+                assert w_in is not None and w_out is not None
+                hn, rn, tn = h[:n], r[:n], t[:n]
+                torch.mm(rows[:n], w_in, out=hn)
+                for a0, a1 in zip(w0, w1, strict=True):  # h + W1 relu(W0 relu(h) + b0) + b1
+                    torch.clamp_min(hn, 0.0, out=rn[:, :H])
+                    torch.mm(rn, a0, out=tn[:, :H]).relu_()
+                    hn.addmm_(tn, a1)
+                torch.clamp_min(hn, 0.0, out=rn[:, :H])
+                torch.mm(rn, w_out, out=out[b, i : i + n])
+        return self._outputs(out)
 
     def _outputs(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
         return {
