@@ -270,9 +270,14 @@ def test_fused_grasp_features_kernel_equals_the_torch_decoder(seed, B, M, chunk,
             lib.grasp_features(tab.data_ptr() + b * per_volume, 12, cfg.feat_dim, cen[b].data_ptr(), vie[b].data_ptr(),
                                M, cfg.n_ray, cfg.ray_t_min, cfg.ray_step, 0.5 * cfg.cuboid_side, rows[b].data_ptr(),
                                cfg.grasp_in_dim)
+        raw = dec._trunk(dec.features(planes, centres, views))
     torch.testing.assert_close(rows, ref_rows, atol=1e-5, rtol=1e-5)
-    for k in ("q_logit", "rot", "width"):
+    for k in ("q_logit", "width"):
         torch.testing.assert_close(out["1"][k], out["0"][k], atol=1e-5, rtol=1e-5, msg=k)
+    # rot is the unit (cos 2a, sin 2a) of the raw pair: compare the pair (a short one turns a rounding
+    # difference into a larger angle)
+    norm = raw[..., 1:3].norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(out["1"]["rot"] * norm, out["0"]["rot"] * norm, atol=1e-5, rtol=1e-5)
 
 
 @pytest.mark.parametrize("flag", ["0", "1"])
@@ -289,3 +294,30 @@ def test_a_single_query_leaves_the_weights_alone(flag, monkeypatch):
         again = m.predict_grasps(planes, torch.zeros(1, 1, 3), torch.tensor([[[0.0, 0.0, -1.0]]]))["q_logit"]
     assert all(torch.equal(before[k], v) for k, v in m.state_dict().items())
     assert torch.equal(first, again)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10**6), B=st.integers(1, 2), N=st.integers(1, 50), step=st.sampled_from([1, 7, 2048]))
+def test_sdf_kernel_path_equals_the_torch_sdf(seed, B, N, step, monkeypatch):
+    """The geometry decoder without autograd with the tri-plane features written by the C kernel into
+    rows with a column of ones and one matmul per layer (ACENBVModel._sdf_grid_kernel, what sdf_grid
+    runs) against ``model.sdf`` on the torch code (ACEVIS_CKERNEL=0) within 1e-5: random planes and
+    weights, several volumes, points in and outside the cube, slices of any size; sdf_grid likewise."""
+    from conftest import skip_without_kernels
+
+    skip_without_kernels()
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    m = ACENBVModel(ModelConfig(resolution=8)).eval()
+    planes = torch.randn(B, 3, m.cfg.feat_dim, 8, 8, generator=g)
+    pts = ((torch.rand(N, 3, generator=g) - 0.5) * 1.3).contiguous()
+    with torch.no_grad():
+        monkeypatch.setenv("ACEVIS_CKERNEL", "0")
+        ref = m.sdf(planes, pts.expand(B, -1, -1).contiguous())
+        ref_grid = m.sdf_grid(planes, 5)
+        monkeypatch.setenv("ACEVIS_CKERNEL", "1")
+        got = m._sdf_grid_kernel(planes, pts, step)
+        got_grid = m.sdf_grid(planes, 5)
+    assert got is not None
+    torch.testing.assert_close(got, ref, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(got_grid, ref_grid, atol=1e-5, rtol=1e-5)

@@ -274,6 +274,17 @@ void triplane_sample(const float *table, int64_t B, int64_t R, int64_t C, const 
     }
 }
 
+/* sample_triplane's features of points (N, 3) on one volume (table: its plane_table rows) as rows of a
+   matrix: out[n * ld .. n * ld + 3C) = point n's (plane, channel) features; the other columns untouched. */
+void triplane_rows(const float *table, int64_t R, int64_t C, const float *pts, int64_t N, float *out, int64_t ld) {
+    for (int64_t n = 0; n < N; n++) {
+        if (C == 32)
+            triplane_point(table, R, 32, pts + 3 * n, out + n * ld);
+        else
+            triplane_point(table, R, C, pts + 3 * n, out + n * ld);
+    }
+}
+
 static inline void normalize3(const float *a, float *o) {  /* F.normalize (eps 1e-12) */
     float n = sqrtf(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
     n = n > 1e-12f ? n : 1e-12f;
@@ -857,6 +868,8 @@ def _load() -> ctypes.CDLL | None:
     lib.triplane_sample.restype = None
     lib.grasp_features.argtypes = [p, i64, i64, p, p, i64, i64, f32, f32, f32, p, i64]
     lib.grasp_features.restype = None
+    lib.triplane_rows.argtypes = [p, i64, i64, p, i64, p, i64]
+    lib.triplane_rows.restype = None
     lib.neus_render_grid.argtypes = [p, i64, p, p, p, p, i64, f32, i64, i64, i64, f32, p, p]
     lib.neus_render_grid.restype = None
     lib.march_first_crossing.argtypes = [p, p, p, i64, ctypes.c_int, p, f32, ctypes.c_int, p, p, p, p, p, i64, p, p]

@@ -32,6 +32,17 @@ class SDFDecoder(nn.Module):
         self.out = nn.Linear(dims[-1], 1)
         nn.init.constant_(self.out.bias, 0.05)
 
+    def fused_weights(self) -> list[torch.Tensor]:
+        """The layers as ``(in + 1, out)`` matrices, the bias as the last row (for inputs with a
+        trailing column of ones: one matmul per layer, no bias copy); kept while no parameter changed."""
+        key = tuple((q.data_ptr(), q._version, q.dtype, q.device) for q in self.parameters())
+        cached = self.__dict__.get("_fused_weights_cache")
+        if cached is None or cached[0] != key:
+            layers = cast(list[nn.Linear], list(self.hidden)) + [self.out]
+            cached = (key, [torch.cat([lin.weight, lin.bias[:, None]], 1).t().detach().contiguous() for lin in layers])
+            self.__dict__["_fused_weights_cache"] = cached
+        return cast(list[torch.Tensor], cached[1])
+
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         """``f (B, N, D)`` -> sdf ``(B, N)``."""
         inplace = not torch.is_grad_enabled()  # the same values; no second pass over each activation
@@ -104,10 +115,55 @@ class ACENBVModel(nn.Module):
         zz, yy, xx = torch.meshgrid(r, r, r, indexing="ij")
         pts = torch.stack([xx, yy, zz], -1).reshape(1, -1, 3)
         B = planes.shape[0]
+        own_sdf = "sdf" not in vars(self) and type(self).sdf is ACENBVModel.sdf  # not substituted (tests)
+        fast = self._sdf_grid_kernel(planes, pts[0].contiguous()) if own_sdf and not torch.is_grad_enabled() else None
+        if fast is not None:
+            return fast.reshape(B, 1, G, G, G)
         pts = pts.expand(B, -1, -1)
         step = 8192 if not torch.is_grad_enabled() else pts.shape[1]  # slices stay in cache
         out = torch.cat([self.sdf(planes, pts[:, i : i + step].contiguous()) for i in range(0, pts.shape[1], step)], 1)
         return out.reshape(B, 1, G, G, G)
+
+    def _sdf_grid_kernel(self, planes: torch.Tensor, pts: torch.Tensor, step: int = 2048) -> torch.Tensor | None:
+        """:meth:`sdf` at ``pts (N, 3)`` on every volume without autograd: ``(B, N)``, the features written
+        by the C kernel (:mod:`acevis.core.ckernel`, sample_triplane's values) straight into rows with
+        a column of ones and each layer one matmul into preallocated activations
+        (:meth:`SDFDecoder.fused_weights`), ``step`` points at a time (they stay in cache). The torch
+        code's values within float rounding (tested). None where it does not apply (no geometry
+        decoder, not float32 on the CPU, no compiler)."""
+        from acevis.core.ckernel import kernels
+        from acevis.core.model.encoder import plane_table
+
+        dec = self.sdf_decoder
+        if dec is None or planes.dtype != torch.float32 or planes.device.type != "cpu" or pts.dtype != torch.float32 \
+                or planes.shape[2] > 256:
+            return None
+        lib = kernels()
+        if lib is None:
+            return None
+        B, _, C, R, _ = planes.shape
+        D, N = 3 * C, pts.shape[0]
+        ws = dec.fused_weights()
+        widths = [w.shape[1] for w in ws]
+        step = max(1, min(step, N))
+        x = torch.empty(step, D + 1)
+        x[:, D] = 1.0
+        acts = [torch.empty(step, w + 1) for w in widths[:-1]]
+        for a in acts:
+            a[:, -1] = 1.0
+        out = torch.empty(B, N)
+        table = plane_table(planes).detach().contiguous()
+        per_volume = 3 * (R + 1) ** 2 * C * table.element_size()
+        for b in range(B):
+            for i in range(0, N, step):
+                n = min(step, N - i)
+                lib.triplane_rows(table.data_ptr() + b * per_volume, R, C, pts[i:].data_ptr(), n, x.data_ptr(), D + 1)
+                h = x[:n]
+                for w, a in zip(ws[:-1], acts, strict=True):
+                    torch.mm(h, w, out=a[:n, :-1]).relu_()
+                    h = a[:n]
+                torch.mm(h, ws[-1], out=out[b, i : i + n, None])
+        return out
 
     def render(
         self,
