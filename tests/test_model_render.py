@@ -171,8 +171,8 @@ from hypothesis import strategies as st  # noqa: E402
 def test_render_grid_kernel_in_lanes_and_tails_equals_the_torch_render(seed, n, counts):
     """The render kernel runs 8 rays at a time in AVX2 lanes where the CPU has them and the last
     ``n % 8`` one by one: any ray count and sample counts against ``model.render(...,
-    sdf_fn=grid_sdf_fn(grid))`` within 1e-5, and every ray the same as when rendered alone (the lanes
-    and the one-by-one loop agree)."""
+    sdf_fn=grid_sdf_fn(grid))`` within 1e-5, and every ray within 1e-6 of itself rendered alone (the
+    lanes and the one-by-one loop agree but for the lanes' exp, within an ulp of expf)."""
     from conftest import skip_without_kernels
 
     from acevis.core.model.render import render_grid_kernel
@@ -199,4 +199,5 @@ def test_render_grid_kernel_in_lanes_and_tails_equals_the_torch_render(seed, n, 
     torch.testing.assert_close(got["weight_sum"], ref["weight_sum"], atol=1e-5, rtol=0)
     for i, alone in zip(range(0, n, 7), one, strict=True):
         assert alone is not None
-        assert torch.equal(alone["depth"][0, 0], got["depth"][0, i]) and torch.equal(alone["weight_sum"][0, 0], got["weight_sum"][0, i])
+        torch.testing.assert_close(alone["depth"][0, 0], got["depth"][0, i], atol=1e-6, rtol=0)
+        torch.testing.assert_close(alone["weight_sum"][0, 0], got["weight_sum"][0, i], atol=1e-6, rtol=0)

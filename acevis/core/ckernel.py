@@ -419,11 +419,26 @@ static inline __m256 grid_border_at8(const float *g, int64_t G, __m256 px, __m25
     return acc;
 }
 
-static inline __m256 expf8(__m256 x) {  /* expf lane by lane: the scalar kernel's values */
-    float a[8] __attribute__((aligned(32)));
-    _mm256_store_ps(a, x);
-    for (int l = 0; l < 8; l++) a[l] = expf(a[l]);
-    return _mm256_load_ps(a);
+static inline __m256d exp4d(__m256d x) {
+    /* exp of doubles in [-150, 100] (clamped; NaN not handled): 2^n e^r with n = round(x / ln 2),
+       r = x - n ln 2 (Cody-Waite, |r| <= 0.35), e^r by its Taylor series to r^11 (relative error < 1e-13) */
+    x = _mm256_min_pd(_mm256_max_pd(x, _mm256_set1_pd(-150.0)), _mm256_set1_pd(100.0));
+    __m256d n = _mm256_round_pd(_mm256_mul_pd(x, _mm256_set1_pd(1.4426950408889634)), _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+    __m256d r = _mm256_fnmadd_pd(n, _mm256_set1_pd(6.93145751953125e-1), x);
+    r = _mm256_fnmadd_pd(n, _mm256_set1_pd(1.42860682030941723212e-6), r);
+    static const double c[12] = {1.0 / 39916800.0, 1.0 / 3628800.0, 1.0 / 362880.0, 1.0 / 40320.0, 1.0 / 5040.0, 1.0 / 720.0,
+                                 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0};
+    __m256d p = _mm256_set1_pd(c[0]);
+    for (int k = 1; k < 12; k++) p = _mm256_fmadd_pd(p, r, _mm256_set1_pd(c[k]));
+    __m256i e = _mm256_slli_epi64(_mm256_add_epi64(_mm256_cvtepi32_epi64(_mm256_cvtpd_epi32(n)), _mm256_set1_epi64x(1023)), 52);
+    return _mm256_mul_pd(p, _mm256_castsi256_pd(e));
+}
+
+static inline __m256 expf8(__m256 x) {
+    /* expf of 8 floats through exp4d in double precision, rounded once to float: the correctly rounded
+       value (glibc's expf is within 0.502 ulp of it: the two differ by an ulp at most, rarely) */
+    __m256d lo = exp4d(_mm256_cvtps_pd(_mm256_castps256_ps128(x))), hi = exp4d(_mm256_cvtps_pd(_mm256_extractf128_ps(x, 1)));
+    return _mm256_insertf128_ps(_mm256_castps128_ps256(_mm256_cvtpd_ps(lo)), _mm256_cvtpd_ps(hi), 1);
 }
 
 /* neus_weights for 8 rays at once, lane-major arrays (sample j of lane l at [8 j + l]) */
@@ -449,7 +464,8 @@ static void neus_weights8(const float *s, int64_t S, float inv_s, float *w, floa
 #define R8_MAX 128
 /* neus_render_grid for the 8 rays r0 .. r0 + 7 in AVX2 lanes: the scalar loop's operations lane by lane
    (the searchsorted as a count over the nondecreasing cdf, the merge of the two sorted runs by rank),
-   the same values. S_max = n_u + n_up n_i <= R8_MAX. */
+   the same values but for expf8's rare ulp against expf (bench rays: depth within 5e-7 of the scalar
+   loop). S_max = n_u + n_up n_i <= R8_MAX. */
 static void neus_render8(const float *grid, int64_t G, const float *o, const float *d, const float *near, const float *far,
                          int64_t r0, float inv_s, int64_t n_u, int64_t n_i, int64_t n_up, float up_inv_s,
                          const float *lin_u, const float *lin_i, float *depth, float *wsum_out) {
