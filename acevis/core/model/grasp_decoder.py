@@ -226,25 +226,28 @@ class GraspDecoder(nn.Module):
         h = torch.empty(step, H, dtype=torch.float32)
         out = torch.empty(B, M, 4, dtype=torch.float32)
         per_volume = 3 * (R + 1) ** 2 * C * tab.element_size()
+        tab_p, cen_p, vie_p, rows_p = tab.data_ptr(), cen.data_ptr(), vie.data_ptr(), rows.data_ptr()
+        geo = (cfg.n_ray, cfg.ray_t_min, cfg.ray_step, 0.5 * cfg.cuboid_side)
+        full = (rows, h, r, t, r[:, :H], t[:, :H])  # the views of a whole slice, made once
+        blocks = list(zip(w0, w1, strict=True))
         for b in range(B):
             for i in range(0, M, step):
                 n = min(step, M - i)
-                lib.grasp_features(tab.data_ptr() + b * per_volume, R, C, cen[b, i:].data_ptr(), vie[b, i:].data_ptr(),
-                                   n, cfg.n_ray, cfg.ray_t_min, cfg.ray_step, 0.5 * cfg.cuboid_side, rows.data_ptr(),
-                                   D + 1)
+                off = (b * M + i) * 3 * cen.element_size()
+                lib.grasp_features(tab_p + b * per_volume, R, C, cen_p + off, vie_p + off, n, *geo, rows_p, D + 1)
                 if lowp:  # the low-precision matmuls block by block, as on the torch code's parts
                     x = rows[:n, :D].reshape(1, n, D)
                     out[b, i : i + n] = self._trunk([x[..., a:c] for a, c in zip(cuts[:-1], cuts[1:], strict=True)],
                                                     parts_w)[0]
                     continue
                 assert w_in is not None and w_out is not None
-                hn, rn, tn = h[:n], r[:n], t[:n]
-                torch.mm(rows[:n], w_in, out=hn)
-                for a0, a1 in zip(w0, w1, strict=True):  # h + W1 relu(W0 relu(h) + b0) + b1
-                    torch.clamp_min(hn, 0.0, out=rn[:, :H])
-                    torch.mm(rn, a0, out=tn[:, :H]).relu_()
+                xs, hn, rn, tn, rh, th = full if n == step else (rows[:n], h[:n], r[:n], t[:n], r[:n, :H], t[:n, :H])
+                torch.mm(xs, w_in, out=hn)
+                for a0, a1 in blocks:  # h + W1 relu(W0 relu(h) + b0) + b1
+                    torch.clamp_min(hn, 0.0, out=rh)
+                    torch.mm(rn, a0, out=th).relu_()
                     hn.addmm_(tn, a1)
-                torch.clamp_min(hn, 0.0, out=rn[:, :H])
+                torch.clamp_min(hn, 0.0, out=rh)
                 torch.mm(rn, w_out, out=out[b, i : i + n])
         return self._outputs(out)
 
