@@ -167,17 +167,17 @@ class GraspDecoder(nn.Module):
         return self.fc_out(h.relu_()).reshape(B, M, 4)
 
     def fused_weights(self) -> tuple[torch.Tensor, list[torch.Tensor], list[torch.Tensor], torch.Tensor]:
-        """The MLP's layers as ``(in + 1, out)`` matrices with the bias as the last row, for inputs with
-        a trailing column of ones (:meth:`_forward_kernel`: no bias copy before each matmul, the
-        residual add in the second matmul of a block): ``fc_in`` for the rows ``[v, C_ray, C_geo
-        (vertex, plane, channel), 1]`` (:meth:`input_weights`), ``blocks0``, ``blocks1``, ``fc_out``.
-        Kept between calls while no parameter changed (same storage and version)."""
+        """The MLP's layers as ``(out, in + 1)`` matrices ``[W | b]``, for inputs with a trailing row
+        (or column) of ones (:meth:`_forward_kernel`: no bias copy before each matmul, the residual
+        add inside the second matmul of a block): ``fc_in`` for the rows ``[v, C_ray, C_geo (vertex,
+        plane, channel), 1]`` (:meth:`input_weights`), ``blocks0``, ``blocks1``, ``fc_out``. Kept
+        between calls while no parameter changed (same storage and version)."""
         params = list(self.parameters())
         key = tuple((q.data_ptr(), q._version, q.dtype, q.device) for q in params)
         cached = self.__dict__.get("_fused_weights_cache")
         if cached is None or cached[0] != key:
             def aug(W: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-                return torch.cat([W, bias[:, None]], 1).t().detach().contiguous()
+                return torch.cat([W, bias[:, None]], 1).detach().contiguous()
 
             l0s = cast(list[nn.Linear], list(self.blocks0))
             l1s = cast(list[nn.Linear], list(self.blocks1))
@@ -192,10 +192,11 @@ class GraspDecoder(nn.Module):
         """:meth:`forward` without autograd with :meth:`features` in one C kernel pass per slice of
         ``chunk`` queries (default 512: the slice's input rows, ``chunk x 964`` floats, and its
         activations stay in cache), written straight into the rows ``fc_in`` multiplies as one
-        matmul. In fp32 each layer is one matmul over inputs with a column of ones
-        (:meth:`fused_weights`) into preallocated activations, the ReLUs in place: the torch code's
-        outputs within float rounding (tested). None where it does not apply (no C_ray/C_geo, not
-        float32 on the CPU, no compiler): :meth:`forward` then runs the torch code."""
+        matmul. In fp32 the activations are kept transposed, ``(H + 1, chunk)`` with a last row of
+        ones, so that each layer is one matmul ``[W | b] @ [a; 1]`` into contiguous preallocated
+        rows (:meth:`fused_weights`; no bias copies, no strided outputs), the ReLUs in place: the
+        torch code's outputs within float rounding (tested). None where it does not apply (no
+        C_ray/C_geo, not float32 on the CPU, no compiler): :meth:`forward` then runs the torch code."""
         cfg = self.cfg
         if not cfg.use_geo_ray or table.dtype != torch.float32 or table.device.type != "cpu" \
                 or centres.dtype != torch.float32 or views.dtype != torch.float32 or table.shape[1] > 256 \
@@ -217,19 +218,25 @@ class GraspDecoder(nn.Module):
         parts_w = self.input_weights() if lowp else []
         cuts = [0, 3, 3 + cfg.point_dim, D]
         w_in, w0, w1, w_out = self.fused_weights() if not lowp else (None, [], [], None)
+        blocks = list(zip(w0, w1, strict=True))
         rows = torch.empty(step, D + 1, dtype=torch.float32)
         rows[:, D] = 1.0  # the kernel writes columns 0 .. D-1
-        r = torch.empty(step, H + 1, dtype=torch.float32)  # relu(h), 1
-        t = torch.empty(step, H + 1, dtype=torch.float32)  # relu(block0), 1
-        r[:, H] = 1.0
-        t[:, H] = 1.0
-        h = torch.empty(step, H, dtype=torch.float32)
+
+        def activations(n: int) -> tuple[torch.Tensor, ...]:
+            """h, [relu(h); 1], [relu(block0); 1] (transposed, n columns), their first H rows, the output."""
+            h = torch.empty(H, n, dtype=torch.float32)
+            r = torch.empty(H + 1, n, dtype=torch.float32)
+            t = torch.empty(H + 1, n, dtype=torch.float32)
+            r[H] = 1.0
+            t[H] = 1.0
+            return h, r, t, r[:H], t[:H], torch.empty(4, n, dtype=torch.float32)
+
+        full = activations(step) if not lowp else ()
+        tail: tuple[torch.Tensor, ...] = ()
         out = torch.empty(B, M, 4, dtype=torch.float32)
         per_volume = 3 * (R + 1) ** 2 * C * tab.element_size()
         tab_p, cen_p, vie_p, rows_p = tab.data_ptr(), cen.data_ptr(), vie.data_ptr(), rows.data_ptr()
         geo = (cfg.n_ray, cfg.ray_t_min, cfg.ray_step, 0.5 * cfg.cuboid_side)
-        full = (rows, h, r, t, r[:, :H], t[:, :H])  # the views of a whole slice, made once
-        blocks = list(zip(w0, w1, strict=True))
         for b in range(B):
             for i in range(0, M, step):
                 n = min(step, M - i)
@@ -241,14 +248,17 @@ class GraspDecoder(nn.Module):
                                                     parts_w)[0]
                     continue
                 assert w_in is not None and w_out is not None
-                xs, hn, rn, tn, rh, th = full if n == step else (rows[:n], h[:n], r[:n], t[:n], r[:n, :H], t[:n, :H])
-                torch.mm(xs, w_in, out=hn)
+                if n != step and (not tail or tail[0].shape[1] != n):
+                    tail = activations(n)
+                h, r, t, rh, th, o = full if n == step else tail
+                torch.mm(w_in, rows[:n].t(), out=h)
                 for a0, a1 in blocks:  # h + W1 relu(W0 relu(h) + b0) + b1
-                    torch.clamp_min(hn, 0.0, out=rh)
-                    torch.mm(rn, a0, out=th).relu_()
-                    hn.addmm_(tn, a1)
-                torch.clamp_min(hn, 0.0, out=rh)
-                torch.mm(rn, w_out, out=out[b, i : i + n])
+                    torch.clamp_min(h, 0.0, out=rh)
+                    torch.mm(a0, r, out=th).relu_()
+                    h.addmm_(a1, t)
+                torch.clamp_min(h, 0.0, out=rh)
+                torch.mm(w_out, r, out=o)
+                out[b, i : i + n] = o.t()
         return self._outputs(out)
 
     def _outputs(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
