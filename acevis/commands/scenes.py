@@ -60,6 +60,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     arm.add_argument("--oracle-from", default=None, metavar="DIR",
                      help="an arm-check folder with the same seeds and settings: reuse its oracle and arm-of-the-hand "
                      "columns and run only the model leg, on the same views (compares two checkpoints quickly)")
+    arm.add_argument("--clear-pregrasp", action="store_true",
+                     help="the model leg keeps only grasps whose pre-grasp arm is clear of the fused map (as "
+                     "--clear-pregrasp on acevis eval)")
     arm.add_argument("--workers", type=int_at_least(1), default=2, metavar="W", help="processes (default 2)")
     arm.add_argument("--out", default="out/arm_check", metavar="DIR", help="output folder (default out/arm_check)")
     pics = sub.add_parser("pictures", help="one instance of each family from the initial view and from the side (PNG)")
@@ -132,7 +135,7 @@ def _arm_check(args: argparse.Namespace) -> int:
         except CheckpointError as e:
             return _err(f"--checkpoint: {e}")
     spec = ArmCheckSpec(args.scenes, args.lift_height, args.per_ring, hand_approach=args.hand_approach,
-                        checkpoint=args.checkpoint, oracle_from=args.oracle_from)
+                        checkpoint=args.checkpoint, oracle_from=args.oracle_from, clear_pregrasp=args.clear_pregrasp)
     try:
         run_arm_check(spec, list(range(args.seed_base, args.seed_base + args.episodes)), out, workers=args.workers)
     except ValueError as e:

@@ -12,6 +12,7 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -61,6 +62,10 @@ class LoopConfig:
     kinematics of pre-grasp, approach and lift), best first, until the best one left is reachable
     (Breyer et al.'s filter); the stop rule and the executed grasp then use that one. Sources
     without ``grasp_reachable`` keep every grasp."""
+    clear_pregrasp: bool = False
+    """Also drop grasps whose pre-grasp pose puts the arm's checked links into what the fused map
+    observed (the source's ``pregrasp_points`` against the TSDF, :mod:`acevis.core.clearance`): the
+    execution fails on any contact there. Sources without ``pregrasp_points`` keep every grasp."""
 
     def __post_init__(self) -> None:
         from acevis.config import ConfigError, check_device, check_range
@@ -179,6 +184,12 @@ def drop_unreachable(grasps: GraspSet, reachable: Callable[[Grasp], bool],
     return GraspSet.empty(), len(grasps)
 
 
+def _clear_of_map(points: Callable[[Grasp], Any], volume: Any, arm_clear: Callable[[Any, Any], bool],
+                  grasp: Grasp) -> bool:
+    """Reachable and the arm clear of the map at the pre-grasp (``LoopConfig.clear_pregrasp``)."""
+    return arm_clear(volume, points(grasp))
+
+
 def _best(grasps: GraspSet) -> tuple[int | None, float]:
     i = grasps.best_index()
     return i, (float(grasps.qualities[i]) if i is not None else 0.0)
@@ -257,9 +268,14 @@ def run_episode(
         visited.append(np.asarray(obs.T_world_cam, dtype=np.float64))
         ctx = StepContext(step, setup, volume, obs, GraspSet.empty(), visited, source, generator)
         grasps = policy.detect(ctx)
-        reach = getattr(source, "grasp_reachable", None)
+        reach = getattr(source, "grasp_reachable", None) if cfg.reachable_only else None
+        points = getattr(source, "pregrasp_points", None) if cfg.clear_pregrasp else None
+        if points is not None:
+            from acevis.core.clearance import arm_clear
+
+            reach = partial(_clear_of_map, points, volume, arm_clear)
         n_unreachable = 0
-        if cfg.reachable_only and reach is not None:
+        if reach is not None:
             grasps, n_unreachable = drop_unreachable(grasps, reach)
         ctx.grasps = grasps
         if cfg.execute_grasp == "best-seen" and len(grasps):

@@ -27,6 +27,7 @@ from acevis.sim.contacts import touching_pairs
 from acevis.sim.floating import CLOSED_EMPTY_WIDTH
 from acevis.sim.hand import SIM_GRIPPER
 from acevis.sim.poses import trans
+from acevis.sim.robot import PREGRASP_CHECK_LINKS
 
 WAYPOINTS = 10
 """IK waypoints along each straight segment (approach, lift)."""
@@ -49,8 +50,7 @@ class ArmGraspExecutor:
         """Entity ids of the links checked for collisions at the pre-grasp, and of the fingers
         (the robot is rebuilt at every reset)."""
         robot = self.world.robot
-        check = ["panda_link5", "panda_link6", "panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger"]
-        return ({robot.links[n].entity.per_scene_id for n in check},
+        return ({robot.links[n].entity.per_scene_id for n in PREGRASP_CHECK_LINKS},
                 {f.entity.per_scene_id for f in robot.fingers})
 
     def _segment(self, T_from: NDArray[np.float64], T_to: NDArray[np.float64],

@@ -22,6 +22,10 @@ from numpy.typing import NDArray
 from acevis.sim.assets import PANDA_URDF, robot_urdf
 from acevis.sim.poses import from_sapien, pose_error, rot_z, to_sapien
 
+PREGRASP_CHECK_LINKS: tuple[str, ...] = ("panda_link5", "panda_link6", "panda_link7", "panda_hand",
+                                         "panda_leftfinger", "panda_rightfinger")
+"""The links the arm's execution checks for contacts at the pre-grasp (:mod:`acevis.sim.execute`)."""
+
 HOME_QPOS = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 """Franka's "ready" pose: hand ~0.59 m above the table at x ~0.31, pointing down."""
 
@@ -185,6 +189,42 @@ class PandaArm:
             if p[2, 3] < self.min_link_height:
                 return False
         return True
+
+    def link_surface_points(self, q: NDArray[np.floating], links: tuple[str, ...] = PREGRASP_CHECK_LINKS,
+                            spacing: float = 0.008) -> NDArray[np.float64]:
+        """Points on the collision hulls of ``links`` with the arm at ``q`` (7,) and the fingers open,
+        ``(N, 3)`` world frame, about ``spacing`` m apart (sampled once per link, deterministic)."""
+        self.pin.compute_forward_kinematics(self._full(q))
+        T_wb = self.T_world_base
+        names = [link.name for link in self.articulation.links]
+        out = []
+        for name in links:
+            local = self._hull_points(name, spacing)
+            T = T_wb @ from_sapien(self.pin.get_link_pose(names.index(name)))
+            out.append(local @ T[:3, :3].T + T[:3, 3])
+        return np.concatenate(out) if out else np.zeros((0, 3))
+
+    def _hull_points(self, name: str, spacing: float) -> NDArray[np.float64]:
+        cache = self.__dict__.setdefault("_hull_cache", {})
+        key = (name, float(spacing))
+        if key not in cache:
+            rng = np.random.default_rng(0)
+            pts = []
+            for shape in self.links[name].collision_shapes:
+                V = np.asarray(shape.get_vertices(), dtype=np.float64) * np.asarray(shape.get_scale(), dtype=np.float64)
+                F = np.asarray(shape.get_triangles(), dtype=np.int64)
+                T = from_sapien(shape.get_local_pose())
+                a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+                area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+                n = np.maximum(1, np.ceil(area / spacing**2)).astype(np.int64)
+                tri = np.repeat(np.arange(len(F)), n)
+                u, v = rng.random(len(tri)), rng.random(len(tri))
+                flip = u + v > 1
+                u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+                p = a[tri] + u[:, None] * (b - a)[tri] + v[:, None] * (c - a)[tri]
+                pts.append(np.concatenate([V, p]) @ T[:3, :3].T + T[:3, 3])
+            cache[key] = np.concatenate(pts) if pts else np.zeros((0, 3))
+        return cache[key]
 
     def ik_hand(self, T_world_hand: NDArray[np.floating], inits: list[NDArray[np.floating]] | None = None,
                 include_hand_clearance: bool = True, max_iterations: int = 300) -> NDArray[np.float64] | None:

@@ -257,6 +257,13 @@ class SimSource:
         nothing moves). For ``LoopConfig.reachable_only``."""
         return self.executor.plan(np.asarray(grasp.pose, dtype=np.float64)) is not None
 
+    def pregrasp_points(self, grasp: Grasp) -> NDArray[np.float64] | None:
+        """Points on the links the execution checks at the pre-grasp, with the arm at the pre-grasp
+        joints the execution would use, ``(N, 3)`` world frame; None if ``grasp`` is unreachable.
+        For ``LoopConfig.clear_pregrasp`` (tested against the fused map, :mod:`acevis.core.clearance`)."""
+        plan = self.executor.plan(np.asarray(grasp.pose, dtype=np.float64))
+        return None if plan is None else self.world.robot.link_surface_points(plan[0])
+
     def execute(self, grasp: Grasp) -> ExecutionResult:
         """Execute a world-frame grasp on the target with the arm (physics); once per episode."""
         if self.target is None:

@@ -69,6 +69,9 @@ class ArmCheckSpec:
     """The model leg's network (None: the shipped ``ace_nbv.pt``)."""
     oracle_from: str | None = None
     """A folder checked before whose oracle and arm-of-the-hand columns are reused (model leg only)."""
+    clear_pregrasp: bool = False
+    """The model leg keeps only grasps whose pre-grasp arm is clear of the fused map
+    (``LoopConfig.clear_pregrasp``), as well as reachable ones."""
 
     def make_worker(self) -> ArmVsHand:
         from acevis.sim.config import SimConfig
@@ -79,7 +82,8 @@ class ArmCheckSpec:
                            for r in read_arm_rows(Path(self.oracle_from) / "arm_check.csv")}
         return ArmVsHand(SimConfig(width=self.width, height=self.height, scenes=self.scenes,
                                    lift_height=self.lift_height), per_ring=self.per_ring,
-                         hand_approach=self.hand_approach, checkpoint=self.checkpoint, oracle_rows=oracle_rows)
+                         hand_approach=self.hand_approach, checkpoint=self.checkpoint, oracle_rows=oracle_rows,
+                         clear_pregrasp=self.clear_pregrasp)
 
 
 class ArmVsHand:
@@ -88,11 +92,13 @@ class ArmVsHand:
     def __init__(self, sim: Any = None, per_ring: int = 3, polar_deg: tuple[float, ...] = ARM_CHECK_POLAR_DEG,
                  source: Any = None, n_azimuth: int = 8, hand_approach: ApproachContact = "fail",
                  checkpoint: str | Path | None = None,
-                 oracle_rows: dict[tuple[int, float], dict[str, str]] | None = None) -> None:
+                 oracle_rows: dict[tuple[int, float], dict[str, str]] | None = None,
+                 clear_pregrasp: bool = False) -> None:
         """``sim``: a SimConfig (a source of its own) or ``source``: an open SimSource (not closed here);
         ``hand_approach``: the floating hand's rule for a contact on the way in ('fail' or 'push');
         ``checkpoint``: the model leg's network (None: the shipped one); ``oracle_rows``: rows of an
-        earlier check by (seed, ring) whose oracle columns are reused (only the model leg runs)."""
+        earlier check by (seed, ring) whose oracle columns are reused (only the model leg runs);
+        ``clear_pregrasp``: the model leg also drops grasps whose pre-grasp arm meets the fused map."""
         from acevis.train.oracle import GraspOracle
 
         self.oracle = GraspOracle(sim, polar_deg=polar_deg, n_azimuth=n_azimuth, source=source,
@@ -102,6 +108,7 @@ class ArmVsHand:
         self.polar_deg = tuple(float(p) for p in polar_deg)
         self.checkpoint = checkpoint
         self.oracle_rows = oracle_rows
+        self.clear_pregrasp = bool(clear_pregrasp)
         self._detector: Any = None
 
     def _model_grasp(self, setup: Any, ring: float, rng: np.random.Generator) -> Any:
@@ -131,7 +138,12 @@ class ArmVsHand:
             vol.integrate(world.render_depth(Tc, intr, noise=True), intr, Tc)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         grasps = self._detector.detect(vol, bbox, view_direction(T), gen)
-        grasps, _ = drop_unreachable(grasps, source.grasp_reachable)
+        if self.clear_pregrasp:
+            from acevis.core.clearance import arm_clear
+
+            grasps, _ = drop_unreachable(grasps, lambda g: arm_clear(vol, source.pregrasp_points(g)))
+        else:
+            grasps, _ = drop_unreachable(grasps, source.grasp_reachable)
         return grasps.best() if len(grasps) else None
 
     def run(self, seed: int) -> list[dict[str, Any]]:
@@ -235,6 +247,8 @@ def run_arm_check(spec: ArmCheckSpec, seeds: list[int], out: Path, workers: int 
                             "polar_deg": list(ARM_CHECK_POLAR_DEG)}
     if spec.hand_approach != "fail":  # folders checked before the option existed ran with 'fail'
         meta["hand_approach"] = spec.hand_approach
+    if spec.clear_pregrasp:
+        meta["clear_pregrasp"] = True
     if spec.checkpoint is not None:
         from acevis.core.model.checkpoint import checkpoint_hash
 
@@ -405,6 +419,7 @@ def check_command(out: Path) -> str:
             f"--lift-height {meta['lift_height']:g} --per-ring {meta['per_ring']}"
             + (f" --hand-approach {meta['hand_approach']}" if meta.get("hand_approach", "fail") != "fail" else "")
             + (f" --checkpoint {meta['checkpoint']}" if meta.get("checkpoint") else "")
+            + (" --clear-pregrasp" if meta.get("clear_pregrasp") else "")
             + (f" --oracle-from {meta['oracle_from']}" if meta.get("oracle_from") else "")
             + f" --out {Path(out).as_posix()}")
 
