@@ -72,3 +72,8 @@ def page_and_readme_main(name: str, doc: str | None, render: Callable[[], tuple[
         print(f"{name}: {readme} has no {start} ... {end} block", file=sys.stderr)
         return 2
     return write_or_check(name, [(page, text), (readme, new_readme)], args.check)
+
+
+def pct(x: float, missing: str = "N/A") -> str:
+    """A share as the pages print it, ``0.1234`` -> ``12.3 %`` (NaN: ``missing``)."""
+    return missing if x != x else f"{100 * x:.1f} %"

@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from render_common import pct as common_pct  # noqa: E402
 from render_common import with_block, write_or_check  # noqa: E402
 
 from acevis.core.grasp6d.checkpoint import DEFAULT_GRASP6D_CHECKPOINT, load_grasp6d_checkpoint  # noqa: E402
@@ -30,8 +31,9 @@ START, END = "<!-- grasp6d:start (scripts/render_grasp6d_card.py) -->", "<!-- gr
 BASELINES = ("initial-view", "top-view", "fixed-traj", "breyer-ig", "giga-nbv")
 
 
+
 def pct(x: float) -> str:
-    return "-" if x != x else f"{100 * x:.1f} %"
+    return common_pct(x, "-")
 
 
 def render() -> tuple[str, str]:

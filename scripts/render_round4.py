@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import write_or_check  # noqa: E402
+from render_common import pct, write_or_check  # noqa: E402
 
 from acevis.eval.comparisons import mcnemar_exact  # noqa: E402
 from acevis.eval.metrics import wilson  # noqa: E402
@@ -55,9 +55,6 @@ OUTCOME_COLUMNS = ["policy", "seed", "outcome", "n_views", "executed_quality", "
 TARGETS = {45.0: 0.75, 60.0: 0.65}
 """Issue 27's targets for the arm's success with the model's best grasp, by tilt."""
 
-
-def pct(x: float) -> str:
-    return "N/A" if x != x else f"{100 * x:.1f} %"
 
 
 def ci(k: int, n: int) -> str:

@@ -48,7 +48,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import with_block, write_or_check  # noqa: E402
+from render_common import pct, with_block, write_or_check  # noqa: E402
 from render_table1_paper import PAPER_TABLE1  # noqa: E402
 
 from acevis.eval.comparisons import mcnemar_exact  # noqa: E402
@@ -99,9 +99,6 @@ ROWS = ("executed grasps succeed", "calibration: cross-validated ECE", "calibrat
 ARM_CHECK = RESULTS / "arm_check"
 """`acevis scenes arm-check` (the per-tilt row: the oracle, the model's top-1 and the arm's execution)."""
 
-
-def pct(x: float) -> str:
-    return "N/A" if x != x else f"{100 * x:.1f} %"
 
 
 def ci(iv) -> str:

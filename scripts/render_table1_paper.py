@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import page_and_readme_main  # noqa: E402
+from render_common import page_and_readme_main, pct  # noqa: E402
 
 from acevis.eval.comparisons import failure_table, paired_comparison  # noqa: E402
 from acevis.eval.loop_calibration import calibration_table, loop_calibration  # noqa: E402
@@ -60,9 +60,6 @@ DETECTOR = {"initial-view": "6-DoF", "top-view": "6-DoF", "fixed-traj": "6-DoF",
 def sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 
-
-def pct(x: float) -> str:
-    return "N/A" if x != x else f"{100 * x:.1f} %"
 
 
 def command_of(folder: Path) -> str:

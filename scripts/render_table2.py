@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import page_and_readme_main  # noqa: E402
+from render_common import page_and_readme_main, pct  # noqa: E402
 
 from acevis.eval.comparisons import failure_table, paired_comparison  # noqa: E402
 from acevis.eval.families import family_table, paper_totals, paper_trials_table, time_table  # noqa: E402
@@ -41,9 +41,6 @@ START, END = "<!-- table2:start (scripts/render_table2.py) -->", "<!-- table2:en
 def sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 
-
-def pct(x: float) -> str:
-    return f"{100 * x:.1f} %"
 
 
 def render() -> tuple[str, str]:
