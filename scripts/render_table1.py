@@ -169,10 +169,28 @@ def confirm_pooled() -> dict:
 
 
 def checkpoint_calibration(name: str) -> dict:
-    import torch
+    """The calibration report a shipped checkpoint carries (read safely: weights_only, hashes checked)."""
+    return checkpoint_calibration_map(name)["info"]
 
-    obj = torch.load(WEIGHTS / f"{name}.pt", map_location="cpu", weights_only=False)
-    return obj["calibration"]["info"]
+
+CARD_INLINE = ("cal-raw-ece", "cal-platt", "cal-tilt")
+"""Inline blocks of the card's Calibration and Limitations text (from the shipped checkpoint's calibration
+and its calibration samples, by the grasp view's tilt)."""
+
+
+def card_inline() -> dict[str, str]:
+    """Each inline block's text, keyed by name (markers: ``<!-- NAME:start (scripts/render_table1.py) -->``)."""
+    cal = checkpoint_calibration_map("ace_nbv")
+    info = cal["info"]
+    rows = list(csv.DictReader((CAL_RUN / "calibration_samples.csv").open()))
+
+    def rate(tilt: float) -> float:
+        rr = [r for r in rows if float(r["view_tilt_deg"]) == tilt]
+        return sum(r["arm_success"] == "1" for r in rr) / len(rr)
+
+    return {"cal-raw-ece": f"{info['cv_ece_raw']:.3f}",
+            "cal-platt": f"a = {cal['a']:.2f}, b = {cal['b']:.2f}, c = {cal['c']:.2f}, c2 = {cal['c2']:.2f}",
+            "cal-tilt": f"{100 * rate(60.0):.0f} % at 60 deg against {100 * rate(0.0):.0f} %"}
 
 
 def shipped_round() -> dict:
@@ -455,6 +473,10 @@ def render(card_text: str) -> tuple[str, str, str]:
     return readme, page, card_block(sums, n, card_text)
 
 
+def inline_markers(name: str) -> tuple[str, str]:
+    return f"<!-- {name}:start (scripts/render_table1.py) -->", f"<!-- {name}:end -->"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
@@ -468,7 +490,9 @@ def main() -> int:
     wanted = []
     for path, (start, end, block) in ((README, (START, END, readme)), (PAGE, (START, END, page)),
                                       (PAGE, (TILT_START, TILT_END, tilt_block)),
-                                      (CARD, (CARD_START, CARD_END, card))):
+                                      (CARD, (CARD_START, CARD_END, card)),
+                                      *((CARD, (*inline_markers(k), v.join(inline_markers(k))))
+                                        for k, v in card_inline().items())):
         new = with_block(texts[path], start, end, block)
         if new is None:
             print(f"render_table1: {path} has no {start} ... {end} block", file=sys.stderr)
