@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
-import torch
+
+from acevis.core.model.checkpoint import read_metadata
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "reproduce_table1.sh"
@@ -52,7 +53,9 @@ def test_reproduce_script_runs_every_stage_resumes_and_dies_with_its_children(tm
     time.sleep(3)
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=60)
-    time.sleep(3)
+    deadline = time.time() + 30  # the children's exit is an event: poll for it (they get SIGTERM with the group)
+    while time.time() < deadline and _ours(tmp_path):
+        time.sleep(0.2)
     assert _ours(tmp_path) == []
     # run to the end
     done = subprocess.run(["bash", str(SCRIPT)], env=env, cwd=ROOT, capture_output=True, text=True, timeout=1500)
@@ -60,7 +63,7 @@ def test_reproduce_script_runs_every_stage_resumes_and_dies_with_its_children(tm
     out = tmp_path / "out"
     assert len(list((tmp_path / "data").glob("shard_*.npz"))) == 1
     for v, flag in (("full", None), ("no-geo-ray", "use_geo_ray"), ("no-nvs", "use_nvs")):
-        ck = torch.load(out / f"{v}.pt", map_location="cpu", weights_only=False)
+        ck = read_metadata(out / f"{v}.pt")  # config, meta, calibration (weights_only, hashes checked)
         assert ck["meta"]["step"] == 2 and ck["meta"]["train_config"]["init_from"].endswith(".pt")
         assert flag is None or ck["config"][flag] is False
         assert ck["calibration"]["method"] == "platt" and ck["calibration"]["info"]["scenes"] == 10
