@@ -25,6 +25,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from acevis.eval.metrics import mcnemar_exact
+
 FAILURE_CATEGORIES: tuple[str, ...] = ("aborted", "failed in physics", "lifted wrong object", "unreachable", "error")
 """The columns of :func:`failure_table`, in order."""
 
@@ -94,16 +96,6 @@ class PairedComparison:
     def sr_difference(self) -> float:
         """SR(reference) - SR(other) on the shared seeds."""
         return (self.reference_only - self.other_only) / self.n if self.n else math.nan
-
-
-def mcnemar_exact(b: int, c: int) -> float:
-    """Two-sided exact McNemar p-value for ``b`` vs ``c`` discordant pairs."""
-    n = b + c
-    if n == 0:
-        return 1.0
-    k = min(b, c)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
-    return min(1.0, 2.0 * tail)
 
 
 def _success_by_seed(rows: Iterable[dict[str, Any]], policy: str) -> dict[str, bool]:

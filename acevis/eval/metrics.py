@@ -60,6 +60,16 @@ class Interval:
         return math.isnan(self.value)
 
 
+def mcnemar_exact(b: int, c: int) -> float:
+    """Two-sided exact McNemar p-value for ``b`` vs ``c`` discordant pairs."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    k = min(b, c)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
 def wilson(k: int, n: int, z: float = Z95) -> Interval:
     """Wilson score interval for ``k`` successes out of ``n`` trials."""
     if n <= 0:

@@ -367,7 +367,7 @@ class PairedTilt:
 def paired_tilts(a_rows: list[dict[str, str]], b_rows: list[dict[str, str]]) -> list[PairedTilt]:
     """Per ring, the arm's success with model A's grasp against model B's on the (seed, ring) pairs both
     folders hold (no reachable grasp counts as a miss, as in the report)."""
-    from acevis.eval.comparisons import mcnemar_exact
+    from acevis.eval.metrics import mcnemar_exact
 
     def ok(r: dict[str, str]) -> bool:
         return bool(r.get("model_q")) and r.get("model_arm") == "1"
@@ -389,7 +389,7 @@ def paired_report(a_rows: list[dict[str, str]], b_rows: list[dict[str, str]], a_
     lines = [f"## The model's best grasp, {a_name} against {b_name} (paired: the same instances and views)\n",
              f"| tilt (deg) | instances | {a_name}: arm lifts | {b_name}: arm lifts | difference (points) | "
              f"only {a_name} / only {b_name} | exact McNemar p |", "|---:|---:|---:|---:|---:|---:|---:|"]
-    from acevis.eval.comparisons import mcnemar_exact
+    from acevis.eval.metrics import mcnemar_exact
 
     tilts = paired_tilts(a_rows, b_rows)
     n, a_ok, b_ok = sum(t.n for t in tilts), sum(t.a_ok for t in tilts), sum(t.b_ok for t in tilts)
