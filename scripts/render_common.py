@@ -18,6 +18,11 @@ def with_block(text: str, start: str, end: str, block: str) -> str | None:
     return text[: text.index(start)] + block + text[text.index(end) + len(end):]
 
 
+def markers(name: str, script: str) -> tuple[str, str]:
+    """The start and end markers of block ``name`` that ``scripts/SCRIPT.py`` renders."""
+    return f"<!-- {name}:start (scripts/{script}.py) -->", f"<!-- {name}:end -->"
+
+
 MARKER = re.compile(r"<!-- ([\w.-]+):start\b[^>]*-->")
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from render_common import markers as common_markers  # noqa: E402
 from render_common import with_block, write_or_check  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
@@ -39,7 +40,7 @@ BENCH_EVAL = RESULTS / "bench_eval.json"
 
 
 def markers(name: str) -> tuple[str, str]:
-    return f"<!-- {name}:start (scripts/render_prose.py) -->", f"<!-- {name}:end -->"
+    return common_markers(name, "render_prose")
 
 
 def config(folder: Path) -> dict:

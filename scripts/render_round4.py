@@ -38,10 +38,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from render_common import pct, write_or_check  # noqa: E402
 
-from acevis.eval.comparisons import mcnemar_exact  # noqa: E402
+from acevis.eval.comparisons import mcnemar_exact, paired_comparison  # noqa: E402
 from acevis.eval.metrics import wilson  # noqa: E402
 from acevis.eval.store import read_rows  # noqa: E402
-from acevis.train.arm_check import check_command, paired_tilts, read_arm_rows, tilt_rows  # noqa: E402
+from acevis.train.arm_check import TiltRow, check_command, paired_tilts, read_arm_rows, tilt_rows  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
 HERE = RESULTS / "round4-push"
@@ -78,6 +78,11 @@ def ledger_round(n: int) -> dict:
     return next(d for d in lines if d["round"] == n and d.get("variant", "ace_nbv") == "ace_nbv")
 
 
+def failures(t: TiltRow) -> str:
+    """The arm's failures with the model's grasps of one tilt, most frequent first."""
+    return ", ".join(f"{k} {v}" for k, v in t.model_reasons.most_common()) or "-"
+
+
 def arm_section() -> list[str]:
     shipped = read_arm_rows(SHIPPED_ARM / "arm_check.csv")
     r4 = read_arm_rows(HERE / "arm_check" / "arm_check.csv")
@@ -103,10 +108,9 @@ def arm_section() -> list[str]:
         tgt = TARGETS.get(ring)
         met = "" if tgt is None else (f">= {pct(tgt)}: " + ("met" if c.a_ok / c.n >= tgt or a.a_ok / a.n >= tgt else
                                                             f"missed by {100 * (tgt - max(a.a_ok, c.a_ok) / a.n):.0f} pts"))
-        fails = lambda t: ", ".join(f"{k} {v}" for k, v in t.model_reasons.most_common()) or "-"  # noqa: E731
         out.append(f"| {ring:g} | {pct(o.with_grasp / o.instances)} | {pct(a.b_ok / a.n)} | **{pct(a.a_ok / a.n)}** | "
                    f"{100 * (a.a_ok - a.b_ok) / a.n:+.1f} ({a.only_a} / {a.only_b}, p = {a.p:.2g}) | {pct(c.a_ok / c.n)} | "
-                   f"{100 * (c.a_ok - c.b_ok) / c.n:+.1f} (p = {c.p:.2g}) | {met} | {fails(why[ring])} -> {fails(why_clear[ring])} |")
+                   f"{100 * (c.a_ok - c.b_ok) / c.n:+.1f} (p = {c.p:.2g}) | {met} | {failures(why[ring])} -> {failures(why_clear[ring])} |")
     n = sum(t.n for t in pr4.values())
     a_ok, b_ok = sum(t.a_ok for t in pr4.values()), sum(t.b_ok for t in pr4.values())
     oa, ob = sum(t.only_a for t in pr4.values()), sum(t.only_b for t in pr4.values())
@@ -177,13 +181,10 @@ def loop_rows(run: dict, ref: dict | None, title: str) -> list[str]:
             tail = "- | - | - |"
         out.append(f"| {pol} | {len(seeds)} | {ci(sum(ok), len(ok))} | {views:.2f} | {tail}")
     if {"ace-nbv", "top-view"} <= set(pols):
-        seeds = sorted({s for p, s in run if p == "ace-nbv"} & {s for p, s in run if p == "top-view"})
-        a = [run[("ace-nbv", s)]["outcome"] == "success" for s in seeds]
-        t = [run[("top-view", s)]["outcome"] == "success" for s in seeds]
-        oa = sum(x and not y for x, y in zip(a, t, strict=True))
-        ob = sum(y and not x for x, y in zip(a, t, strict=True))
-        out += ["", f"ace-nbv against top-view (round 4 for both), paired on {len(seeds)} scenes: "
-                f"**{100 * (sum(a) - sum(t)) / len(seeds):+.1f} points** ({oa} / {ob}, exact McNemar p = {mcnemar_exact(oa, ob):.2g})."]
+        c = paired_comparison(list(run.values()), "ace-nbv", "top-view")
+        out += ["", f"ace-nbv against top-view (round 4 for both), paired on {c.n} scenes: "
+                f"**{100 * c.sr_difference:+.1f} points** ({c.reference_only} / {c.other_only}, exact McNemar "
+                f"p = {c.p_value:.2g})."]
     return out
 
 
@@ -193,22 +194,15 @@ def confirm_section() -> list[str]:
     if not path.exists():
         return ["## The confirmatory run on 800 fresh scenes", "", f"{declared}: [DECLARED.md](../table1-r4-confirm/DECLARED.md); "
                 "not run yet."]
-    run = outcomes(path)
-    seeds = sorted({s for p, s in run if p == "ace-nbv"} & {s for p, s in run if p == "top-view"})
-    a = [run[("ace-nbv", s)]["outcome"] == "success" for s in seeds]
-    t = [run[("top-view", s)]["outcome"] == "success" for s in seeds]
-    oa = sum(x and not y for x, y in zip(a, t, strict=True))
-    ob = sum(y and not x for x, y in zip(a, t, strict=True))
-    n = len(seeds)
-    d = (sum(a) - sum(t)) / n
+    c = paired_comparison(list(outcomes(path).values()), "ace-nbv", "top-view")
+    n, oa, ob, d, p = c.n, c.reference_only, c.other_only, c.sr_difference, c.p_value
     # the paired difference's normal interval: var = (b + c - (b - c)^2 / n) / n^2
     half = 1.96 * ((oa + ob - (oa - ob) ** 2 / n) ** 0.5) / n
-    p = mcnemar_exact(oa, ob)
     verdict = "met" if d >= 0.06 and p < 0.01 else f"**missed** (by {100 * (0.06 - d):.1f} points)" if d < 0.06 else "**missed** (p)"
     sha = (CONFIRM / "episodes.csv.sha256").read_text().split()[0][:12] if (CONFIRM / "episodes.csv.sha256").exists() else "?"
     return ["## The confirmatory run on 800 fresh scenes (declared before it ran)", "",
             "[DECLARED.md](../table1-r4-confirm/DECLARED.md): ace-nbv above top-view by >= 6 points, p < 0.01.", "",
-            f"On {n} scenes (seeds from 1010000): ace-nbv {ci(sum(a), n)}, top-view {ci(sum(t), n)}: "
+            f"On {n} scenes (seeds from 1010000): ace-nbv {ci(c.both + oa, n)}, top-view {ci(c.both + ob, n)}: "
             f"**{100 * d:+.1f} points [{100 * (d - half):+.1f}, {100 * (d + half):+.1f}]**, {oa} / {ob}, exact McNemar "
             f"p = {p:.2g}. The hypothesis: {verdict}. Files: [table1-r4-confirm/](../table1-r4-confirm/) "
             f"(episodes.csv sha256 {sha}...)."]

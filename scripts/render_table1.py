@@ -48,7 +48,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import pct, with_block, write_or_check  # noqa: E402
+from render_common import markers, pct, with_block, write_or_check  # noqa: E402
 from render_table1_paper import PAPER_TABLE1  # noqa: E402
 
 from acevis.eval.comparisons import mcnemar_exact  # noqa: E402
@@ -473,10 +473,6 @@ def render(card_text: str) -> tuple[str, str, str]:
     return readme, page, card_block(sums, n, card_text)
 
 
-def inline_markers(name: str) -> tuple[str, str]:
-    return f"<!-- {name}:start (scripts/render_table1.py) -->", f"<!-- {name}:end -->"
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
@@ -491,7 +487,7 @@ def main() -> int:
     for path, (start, end, block) in ((README, (START, END, readme)), (PAGE, (START, END, page)),
                                       (PAGE, (TILT_START, TILT_END, tilt_block)),
                                       (CARD, (CARD_START, CARD_END, card)),
-                                      *((CARD, (*inline_markers(k), v.join(inline_markers(k))))
+                                      *((CARD, (*markers(k, "render_table1"), v.join(markers(k, "render_table1"))))
                                         for k, v in card_inline().items())):
         new = with_block(texts[path], start, end, block)
         if new is None:

@@ -12,13 +12,13 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import partial
 from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from acevis.core.clearance import arm_clear
 from acevis.core.geometry import Bbox, task_frame_for_bbox
 from acevis.core.grasp import Grasp, GraspSet
 from acevis.core.protocols import ExecutionResult, Sink, Source, UnreachableViewError
@@ -184,12 +184,6 @@ def drop_unreachable(grasps: GraspSet, reachable: Callable[[Grasp], bool],
     return GraspSet.empty(), len(grasps)
 
 
-def _clear_of_map(points: Callable[[Grasp], Any], volume: Any, arm_clear: Callable[[Any, Any], bool],
-                  grasp: Grasp) -> bool:
-    """Reachable and the arm clear of the map at the pre-grasp (``LoopConfig.clear_pregrasp``)."""
-    return arm_clear(volume, points(grasp))
-
-
 def _best(grasps: GraspSet) -> tuple[int | None, float]:
     i = grasps.best_index()
     return i, (float(grasps.qualities[i]) if i is not None else 0.0)
@@ -270,10 +264,8 @@ def run_episode(
         grasps = policy.detect(ctx)
         reach = getattr(source, "grasp_reachable", None) if cfg.reachable_only else None
         points = getattr(source, "pregrasp_points", None) if cfg.clear_pregrasp else None
-        if points is not None:
-            from acevis.core.clearance import arm_clear
-
-            reach = partial(_clear_of_map, points, volume, arm_clear)
+        if points is not None:  # reachable (None: no pre-grasp joints) and the arm clear of the map there
+            reach = lambda g, points=points: arm_clear(volume, points(g))  # noqa: E731
         n_unreachable = 0
         if reach is not None:
             grasps, n_unreachable = drop_unreachable(grasps, reach)

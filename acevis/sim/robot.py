@@ -94,6 +94,8 @@ class PandaArm:
         self.links = {link.name: link for link in self.articulation.links}
         names = [link.name for link in self.articulation.links]
         self.hand_index = names.index("panda_hand")
+        self._link_index = {n: i for i, n in enumerate(names)}
+        self._hull_cache: dict[tuple[str, float], NDArray[np.float64]] = {}
         self.hand = self.links["panda_hand"]
         self.fingers = [self.links["panda_leftfinger"], self.links["panda_rightfinger"]]
         self.joints = self.articulation.active_joints
@@ -196,16 +198,15 @@ class PandaArm:
         ``(N, 3)`` world frame, about ``spacing`` m apart (sampled once per link, deterministic)."""
         self.pin.compute_forward_kinematics(self._full(q))
         T_wb = self.T_world_base
-        names = [link.name for link in self.articulation.links]
         out = []
         for name in links:
             local = self._hull_points(name, spacing)
-            T = T_wb @ from_sapien(self.pin.get_link_pose(names.index(name)))
+            T = T_wb @ from_sapien(self.pin.get_link_pose(self._link_index[name]))
             out.append(local @ T[:3, :3].T + T[:3, 3])
         return np.concatenate(out) if out else np.zeros((0, 3))
 
     def _hull_points(self, name: str, spacing: float) -> NDArray[np.float64]:
-        cache = self.__dict__.setdefault("_hull_cache", {})
+        cache = self._hull_cache
         key = (name, float(spacing))
         if key not in cache:
             rng = np.random.default_rng(0)

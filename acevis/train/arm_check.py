@@ -148,7 +148,6 @@ class ArmVsHand:
 
     def run(self, seed: int) -> list[dict[str, Any]]:
         from acevis.core.records import GraspOutcome
-        from acevis.sim.floating import FloatingHandTrials, TrialTiming
 
         if self.oracle_rows is not None:
             return self._run_model_only(int(seed))
@@ -159,10 +158,7 @@ class ArmVsHand:
             raise RuntimeError(f"arm check seed {seed}: the second reset chose target {setup.info['target']}, "
                                f"the first {lab.target} (the instance is not deterministic)")
         world = source.world
-        hand = FloatingHandTrials(world, TrialTiming(approach_contact=self.hand_approach))
-        hand.hand  # noqa: B018 (the floating hand joins the scene before its state is saved: unpack needs the same bodies)
-        state = world.save_state()
-        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA53]))
+        hand, state, rng = self._settled(int(seed))
         rows = []
         for ring in self.polar_deg:
             grasps = lab.successes(ring)
@@ -202,18 +198,21 @@ class ArmVsHand:
         return {"model_q": f"{best.quality:.4f}", "model_hand": int(trial.success[0]), "model_arm": int(ok),
                 "model_reason": "success" if ok else str(res.info.get("reason", "failure"))}
 
-    def _run_model_only(self, seed: int) -> list[dict[str, Any]]:
-        """``run`` with the oracle columns copied from ``oracle_rows`` and the same random draws."""
+    def _settled(self, seed: int) -> tuple[Any, bytes, np.random.Generator]:
+        """After the source's reset of ``seed``: the floating hand (in the scene), the saved physics state
+        every trial starts from, and the instance's random draws."""
         from acevis.sim.floating import FloatingHandTrials, TrialTiming
 
-        assert self.oracle_rows is not None
-        source = self.oracle.source
-        setup = source.reset(seed)
-        world = source.world
+        world = self.oracle.source.world
         hand = FloatingHandTrials(world, TrialTiming(approach_contact=self.hand_approach))
-        hand.hand  # noqa: B018 (joins the scene before the state is saved, as in run)
-        state = world.save_state()
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA53]))
+        hand.hand  # noqa: B018 (the floating hand joins the scene before its state is saved: unpack needs the same bodies)
+        return hand, world.save_state(), np.random.default_rng(np.random.SeedSequence([seed, 0xA53]))
+
+    def _run_model_only(self, seed: int) -> list[dict[str, Any]]:
+        """``run`` with the oracle columns copied from ``oracle_rows`` and the same random draws."""
+        assert self.oracle_rows is not None
+        setup = self.oracle.source.reset(seed)
+        hand, state, rng = self._settled(seed)
         rows = []
         for ring in self.polar_deg:
             old = self.oracle_rows.get((seed, ring))
