@@ -302,3 +302,33 @@ def test_a_flipped_bit_is_a_clear_error_a_named_damaged_step_or_harmless(sample_
     for s in c.verified_steps:
         np.testing.assert_array_equal(depth[s], depth_good[s])
     assert not set(depth) & set(c.damaged_steps)
+
+
+@pytest.mark.parametrize("byte", [2, 6])
+def test_a_damaged_frame_kind_that_stops_the_decoder_is_refused_not_read_short(sample_rrd, tmp_path, byte):
+    """A flip in a frame's kind makes Rerun's decoder stop there, log an error and exit 0, so the
+    rest of the file (every step) would be silently unread: read_rrd refuses it in one line naming
+    the byte, and acevis recover refuses it too (an .rrd cannot be repaired from the inside)."""
+    from acevis.record.recover_rrd import RRD_FRAME_HEADER, RRD_HEADER_BYTES, rrd_frames
+    from acevis.record.recovery import RecoverError
+    from acevis.record.serialize import RecordFormatError
+
+    path, _ = sample_rrd
+    data = bytearray(path.read_bytes())
+    offsets, off = [], RRD_HEADER_BYTES
+    for _ in range(rrd_frames(path).frames):
+        offsets.append(off)
+        off += RRD_FRAME_HEADER.size + RRD_FRAME_HEADER.unpack_from(data, off)[1]
+    at = offsets[len(offsets) // 3]
+    data[at + byte] ^= 4
+    bad = tmp_path / "episode.rrd"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(RecordFormatError) as e:
+        read_rrd(bad)
+    msg = str(e.value)
+    assert str(bad) in msg and f"stops at byte {at}" in msg and "\n" not in msg
+    from acevis.record.recover_rrd import recover_rrd
+
+    with pytest.raises(RecoverError, match=f"stops at byte {at}"):
+        recover_rrd(bad)
+    assert not (tmp_path / "episode.recovered.rrd").exists()

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from acevis.record.recovery import RRD_MAGIC, RecoverError, Recovery, recovered_path
-from acevis.record.rrd_reader import read_rrd, rerun_cli, rerun_first_error
+from acevis.record.rrd_reader import read_rrd, rerun_cli, rerun_decoder_stopped, rerun_first_error
 
 RRD_HEADER_BYTES = 12
 """``RRF2`` + version (4 bytes) + encoding options (4 bytes)."""
@@ -67,7 +67,8 @@ def _rerun(args: list[str], stdin: Any = None, timeout: float = 600.0) -> subpro
     exe = rerun_cli()
     try:
         return subprocess.run([exe, *args], stdin=stdin, capture_output=True, text=True, timeout=timeout,  # type: ignore[arg-type]
-                              env={**os.environ, "RUST_LOG": "warn", "RUST_BACKTRACE": "0"})
+                              env={**os.environ, "RUST_LOG": "warn", "RUST_LOG_STYLE": "never", "NO_COLOR": "1",
+                                   "RUST_BACKTRACE": "0"})
     except FileNotFoundError as e:
         raise RecoverError(f"the rerun command ({exe}) is not installed: pip install rerun-sdk") from e
 
@@ -80,7 +81,12 @@ def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
     fr = rrd_frames(src)
     rec = Recovery(src, "rrd", "recovered", size, fr.kept_bytes, messages=fr.frames, problem=fr.problem)
     timeout = 120.0 + size / 2e6
-    if fr.ended and _rerun(["rrd", "verify", str(src)], timeout=timeout).returncode == 0:
+    whole = _rerun(["rrd", "verify", str(src)], timeout=timeout) if fr.ended else None
+    stopped = rerun_decoder_stopped(whole.stderr) if whole is not None else None
+    if stopped:
+        raise RecoverError(f"{src}: {stopped}: the file is damaged inside a frame, not cut short; an .rrd cannot "
+                           "be repaired; the exact data is in the run's .mcap (acevis view it, or recover that)")
+    if whole is not None and whole.returncode == 0:
         contents = _read_checked(src, read_rrd)  # rrd verify just decoded it: no second child-process check
         rec.status, rec.kept_bytes, rec.steps = "complete", size, contents.steps()
         if contents.damaged_steps:  # framing and Rerun's own checks pass, our step digests do not
@@ -104,7 +110,7 @@ def recover_rrd(src: str | Path, dst: str | Path | None = None) -> Recovery:
                                f"({rerun_first_error(res.stderr)}): the file is damaged inside, not only cut short; "
                                "the exact data is in the run's .mcap (recover that)")
         ver = _rerun(["rrd", "verify", str(tmp)], timeout=timeout)
-        if ver.returncode != 0:
+        if ver.returncode != 0 or rerun_decoder_stopped(ver.stderr):
             raise RecoverError(f"{src}: the rewritten file fails rerun rrd verify ({rerun_first_error(ver.stderr)})")
         contents = _read_checked(tmp, read_rrd)
         rec.steps = contents.steps()

@@ -7,6 +7,8 @@ The ``.rrd`` is for viewing; the exact data lives in the ``.mcap`` (:func:`acevi
 
 from __future__ import annotations
 
+import os
+import re
 import struct
 import subprocess
 import sys
@@ -184,17 +186,33 @@ def _decode_png16(blob: bytes) -> NDArray[np.uint16]:
 RERUN_CRASH = 100
 """Exit codes from this up (and signals) mean the rerun decoder crashed rather than reported an error."""
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
-def _crashes_rerun(path: Path) -> str | None:
-    """Run ``rerun rrd verify`` on ``path`` in a child process: what it crashed with (a damaged frame can
-    make Rerun's decoder abort its process, e.g. on a huge allocation), None when it did not crash."""
+
+def rerun_decoder_stopped(stderr: str) -> str | None:
+    """The decoder error ``rerun`` logged (and exited 0 after) when a damaged message inside a frame
+    made it stop reading early, e.g. ``trailing bytes in rrd stream ... position=74142``; everything
+    after that point is silently left unread, so such a file must be refused. None when there is none."""
+    for ln in _ANSI.sub("", stderr).splitlines():
+        if " ERROR " in f" {ln} " and "re_log_encoding" in ln:
+            at = re.search(r"position=(\d+)", ln)
+            msg = ln.split(": ", 1)[-1].split(" is_first_header")[0].strip()
+            return (f"Rerun's decoder stops at byte {at.group(1)}" if at else "Rerun's decoder stops early") + \
+                f" and leaves the rest unread ({msg[:160]})"
+    return None
+
+
+def _rerun_refuses(path: Path) -> str | None:
+    """Run ``rerun rrd verify`` on ``path`` in a child process: why the file cannot be read in this
+    process (a damaged frame can make Rerun's decoder abort its process, e.g. on a huge allocation,
+    or stop reading early without an error), None when it decodes to the end."""
     try:
         res = verify_rrd(path, check_footers=False)
     except (OSError, subprocess.TimeoutExpired) as e:
         return None if isinstance(e, FileNotFoundError) else f"{type(e).__name__}: {e}"
     if res.returncode >= RERUN_CRASH or res.returncode < 0:
-        return f"exit {res.returncode}: {rerun_first_error(res.stderr)}"
-    return None
+        return f"Rerun's decoder crashes on it (exit {res.returncode}: {rerun_first_error(res.stderr)[:200]})"
+    return rerun_decoder_stopped(res.stderr)
 
 
 def read_rrd(path: str | Path, safe: bool = True) -> RrdContents:
@@ -202,8 +220,8 @@ def read_rrd(path: str | Path, safe: bool = True) -> RrdContents:
     step checked against its digest (damaged steps named and left out, see :func:`check_step_digests`).
 
     ``safe``: first let ``rerun rrd verify`` decode the file in a child process, so a frame that
-    crashes Rerun's decoder is refused (:class:`RecordFormatError`) instead of aborting this
-    process (~0.3 s per MB)."""
+    crashes Rerun's decoder, or makes it stop early and silently drop the rest, is refused
+    (:class:`RecordFormatError`) instead of aborting this process or reading part of it (~0.3 s per MB)."""
     import rerun.chunk as rc
 
     from acevis.record.serialize import RecordFormatError
@@ -211,15 +229,20 @@ def read_rrd(path: str | Path, safe: bool = True) -> RrdContents:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
-    crash = _crashes_rerun(path) if safe else None
-    if crash:
-        raise RecordFormatError(f"{path}: damaged: Rerun's decoder crashes on it ({crash[:200]}); `acevis recover "
-                                f"{path}` keeps its readable frames")
+    refused = _rerun_refuses(path) if safe else None
+    if refused:
+        raise RecordFormatError(f"{path}: damaged: {refused}; the .mcap beside it holds the exact data")
     try:
         return _read_rrd(path, rc)
     except RuntimeError as e:  # the decoder's own error for a damaged frame
         first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
         raise RecordFormatError(f"{path}: damaged: {first}; `acevis recover {path}` keeps its readable frames") from None
+    except RecordFormatError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError) as e:  # a flip that decodes into data of the wrong shape
+        first = (str(e).strip().splitlines() or [""])[0][:160]
+        raise RecordFormatError(f"{path}: damaged: its data does not have the layout acevis writes "
+                                f"({type(e).__name__}: {first}); the .mcap beside it holds the exact data") from None
 
 
 def _read_rrd(path: Path, rc: Any) -> RrdContents:
@@ -239,7 +262,7 @@ def _read_rrd(path: Path, rc: Any) -> RrdContents:
             index_cols = [n for n in names if _is_index(batch.schema.field(n))]
             timelines.update(index_cols)
             ent.static = ent.static or not index_cols
-            steps = batch.column("step").to_pylist() if "step" in names else [None] * batch.num_rows
+            steps = _chunk_steps(path, ep, batch)
             for n in names:
                 if n == _CONTROL or n in index_cols:
                     continue
@@ -253,6 +276,23 @@ def _read_rrd(path: Path, rc: Any) -> RrdContents:
                       bool(bps), timelines)
     check_step_digests(out)
     return out
+
+
+def _chunk_steps(path: Path, entity: str, batch: Any) -> list[int | None]:
+    """The ``step`` of each row of a chunk (None for every row of one off the step timeline); a
+    ``step`` column that is not an integer index (a flipped bit in the chunk's schema) is refused
+    rather than read as data at the wrong steps."""
+    import pyarrow as pa
+
+    from acevis.record.serialize import RecordFormatError
+
+    if "step" not in batch.schema.names:
+        return [None] * batch.num_rows
+    f = batch.schema.field("step")
+    if not (_is_index(f) and pa.types.is_integer(f.type)):
+        raise RecordFormatError(f"{path}: damaged: a chunk at {entity or '/'} has a 'step' column of {f.type} "
+                                "that is not the step timeline; the .mcap beside it holds the exact data")
+    return batch.column("step").to_pylist()
 
 
 def _step_value(ent: EntityData | None, component: str, step: int) -> Any:
@@ -356,4 +396,5 @@ def rerun_cli() -> str:
 def verify_rrd(path: str | Path, check_footers: bool = True) -> subprocess.CompletedProcess[str]:
     """Run ``rerun rrd verify`` on ``path`` (``check_footers=False`` for files of killed runs)."""
     cmd = [rerun_cli(), "rrd", "verify", *([] if check_footers else ["--check-footers", "false"]), str(path)]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    env = {**os.environ, "RUST_LOG": "warn", "RUST_LOG_STYLE": "never", "NO_COLOR": "1", "RUST_BACKTRACE": "0"}
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
