@@ -17,7 +17,7 @@ RENDERERS = sorted(p.name for p in (ROOT / "scripts").glob("render_*.py") if p.n
 
 def test_every_renderer_is_checked():
     assert {"render_table1.py", "render_table1_paper.py", "render_table2.py", "render_grasp6d_card.py",
-            "render_performance.py", "render_prose.py"} <= set(RENDERERS)
+            "render_performance.py", "render_prose.py", "render_card.py"} <= set(RENDERERS)
 
 
 @pytest.mark.parametrize("script", RENDERERS)
@@ -93,3 +93,30 @@ def test_a_changed_table1_number_is_caught(tmp_path, monkeypatch, capsys):
     assert f"{mod.CARD}: block table1-eval" in capsys.readouterr().err
 
 
+
+
+def test_the_card_tables_come_from_the_weights_and_the_versions_ledger(tmp_path, monkeypatch, capsys):
+    mod = load("render_card")
+    card, versions = tmp_path / "CARD.md", tmp_path / "versions.csv"
+    card.write_text(mod.CARD.read_text())
+    ledger = mod.VERSIONS.read_text()
+    versions.write_text(ledger)
+    monkeypatch.setattr(mod, "CARD", card)
+    monkeypatch.setattr(mod, "VERSIONS", versions)
+    monkeypatch.setattr(sys, "argv", ["render_card.py", "--check"])
+    assert mod.main() == 0
+    sha = mod.file_sha256(mod.WEIGHTS / "ace_nbv.pt")
+    assert f"`{sha}`" in card.read_text()  # the shipped file's own hash, not a typed one
+    card.write_text(card.read_text().replace(sha, sha[::-1], 1))
+    capsys.readouterr()
+    assert mod.main() == 1 and f"{card}: block card-details" in capsys.readouterr().err
+    rows = mod.versions()
+    shipped = mod.shipped_row(rows, sha)
+    versions.write_text(ledger.replace(f"{sha},", f"{sha}x,", 1))
+    with pytest.raises(SystemExit, match="0 rows of .*versions.csv have the shipped"):
+        mod.main()
+    lines = ledger.splitlines()
+    wrong = [ln.replace(f",{shipped['table1_ace_nbv']},", ",0.5,") if ln.startswith(sha) else ln for ln in lines]
+    versions.write_text("\n".join(wrong) + "\n")
+    with pytest.raises(SystemExit, match="table1_ace_nbv 0.5 is not its data's"):
+        mod.main()
