@@ -12,7 +12,8 @@ files they come from.
   from docs/results/bench_eval.json, each figure looked up by its name in the file `acevis bench
   --json` wrote. The model and TSDF figures are docs/performance.md's (scripts/render_performance.py),
   the measurements of earlier runs whose files are not in the tree are in
-  docs/history/performance-2026-12.md.
+  docs/history/performance-2026-12.md. Block ``webapp-latency`` (inline): the web app's imagine
+  latency from the viewer rows of docs/results/bench.json.
 
 --check: exit 1 when a committed file differs from a fresh render (naming the file and the block).
 """
@@ -140,6 +141,25 @@ def bench_block() -> str:
     ])
 
 
+def webapp_latency() -> str:
+    """The web app's imagine latency, inline in the guide, from the viewer rows of bench.json."""
+    b = figures(BENCH)
+
+    def get(name: str) -> float:
+        if ("viewer", name) not in b:
+            raise SystemExit(f"render_prose: no figure 'viewer': {name!r} in {BENCH}")
+        return b[("viewer", name)]
+
+    click = get("imagine: click -> result text shown in the page")
+    again = get("imagine one view, again on that step (decode + images)")
+    first = get("imagine one view, first on a step (encode + decode + images)")
+    load = get("machine load average at start (1 min)")
+    start, end = markers("webapp-latency")
+    return (f"{start}a click to the result shown in the page {num(click)} ms (median of 5 clicks, each on a new step, "
+            f"so the step's TSDF is encoded on the click; load {load:.1f}); on the server one view imagined "
+            f"{num(first)} ms the first time on a step, {num(again)} ms again{end}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
@@ -147,7 +167,7 @@ def main() -> int:
     run, confirmed = readme_blocks()
     texts = {README: README.read_text(), GUIDE: GUIDE.read_text()}
     for path, name, block in ((README, "table1-run", run), (README, "table1-confirmed", confirmed),
-                              (GUIDE, "bench-areas", bench_block())):
+                              (GUIDE, "bench-areas", bench_block()), (GUIDE, "webapp-latency", webapp_latency())):
         new = with_block(texts[path], *markers(name), block)
         if new is None:
             print(f"render_prose: {path} has no {' ... '.join(markers(name))} block", file=sys.stderr)

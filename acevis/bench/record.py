@@ -123,6 +123,7 @@ def run(opts: BenchOptions) -> list[BenchResult]:
         makers: tuple[tuple[str, Callable[[Path], list[Sink]]], ...] = (
             ("mcap", lambda d: [McapSink(d / "episode.mcap")]),
             ("rerun", lambda d: [RerunSink(d / "episode.rrd")]),
+            ("rerun without candidate maps", lambda d: [RerunSink(d / "episode.rrd", candidate_images=False)]),
             ("both", lambda d: [RerunSink(d / "episode.rrd"), McapSink(d / "episode.mcap")]))
         for label, make in makers:
             d = Path(tmp) / label
@@ -150,6 +151,14 @@ def run(opts: BenchOptions) -> list[BenchResult]:
                                    f"{100 * ms / typical_ms:.1f} % of a typical step (wall, median)"))
             out.append(BenchResult(AREA, f"{label}: CPU time per step", cpu_ms, "ms",
                                    "all threads of the process (robust to a busy machine)"))
+            if label == "rerun without candidate maps":
+                with_maps = next(r.value for r in out if r.name == "rerun: bytes per step")
+                n_cand = max(1, len(records[0].candidates))
+                out.append(BenchResult(AREA, "rerun: candidate maps per candidate per step",
+                                       (with_maps - per_step / 1e6) * 1e3 / n_cand, "KB",
+                                       f"{n_cand} candidates with 40x30 imagined depth and quality maps (random "
+                                       "qualities: an upper bound); RerunSink(candidate_images=False) leaves them "
+                                       "to the .mcap"))
             if label != "both":
                 out.append(BenchResult(AREA, f"{label}: bytes per step", per_step / 1e6, "MB",
                                        f"file {sum(f.stat().st_size for f in d.glob('episode.*')) / 1e6:.2f} MB for "
