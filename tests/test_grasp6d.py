@@ -247,3 +247,32 @@ def test_train_6dof_command_trains_and_exports_a_loadable_checkpoint(tmp_path, c
     assert sidecar[1] == "g.pt"
     net = load_grasp6d(dst)
     assert net.cfg.feat_dim == 4 and net.calibration.method == "platt" and net.checkpoint_meta["step"] == 6
+
+
+def test_init_from_fine_tunes_a_trained_detector_and_refuses_a_wrong_one(tmp_path):
+    import torch
+
+    from acevis.train.dataset import write_shard
+    from acevis.train.grasp6d import Grasp6DTrainConfig, Grasp6DTrainer
+    from acevis.train.synthetic import synthetic_shard
+
+    data = tmp_path / "data"
+    data.mkdir()
+    a, m = synthetic_shard(list(range(0, 12)))
+    write_shard(data / "shard_00000.npz", a, m)
+    small = dict(batch_tsdfs=4, grasps_per_tsdf=16, hidden=32, blocks=1, feat_dim=8, unet_base=8, val_fraction=0.25, seed=3)
+    first = Grasp6DTrainer(data, tmp_path / "a", Grasp6DTrainConfig(epochs=1, **small), show_progress=False)
+    first.run()
+    init = tmp_path / "a" / "best.pt"
+    # the config's architecture differs: the checkpoint's wins, its weights are the start, step 0
+    tuned = Grasp6DTrainer(data, tmp_path / "b", Grasp6DTrainConfig(epochs=1, init_from=str(init),
+                                                                   **{**small, "hidden": 64}), show_progress=False)
+    assert tuned.step == 0 and tuned.net.cfg.hidden == 32 and tuned.net.calibration.method != "platt"
+    for (k, v), w in zip(tuned.net.state_dict().items(), first.net.state_dict().values(), strict=True):
+        assert torch.equal(v, w), k
+    tuned.run()
+    meta = load_grasp6d(tmp_path / "b" / "best.pt")
+    assert meta.calibration.method == "platt"
+    with pytest.raises(Exception, match="nothing.pt"):
+        Grasp6DTrainer(data, tmp_path / "c", Grasp6DTrainConfig(epochs=1, init_from=str(tmp_path / "nothing.pt"), **small),
+                       show_progress=False)

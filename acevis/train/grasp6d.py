@@ -91,6 +91,9 @@ class Grasp6DTrainConfig:
     """Steps between progress-bar updates."""
     max_shards: int = 0
     """Use only the first N shards (0 = all)."""
+    init_from: str = ""
+    """Fine-tune: start from this grasp6d checkpoint's weights (its architecture; fresh optimiser and
+    step count), e.g. the shipped detector on new labels (``acevis datagen --approach-contact push``)."""
 
     def __post_init__(self) -> None:
         from acevis.config import check_device, check_ranges
@@ -225,6 +228,12 @@ def held_out_metrics(p: dict[str, NDArray]) -> dict[str, Any]:
     return out
 
 
+def _sha256(path: str | Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 class Grasp6DTrainer:
     """See the module docstring; ``run()`` returns the last validation metrics."""
 
@@ -254,10 +263,25 @@ class Grasp6DTrainer:
             self.elapsed, self.best_auc = float(ex.get("elapsed", 0.0)), float(ex.get("best_auc", -1.0))
             if ex.get("rng"):
                 self.rng.bit_generator.state = json.loads(ex["rng"])
+        elif cfg.init_from:
+            self.net = self._initial_network(Path(cfg.init_from), ds.resolution)
+            self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
         else:
             self.net = Grasp6DNet(Grasp6DConfig(resolution=ds.resolution, feat_dim=cfg.feat_dim, unet_base=cfg.unet_base,
                                              hidden=cfg.hidden, blocks=cfg.blocks)).to(self.device)
             self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
+
+    def _initial_network(self, path: Path, resolution: int) -> Grasp6DNet:
+        """The network of ``path`` to fine-tune (its architecture wins over the config's; its calibration
+        is dropped: best.pt is recalibrated on the new held-out labels)."""
+        from acevis.core.model.calibration import QualityCalibration
+
+        net = grasp6d_from_checkpoint(load_grasp6d_checkpoint(path), path).to(self.device)
+        if net.cfg.resolution != resolution:
+            raise ValueError(f"train-6dof: --init-from {path} is a {net.cfg.resolution}^3 network, the data in "
+                             f"{self.data_dir} has {resolution}^3 TSDFs")
+        net.calibration = QualityCalibration()
+        return net
 
     @property
     def steps_per_epoch(self) -> int:
@@ -290,6 +314,7 @@ class Grasp6DTrainer:
         return {"data_hash": self.data_hash, "data_dir": str(self.data_dir), "data_summary": self.data.ds.summary(),
                 "train_config": asdict(self.cfg), "epoch": self.epoch, "step": self.step,
                 "train_hours": self.elapsed / 3600.0, "metrics": metrics, "git_commit": git_commit(),
+                "init_from_sha256": _sha256(self.cfg.init_from) if self.cfg.init_from else None,
                 "torch": torch.__version__, "threads": torch.get_num_threads(),
                 "train_tsdfs": int(len(self.data.train_tsdfs)), "val_tsdfs": int(len(self.data.val_tsdfs))}
 
