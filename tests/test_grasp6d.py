@@ -3,6 +3,8 @@ weights and calibration), the VGN-style selection on a TSDF, and training on syn
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -271,6 +273,8 @@ def test_init_from_fine_tunes_a_trained_detector_and_refuses_a_wrong_one(tmp_pat
     for (k, v), w in zip(tuned.net.state_dict().items(), first.net.state_dict().values(), strict=True):
         assert torch.equal(v, w), k
     tuned.run()
+    lines = [json.loads(ln) for ln in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert [d["epoch"] for d in lines] == [0, 1] and lines[0]["init_from"] == str(init)  # before, after
     meta = load_grasp6d(tmp_path / "b" / "best.pt")
     assert meta.calibration.method == "platt"
     with pytest.raises(Exception, match="nothing.pt"):

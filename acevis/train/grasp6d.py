@@ -342,6 +342,11 @@ class Grasp6DTrainer:
         (self.out / "train_config.json").write_text(json.dumps(asdict(c), indent=2))
         metrics: dict[str, Any] = {}
         t0 = time.perf_counter() - self.elapsed
+        if c.init_from and self.step == 0 and not (self.out / "metrics.jsonl").exists():
+            start = held_out_metrics(self.held_out())  # the starting network on the same held-out TSDFs
+            start.update({"epoch": 0, "step": 0, "hours": 0.0, "init_from": c.init_from})
+            with open(self.out / "metrics.jsonl", "a") as f:
+                f.write(json.dumps(start) + "\n")
         stop = bool((c.max_steps and self.step >= c.max_steps) or (c.time_budget_h and self.elapsed > c.time_budget_h * 3600))
         while self.epoch < c.epochs and not stop:
             order = self.rng.permutation(self.data.train_tsdfs)
