@@ -39,6 +39,10 @@ HISTORY = "../../../docs/history/model-card-2026-12.md"
 CHECKPOINTS = "../../../docs/history/checkpoints.md"
 ABLATIONS = {"ace_nbv_no_nvs.pt": "w/o novel view synthesis", "ace_nbv_no_geo_ray.pt": "w/o C_geo and C_ray"}
 DETAILS, VERSION_TABLE = markers("card-details", "render_card"), markers("card-versions", "render_card")
+DATA = markers("card-data", "render_card")
+LEDGER = ROOT / "checkpoints" / "rounds" / "ledger.jsonl"
+V1 = "v1, 600 scenes (seeds 100000-100599, rendered at 160x120)"
+"""The first training set, before the rounds of the ledger (`acevis datagen` + `acevis train`, 2026-12-13)."""
 
 
 def file_sha256(path: Path) -> str:
@@ -106,6 +110,9 @@ def versions_block(rows: list[dict[str, str]]) -> str:
     shipped = shipped_row(rows, sha)
     info = (read_metadata(main)["calibration"] or {}).get("info", {})
     live = {"executed_grasps": float(info["success_rate"]), "table1_ace_nbv": table1_ace_nbv()}
+    scenes = f"{600 + sum(d['seeds'][1] - d['seeds'][0] + 1 for d in lineage()):,} scenes"
+    if shipped["data"] != scenes:
+        raise SystemExit(f"render_card: {VERSIONS}: the shipped row's data {shipped['data']!r} is not its lineage's {scenes!r}")
     for key, value in live.items():
         if abs(float(shipped[key]) - value) > 5e-4:
             raise SystemExit(f"render_card: {VERSIONS}: the shipped row's {key} {shipped[key]} is not its data's "
@@ -118,10 +125,54 @@ def versions_block(rows: list[dict[str, str]]) -> str:
         sr = pct(float(r["table1_ace_nbv"])) if r["table1_ace_nbv"] else ""
         name, sr = (f"**{r['version']}**", f"**{sr}**") if bold else (r["version"], sr)
         when = f"{r['shipped']}, {r['commit']}" if r["shipped"] else ""
-        link = f"[section]({HISTORY}#{r['history']})" if r["history"] else ""
+        link = (f"[page]({r['history']})" if r["history"].endswith(".md") else f"[section]({HISTORY}#{r['history']})"
+                if r["history"] else "")
         out.append(f"| {name} | {when} | {r['data']} | {grasps} | {sr} | `{r['sha256'][:12]}` | {link} |")
     out += ["", f"Older files: git history at the commits above; every round checkpoint: [checkpoints.md]({CHECKPOINTS})."]
     return "\n".join([VERSION_TABLE[0], *out, VERSION_TABLE[1]])
+
+
+def lineage() -> list[dict]:
+    """The ledger lines of the shipped full model's rounds, first to last: the round whose checkpoint
+    the shipped file was calibrated from, then each round's ``init`` back to the v1 weights."""
+    import json
+
+    lines = [json.loads(ln) for ln in LEDGER.read_text().splitlines() if ln.strip()]
+    full = {d["checkpoint"]: d for d in lines if d.get("variant", "ace_nbv") == "ace_nbv"}
+    raw = str(read_metadata(WEIGHTS / "ace_nbv.pt")["meta"].get("calibrated_from_sha256") or "")
+    last = [d for d in full.values() if (ROOT / d["checkpoint"]).with_suffix(".pt.sha256").exists()
+            and (ROOT / d["checkpoint"]).with_suffix(".pt.sha256").read_text().split()[0] == raw]
+    if not last:  # the round checkpoints are gitignored: fall back to the shipped file's own data hash
+        data_hash = read_metadata(WEIGHTS / "ace_nbv.pt")["meta"].get("data_hash")
+        last = [d for d in full.values() if d.get("data_hash") == data_hash]
+    if len(last) != 1:
+        raise SystemExit(f"render_card: {len(last)} lines of {LEDGER} are the shipped ace_nbv.pt's round: want one")
+    chain = [last[0]]
+    while chain[-1]["init"] in full:
+        chain.append(full[chain[-1]["init"]])
+    return chain[::-1]
+
+
+def data_block() -> str:
+    from render_common import wrap_text
+
+    chain = lineage()
+    summary = read_metadata(WEIGHTS / "ace_nbv.pt")["meta"]["data_summary"]
+    scenes = [d["seeds"][1] - d["seeds"][0] + 1 for d in chain]
+    rounds = "; ".join(f"round {d['round']}, {n:,} ({d['seeds'][0]}-{d['seeds'][1]}"
+                       + (", labels that push through approach contacts as the arm does" if d.get("approach_contact") == "push"
+                          else "") + ")" for d, n in zip(chain, scenes, strict=True))
+    cal = (read_metadata(WEIGHTS / "ace_nbv.pt")["calibration"] or {}).get("info", {}).get("config", {})
+    text = (f"Simulated packed clutter (SAPIEN, 4-8 objects: boxes, cylinders, convex hulls), each grasp labelled "
+            f"by a physics trial of a floating Panda hand (`acevis datagen`). {600 + sum(scenes):,} scenes along the "
+            f"shipped model's lineage, each round fine-tuning the last: {V1}; then datagen v2 (640x480 with the "
+            f"evaluation's noise model, views to 60 deg, the inference centre sampler, four observe/grasp pair types, "
+            f"[ledger](../../../checkpoints/rounds/ledger.jsonl)): {rounds}. The last round: {summary['grasps']:,} "
+            f"labels, {100 * summary['positive_rate']:.1f} % positive. Shards are deterministic, so the data is "
+            f"regenerated rather than kept. Calibration used {cal.get('scenes', 300)} further scenes "
+            f"({cal.get('seed', 500000)}-{cal.get('seed', 500000) + cal.get('scenes', 300) - 1}); evaluation uses "
+            f"seeds from 1000000. None overlap.")
+    return "\n".join([DATA[0], *wrap_text(text), DATA[1]])
 
 
 def main() -> int:
@@ -130,7 +181,8 @@ def main() -> int:
     args = ap.parse_args()
     rows = versions()
     text: str | None = CARD.read_text()
-    for (start, end), block in ((DETAILS, details_block(rows)), (VERSION_TABLE, versions_block(rows))):
+    for (start, end), block in ((DETAILS, details_block(rows)), (DATA, data_block()),
+                                (VERSION_TABLE, versions_block(rows))):
         assert text is not None
         text = with_block(text, start, end, block)
         if text is None:

@@ -82,3 +82,10 @@ def page_and_readme_main(name: str, doc: str | None, render: Callable[[], tuple[
 def pct(x: float, missing: str = "N/A") -> str:
     """A share as the pages print it, ``0.1234`` -> ``12.3 %`` (NaN: ``missing``)."""
     return missing if x != x else f"{100 * x:.1f} %"
+
+
+def wrap_text(text: str, width: int = 100) -> list[str]:
+    """A paragraph as the pages wrap it (at most ``width`` characters a line, words unbroken)."""
+    import textwrap
+
+    return textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False)

@@ -4,8 +4,8 @@ files they come from.
     .venv/bin/python scripts/render_prose.py [--check]
 
 - README, the Table-1 run paragraph (block ``table1-run``): policies, scenes, wall time, cores and CPU of
-  the runs that wrote docs/results/table1/ and of the two confirmatory runs docs/results/table1-confirm/
-  and table1-confirm2/ (each folder's config.json: ``episodes``, ``seed_base``, ``policies``, and per
+  the runs that wrote docs/results/table1/ and of the declared confirmatory run(s) of CONFIRM
+  (each folder's config.json: ``episodes``, ``seed_base``, ``policies``, and per
   run ``wall_time_s`` and ``hardware``); block ``table1-confirmed``: their scenes pooled.
 - docs/guide.md, the benchmarks of the areas docs/performance.md does not measure (block
   ``bench-areas``): sim, loop and record from docs/results/bench.json, eval (workers, recording cost)
@@ -35,7 +35,7 @@ RESULTS = ROOT / "docs" / "results"
 README = ROOT / "README.md"
 GUIDE = ROOT / "docs" / "guide.md"
 TABLE1 = RESULTS / "table1"
-CONFIRM = (RESULTS / "table1-confirm", RESULTS / "table1-confirm2")
+CONFIRM = (RESULTS / "table1-r4-confirm",)
 BENCH = RESULTS / "bench.json"
 BENCH_EVAL = RESULTS / "bench_eval.json"
 
@@ -63,23 +63,25 @@ def hardware(cfgs: list[dict]) -> str:
 
 
 def readme_blocks() -> tuple[str, str]:
-    t1, (c1, c2) = config(TABLE1), (config(f) for f in CONFIRM)
-    for c in (c1, c2):
+    t1, confirms = config(TABLE1), [config(f) for f in CONFIRM]
+    for c in confirms:
         if sorted(c["policies"]) != ["ace-nbv", "top-view"]:
             raise SystemExit(f"render_prose: a confirmatory run compares {c['policies']}, not ace-nbv and top-view")
+    first, more = confirms[0], confirms[1:]
+    extra = "".join(f"; a replicate on {c['episodes']} more: `--seed-base {c['seed_base']}`" for c in more)
     start, end = markers("table1-run")
     run = "\n".join([
         start,
         f"The paper's simulation experiment at the paper's scale, {len(t1['policies'])} policies x {t1['episodes']} "
         "seeded scenes, the",
         f"learned grasp detector for every policy, the shipped calibrated checkpoints, {minutes(t1):.0f} minutes on "
-        f"{hardware([t1, c1, c2])},",
-        f"then a confirmatory run of ACE-NBV against one top-down view on {c1['episodes']} fresh scenes",
-        f"({minutes(c1):.0f} minutes; a replicate on {c2['episodes']} more: `--seed-base {c2['seed_base']}`):",
+        f"{hardware([t1, *confirms])},",
+        f"then a confirmatory run of ACE-NBV against one top-down view on {first['episodes']} fresh scenes",
+        f"({minutes(first):.0f} minutes{extra}):",
         end,
     ])
     start, end = markers("table1-confirmed")
-    confirmed = f"{start}{c1['episodes'] + c2['episodes']:,}{end}"  # inline, in the paragraph under the table
+    confirmed = f"{start}{sum(c['episodes'] for c in confirms):,}{end}"  # inline, in the paragraph under the table
     return run, confirmed
 
 

@@ -7,7 +7,7 @@ from:
   (`acevis scenes arm-check --checkpoint ... --oracle-from docs/results/arm_check [--clear-pregrasp]`);
 - the 1,200 calibration sets, paired by (seed, set): docs/results/round1-rings60/calibration_samples.csv
   (the shipped network's) and round4-push/calibration_samples.csv, round4-push/calibration.json;
-- the loop on Table 1's 400 scenes: docs/results/table1/episodes.csv (shipped) and
+- the loop on Table 1's 400 scenes: docs/results/table1-r1/outcomes.csv (round 1, shipped before) and
   round4-push/table1/outcomes.csv; the confirmatory run declared beforehand:
   docs/results/table1-r4-confirm/ (DECLARED.md, outcomes.csv);
 - round 4's line of checkpoints/rounds/ledger.jsonl (seeds, held-out metrics).
@@ -48,7 +48,8 @@ HERE = RESULTS / "round4-push"
 PAGE = HERE / "README.md"
 SHIPPED_ARM = RESULTS / "arm_check"
 SHIPPED_CAL = RESULTS / "round1-rings60" / "calibration_samples.csv"
-SHIPPED_T1 = RESULTS / "table1" / "episodes.csv"
+SHIPPED_T1 = RESULTS / "table1-r1" / "outcomes.csv"
+"""Round 1's Table 1 (shipped before round 4; its episodes.csv left the tree, sha256 beside it)."""
 CONFIRM = RESULTS / "table1-r4-confirm"
 LEDGER = ROOT / "checkpoints" / "rounds" / "ledger.jsonl"
 OUTCOME_COLUMNS = ["policy", "seed", "outcome", "n_views", "executed_quality", "exec_reason"]
@@ -95,13 +96,13 @@ def arm_section() -> list[str]:
     out = ["## Side grasps by approach tilt (the arm check: the same instances and views)", "",
            f"{len({r['seed'] for r in r4})} fresh packed scenes; per tilt, the network's best reachable grasp from one view "
            "of that ring (TSDF of the initial view and that view), executed by the arm; the oracle is the "
-           "floating hand's (a grasp from that side exists). Paired against the shipped network on the very same "
+           "floating hand's (a grasp from that side exists). Paired against round 1's network (shipped before round 4) on the very same "
            "views (exact McNemar). *+ clear pre-grasp*: the same network, only grasps whose pre-grasp arm is clear "
            "of the fused map (`--clear-pregrasp`).", "",
            "```", check_command(HERE.relative_to(ROOT) / "arm_check"), check_command(HERE.relative_to(ROOT) / "arm_check_clear"),
            "```", "",
-           "| tilt (deg) | oracle | shipped (round 1) | round 4 | round 4 - shipped (only r4 / only shipped, p) | "
-           "round 4 + clear pre-grasp | its - shipped (p) | target | the arm's failures, round 4 -> + clear pre-grasp |",
+           "| tilt (deg) | oracle | round 1 | round 4 | round 4 - round 1 (only r4 / only r1, p) | "
+           "round 4 + clear pre-grasp | its - round 1 (p) | target | the arm's failures, round 4 -> + clear pre-grasp |",
            "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for ring in sorted(pr4):
         a, c, o = pr4[ring], pcl[ring], oracle[ring]
@@ -139,19 +140,19 @@ def calibration_section() -> list[str]:
             x[4] += b and not a
     cal = json.loads((HERE / "calibration.json").read_text())
     c, rep = cal["calibration"], cal["report"]
-    out = ["## Executed grasps on the 1,200 calibration sets (paired with the shipped network's)", "",
+    out = ["## Executed grasps on the 1,200 calibration sets (paired with round 1's network's)", "",
            f"The detector's best grasp executed by the arm on the same {len(keys):,} observation sets of the 300 calibration "
            "scenes (seeds 500000-500299; the initial view plus 0-2 views, the last from a ring drawn uniformly), "
            "by the tilt of the grasp's view:", "",
            "```", "acevis calibrate --checkpoint checkpoints/rounds/ace_nbv_r4.pt --scenes 300 --centre-sampling surface "
            "--out runs/calib_r4 --write checkpoints/rounds/ace_nbv_r4_calibrated.pt", "```", "",
-           "| tilt (deg) | sets | shipped (round 1) | round 4 | only round 4 / only shipped | exact McNemar p |",
+           "| tilt (deg) | sets | round 1 | round 4 | only round 4 / only round 1 | exact McNemar p |",
            "|---:|---:|---:|---:|---:|---:|"]
     for key in sorted(by, key=lambda k: (isinstance(k, str), k)):
         n, a, b, oa, ob = by[key]
         label = key if isinstance(key, str) else f"{key:g}"
         out.append(f"| {label} | {n} | {pct(b / n)} | **{pct(a / n)}** | {oa} / {ob} | {mcnemar_exact(oa, ob):.2g} |")
-    out += ["", f"Calibrated like the shipped one (Platt with a quadratic view term): a = {c['a']:.2f}, b = {c['b']:.2f}, "
+    out += ["", f"Calibrated like round 1 (Platt with a quadratic view term): a = {c['a']:.2f}, b = {c['b']:.2f}, "
             f"c = {c['c']:.2f}, c2 = {c['c2']:.2f}; cross-validated ECE {rep['cv_ece_raw']:.3f} raw -> "
             f"**{rep['cv_ece_calibrated']:.3f}** calibrated (a perfectly calibrated model: p95 "
             f"{rep['cv_ece_perfectly_calibrated_p95']:.3f}), log loss {rep['cv_log_loss_calibrated']:.3f}. "
@@ -166,8 +167,8 @@ def outcomes(path: Path) -> dict[tuple[str, str], dict[str, str]]:
 
 def loop_rows(run: dict, ref: dict | None, title: str) -> list[str]:
     pols = list(dict.fromkeys(p for p, _ in run))
-    out = [title, "", "| policy | episodes | SR [95 %] | views | the shipped network's SR, same scenes | "
-           "only round 4 / only shipped | exact McNemar p |", "|---|---:|---:|---:|---:|---:|---:|"]
+    out = [title, "", "| policy | episodes | SR [95 %] | views | round 1's SR, same scenes | "
+           "only round 4 / only round 1 | exact McNemar p |", "|---|---:|---:|---:|---:|---:|---:|"]
     for pol in pols:
         seeds = [s for p, s in run if p == pol]
         ok = [run[(pol, s)]["outcome"] == "success" for s in seeds]
@@ -211,7 +212,7 @@ def confirm_section() -> list[str]:
 def render() -> str:
     led = ledger_round(4)
     ho = led["held_out"]
-    lines = ["# Round 4: labels that push through approach contacts, as the arm does (not shipped)", "",
+    lines = ["# Round 4: labels that push through approach contacts, as the arm does (shipped 2026-12-24)", "",
              "The arm check ([table1.md](../table1.md#side-grasps-by-approach-tilt-a-grasp-exists-the-arm-executes-it-the-model-does-not-find-it)) "
              "named the model, not the arm, for the failures from the side, and found the datagen labels stricter than "
              "the arm: their floating hand fails on any contact on the way in, the arm pushes on. Round 4 relabels with "
@@ -228,11 +229,12 @@ def render() -> str:
     lines += ["", "```", "acevis eval --preset table1 --policies top-view,ace-nbv --episodes 400 --workers 2 --out runs/table1-r4 "
               "--policy-arg checkpoint=checkpoints/rounds/ace_nbv_r4_calibrated.pt", "```", ""]
     lines += confirm_section()
-    lines += ["", "## Why it is not shipped", "",
-              "The ablations (w/o NVS, w/o C_geo and C_ray) have not been through round 4 yet, and Table 1 compares "
-              "models trained on the same data and budget; shipping the full model alone would break that. "
-              "`VARIANT=ace_nbv_no_nvs bash scripts/data_round.sh` (and `ace_nbv_no_geo_ray`) run them through the same "
-              "round; then calibrate the three and rerun Table 1."]
+    lines += ["", "## Shipped", "",
+              "With the ablations through the same round (`VARIANT=ace_nbv_no_nvs bash scripts/data_round.sh` and "
+              "`ace_nbv_no_geo_ray`; same seeds, data and steps), calibrated the same way, round 4's three models are "
+              "the shipped ones since 2026-12-24: `ROUND=4 CONFIRM=0 bash scripts/ship_round.sh` evaluated them in the "
+              "whole Table 1 ([table1.md](../table1.md)), and the [model card](../../../acevis/core/model/CARD.md) "
+              "describes them."]
     return "\n".join(lines) + "\n"
 
 

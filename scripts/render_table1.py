@@ -5,12 +5,12 @@ the README's table, the headline table of docs/results/table1.md and the model c
     .venv/bin/python scripts/render_table1.py [--check]
 
 Also the per-tilt section of docs/results/table1.md, the card's per-tilt row and the arm check's own page
-(docs/results/arm_check/arm_check.md), from docs/results/arm_check/arm_check.csv (`acevis scenes arm-check`).
+(ARM_CHECK/arm_check.md), from ARM_CHECK/arm_check.csv (`acevis scenes arm-check` of the shipped network).
 
 Reads docs/results/table1/ (`acevis eval --preset table1`, 8 policies x 400 scenes: episodes.csv,
-config.json), the two confirmatory runs docs/results/table1-confirm/ and table1-confirm2/ (their
-episodes.csv left the tree: the SRs come from each run's table.csv, the paired counts from each
-run's compare.md, summed, and are checked against table1-confirm2/compare_pooled_1600.md), and the
+config.json), the declared confirmatory run(s) of CONFIRM (their episodes.csv left the tree: the
+SRs come from each run's table.csv, the paired counts from each run's compare.md, summed over the
+runs and checked against POOLED where several are pooled), and the
 shipped checkpoints' calibration metadata (acevis/core/model/weights/*.pt). The paper's columns are
 the paper's Table 1 of scripts/render_table1_paper.py (PAPER_TABLE1, copied from ace-nbv.tex).
 
@@ -59,8 +59,11 @@ from acevis.presets import TABLE1_POLICIES  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
 RUN = RESULTS / "table1"
-CONFIRM = (RESULTS / "table1-confirm", RESULTS / "table1-confirm2")
-POOLED = RESULTS / "table1-confirm2" / "compare_pooled_1600.md"
+CONFIRM = (RESULTS / "table1-r4-confirm",)
+"""The declared confirmatory run(s) of the shipped model: ace-nbv against top-view on fresh scenes
+(several folders are pooled; round 1's two runs: docs/results/table1-confirm/, table1-confirm2/)."""
+POOLED: Path | None = None
+"""A pooled comparison committed beside several confirmatory runs (checked against them), if any."""
 WEIGHTS = ROOT / "acevis" / "core" / "model" / "weights"
 README = ROOT / "README.md"
 PAGE = RESULTS / "table1.md"
@@ -81,7 +84,7 @@ CARD_OTHERS = ("top-view", "giga-nbv", "ace-nbv-no-nvs", "ace-nbv-no-geo-ray", "
 
 ABLATIONS = ("ace_nbv_no_nvs", "ace_nbv_no_geo_ray")
 """The shipped ablation checkpoints the card's paragraph compares the full model with."""
-CAL_RUN = RESULTS / "round1-rings60"
+CAL_RUN = RESULTS / "round4-push"
 """The shipped checkpoints' calibration (`acevis calibrate`): calibration{,_no_nvs,_no_geo_ray}.json and
 calibration_samples*.csv, one row per observation set with the arm's outcome."""
 LEDGER = ROOT / "checkpoints" / "rounds" / "ledger.jsonl"
@@ -96,8 +99,8 @@ BLOCK_START = re.compile(r"^(?:[-+*](?:\s|$)|\d+[.)](?:\s|$)|#|>|\||=+\s*$)")
 ROWS = ("executed grasps succeed", "calibration: cross-validated ECE", "calibration in the loop",
         "... by approach tilt", "grasp-quality AUC", "imagined-depth L1")
 """The first cells of the card's evaluation rows that are rendered here."""
-ARM_CHECK = RESULTS / "arm_check"
-"""`acevis scenes arm-check` (the per-tilt row: the oracle, the model's top-1 and the arm's execution)."""
+ARM_CHECK = RESULTS / "round4-push" / "arm_check"
+"""`acevis scenes arm-check` of the shipped network (round 1's: docs/results/arm_check/) (the per-tilt row: the oracle, the model's top-1 and the arm's execution)."""
 
 
 
@@ -147,7 +150,7 @@ def paired_counts(md: Path, other: str = "top-view") -> tuple[int, int, int]:
 
 
 def confirm_pooled() -> dict:
-    """The two confirmatory runs pooled: SRs from their table.csv, paired counts from their compare.md."""
+    """The confirmatory runs pooled: SRs from their table.csv, paired counts from their compare.md."""
     k: dict[str, int] = {}
     n: dict[str, int] = {}
     for folder in CONFIRM:
@@ -160,9 +163,9 @@ def confirm_pooled() -> dict:
     d = (b - c) / shared
     half = Z95 * math.sqrt(b + c - (b - c) ** 2 / shared) / shared  # Wald interval of a paired difference
     # the pooled comparison committed beside the runs must say the same
-    pooled = POOLED.read_text()
-    if paired_counts(POOLED) != (shared, b, c) or any(
-            f"| {p} | {n[p]} | {pct(sr[p])} [" not in pooled for p in ("ace-nbv", "top-view")):
+    pooled = POOLED.read_text() if POOLED is not None else None
+    if POOLED is not None and pooled is not None and (paired_counts(POOLED) != (shared, b, c) or any(
+            f"| {p} | {n[p]} | {pct(sr[p])} [" not in pooled for p in ("ace-nbv", "top-view"))):
         raise SystemExit(f"render_table1: {POOLED} disagrees with the runs' table.csv / compare.md")
     return {"n": shared, "ace": sr["ace-nbv"], "top": sr["top-view"], "d": d, "lo": d - half, "hi": d + half,
             "p": mcnemar_exact(b, c)}
@@ -295,8 +298,9 @@ def card_block(sums: dict, n: int, committed: str) -> str:
         f"views** (the paper: {paper_pct(PAPER_TABLE1['ace-nbv'][0])}, {PAPER_TABLE1['ace-nbv'][3]:.2f}), {others}. "
         f"On {cf['n']:,} fresh scenes declared beforehand: **ace-nbv {pct(cf['ace'])} against one top-down view's "
         f"{pct(cf['top'])}, {100 * cf['d']:+.1f} points [{100 * cf['lo']:+.1f}, {100 * cf['hi']:+.1f}], "
-        f"p = {cf['p']:.1g}**. On the same {cal['samples']:,} calibration sets the full model's grasps beat both "
-        f"ablations' ({ab}; exact McNemar, [per set](../../../{CAL_RUN.relative_to(ROOT)}/)).")
+        f"p = {cf['p']:.2g}**. Executed grasps on the {cal['samples']:,} calibration sets: full model "
+        f"{pct(cal['success_rate'])}, {ab} (only full / only ablation, exact McNemar; "
+        f"[per set](../../../{CAL_RUN.relative_to(ROOT)}/)).")
     return "\n".join([CARD_START, *table, "", *wrap(para, PARA_LINES), CARD_END])
 
 
@@ -316,14 +320,14 @@ def tilt_row() -> str:
     oracle = series([wilson(t.with_grasp, t.instances).value for t in tilts])
     arm = series([t.arm_ok / t.arm_n if t.arm_n else float("nan") for t in tilts])
     angles = " / ".join(f"{t.ring:g}" for t in tilts)
-    return (f"| {ROWS[3]} {angles} deg ([`acevis scenes arm-check`](../../../docs/results/arm_check/arm_check.md)) | "
+    return (f"| {ROWS[3]} {angles} deg ([`acevis scenes arm-check`](../../../{ARM_CHECK.relative_to(ROOT)}/arm_check.md)) | "
             f"{n} fresh scenes | the model's best grasp from a view of that tilt, executed by the arm: **{model}**; a "
             f"grasp exists (floating-hand oracle): {oracle}; the arm lifts {arm} of the floating hand's own successful "
             f"grasps |")
 
 
 def tilt_section() -> tuple[str, str]:
-    """(table1.md's per-tilt block, docs/results/arm_check/arm_check.md) from the arm check's CSV."""
+    """(table1.md's per-tilt block, ARM_CHECK/arm_check.md) from the arm check's CSV."""
     from acevis.train.arm_check import arm_check_report, check_command, read_arm_rows
 
     rows = read_arm_rows(ARM_CHECK / "arm_check.csv")
@@ -473,6 +477,87 @@ def render(card_text: str) -> tuple[str, str, str]:
     return readme, page, card_block(sums, n, card_text)
 
 
+def details_block(sums: dict, order: list[str], n: int) -> str:
+    """table1.md under the table: the run (wall time, machine), why episodes did not succeed, ace-nbv paired
+    against each policy, and the same episodes at the paper's q_min 0.9; all from RUN's files."""
+    from acevis.eval.comparisons import failure_table, paired_table
+    from acevis.eval.thresholds import sweep_rates
+
+    cfg = json.loads((RUN / "config.json").read_text())
+    runs = cfg.get("runs", [])
+    wall = sum(float(r.get("wall_time_s") or 0.0) for r in runs)
+    hw = {(r["hardware"].get("cpus"), r["hardware"].get("cpu")) for r in runs if r.get("hardware")}
+    machine = ", ".join(f"{c} cores ({cpu})" for c, cpu in sorted(hw, key=str))
+    rows = read_rows(RUN / "episodes.csv")
+    run_q = float(cfg.get("identity", {}).get("loop", {}).get("q_min", 0.0))
+    execute = str(cfg.get("identity", {}).get("loop", {}).get("execute_grasp", "latest"))
+    q9 = "; ".join(f"{p} {pct(sr.value)} (aborted {pct(ar.value)})" for p in ("ace-nbv", "top-view")
+                   for _, sr, ar in sweep_rates([r for r in rows if r["policy"] == p], run_q, execute, [0.9]))
+    start, end = markers("table1-details", "render_table1")
+    return "\n".join([
+        start,
+        f"{len(order)} x {n} episodes in {wall / 60:.1f} minutes on {machine}, {cfg.get('workers')} workers "
+        f"({len(runs)} run{'s' if len(runs) != 1 else ''} of `acevis eval` into the folder).",
+        "",
+        "Why episodes did not succeed (episodes, share of N):",
+        "",
+        failure_table(rows, order).rstrip("\n"),
+        "",
+        "#### ace-nbv against each policy, paired on the shared scenes (exact McNemar)",
+        "",
+        paired_table(rows, "ace-nbv", order).rstrip("\n"),
+        "",
+        f"At the paper's q_min 0.9 (re-read from the same episodes): {q9} ([table1/compare.md](table1/compare.md)).",
+        end,
+    ])
+
+
+def agreement_block(sums: dict, order: list[str]) -> str:
+    """table1.md's "what agrees with the paper and what does not", every number from RUN and CONFIRM."""
+    from acevis.eval.comparisons import paired_comparison
+
+    rows = read_rows(RUN / "episodes.csv")
+    cmp = {p: paired_comparison(rows, "ace-nbv", p) for p in order if p != "ace-nbv"}
+    a, cf = sums["ace-nbv"], confirm_pooled()
+    paper = {p: PAPER_TABLE1[p][0] for p in PAPER_TABLE1}
+
+    def d(p: str) -> str:
+        c = cmp[p]
+        return f"{100 * c.sr_difference:+.1f} points ({c.reference_only} / {c.other_only}, p = {c.p_value:.2g})"
+
+    weak = ("initial-view", "fixed-traj", "breyer-ig")
+    lo = min(100 * cmp[p].sr_difference for p in weak)
+    hi = max(100 * cmp[p].sr_difference for p in weak)
+    pmax = max(cmp[p].p_value for p in weak)
+    sr2 = a.sr2.value
+    lines = [
+        "#### What agrees with the paper and what does not",
+        "",
+        f"- **ACE-NBV against the paper's numbers**: {pct(a.sr.value)} in {a.views.value:.2f} views, 2-Views SR "
+        f"{pct(sr2)} (the paper: {paper_pct(PAPER_TABLE1['ace-nbv'][0])}, {PAPER_TABLE1['ace-nbv'][3]:.2f}, "
+        f"{paper_pct(PAPER_TABLE1['ace-nbv'][4])}); above initial-view, fixed-traj and Breyer's information gain by "
+        f"{lo:.0f}-{hi:.0f} points (p <= {pmax:.0e}); against giga-nbv {d('giga-nbv')}; against one top-down view "
+        f"{d('top-view')} here and {100 * cf['d']:+.1f} points [{100 * cf['lo']:+.1f}, {100 * cf['hi']:+.1f}] on "
+        f"{cf['n']:,} fresh scenes declared beforehand (p = {cf['p']:.2g}; the paper: "
+        f"{100 * (paper['ace-nbv'] - paper['top-view']):+.0f}).",
+        f"- **The ablations**: the full model against the one without C_geo and C_ray {d('ace-nbv-no-geo-ray')}, "
+        f"against the one without view synthesis {d('ace-nbv-no-nvs')} (the paper: "
+        f"{100 * (paper['ace-nbv'] - paper['ace-nbv-no-geo-ray']):+.0f} and {100 * (paper['ace-nbv'] - paper['ace-nbv-no-nvs']):+.0f})"
+        + ("; the view-synthesis branch shows no benefit in the loop on our data." if cmp["ace-nbv-no-nvs"].p_value >= 0.05
+           or cmp["ace-nbv-no-nvs"].sr_difference <= 0 else "."),
+        f"- **Breyer's information gain is far below the paper's ({pct(sums['breyer-ig'].sr.value)} against "
+        f"{paper_pct(paper['breyer-ig'])})**, initial-view and fixed-traj {pct(sums['initial-view'].sr.value)} and "
+        f"{pct(sums['fixed-traj'].sr.value)} against {paper_pct(paper['initial-view'])} and "
+        f"{paper_pct(paper['fixed-traj'])}: they end at tilted views, and under this preset they grasp with ACE's "
+        "view-tied detector from there, where its grasps succeed least (the per-tilt section above). With their own "
+        "6-DoF detector: [table1-paper.md](table1-paper.md).",
+        f"- **Top-view is above the paper's** ({pct(sums['top-view'].sr.value)} against {paper_pct(paper['top-view'])}): "
+        "the detector is at its best looking straight down, which is also why ACE-NBV's margin over it is small.",
+    ]
+    start, end = markers("table1-agreement", "render_table1")
+    return "\n".join([start, *lines, end])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
@@ -483,8 +568,11 @@ def main() -> int:
         return 2
     readme, page, card = render(texts[CARD])
     tilt_block, tilt_page = tilt_section()
+    sums, order, n = shared_table()
     wanted = []
-    for path, (start, end, block) in ((README, (START, END, readme)), (PAGE, (START, END, page)),
+    extra = ((PAGE, (*markers("table1-details", "render_table1"), details_block(sums, order, n))),
+             (PAGE, (*markers("table1-agreement", "render_table1"), agreement_block(sums, order))))
+    for path, (start, end, block) in ((README, (START, END, readme)), (PAGE, (START, END, page)), *extra,
                                       (PAGE, (TILT_START, TILT_END, tilt_block)),
                                       (CARD, (CARD_START, CARD_END, card)),
                                       *((CARD, (*markers(k, "render_table1"), v.join(markers(k, "render_table1"))))

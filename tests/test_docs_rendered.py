@@ -84,10 +84,10 @@ def test_a_changed_table1_number_is_caught(tmp_path, monkeypatch, capsys):
         monkeypatch.setattr(mod, name, fake)
     monkeypatch.setattr(sys, "argv", ["render_table1.py", "--check"])
     assert mod.main() == 0
-    mod.CARD.write_text(mod.CARD.read_text().replace("**ace-nbv 90.0 %", "**ace-nbv 91.0 %", 1))
+    mod.CARD.write_text(mod.CARD.read_text().replace("**ace-nbv 90.2 %", "**ace-nbv 91.2 %", 1))
     assert mod.main() == 1
-    mod.CARD.write_text(mod.CARD.read_text().replace("**ace-nbv 91.0 %", "**ace-nbv 90.0 %", 1)
-                        .replace("2,406 samples", "2,407 samples", 1))  # the held-out rows, from the ledger
+    mod.CARD.write_text(mod.CARD.read_text().replace("**ace-nbv 91.2 %", "**ace-nbv 90.2 %", 1)
+                        .replace("2,325 samples", "2,326 samples", 1))  # the held-out rows, from the ledger
     capsys.readouterr()
     assert mod.main() == 1
     assert f"{mod.CARD}: block table1-eval" in capsys.readouterr().err

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from acevis.core.figures import save_figure
 from acevis.core.reliability import ece_interval, ece_noise_floor, expected_calibration_error
 
 EXECUTED_OUTCOMES = frozenset({"success", "failure"})
@@ -121,5 +122,5 @@ def plot_loop_reliability(cals: Sequence[LoopCalibration], path: Path) -> None:
     ax.legend(fontsize=7, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from acevis.core.figures import save_figure
 from acevis.eval.comparisons import failure_table, paired_table
 from acevis.eval.loop_calibration import calibration_table, loop_calibration, plot_loop_reliability
 from acevis.eval.metrics import Interval, PolicySummary, summarize
@@ -110,7 +111,7 @@ def plot_rates(summaries: Sequence[PolicySummary], path: Path) -> None:
     ax.legend(ncols=3, loc="upper center", frameon=False)
     ax.set_title("Success / failure / abort rate per policy")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -133,7 +134,7 @@ def plot_views(summaries: Sequence[PolicySummary], t_max: int, path: Path) -> No
     ax.set_title("Distribution of the number of views")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -161,7 +162,7 @@ def plot_k_views(summaries: Sequence[PolicySummary], path: Path) -> None:
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

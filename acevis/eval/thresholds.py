@@ -20,6 +20,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from acevis.core.figures import save_figure
 from acevis.eval.metrics import Interval, wilson
 
 ABORTED = "aborted"
@@ -131,7 +132,7 @@ def plot_sweep(runs: Sequence[tuple[str, list[dict[str, Any]], float, str]], pat
     ax.legend(fontsize=7, loc="center left")
     ax.set_title("Success and abort rate against the execution threshold", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

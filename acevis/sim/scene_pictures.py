@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.core.figures import save_figure
 from acevis.core.geometry import look_at
 
 COLOURS = {"nothing": (1.0, 1.0, 1.0), "table": (0.78, 0.78, 0.76), "target": (0.85, 0.12, 0.1),
@@ -65,7 +66,7 @@ def family_pictures(out: Path, seed: int = 1_000_000, width: int = 320, height: 
                 ax.set_title(f"{fam} (seed {s}): {what}{vis}", fontsize=8)
         fig.suptitle("Hard scene families (red: target, brown: fixtures, blue: other objects)", fontsize=9)
         fig.tight_layout()
-        fig.savefig(out, dpi=110)
+        save_figure(fig, out, dpi=110)
     finally:
         plt.close(fig)
         src.close()

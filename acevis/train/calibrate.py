@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from acevis.core.figures import save_figure
 from acevis.core.model.calibration import QualityCalibration, fit_isotonic, fit_platt
 from acevis.core.reliability import ece_interval, ece_noise_floor, expected_calibration_error, log_loss
 from acevis.presets import TABLE1_POLAR_DEG
@@ -341,7 +342,7 @@ def reliability_plot(report: dict[str, Any], path: Path) -> None:
         ax.set_title("held-out grasps per view", fontsize=9)
         ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    fig.savefig(path)
+    save_figure(fig, path)
     plt.close(fig)
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from acevis.core.figures import save_figure
+
 
 def plot_history(metrics_jsonl: str | Path, out_png: str | Path, title: str = "ACE-NBV training") -> Path:
     """Training loss terms, validation AUC / precision at q > 0.9 / accuracy and depth L1 (cm)
@@ -102,6 +104,6 @@ def _save(fig, out_png: str | Path, dpi: int) -> Path:
     fig.tight_layout()
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi)
+    save_figure(fig, out, dpi=dpi)
     plt.close(fig)
     return out
