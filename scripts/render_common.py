@@ -89,3 +89,34 @@ def wrap_text(text: str, width: int = 100) -> list[str]:
     import textwrap
 
     return textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False)
+
+
+def checkpoints_used(rows: list[dict]) -> str:
+    """Which checkpoints a run's episodes used (their ``checkpoint_hash``), each named by
+    docs/history/versions.csv or as a shipped file, and whether it is the one that ships now."""
+    import csv
+
+    root = Path(__file__).resolve().parent.parent
+    shipped = {}
+    for side in [*(root / "acevis" / "core" / "model" / "weights").glob("*.pt.sha256"),
+                 *(root / "acevis" / "core" / "grasp6d" / "weights").glob("*.pt.sha256")]:
+        shipped[side.read_text().split()[0]] = side.name.removesuffix(".sha256")
+    with (root / "docs" / "history" / "versions.csv").open(newline="") as f:
+        names = {r["sha256"]: r["version"] for r in csv.DictReader(f)}
+    used: dict[str, list[str]] = {}
+    for r in rows:
+        h = str(r.get("checkpoint_hash") or "")
+        if h:
+            used.setdefault(h, [])
+            if r["policy"] not in used[h]:
+                used[h].append(r["policy"])
+    parts = []
+    for h, pols in used.items():
+        full = next((k for k in {**shipped, **names} if k.startswith(h)), h)
+        listed = [ln for ln in (root / "docs" / "history" / "checkpoints.md").read_text().splitlines()
+                  if h in ln and ln.startswith("| `")]
+        what = (f"`{shipped[full]}`, shipped" if full in shipped else
+                f"{names[full]}, not the shipped one" if full in names else
+                f"`{listed[0].split('`')[1]}`, not the shipped one" if listed else "not a shipped checkpoint")
+        parts.append(f"{', '.join(pols)}: `{h[:12]}` ({what})")
+    return "; ".join(parts) if parts else "no learned checkpoint"

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import page_and_readme_main, pct  # noqa: E402
+from render_common import checkpoints_used, page_and_readme_main, pct  # noqa: E402
 
 from acevis.eval.comparisons import failure_table, paired_comparison  # noqa: E402
 from acevis.eval.loop_calibration import calibration_table, loop_calibration  # noqa: E402
@@ -196,7 +196,8 @@ paper describes; its VGN is replaced by our GIGA-style network, trained on our S
 ## Result at the paper's abort rule, q >= {PAPER_Q_MIN:g} ({len(rows)} episodes, {n_seeds} scenes, seeds from {min(int(r['seed']) for r in rows)})
 
 {beside_paper(sums, order)}
-Files: [table1-paper/](table1-paper/) (episodes.csv sha256 {sha(PAPER_RUN / 'episodes.csv')}). Wilson 95 %
+Files: [table1-paper/](table1-paper/) (episodes.csv sha256 {sha(PAPER_RUN / 'episodes.csv')}; checkpoints:
+{checkpoints_used(run_rows)}). Wilson 95 %
 intervals. The paper's numbers are PyBullet with VGN/GIGA weights of their own; ours SAPIEN with
 networks trained here.
 

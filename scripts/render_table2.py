@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import page_and_readme_main, pct  # noqa: E402
+from render_common import checkpoints_used, page_and_readme_main, pct  # noqa: E402
 
 from acevis.eval.comparisons import failure_table, paired_comparison  # noqa: E402
 from acevis.eval.families import family_table, paper_totals, paper_trials_table, time_table  # noqa: E402
@@ -114,7 +114,8 @@ only grasps the arm can reach (`reachable_only`: inverse kinematics of pre-grasp
 Breyer et al.'s filter), 5 cm lift (the boards leave 6.5-8 cm), table1's stop rule (q 0.9, no
 imagined gain, 8 views) and candidate rings 0-60 deg. So the table compares the *views* each
 policy chooses, with the same grasps. Files: [table2/](table2/) (episodes.csv sha256
-{sha(FOLDER / 'episodes.csv')}, table.md, table.csv, plots, oracle.csv).
+{sha(FOLDER / 'episodes.csv')}, table.md, table.csv, plots, oracle.csv). Checkpoints of the run:
+{checkpoints_used(rows)}.
 
 ## Result ({len(rows)} episodes)
 
