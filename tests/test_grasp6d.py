@@ -277,6 +277,10 @@ def test_init_from_fine_tunes_a_trained_detector_and_refuses_a_wrong_one(tmp_pat
     assert [d["epoch"] for d in lines] == [0, 1] and lines[0]["init_from"] == str(init)  # before, after
     meta = load_grasp6d(tmp_path / "b" / "best.pt")
     assert meta.calibration.method == "platt"
+    from acevis.core.grasp6d.checkpoint import load_grasp6d_checkpoint
+
+    before = load_grasp6d_checkpoint(tmp_path / "b" / "best.pt")["meta"]["metrics_before"]
+    assert before["epoch"] == 0 and before["auc"] == lines[0]["auc"]  # the start, in the file itself
     with pytest.raises(Exception, match="nothing.pt"):
         Grasp6DTrainer(data, tmp_path / "c", Grasp6DTrainConfig(epochs=1, init_from=str(tmp_path / "nothing.pt"), **small),
                        show_progress=False)

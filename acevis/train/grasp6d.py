@@ -315,6 +315,7 @@ class Grasp6DTrainer:
                 "train_config": asdict(self.cfg), "epoch": self.epoch, "step": self.step,
                 "train_hours": self.elapsed / 3600.0, "metrics": metrics, "git_commit": git_commit(),
                 "init_from_sha256": _sha256(self.cfg.init_from) if self.cfg.init_from else None,
+                "metrics_before": getattr(self, "metrics_before", {}),
                 "torch": torch.__version__, "threads": torch.get_num_threads(),
                 "train_tsdfs": int(len(self.data.train_tsdfs)), "val_tsdfs": int(len(self.data.val_tsdfs))}
 
@@ -347,6 +348,9 @@ class Grasp6DTrainer:
             start.update({"epoch": 0, "step": 0, "hours": 0.0, "init_from": c.init_from})
             with open(self.out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(start) + "\n")
+        if c.init_from and (self.out / "metrics.jsonl").exists():
+            first = json.loads((self.out / "metrics.jsonl").read_text().splitlines()[0])
+            self.metrics_before = {k: v for k, v in first.items() if k != "by_tilt"} if first.get("epoch") == 0 else {}
         stop = bool((c.max_steps and self.step >= c.max_steps) or (c.time_budget_h and self.elapsed > c.time_budget_h * 3600))
         while self.epoch < c.epochs and not stop:
             order = self.rng.permutation(self.data.train_tsdfs)
