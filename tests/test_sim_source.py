@@ -254,3 +254,25 @@ def test_a_pushing_hand_decides_by_the_lift_and_agrees_wherever_nothing_was_touc
     for a, b in zip(strict.reasons, push.reasons, strict=True):
         if a != "collision_approach":
             assert a == b
+
+
+def test_a_reset_of_the_same_seed_rebuilds_the_same_scene_without_choosing_its_target_again(source):
+    """The view-budget replays of an evaluation reset the same seed: the scene of its (seed, attempt)
+    is rebuilt bit for bit and the target chosen the first time is reused (no target renders)."""
+    for seed in (5, 6):
+        first = source.reset(seed)
+        poses = {o.name: o.T_world_obj.copy() for o in source.world.objects}
+        depth = source.observe(first.T_world_cam0).depth
+        calls = []
+        real = source.world.render
+        source.world.render = lambda *a, calls=calls, real=real, **k: calls.append(1) or real(*a, **k)  # count renders
+        try:
+            again = source.reset(seed)
+        finally:
+            del source.world.render
+        assert calls == []
+        assert again.info["target"] == first.info["target"] and again.info["scene_attempt"] == first.info["scene_attempt"]
+        assert again.info["visible_pixels"] == first.info["visible_pixels"] and again.target_bbox == first.target_bbox
+        for o in source.world.objects:
+            np.testing.assert_array_equal(o.T_world_obj, poses[o.name])
+        np.testing.assert_array_equal(source.observe(again.T_world_cam0).depth, depth)  # the same noise draws too

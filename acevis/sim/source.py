@@ -79,6 +79,8 @@ class SimSource:
         self._last_cam = self.T_world_cam0
         self._resolved: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
         """(T_world_cam (4, 4), joints (7,)) of each reachable pose of the last :meth:`resolve_views`."""
+        self._last_reset: tuple[int, int, TargetChoice] | None = None
+        """(seed, attempt, target) of the last packed :meth:`reset`: a reset of the same seed reuses them."""
 
     # ------------------------------------------------------------------ episodes
     def _choose_target(self) -> TargetChoice | None:
@@ -97,6 +99,12 @@ class SimSource:
             return self._reset_hard(family, int(seed), t0)
         self.T_world_cam0, self.q_cam0 = self._default_cam0
         self.family = None
+        if self._last_reset is not None and self._last_reset[0] == int(seed):
+            # the same seed again (an evaluation's view-budget replays): the scene of (seed, attempt)
+            # is the same bit for bit, so its target and the redrawn attempts before it are known
+            _, attempt, choice = self._last_reset
+            w.reset(seed, attempt)
+            return self._start(choice, int(seed), attempt, t0)
         choice = None
         attempt = 0
         for attempt in range(cfg.max_reset_tries):
@@ -109,6 +117,7 @@ class SimSource:
             raise RuntimeError(f"SimSource.reset(seed={seed}): no scene with a partly visible, partly "
                                f"occluded target in {cfg.max_reset_tries} tries (min_target_pixels="
                                f"{cfg.min_target_pixels}, max_target_visible_fraction={cfg.max_target_visible_fraction})")
+        self._last_reset = (int(seed), attempt, choice)
         return self._start(choice, int(seed), attempt, t0)
 
     def _reset_hard(self, family: str, seed: int, t0: float) -> EpisodeSetup:
