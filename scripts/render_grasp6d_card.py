@@ -4,7 +4,8 @@ model card from the checkpoint they describe.
     .venv/bin/python scripts/render_grasp6d_card.py [--check]
 
 Reads acevis/core/grasp6d/weights/grasp6d.pt (its metadata: data, training, held-out metrics by
-approach tilt, calibration; hashes checked) and, when present, docs/results/table1-paper/episodes.csv
+approach tilt, calibration; hashes checked), the fine-tune's docs/results/grasp6d-push/metrics.jsonl
+(the starting network's held-out metrics, epoch 0) and, when present, docs/results/table1-paper/episodes.csv
 (the grasps the baselines executed with it in the loop). --check: exit 1 when a committed file
 differs from a fresh render.
 """
@@ -36,6 +37,23 @@ def pct(x: float) -> str:
     return common_pct(x, "-")
 
 
+TRAIN_LOG = ROOT / "docs" / "results" / "grasp6d-push" / "metrics.jsonl"
+"""The shipped fine-tune's metrics.jsonl (`acevis train-6dof --init-from`: epoch 0 is the starting network on
+the same held-out TSDFs), for a checkpoint whose metadata predates ``metrics_before``."""
+
+
+def before_from_log(meta: dict) -> dict:
+    import json
+
+    if not TRAIN_LOG.is_file():
+        return {}
+    first = json.loads(TRAIN_LOG.read_text().splitlines()[0])
+    last = [json.loads(ln) for ln in TRAIN_LOG.read_text().splitlines() if ln.strip()]
+    ok = first.get("epoch") == 0 and any(d.get("step") == meta.get("step") and d.get("auc") == (meta.get("metrics") or {}).get("auc")
+                                         for d in last)
+    return first if ok else {}
+
+
 def render() -> tuple[str, str]:
     path = DEFAULT_GRASP6D_CHECKPOINT
     obj = load_grasp6d_checkpoint(path)
@@ -46,6 +64,9 @@ def render() -> tuple[str, str]:
     n_par = sum(int(t.numel()) for t in obj["state_dict"].values())
     sidecar = path.with_name(path.name + ".sha256").read_text().split()[0]
     seeds = meta.get("seed_range") or ""
+    start = (meta.get("metrics_before") or before_from_log(meta)) if tc.get("init_from") else {}
+    push = (", labels whose hand pushes through approach contacts as the arm does (round 4)"
+            if "rounds/r4" in str(meta.get("data_dir", "")) else "")
     lines = [
         "# Model card: the 6-DoF grasp detector of the baselines (`grasp6d.pt`)",
         "",
@@ -71,9 +92,13 @@ def render() -> tuple[str, str]:
         f"| file | `acevis/core/grasp6d/weights/grasp6d.pt`, {path.stat().st_size / 1e6:.1f} MB, sha256 `{sidecar[:16]}...` |",
         f"| architecture | tri-plane encoder ({cfg['feat_dim']} channels, U-Net base {cfg['unet_base']}) + {cfg['blocks']} "
         f"residual blocks of {cfg['hidden']} -> quality, approach + closing axis, width; {n_par:,} parameters |",
-        f"| data | the datagen v2 shards ACE trains on{(' (' + seeds + ')') if seeds else ''}: {data.get('scenes', 0):,} scenes, "
+        f"| data | the datagen v2 shards ACE trains on{(' (' + seeds + ')') if seeds else ''}{push}: {data.get('scenes', 0):,} scenes, "
         f"{data.get('grasps', 0):,} labelled grasps ({pct(data.get('positive_rate', float('nan')))} positive), "
         f"every TSDF of a target paired with all its grasps, any approach |",
+        *([f"| fine-tuned from | `{tc['init_from']}` (sha256 `{str(meta.get('init_from_sha256') or '')[:16]}...`, "
+           f"[the previous file](../../../docs/history/checkpoints.md#the-baselines-6-dof-detector)) on these labels (`acevis train-6dof --init-from`); on the same held-out TSDFs "
+           f"before: AUC {start.get('auc', float('nan')):.3f}, top-1 {pct(start.get('top1', float('nan')))} |"]
+          if tc.get("init_from") else []),
         f"| training | `acevis train-6dof` GIGA's loss, Adam {tc.get('lr')}, {tc.get('batch_tsdfs')} TSDFs x "
         f"{tc.get('grasps_per_tsdf')} grasps per step; {meta.get('step', 0):,} steps ({meta.get('epoch', 0)} "
         f"epoch{'s' if meta.get('epoch', 0) != 1 else ''}), "
