@@ -102,9 +102,9 @@ class SimSource:
         if self._last_reset is not None and self._last_reset[0] == int(seed):
             # the same seed again (an evaluation's view-budget replays): the scene of (seed, attempt)
             # is the same bit for bit, so its target and the redrawn attempts before it are known
-            _, attempt, choice = self._last_reset
-            w.reset(seed, attempt)
-            return self._start(choice, int(seed), attempt, t0)
+            _, known_attempt, known = self._last_reset
+            w.reset(seed, known_attempt)
+            return self._start(known, int(seed), known_attempt, t0)
         choice = None
         attempt = 0
         for attempt in range(cfg.max_reset_tries):
