@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import markers, pct, with_block, write_or_check  # noqa: E402
+from render_common import markers, pct, shipped_round, with_block, write_or_check  # noqa: E402
 
 from acevis.core.model.checkpoint import read_metadata  # noqa: E402
 
@@ -133,21 +133,13 @@ def versions_block(rows: list[dict[str, str]]) -> str:
 
 
 def lineage() -> list[dict]:
-    """The ledger lines of the shipped full model's rounds, first to last: the round whose checkpoint
-    the shipped file was calibrated from, then each round's ``init`` back to the v1 weights."""
+    """The ledger lines of the shipped full model's rounds, first to last: the shipped round
+    (:func:`render_common.shipped_round`), then each round's ``init`` back to the v1 weights."""
     import json
 
     lines = [json.loads(ln) for ln in LEDGER.read_text().splitlines() if ln.strip()]
     full = {d["checkpoint"]: d for d in lines if d.get("variant", "ace_nbv") == "ace_nbv"}
-    raw = str(read_metadata(WEIGHTS / "ace_nbv.pt")["meta"].get("calibrated_from_sha256") or "")
-    last = [d for d in full.values() if (ROOT / d["checkpoint"]).with_suffix(".pt.sha256").exists()
-            and (ROOT / d["checkpoint"]).with_suffix(".pt.sha256").read_text().split()[0] == raw]
-    if not last:  # the round checkpoints are gitignored: fall back to the shipped file's own data hash
-        data_hash = read_metadata(WEIGHTS / "ace_nbv.pt")["meta"].get("data_hash")
-        last = [d for d in full.values() if d.get("data_hash") == data_hash]
-    if len(last) != 1:
-        raise SystemExit(f"render_card: {len(last)} lines of {LEDGER} are the shipped ace_nbv.pt's round: want one")
-    chain = [last[0]]
+    chain = [shipped_round("render_card")]
     while chain[-1]["init"] in full:
         chain.append(full[chain[-1]["init"]])
     return chain[::-1]

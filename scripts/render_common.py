@@ -120,3 +120,39 @@ def checkpoints_used(rows: list[dict]) -> str:
                 f"`{listed[0].split('`')[1]}`, not the shipped one" if listed else "not a shipped checkpoint")
         parts.append(f"{', '.join(pols)}: `{h[:12]}` ({what})")
     return "; ".join(parts) if parts else "no learned checkpoint"
+
+
+def shipped_round(script: str) -> dict:
+    """The ledger line (checkpoints/rounds/ledger.jsonl) of the shipped full model: the one whose data hash,
+    step, starting checkpoint and validation AUC are those acevis/core/model/weights/ace_nbv.pt embeds."""
+    import json
+
+    from acevis.core.model.checkpoint import read_metadata
+
+    root = Path(__file__).resolve().parent.parent
+    ledger = root / "checkpoints" / "rounds" / "ledger.jsonl"
+    meta = read_metadata(root / "acevis" / "core" / "model" / "weights" / "ace_nbv.pt")["meta"]
+    key = (meta.get("data_hash"), meta.get("step"), (meta.get("train_config") or {}).get("init_from"),
+           (meta.get("metrics") or {}).get("auc"))
+    lines = [json.loads(line) for line in ledger.read_text().splitlines() if line.strip()]
+    hits = [d for d in lines if d.get("variant", "ace_nbv") == "ace_nbv"
+            and (d.get("data_hash"), d.get("step"), d.get("init"), d.get("val_auc")) == key]
+    if len(hits) != 1:
+        raise SystemExit(f"{script}: {len(hits)} lines of {ledger} match the shipped ace_nbv.pt "
+                         f"(data hash {str(key[0])[:12]}..., step {key[1]}, from {key[2]}): want one")
+    return hits[0]
+
+
+def run_minutes(cfg: dict) -> float:
+    """Wall time of every run that wrote an eval folder (its config.json; a resumed run adds its own)."""
+    return sum(float(r.get("wall_time_s") or 0.0) for r in cfg.get("runs", [])) / 60
+
+
+def run_hardware(script: str, cfgs: list[dict]) -> str:
+    """``"2 cores (AMD EPYC)"``: the one kind of machine the runs of these eval folders' config.json ran on."""
+    hw = {(r["hardware"].get("cpus"), r["hardware"].get("cpu")) for c in cfgs for r in c.get("runs", [])
+          if r.get("hardware")}
+    if len(hw) != 1:
+        raise SystemExit(f"{script}: the runs ran on {len(hw)} kinds of machine: {sorted(hw, key=str)}")
+    cpus, cpu = hw.pop()
+    return f"{cpus} cores ({cpu})"

@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from render_common import markers as common_markers  # noqa: E402
-from render_common import with_block, write_or_check  # noqa: E402
+from render_common import run_hardware, run_minutes, with_block, write_or_check  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
 README = ROOT / "README.md"
@@ -48,20 +48,6 @@ def config(folder: Path) -> dict:
     return json.loads((folder / "config.json").read_text())
 
 
-def minutes(cfg: dict) -> float:
-    """Wall time of every run that wrote an eval folder (a resumed run adds its own)."""
-    return sum(float(r.get("wall_time_s") or 0.0) for r in cfg.get("runs", [])) / 60
-
-
-def hardware(cfgs: list[dict]) -> str:
-    hw = {(r["hardware"].get("cpus"), r["hardware"].get("cpu")) for c in cfgs for r in c.get("runs", [])
-          if r.get("hardware")}
-    if len(hw) != 1:
-        raise SystemExit(f"render_prose: the Table-1 runs ran on {len(hw)} kinds of machine: {sorted(hw, key=str)}")
-    cpus, cpu = hw.pop()
-    return f"{cpus} cores ({cpu})"
-
-
 def readme_blocks() -> tuple[str, str]:
     t1, confirms = config(TABLE1), [config(f) for f in CONFIRM]
     for c in confirms:
@@ -74,10 +60,10 @@ def readme_blocks() -> tuple[str, str]:
         start,
         f"The paper's simulation experiment at the paper's scale, {len(t1['policies'])} policies x {t1['episodes']} "
         "seeded scenes, the",
-        f"learned grasp detector for every policy, the shipped calibrated checkpoints, {minutes(t1):.0f} minutes on "
-        f"{hardware([t1, *confirms])},",
+        f"learned grasp detector for every policy, the shipped calibrated checkpoints, {run_minutes(t1):.0f} minutes on "
+        f"{run_hardware('render_prose', [t1, *confirms])},",
         f"then a confirmatory run of ACE-NBV against one top-down view on {first['episodes']} fresh scenes",
-        f"({minutes(first):.0f} minutes{extra}):",
+        f"({run_minutes(first):.0f} minutes{extra}):",
         end,
     ])
     start, end = markers("table1-confirmed")

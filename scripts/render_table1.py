@@ -48,7 +48,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import markers, pct, with_block, write_or_check  # noqa: E402
+from render_common import markers, pct, run_hardware, run_minutes, shipped_round, with_block, write_or_check  # noqa: E402
 from render_table1_paper import PAPER_TABLE1  # noqa: E402
 
 from acevis.eval.comparisons import mcnemar_exact  # noqa: E402
@@ -87,8 +87,6 @@ ABLATIONS = ("ace_nbv_no_nvs", "ace_nbv_no_geo_ray")
 CAL_RUN = RESULTS / "round4-push"
 """The shipped checkpoints' calibration (`acevis calibrate`): calibration{,_no_nvs,_no_geo_ray}.json and
 calibration_samples*.csv, one row per observation set with the arm's outcome."""
-LEDGER = ROOT / "checkpoints" / "rounds" / "ledger.jsonl"
-"""One line per data round and variant (`scripts/data_round.sh`): held-out metrics before and after."""
 
 PARA_LINES = 6
 """The card's Table-1 paragraph had 7 lines; the block's start marker took the blank line under "## Evaluation",
@@ -196,26 +194,9 @@ def card_inline() -> dict[str, str]:
             "cal-tilt": f"{100 * rate(60.0):.0f} % at 60 deg against {100 * rate(0.0):.0f} %"}
 
 
-def shipped_round() -> dict:
-    """The ledger line of the shipped full model: the one whose data hash, step, starting checkpoint and
-    validation AUC are those the checkpoint embeds."""
-    from acevis.core.model.checkpoint import read_metadata
-
-    meta = read_metadata(WEIGHTS / "ace_nbv.pt")["meta"]
-    key = (meta.get("data_hash"), meta.get("step"), (meta.get("train_config") or {}).get("init_from"),
-           (meta.get("metrics") or {}).get("auc"))
-    lines = [json.loads(line) for line in LEDGER.read_text().splitlines() if line.strip()]
-    hits = [d for d in lines if d.get("variant", "ace_nbv") == "ace_nbv"
-            and (d.get("data_hash"), d.get("step"), d.get("init"), d.get("val_auc")) == key]
-    if len(hits) != 1:
-        raise SystemExit(f"render_table1: {len(hits)} lines of {LEDGER} match the shipped ace_nbv.pt "
-                         f"(data hash {str(key[0])[:12]}..., step {key[1]}, from {key[2]}): want one")
-    return hits[0]
-
-
 def held_out_rows() -> dict[str, str]:
     """The card's AUC and imagined-depth rows from the shipped round's ledger line."""
-    d = shipped_round()
+    d = shipped_round("render_table1")
     best = d["held_out"]["best"]
     data = (f"round {d['round']}'s held-out scenes (`acevis train --evaluate`, "
             f"[ledger](../../../checkpoints/rounds/ledger.jsonl)), {best['val_samples']:,} samples")
@@ -485,9 +466,6 @@ def details_block(sums: dict, order: list[str], n: int) -> str:
 
     cfg = json.loads((RUN / "config.json").read_text())
     runs = cfg.get("runs", [])
-    wall = sum(float(r.get("wall_time_s") or 0.0) for r in runs)
-    hw = {(r["hardware"].get("cpus"), r["hardware"].get("cpu")) for r in runs if r.get("hardware")}
-    machine = ", ".join(f"{c} cores ({cpu})" for c, cpu in sorted(hw, key=str))
     rows = read_rows(RUN / "episodes.csv")
     run_q = float(cfg.get("identity", {}).get("loop", {}).get("q_min", 0.0))
     execute = str(cfg.get("identity", {}).get("loop", {}).get("execute_grasp", "latest"))
@@ -496,7 +474,8 @@ def details_block(sums: dict, order: list[str], n: int) -> str:
     start, end = markers("table1-details", "render_table1")
     return "\n".join([
         start,
-        f"{len(order)} x {n} episodes in {wall / 60:.1f} minutes on {machine}, {cfg.get('workers')} workers "
+        f"{len(order)} x {n} episodes in {run_minutes(cfg):.1f} minutes on {run_hardware('render_table1', [cfg])}, "
+        f"{cfg.get('workers')} workers "
         f"({len(runs)} run{'s' if len(runs) != 1 else ''} of `acevis eval` into the folder).",
         "",
         "Why episodes did not succeed (episodes, share of N):",

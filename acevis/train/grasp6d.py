@@ -251,6 +251,8 @@ class Grasp6DTrainer:
         self.device = torch.device(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
         self.epoch, self.step, self.elapsed, self.best_auc = 0, 0, 0.0, -1.0
+        self.metrics_before: dict[str, Any] = {}
+        """With ``init_from``: the starting network's held-out metrics (epoch 0 of metrics.jsonl)."""
         last = self.out / "last.pt"
         if resume and last.is_file():
             obj = load_grasp6d_checkpoint(last)
@@ -315,7 +317,7 @@ class Grasp6DTrainer:
                 "train_config": asdict(self.cfg), "epoch": self.epoch, "step": self.step,
                 "train_hours": self.elapsed / 3600.0, "metrics": metrics, "git_commit": git_commit(),
                 "init_from_sha256": _sha256(self.cfg.init_from) if self.cfg.init_from else None,
-                "metrics_before": getattr(self, "metrics_before", {}),
+                "metrics_before": self.metrics_before,
                 "torch": torch.__version__, "threads": torch.get_num_threads(),
                 "train_tsdfs": int(len(self.data.train_tsdfs)), "val_tsdfs": int(len(self.data.val_tsdfs))}
 
