@@ -281,6 +281,20 @@ def test_init_from_fine_tunes_a_trained_detector_and_refuses_a_wrong_one(tmp_pat
 
     before = load_grasp6d_checkpoint(tmp_path / "b" / "best.pt")["meta"]["metrics_before"]
     assert before["epoch"] == 0 and before["auc"] == lines[0]["auc"]  # the start, in the file itself
+    # the starting file overwritten (as --export to the shipped path does), then --resume: the lineage
+    # still names the network training started from, not the file now at that path
+    import hashlib
+    import shutil
+
+    start_sha = hashlib.sha256(init.read_bytes()).hexdigest()
+    shutil.copy(tmp_path / "b" / "best.pt", init)
+    assert hashlib.sha256(init.read_bytes()).hexdigest() != start_sha
+    resumed = Grasp6DTrainer(data, tmp_path / "b", Grasp6DTrainConfig(epochs=2, init_from=str(init), **small),
+                             resume=True, show_progress=False)
+    assert resumed.epoch == 1
+    resumed.run()
+    for name in ("last.pt", "best.pt"):
+        assert load_grasp6d_checkpoint(tmp_path / "b" / name)["meta"]["init_from_sha256"] == start_sha, name
     with pytest.raises(Exception, match="nothing.pt"):
         Grasp6DTrainer(data, tmp_path / "c", Grasp6DTrainConfig(epochs=1, init_from=str(tmp_path / "nothing.pt"), **small),
                        show_progress=False)

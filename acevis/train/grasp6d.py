@@ -253,6 +253,9 @@ class Grasp6DTrainer:
         self.epoch, self.step, self.elapsed, self.best_auc = 0, 0, 0.0, -1.0
         self.metrics_before: dict[str, Any] = {}
         """With ``init_from``: the starting network's held-out metrics (epoch 0 of metrics.jsonl)."""
+        self.init_from_sha256: str | None = None
+        """SHA-256 of the ``init_from`` file when training started (kept through ``--resume``: the file may
+        have been overwritten since, e.g. by ``--export`` to the same path)."""
         last = self.out / "last.pt"
         if resume and last.is_file():
             obj = load_grasp6d_checkpoint(last)
@@ -265,8 +268,10 @@ class Grasp6DTrainer:
             self.elapsed, self.best_auc = float(ex.get("elapsed", 0.0)), float(ex.get("best_auc", -1.0))
             if ex.get("rng"):
                 self.rng.bit_generator.state = json.loads(ex["rng"])
+            self.init_from_sha256 = obj.get("meta", {}).get("init_from_sha256")
         elif cfg.init_from:
             self.net = self._initial_network(Path(cfg.init_from), ds.resolution)
+            self.init_from_sha256 = _sha256(cfg.init_from)
             self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
         else:
             self.net = Grasp6DNet(Grasp6DConfig(resolution=ds.resolution, feat_dim=cfg.feat_dim, unet_base=cfg.unet_base,
@@ -316,7 +321,7 @@ class Grasp6DTrainer:
         return {"data_hash": self.data_hash, "data_dir": str(self.data_dir), "data_summary": self.data.ds.summary(),
                 "train_config": asdict(self.cfg), "epoch": self.epoch, "step": self.step,
                 "train_hours": self.elapsed / 3600.0, "metrics": metrics, "git_commit": git_commit(),
-                "init_from_sha256": _sha256(self.cfg.init_from) if self.cfg.init_from else None,
+                "init_from_sha256": self.init_from_sha256,
                 "metrics_before": self.metrics_before,
                 "torch": torch.__version__, "threads": torch.get_num_threads(),
                 "train_tsdfs": int(len(self.data.train_tsdfs)), "val_tsdfs": int(len(self.data.val_tsdfs))}
