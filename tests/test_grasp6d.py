@@ -173,6 +173,28 @@ def test_detector_selects_local_maxima_with_the_tip_in_the_bbox(box_volume):
     assert np.all(c_hi >= scene.bbox.hi + m - vol.voxel_size) and np.all(c_hi <= scene.bbox.hi + m + vol.voxel_size)
 
 
+def test_detector_puts_no_centre_in_front_of_an_observed_surface(box_volume):
+    """A quality peak at the box's top face, just in front of it (observed, 0 < tsdf < 0.5: the band VGN keeps
+    for its palm-origin frame) is no grasp centre of ours, whose centre sits between the pads: it
+    would close on air. Allowed only when the mask is widened to that band."""
+    scene, vol = box_volume
+    v = vol.voxel_size
+    top = np.array([*scene.bbox.center[:2], scene.bbox.hi[2]])
+    ijk = np.floor((top - vol.T_world_task[:3, 3]) / v).astype(int)
+    t, w = vol.tsdf.numpy(), vol.weight.numpy()
+    above = next(ijk + [0, 0, k] for k in range(0, 4) if w[tuple(ijk + [0, 0, k])] > 0 and 0 < t[tuple(ijk + [0, 0, k])] < 0.5)
+    peak = (above + 0.5) / vol.resolution - 0.5
+    strict = Grasp6DDetector(PeakNet([peak]), cfg=Grasp6DDetectorConfig(min_quality=0.0))
+    wide = Grasp6DDetector(PeakNet([peak]), cfg=Grasp6DDetectorConfig(min_quality=0.0, free_tsdf=0.5))
+    centre = (above + 0.5) * v + vol.T_world_task[:3, 3]
+    for det, kept in ((wide, True), (strict, False)):
+        gs = det.detect(vol, scene.bbox, None, torch.Generator())
+        at_peak = np.linalg.norm(gs.centers - centre, axis=1) < 1e-6 if len(gs) else np.zeros(0, bool)
+        assert bool(at_peak.any()) is kept, det.cfg.free_tsdf
+        ii = np.round((gs.centers - vol.T_world_task[:3, 3]) / v - 0.5).astype(int)
+        assert not np.any((w[tuple(ii.T)] > 0) & (t[tuple(ii.T)] > det.cfg.free_tsdf))
+
+
 def test_detector_ignores_the_camera(box_volume):
     scene, vol = box_volume
     torch.manual_seed(1)

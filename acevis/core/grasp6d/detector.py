@@ -7,9 +7,10 @@ Per call (:meth:`Grasp6DDetector.detect`):
    ``bbox_margin`` (a regular sub-grid, so the quality can be smoothed and its maxima found as in
    VGN); the network predicts quality, rotation and width at all of them in one batch;
 2. the raw quality volume is smoothed by a Gaussian of ``smooth_sigma`` voxels (VGN: 1.0) and
-   zeroed where a grasp centre cannot be: observed free space beyond ``free_tsdf`` (the centre of
-   our grasp frame sits between the finger pads, inside the object; VGN's frame origin is at the
-   palm, so its mask keeps the free band outside the surface instead);
+   zeroed where a grasp centre cannot be: in front of an observed surface, tsdf above
+   ``free_tsdf`` = 0 (the centre of our grasp frame sits between the finger pads, inside the
+   object; VGN's frame origin is at the palm, so its mask keeps the free band outside the surface
+   instead). Unobserved voxels stay allowed (a grasp may reach behind what the camera saw);
 3. local maxima over ``nms_window`` voxels (VGN devel: 3) with quality above ``min_quality``;
 4. active_grasp's filter: the fingertip point (``tip_offset`` along the approach from the
    centre; active_grasp tests 5 cm along its palm-origin frame) must lie inside the target bbox;
@@ -47,8 +48,12 @@ class Grasp6DDetectorConfig:
     """Local-maximum window (voxels; VGN devel 3, corl2020 4)."""
     min_quality: float = 0.05
     """Keep maxima whose calibrated quality is at least this (the loop's q_min/q_max decide stops)."""
-    free_tsdf: float = 0.5
-    """A voxel observed with tsdf above this (normalised, 1 = truncation) is free space: no centre."""
+    free_tsdf: float = 0.0
+    """No grasp centre where a voxel is observed with tsdf above this (normalised, 1 = truncation,
+    0 = the surface): in front of the surface the fingers close on air. Measured with top-view
+    (``--preset table1-paper``, dev seeds 5000000-5000149): 0.5 (the band VGN keeps) 78.7 %
+    success, 0 84.0 %, 8 scenes better, 0 worse (the closed-on-nothing grasps centred on a top
+    face); history in docs/results/table1-paper.md."""
     tip_offset: float = 0.0088
     """Fingertips along the approach from the grasp centre (metres), for the bbox test."""
     quality: str = "calibrated"
