@@ -191,7 +191,10 @@ Deviations from active_grasp, all forced by discrete views: it integrates every 
 the arm moves and stops when the best grasp's quality is stable over 12 frames; here it plans from
 discrete views, stops at q >= 0.9, at a gain below 10 voxels or after {t_max} views; its gain counts
 rear-side voxels only (an artefact of its TSDF encoding), ours also counts unobserved ones, as the
-paper describes; its VGN is replaced by our GIGA-style network, trained on our SAPIEN labels.
+paper describes; its VGN is replaced by our GIGA-style network, trained on our SAPIEN labels. Not
+forced by discrete views: no grasp centre where the map saw free space in front of a surface (VGN
+keeps a free band there because its grasp frame's origin is at the palm; ours is between the pads,
+so a centre there closes on air: `centre_free_tsdf`, every learned detector, also ACE's).
 
 ## Result at the paper's abort rule, q >= {PAPER_Q_MIN:g} ({len(rows)} episodes, {n_seeds} scenes, seeds from {min(int(r['seed']) for r in rows)})
 

@@ -5,8 +5,16 @@ from __future__ import annotations
 import numpy as np
 import torch
 from conftest import render_sphere_on_plane
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from acevis.core.centres import DEFAULT_CENTRES, MAX_DEPTH_IN, observed_surface, sample_view_centres
+from acevis.core.centres import (
+    DEFAULT_CENTRES,
+    MAX_DEPTH_IN,
+    in_front_of_surface,
+    observed_surface,
+    sample_view_centres,
+)
 from acevis.core.geometry import Bbox, CameraIntrinsics, look_at, task_frame_for_bbox
 from acevis.core.tsdf import TSDFVolume
 
@@ -93,3 +101,26 @@ def test_auto_sampling_follows_the_checkpoint():
 
     with pytest.raises(ValueError, match="centre sampling"):
         resolve_centre_sampling(m, "everywhere")
+
+
+@given(st.floats(0.2, 0.9), st.floats(0.0, 2 * np.pi), st.floats(0.008, 0.06))
+@settings(max_examples=25, deadline=None)
+def test_in_front_of_surface_is_the_seen_free_side_of_the_sphere(u, phi, offset):
+    """Along any ray from the centre towards the camera's side of the sphere: a point ``offset``
+    outside the surface is in front of it (the map saw free space there, within the truncation or
+    beyond), a point inside the sphere is not (behind the surface); nor is a point off the cube."""
+    vol, _ = SEEN_SPHERE
+    d = np.array([np.sqrt(1 - u**2) * np.cos(phi), np.sqrt(1 - u**2) * np.sin(phi), u])  # upper half
+    d = d if d @ (EYE - CENTRE) > 0.3 * np.linalg.norm(EYE - CENTRE) else (EYE - CENTRE) / np.linalg.norm(EYE - CENTRE)
+    outside = CENTRE + (RADIUS + offset) * d
+    inside = CENTRE + (RADIUS - offset / 2) * d
+    got = in_front_of_surface(vol, np.stack([outside, inside]))
+    assert got.tolist() == [True, False]
+    # the threshold: 1 (truncation) never masks; a (2, 3) batch keeps its shape
+    assert not in_front_of_surface(vol, np.stack([outside, inside]), free_tsdf=1.0).any()
+    assert in_front_of_surface(vol, np.stack([outside, inside])[None]).shape == (1, 2)
+    assert not in_front_of_surface(vol, np.array([[5.0, 5.0, 5.0]])).any()  # outside the cube
+
+
+EYE = np.array([0.2, 0.0, 0.35])
+SEEN_SPHERE = _sphere_volume([EYE])

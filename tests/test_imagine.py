@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from acevis.core.centres import in_front_of_surface
 from acevis.core.geometry import (
     Bbox,
     CameraIntrinsics,
@@ -83,7 +84,8 @@ def test_quality_map_projection_by_hand():
 
 
 def test_model_grasp_detector_world_frame_and_caching(setup):
-    model, bbox, vol, intr, T0 = setup
+    model, bbox, shared, intr, T0 = setup
+    vol = shared.snapshot().to_volume()  # this test integrates into it: not the module's volume
     det = ModelGraspDetector(model=model, n_centres=64)
     calls = []
     orig = model.encode
@@ -91,6 +93,7 @@ def test_model_grasp_detector_world_frame_and_caching(setup):
     try:
         view_dir = T0[:3, 2]
         gs = det.detect(vol, bbox, view_dir, torch.Generator().manual_seed(0))
+        seen = vol.snapshot()
         f = det.encode(vol)
         im = imagine(model, f, bbox, breyer_candidate_views(bbox), intr, n_centres=32, depth_hw=None)
         assert len(calls) == 1, "detector and planner must share one encoding per step"
@@ -99,9 +102,15 @@ def test_model_grasp_detector_world_frame_and_caching(setup):
         assert len(calls) == 2
     finally:
         model.encode = orig
-    assert len(gs) == 64 and grown(bbox).contains(gs.centers).all()
+    # the 64 centres less those the map saw in front of the sphere (none of the kept ones is there)
+    every = ModelGraspDetector(model=model, n_centres=64, centre_free_tsdf=1.0)
+    all64 = every.detect(seen.to_volume(), bbox, view_dir, torch.Generator().manual_seed(0))
+    assert len(all64) == 64
+    assert 0 < len(gs) < 64 and not in_front_of_surface(seen, gs.centers).any()
+    assert len(gs) == 64 - int(in_front_of_surface(seen, all64.centers).sum())
+    assert grown(bbox).contains(gs.centers).all()
     assert np.all(np.diff(gs.qualities) <= 0), "sorted by decreasing quality"
-    np.testing.assert_allclose(gs.rotations[:, :, 2], np.broadcast_to(view_dir / np.linalg.norm(view_dir), (64, 3)), atol=1e-9)
+    np.testing.assert_allclose(gs.rotations[:, :, 2], np.broadcast_to(view_dir / np.linalg.norm(view_dir), (len(gs), 3)), atol=1e-9)
     assert np.all((gs.widths >= 0) & (gs.widths <= 0.08))
     assert im.scores.shape == (16,)
 

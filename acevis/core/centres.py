@@ -27,6 +27,12 @@ MAX_DEPTH_IN = 0.045
 """Surface centres lie ``0 .. MAX_DEPTH_IN`` metres behind the surface along the grasp view."""
 BBOX_MARGIN = 0.005
 """Uniform centres fill the target bbox grown by this margin (m)."""
+CENTRE_FREE_TSDF = 0.0
+"""Detectors ask for no grasp centre where the map observed a voxel with tsdf above this
+(normalised: 0 = the surface, 1 = truncation and beyond): the centre of the grasp frame sits between
+the finger pads, inside the object, so a centre in front of an observed surface closes on air (the
+executed grasps that closed on nothing were centred there, docs/results/table1-paper.md). 1 turns
+the mask off; unobserved voxels are always allowed (a grasp may reach behind what the camera saw)."""
 
 
 @dataclass(frozen=True)
@@ -117,3 +123,31 @@ def sample_view_centres(
         out[:, :n_s] = surface.points[pick] + depth_in[None, :, None] * v[:, None, :]
     return out
 
+
+def in_front_of_surface(volume: TSDFVolume | TSDFSnapshot, points_world: NDArray[np.floating],
+                        free_tsdf: float = CENTRE_FREE_TSDF) -> NDArray[np.bool_]:
+    """Which of ``points_world (..., 3)`` lie where the map observed space in front of a surface: the
+    TSDF, trilinear over the observed voxels of the 8 around the point, above ``free_tsdf`` (see
+    :data:`CENTRE_FREE_TSDF`). Points with no observed voxel among the 8, or outside the cube, are
+    not. Returns ``(...)`` bool."""
+    if isinstance(volume, TSDFVolume):
+        tsdf, weight = volume.tsdf.detach().cpu().numpy(), volume.weight.detach().cpu().numpy()
+    else:
+        tsdf, weight = volume.tsdf, volume.weight
+    P = np.asarray(points_world, dtype=np.float64)
+    shape = P.shape[:-1]
+    R = tsdf.shape[0]
+    g = transform_points(np.linalg.inv(volume.T_world_task), P.reshape(-1, 3)) / volume.voxel_size - 0.5
+    base = np.floor(g).astype(np.int64)
+    frac = g - base
+    num = np.zeros(len(g))
+    den = np.zeros(len(g))
+    for corner in np.ndindex(2, 2, 2):
+        idx = base + np.asarray(corner)
+        ok = np.all((idx >= 0) & (idx < R), axis=1)
+        i, j, k = np.clip(idx, 0, R - 1).T
+        w = np.prod(np.where(np.asarray(corner, bool), frac, 1.0 - frac), axis=1) * (ok & (weight[i, j, k] > 0))
+        num += w * tsdf[i, j, k]
+        den += w
+    seen = den > 1e-9
+    return (seen & (num > free_tsdf * np.maximum(den, 1e-9))).reshape(shape)

@@ -26,7 +26,13 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from acevis.core.centres import SurfacePoints, observed_surface, sample_view_centres
+from acevis.core.centres import (
+    CENTRE_FREE_TSDF,
+    SurfacePoints,
+    in_front_of_surface,
+    observed_surface,
+    sample_view_centres,
+)
 from acevis.core.geometry import Bbox, CameraIntrinsics, invert, transform_points
 from acevis.core.grasp import GraspSet, reference_axes
 from acevis.core.model.network import ACENBVModel, grid_sdf_fn
@@ -302,6 +308,7 @@ def imagine(
     depth_mode: DepthMode = "grid",
     grid_resolution: int | None = None,
     centre_sampling: CentreSamplingChoice = "auto",
+    centre_free_tsdf: float = CENTRE_FREE_TSDF,
 ) -> Imagination:
     """Imagine grasp affordances (and depth) from K views in one batched call.
 
@@ -310,7 +317,9 @@ def imagine(
     ``centres`` world, ``(N, 3)`` shared or ``(K, N, 3)`` per view);
     depth_hw: ``(h, w)`` of the imagined depth maps, or None to skip depth (quality maps then use
     ``map_hw``); depth_mode: see :func:`imagine_depth`. The grasp view of view k is its optical
-    axis (camera +z). Encodes ``features_or_volume`` first if it is a volume.
+    axis (camera +z). Encodes ``features_or_volume`` first if it is a volume. Centres in front of
+    the observed surface (:func:`acevis.core.centres.in_front_of_surface` with ``centre_free_tsdf``)
+    get quality 0: no grasp there, whatever the view.
     """
     import time
 
@@ -325,6 +334,8 @@ def imagine(
         c = np.asarray(centres, np.float64)
         c = np.broadcast_to(c.reshape(-1, 3), (len(T),) + c.reshape(-1, 3).shape).copy() if c.ndim < 3 else c
     g = predict_grasps_world(model, feats, c, approach)
+    if feats.tsdf is not None and centre_free_tsdf < 1.0:
+        g["quality"] = np.where(in_front_of_surface(feats.tsdf, c, centre_free_tsdf), 0.0, g["quality"])
     t2 = time.perf_counter()
     h, w = depth_hw if depth_hw is not None else map_hw
     intr = intrinsics.scaled(int(w), int(h))
@@ -348,13 +359,15 @@ class ModelGraspDetector:
 
     ``detect`` samples ``n_centres`` centres (:func:`grasp_centres`; ``centre_sampling="auto"``
     uses the distribution the checkpoint was trained on) and predicts one grasp per centre with
-    the grasp view = ``view_dir`` (the latest observation's optical axis; top-down when None). Features are cached per TSDF state, so ``encode(volume)`` then ``detect(volume, ...)`` and
+    the grasp view = ``view_dir`` (the latest observation's optical axis; top-down when None),
+    leaving out centres in front of the observed surface (``centre_free_tsdf``, as :func:`imagine`).
+    Features are cached per TSDF state, so ``encode(volume)`` then ``detect(volume, ...)`` and
     ``imagine(detector.model, detector.encode(volume), ...)`` encode once.
     """
 
     def __init__(self, model: ACENBVModel | None = None, checkpoint: str | Path | None = None,
                  device: str | torch.device = "cpu", n_centres: int = 512, min_quality: float = 0.0,
-                 centre_sampling: CentreSamplingChoice = "auto") -> None:
+                 centre_sampling: CentreSamplingChoice = "auto", centre_free_tsdf: float = CENTRE_FREE_TSDF) -> None:
         if model is None:
             from acevis.core.model.checkpoint import load_model
 
@@ -362,6 +375,8 @@ class ModelGraspDetector:
         self.model = model.eval()
         self.n_centres = int(n_centres)
         self.min_quality = float(min_quality)
+        self.centre_free_tsdf = float(centre_free_tsdf)
+        """No centre in front of the observed surface (see :data:`acevis.core.centres.CENTRE_FREE_TSDF`)."""
         self.centre_sampling: CentreSampling = resolve_centre_sampling(self.model, centre_sampling)
         self._cache: SceneFeatures | None = None
 
@@ -397,6 +412,10 @@ class ModelGraspDetector:
         feats = self.encode(volume)
         v = np.array([0.0, 0.0, -1.0]) if view_dir is None else np.asarray(view_dir, dtype=np.float64).reshape(3)
         c = grasp_centres(feats, bbox, v[None], self.n_centres, generator, self.centre_sampling)[0]
+        if feats.tsdf is not None and self.centre_free_tsdf < 1.0:
+            c = c[~in_front_of_surface(feats.tsdf, c, self.centre_free_tsdf)]
+            if len(c) == 0:
+                return GraspSet.empty()
         g = predict_grasps_world(self.model, feats, c, v[None])
         gs = GraspSet(c, g["rotations"][0], g["width"][0], g["quality"][0],
                       {"angle": g["angle"][0]})

@@ -30,6 +30,7 @@ import torch
 import torch.nn.functional as F
 from numpy.typing import NDArray
 
+from acevis.core.centres import CENTRE_FREE_TSDF
 from acevis.core.geometry import Bbox
 from acevis.core.grasp import W_MAX, GraspSet
 from acevis.core.grasp6d.network import Grasp6DNet
@@ -48,12 +49,11 @@ class Grasp6DDetectorConfig:
     """Local-maximum window (voxels; VGN devel 3, corl2020 4)."""
     min_quality: float = 0.05
     """Keep maxima whose calibrated quality is at least this (the loop's q_min/q_max decide stops)."""
-    free_tsdf: float = 0.0
+    free_tsdf: float = CENTRE_FREE_TSDF
     """No grasp centre where a voxel is observed with tsdf above this (normalised, 1 = truncation,
-    0 = the surface): in front of the surface the fingers close on air. Measured with top-view
+    0 = the surface; :data:`acevis.core.centres.CENTRE_FREE_TSDF`). Measured with top-view
     (``--preset table1-paper``, dev seeds 5000000-5000149): 0.5 (the band VGN keeps) 78.7 %
-    success, 0 84.0 %, 8 scenes better, 0 worse (the closed-on-nothing grasps centred on a top
-    face); history in docs/results/table1-paper.md."""
+    success, 0 84.0 %, 8 scenes better, 0 worse (the closed-on-nothing grasps centred on a top face)."""
     tip_offset: float = 0.0088
     """Fingertips along the approach from the grasp centre (metres), for the bbox test."""
     quality: str = "calibrated"

@@ -8,6 +8,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from acevis.core.centres import CENTRE_FREE_TSDF
 from acevis.core.grasp import GraspSet
 from acevis.core.loop import GraspDetector, Plan, StepContext
 from acevis.core.protocols import Source
@@ -31,6 +32,18 @@ class DetectorChoice:
     detector_quality: Literal["calibrated", "raw"] = "calibrated"
     """detector=6dof: 'calibrated' (a success probability) or 'raw' (the network's sigmoid as trained
     on balanced labels: the scale of VGN's 0.9 threshold, the paper's rule)."""
+    centre_free_tsdf: float = CENTRE_FREE_TSDF
+    """Learned detectors (model, checked, 6dof): no grasp centre where the map observed a voxel with
+    tsdf above this, i.e. in front of a surface, where the fingers would close on air (0 = the
+    surface; 1 = no mask, as before 2026-12-24)."""
+
+    def __post_init__(self) -> None:
+        from acevis.config import check_range
+
+        check_range(type(self).__name__, "centre_free_tsdf", self.centre_free_tsdf, -1.0, 1.0)
+        nxt = getattr(super(), "__post_init__", None)  # the next config in a policy's bases (the views)
+        if nxt is not None:
+            nxt()
 
 
 @dataclass
@@ -58,14 +71,16 @@ class CandidateViewConfig:
             check_range(name, "polar_deg", a, 0.0, 90.0)
 
 
-def make_detector(kind: str, device: str = "cpu", checkpoint: str = "", detector_checkpoint: str = "",
-                  detector_quality: str = "calibrated") -> GraspDetector:
-    """The geometric antipodal detector, the ACE network's or the 6-DoF network's (lazy imports)."""
+def make_detector(choice: DetectorChoice, device: str = "cpu") -> GraspDetector:
+    """The detector ``choice`` names: the geometric antipodal one, the ACE network's (model, checked)
+    or the 6-DoF network's (lazy imports)."""
+    kind = choice.detector
     if kind == "6dof":
         from acevis.core.grasp6d.detector import Grasp6DDetector, Grasp6DDetectorConfig
 
-        return Grasp6DDetector(checkpoint=detector_checkpoint or None, device=device,
-                               cfg=Grasp6DDetectorConfig(quality=detector_quality))
+        return Grasp6DDetector(checkpoint=choice.detector_checkpoint or None, device=device,
+                               cfg=Grasp6DDetectorConfig(quality=choice.detector_quality,
+                                                         free_tsdf=choice.centre_free_tsdf))
     if kind == "geometric":
         from acevis.core.antipodal import AntipodalDetector
 
@@ -73,7 +88,8 @@ def make_detector(kind: str, device: str = "cpu", checkpoint: str = "", detector
     if kind in ("model", "checked"):
         from acevis.core.imagine import ModelGraspDetector
 
-        inner = ModelGraspDetector(checkpoint=checkpoint or None, device=device)
+        inner = ModelGraspDetector(checkpoint=choice.checkpoint or None, device=device,
+                                   centre_free_tsdf=choice.centre_free_tsdf)
         if kind == "model":
             return inner
         from acevis.core.checked import CheckedModelDetector

@@ -30,8 +30,7 @@ class InitialView(PolicyBase):
 
 @register_policy("initial-view", InitialViewConfig, "grasp from the initial view only")
 def _make_initial(cfg: InitialViewConfig) -> InitialView:
-    return InitialView(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint,
-                      detector_quality=cfg.detector_quality))
+    return InitialView(make_detector(cfg))
 
 
 @dataclass
@@ -52,6 +51,7 @@ class TopViewConfig(DetectorChoice):
     def __post_init__(self) -> None:
         from acevis.config import ConfigError, check_range
 
+        super().__post_init__()
         if self.over not in ("workspace", "target"):
             raise ConfigError(f"TopViewConfig.over must be 'workspace' or 'target', got {self.over!r}")
         check_range("TopViewConfig", "height", self.height, 0.0, 3.0, lo_open=True)
@@ -62,8 +62,7 @@ class TopView(PolicyBase):
     name = "top-view"
 
     def __init__(self, cfg: TopViewConfig) -> None:
-        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint,
-                      detector_quality=cfg.detector_quality))
+        super().__init__(make_detector(cfg))
         self.cfg = cfg
         self._warned = False
 
@@ -102,6 +101,7 @@ class FixedTrajectoryConfig(DetectorChoice):
     def __post_init__(self) -> None:
         from acevis.config import check_ranges
 
+        super().__post_init__()
         check_ranges(self, {"n_views": (1, 360, True), "polar_deg": (0.0, 90.0, False), "distance": (0.01, 2.0, False),
                             "start_azimuth_deg": (-3600.0, 3600.0, False)})
 
@@ -111,8 +111,7 @@ class FixedTrajectory(PolicyBase):
     stop_on_quality = False
 
     def __init__(self, cfg: FixedTrajectoryConfig) -> None:
-        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint,
-                      detector_quality=cfg.detector_quality))
+        super().__init__(make_detector(cfg))
         self.cfg = cfg
         self.poses: NDArray[np.float64] = np.zeros((0, 4, 4))
 

@@ -50,8 +50,7 @@ class BreyerIG(PolicyBase):
     name = "breyer-ig"
 
     def __init__(self, cfg: BreyerIGConfig) -> None:
-        super().__init__(make_detector(cfg.detector, checkpoint=cfg.checkpoint, detector_checkpoint=cfg.detector_checkpoint,
-                      detector_quality=cfg.detector_quality))
+        super().__init__(make_detector(cfg))
         self.cfg = cfg
 
     def plan(self, ctx: StepContext) -> Plan:

@@ -205,14 +205,14 @@ class _LearnedBase(PolicyBase):
             from acevis.core.imagine import ModelGraspDetector
 
             detector: Any = ModelGraspDetector(model=self.model, n_centres=cfg.n_centres,
-                                               centre_sampling=self.centre_sampling)
+                                               centre_sampling=self.centre_sampling,
+                                               centre_free_tsdf=cfg.centre_free_tsdf)
             if cfg.detector == "checked":
                 from acevis.core.checked import CheckedModelDetector
 
                 detector = CheckedModelDetector(detector)
         else:
-            detector = make_detector(cfg.detector, cfg.model_device, detector_checkpoint=cfg.detector_checkpoint,
-                                     detector_quality=cfg.detector_quality)
+            detector = make_detector(cfg, cfg.model_device)
         super().__init__(detector)
         self.name = self.variant
         self.checkpoint_hash = str(getattr(self.model, "checkpoint_hash", ""))
@@ -264,7 +264,8 @@ class AceNBV(_LearnedBase):
         with_depth = cfg.imagine_depth and self.model.sdf_decoder is not None
         im = imagine(self.model, feats, ctx.setup.target_bbox, poses[idx], ctx.observation.intrinsics,
                      n_centres=cfg.n_centres, depth_hw=hw if with_depth else None, map_hw=hw,
-                     generator=ctx.generator, depth_mode=cfg.depth_mode, centre_sampling=self.centre_sampling)
+                     generator=ctx.generator, depth_mode=cfg.depth_mode, centre_sampling=self.centre_sampling,
+                     centre_free_tsdf=cfg.centre_free_tsdf)
         scores = np.zeros(len(poses))
         scores[idx] = im.scores
         slot = {int(i): j for j, i in enumerate(idx)}

@@ -37,7 +37,7 @@ class RandomView(PolicyBase):
     name = "random-view"
 
     def __init__(self, cfg: RandomViewConfig) -> None:
-        super().__init__(make_detector(cfg.detector))
+        super().__init__(make_detector(cfg))
         self.cfg = cfg
 
     def plan(self, ctx: StepContext) -> Plan:
