@@ -78,3 +78,19 @@ def test_a_replay_of_a_recording_with_an_unshipped_checkpoint_says_so():
     replay = PolicyReplay(start, ep.steps)
     assert any(n.startswith("the recording's checkpoint cdcdcdcdcd is not among the shipped ones") for n in replay.notes)
     assert not any(n.startswith("recorded with checkpoint") for n in replay.notes)  # said once
+
+
+@pytest.mark.parametrize("detector,then", [("model", 1.0), ("checked", 1.0), ("6dof", 0.5), ("geometric", 1.0)])
+def test_a_config_recorded_before_the_centre_mask_replays_as_it_ran(detector, then):
+    """Recordings made before ``centre_free_tsdf`` existed replay with the mask those runs had (the
+    6-DoF detector 0.5, the ACE network none), not today's default; a recorded value is kept."""
+    from acevis.core.policies import get_spec
+    from acevis.viewer.replay import config_from_record
+
+    cls = get_spec("ace-nbv").config_cls
+    cfg, notes = config_from_record(cls, {"detector": detector, "n_centres": 256})
+    assert cfg.centre_free_tsdf == then and cfg.n_centres == 256
+    assert any("centre_free_tsdf" in n and repr(then) in n for n in notes)
+    cfg, notes = config_from_record(cls, {"detector": detector, "centre_free_tsdf": -0.25})
+    assert cfg.centre_free_tsdf == -0.25 and not any("centre_free_tsdf" in n for n in notes)
+    assert config_from_record(cls, {})[0].centre_free_tsdf == cls().centre_free_tsdf == 0.0  # nothing recorded

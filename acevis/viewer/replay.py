@@ -58,8 +58,15 @@ def config_from_record(cls: type, recorded: dict[str, Any] | None) -> tuple[Any,
             value = tuple(value)
         kwargs[name] = value
     default = cls()
+    from acevis.core.policies.base import DetectorChoice, behaviour_before_added
+
+    then = behaviour_before_added(recorded) if issubclass(cls, DetectorChoice) else {}
     for name in fields:
-        if name not in recorded and recorded:
+        if name in then:
+            kwargs[name] = then[name]
+            notes.append(f"the recording has no {name} (recorded before it existed): {then[name]!r}, what "
+                         f"the run then did, is used (today's default {getattr(default, name)!r})")
+        elif name not in recorded and recorded:
             notes.append(f"the recording has no {name} (recorded before it existed): today's default "
                          f"{getattr(default, name)!r} is used")
     try:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +44,15 @@ class DetectorChoice:
         nxt = getattr(super(), "__post_init__", None)  # the next config in a policy's bases (the views)
         if nxt is not None:
             nxt()
+
+
+def behaviour_before_added(recorded: dict[str, Any]) -> dict[str, Any]:
+    """For a policy config recorded before some :class:`DetectorChoice` fields existed: the values
+    that reproduce what that run did (not today's defaults). ``centre_free_tsdf`` (2026-12-24):
+    the 6-DoF detector masked centres above 0.5, the ACE network's detector none (1)."""
+    if not recorded or "centre_free_tsdf" in recorded:
+        return {}
+    return {"centre_free_tsdf": 0.5 if recorded.get("detector") == "6dof" else 1.0}
 
 
 @dataclass
