@@ -317,6 +317,13 @@ def test_init_from_fine_tunes_a_trained_detector_and_refuses_a_wrong_one(tmp_pat
     resumed.run()
     for name in ("last.pt", "best.pt"):
         assert load_grasp6d_checkpoint(tmp_path / "b" / name)["meta"]["init_from_sha256"] == start_sha, name
+    # --resume must keep the held-out split and the measured subset: another value is one line, naming it
+    from acevis.train.resume import ResumeConfigError
+
+    for field, value in (("val_max_tsdfs", 7), ("val_fraction", 0.5), ("seed", 4)):
+        with pytest.raises(ResumeConfigError, match=rf"{field} = {value!r}, but the run in .* used"):
+            Grasp6DTrainer(data, tmp_path / "b", Grasp6DTrainConfig(epochs=3, init_from=str(init), **{**small, field: value}),
+                           resume=True, show_progress=False)
     with pytest.raises(Exception, match="nothing.pt"):
         Grasp6DTrainer(data, tmp_path / "c", Grasp6DTrainConfig(epochs=1, init_from=str(tmp_path / "nothing.pt"), **small),
                        show_progress=False)

@@ -236,6 +236,11 @@ def test_train_smoke_on_synthetic_data(tmp_path):
     assert (tr2.epoch, tr2.step) == (1, 2)
     tr2.run()
     assert tr2.step == 4 and len((tmp_path / "r" / "metrics.jsonl").read_text().splitlines()) == 2
+    from acevis.train.resume import ResumeConfigError
+
+    with pytest.raises(ResumeConfigError, match=r"val_fraction = 0\.5, but the run in .* used 0\.\d+.*--val-fraction"):
+        Trainer(tmp_path / "d", tmp_path / "r", TrainConfig(**{**cfg.__dict__, "epochs": 3, "val_fraction": 0.5}),
+                resume=True, show_progress=False)
 
 
 def test_reload_data_picks_up_new_shards_and_keeps_the_sampling_stream(tmp_path):

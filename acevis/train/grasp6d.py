@@ -234,6 +234,10 @@ def _sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+RESUME_FIXED = ("val_fraction", "val_max_tsdfs", "seed", "max_shards")
+"""Options ``--resume`` must keep (the held-out split and the measured subset)."""
+
+
 class Grasp6DTrainer:
     """See the module docstring; ``run()`` returns the last validation metrics."""
 
@@ -258,7 +262,10 @@ class Grasp6DTrainer:
         have been overwritten since, e.g. by ``--export`` to the same path)."""
         last = self.out / "last.pt"
         if resume and last.is_file():
+            from acevis.train.resume import check_resume_config
+
             obj = load_grasp6d_checkpoint(last)
+            check_resume_config(obj.get("meta", {}).get("train_config"), cfg, RESUME_FIXED, last, "train-6dof")
             self.net = grasp6d_from_checkpoint(obj, last).to(self.device)
             self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
             ex = obj.get("extra", {})

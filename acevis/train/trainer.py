@@ -127,6 +127,10 @@ class TrainConfig:
         return max(1, self.batch_size // self.grasps_per_sample)
 
 
+RESUME_FIXED = ("val_fraction", "val_max_samples", "seed", "max_shards")
+"""Options ``--resume`` must keep (the held-out split and the measured subset)."""
+
+
 class Trainer:
     """Runs training; see the module docstring. ``run()`` returns the last validation metrics."""
 
@@ -149,7 +153,10 @@ class Trainer:
         self.history: list[dict[str, Any]] = []
         last = self.out / "last.pt"
         if resume and last.is_file():
+            from acevis.train.resume import check_resume_config
+
             obj = load_checkpoint(last)
+            check_resume_config(obj.get("meta", {}).get("train_config"), cfg, RESUME_FIXED, last, "train")
             self.model = model_from_checkpoint(obj, last).to(self.device)
             ex = obj.get("extra", {})
             self.opt = self._make_opt()
