@@ -148,6 +148,13 @@ def run_minutes(cfg: dict) -> float:
     return sum(float(r.get("wall_time_s") or 0.0) for r in cfg.get("runs", [])) / 60
 
 
+def run_workers(cfg: dict) -> str:
+    """``"2 workers"``, ``"1 worker"`` or ``"1-2 workers"``: what the runs into an eval folder used."""
+    n = sorted({int(r.get("workers") or 0) for r in cfg.get("runs", [])} or {int(cfg.get("workers") or 0)})
+    text = f"{n[0]}" if len(n) == 1 else f"{n[0]}-{n[-1]}"
+    return f"{text} worker{'s' if n[-1] != 1 else ''}"
+
+
 def run_hardware(script: str, cfgs: list[dict]) -> str:
     """``"2 cores (AMD EPYC)"``: the one kind of machine the runs of these eval folders' config.json ran on."""
     hw = {(r["hardware"].get("cpus"), r["hardware"].get("cpu")) for c in cfgs for r in c.get("runs", [])

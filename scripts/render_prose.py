@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from render_common import markers as common_markers  # noqa: E402
-from render_common import run_hardware, run_minutes, with_block, write_or_check  # noqa: E402
+from render_common import run_hardware, run_minutes, run_workers, with_block, write_or_check  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
 README = ROOT / "README.md"
@@ -61,7 +61,7 @@ def readme_blocks() -> tuple[str, str]:
         f"The paper's simulation experiment at the paper's scale, {len(t1['policies'])} policies x {t1['episodes']} "
         "seeded scenes, the",
         f"learned grasp detector for every policy, the shipped calibrated checkpoints, {run_minutes(t1):.0f} minutes on "
-        f"{run_hardware('render_prose', [t1, *confirms])},",
+        f"{run_hardware('render_prose', [t1, *confirms])} with {run_workers(t1)} (speed: docs/performance.md),",
         f"then a confirmatory run of ACE-NBV against one top-down view on {first['episodes']} fresh scenes",
         f"({run_minutes(first):.0f} minutes{extra}):",
         end,

@@ -48,7 +48,16 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_common import markers, pct, run_hardware, run_minutes, shipped_round, with_block, write_or_check  # noqa: E402
+from render_common import (  # noqa: E402
+    markers,
+    pct,
+    run_hardware,
+    run_minutes,
+    run_workers,
+    shipped_round,
+    with_block,
+    write_or_check,
+)
 from render_table1_paper import PAPER_TABLE1  # noqa: E402
 
 from acevis.eval.comparisons import mcnemar_exact  # noqa: E402
@@ -97,7 +106,7 @@ BLOCK_START = re.compile(r"^(?:[-+*](?:\s|$)|\d+[.)](?:\s|$)|#|>|\||=+\s*$)")
 ROWS = ("executed grasps succeed", "calibration: cross-validated ECE", "calibration in the loop",
         "... by approach tilt", "grasp-quality AUC", "imagined-depth L1")
 """The first cells of the card's evaluation rows that are rendered here."""
-ARM_CHECK = RESULTS / "round4-push" / "arm_check"
+ARM_CHECK = RESULTS / "arm_check_mask"
 """`acevis scenes arm-check` of the shipped network (round 1's: docs/results/arm_check/) (the per-tilt row: the oracle, the model's top-1 and the arm's execution)."""
 
 
@@ -337,7 +346,8 @@ def tilt_section() -> tuple[str, str]:
         "",
         *hand_rule_table(),
         "",
-        *other_grasps_table(),
+        "The same views with other grasps (the network's grasps that pass the geometric tests, the 6-DoF network's), "
+        "run before the centre mask and paired with that table: [history](../history/centre-mask-2026-12.md).",
         TILT_END,
     ])
     return block, report
@@ -369,40 +379,6 @@ def hand_rule_table() -> list[str]:
                    f"{pct(p.model_hand / p.instances)} / {pct(p.model_arm / p.instances)} | "
                    f"{pct(p.arm_ok / p.arm_n) if p.arm_n else '-'} |")
     return out
-
-
-OTHER_GRASPS = (("table1-checked", "detector=checked: the network's grasps that pass the geometric tests"),
-                ("table1-ace-6dof", "detector=6dof: the GIGA-style 6-DoF network's grasps"))
-"""Runs of Table 1's scenes with other grasps for the same policies, stopped early (partial)."""
-
-
-def other_grasps_table() -> list[str]:
-    """The same policies with other grasps on Table 1's first scenes, paired against Table 1's own episodes."""
-    from acevis.eval.metrics import wilson
-
-    ref = {(r["policy"], r["seed"]): r for r in read_rows(RUN / "episodes.csv")}
-    out = ["#### The same views with other grasps (Table 1's first scenes, runs stopped early)", "",
-           "| grasps | policy | scenes | SR [95 %] | FR | AR | views | the same scenes with its own grasps | "
-           "better / worse (paired) | exact McNemar p |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for folder, what in OTHER_GRASPS:
-        rows = read_rows(RESULTS / folder / "episodes.csv")
-        for pol in dict.fromkeys(r["policy"] for r in rows):
-            rr = [r for r in rows if r["policy"] == pol]
-            base = [ref[(pol, r["seed"])] for r in rr]
-            ok = [r["outcome"] == "success" for r in rr]
-            ok0 = [r["outcome"] == "success" for r in base]
-            n = len(rr)
-            w, w0 = wilson(sum(ok), n), wilson(sum(ok0), n)
-            better = sum(a and not b for a, b in zip(ok, ok0, strict=True))
-            worse = sum(b and not a for a, b in zip(ok, ok0, strict=True))
-            fr = sum(r["outcome"] == "failure" for r in rr) / n
-            ar = sum(r["outcome"] == "aborted" for r in rr) / n
-            views = sum(int(r["n_views"]) for r in rr) / n
-            out.append(f"| [{what}]({folder}/) | {pol} | {n} | {ci(w)} | {pct(fr)} | {pct(ar)} | {views:.2f} | "
-                       f"{pct(w0.value)} | {better} / {worse} | {mcnemar_exact(better, worse):.1g} |")
-    return out + ["", "Both lose to the network's own grasps: the geometric tests turn failures into aborts and take "
-                  "successes with them; the 6-DoF network's calibrated quality rarely reaches the stop rule's 0.9, so "
-                  "ACE-NBV looks until its last view and then grasps worse. `make demo` keeps ACE-NBV's own grasps."]
 
 
 def confident_line() -> str:
@@ -475,7 +451,7 @@ def details_block(sums: dict, order: list[str], n: int) -> str:
     return "\n".join([
         start,
         f"{len(order)} x {n} episodes in {run_minutes(cfg):.1f} minutes on {run_hardware('render_table1', [cfg])}, "
-        f"{cfg.get('workers')} workers "
+        f"{run_workers(cfg)} "
         f"({len(runs)} run{'s' if len(runs) != 1 else ''} of `acevis eval` into the folder).",
         "",
         "Why episodes did not succeed (episodes, share of N):",

@@ -134,20 +134,13 @@ def in_front_of_surface(volume: TSDFVolume | TSDFSnapshot, points_world: NDArray
         tsdf, weight = volume.tsdf.detach().cpu().numpy(), volume.weight.detach().cpu().numpy()
     else:
         tsdf, weight = volume.tsdf, volume.weight
+    from scipy.ndimage import map_coordinates
+
     P = np.asarray(points_world, dtype=np.float64)
     shape = P.shape[:-1]
-    R = tsdf.shape[0]
-    g = transform_points(np.linalg.inv(volume.T_world_task), P.reshape(-1, 3)) / volume.voxel_size - 0.5
-    base = np.floor(g).astype(np.int64)
-    frac = g - base
-    num = np.zeros(len(g))
-    den = np.zeros(len(g))
-    for corner in np.ndindex(2, 2, 2):
-        idx = base + np.asarray(corner)
-        ok = np.all((idx >= 0) & (idx < R), axis=1)
-        i, j, k = np.clip(idx, 0, R - 1).T
-        w = np.prod(np.where(np.asarray(corner, bool), frac, 1.0 - frac), axis=1) * (ok & (weight[i, j, k] > 0))
-        num += w * tsdf[i, j, k]
-        den += w
-    seen = den > 1e-9
-    return (seen & (num > free_tsdf * np.maximum(den, 1e-9))).reshape(shape)
+    T = np.linalg.inv(volume.T_world_task)
+    coords = ((P.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]) / volume.voxel_size - 0.5).T  # (3, N) voxel index
+    seen = (weight > 0).astype(np.float32)
+    num = map_coordinates(np.where(seen > 0, tsdf, 0.0).astype(np.float32), coords, order=1, mode="constant", cval=0.0)
+    den = map_coordinates(seen, coords, order=1, mode="constant", cval=0.0)
+    return ((den > 1e-6) & (num > free_tsdf * den)).reshape(shape)
