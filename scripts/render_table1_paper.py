@@ -106,7 +106,7 @@ def reading(run_rows: list[dict], rows: list[dict], sums: dict, exec_sums: dict,
         f"variants {span(ace, exec_sums)}. The baselines' executed grasps lift the target "
         + ", ".join(f"{p} {pct(ex[p][1])} of {ex[p][0]}" for p in base)
         + "; ACE-NBV's " + ", ".join(f"{p} {pct(ex[p][1])}" for p in ace)
-        + ": the gap is mostly the detector's, not the views' (the shared-detector table, below, compares views alone).")
+        + " (the shared-detector table, below, compares the views alone).")
     ab = {p: sums[p].ar.value for p in order}
     lines.append(
         f"- **At the paper's abort rule** (q >= {PAPER_Q_MIN:g}; the baselines on the 6-DoF network's raw scale, ACE on "
@@ -237,6 +237,7 @@ Every policy with ACE's view-tied grasps, q_min 0 ([table1.md](table1.md)).
 ## Reading it
 
 {reading(run_rows, rows, sums, exec_sums, order)}"""
+    ar6 = [sums[p].ar.value for p in order if DETECTOR.get(p) == "6-DoF"]
     block = "\n".join([
         START,
         f"**Table 1 as the paper ran it** ({n_seeds} scenes; each baseline with the learned 6-DoF detector, "
@@ -250,8 +251,8 @@ Every policy with ACE's view-tied grasps, q_min 0 ([table1.md](table1.md)).
         "",
         f"Every episode grasping, ACE-NBV vs Breyer's {100 * e_b.sr_difference:+.1f} pts (p = {e_b.p_value:.2g}), vs "
         f"top-view {100 * e_t.sr_difference:+.1f} pts (p = {e_t.p_value:.2g}), paired, in {exec_sums['ace-nbv'].views.value:.2f} "
-        f"views against {exec_sums['breyer-ig'].views.value:.2f}. At the paper's threshold the 6-DoF network's grasps "
-        "rarely reach q 0.9 and most baseline episodes abort (the page has the sweep).",
+        f"views against {exec_sums['breyer-ig'].views.value:.2f}. At the paper's threshold {pct(min(ar6))}-{pct(max(ar6))} "
+        f"of the 6-DoF baselines' episodes abort (the paper: 11-22 %; the page has the sweep).",
         END,
     ])
     return page, block
