@@ -6,7 +6,7 @@ files they come from.
 - README, the Table-1 run paragraph (block ``table1-run``): policies, scenes, wall time, cores and CPU of
   the runs that wrote docs/results/table1/ and of the declared confirmatory run(s) of CONFIRM
   (each folder's config.json: ``episodes``, ``seed_base``, ``policies``, and per
-  run ``wall_time_s`` and ``hardware``); block ``table1-confirmed``: their scenes pooled.
+  run ``wall_time_s`` and ``hardware``).
 - docs/guide.md, the benchmarks of the areas docs/performance.md does not measure (block
   ``bench-areas``): sim, loop and record from docs/results/bench.json, eval (workers, recording cost)
   from docs/results/bench_eval.json, each figure looked up by its name in the file `acevis bench
@@ -35,7 +35,7 @@ RESULTS = ROOT / "docs" / "results"
 README = ROOT / "README.md"
 GUIDE = ROOT / "docs" / "guide.md"
 TABLE1 = RESULTS / "table1"
-CONFIRM = (RESULTS / "table1-r4-confirm",)
+CONFIRM = (RESULTS / "table1-mask-confirm",)
 BENCH = RESULTS / "bench.json"
 BENCH_EVAL = RESULTS / "bench_eval.json"
 
@@ -48,7 +48,7 @@ def config(folder: Path) -> dict:
     return json.loads((folder / "config.json").read_text())
 
 
-def readme_blocks() -> tuple[str, str]:
+def readme_blocks() -> str:
     t1, confirms = config(TABLE1), [config(f) for f in CONFIRM]
     for c in confirms:
         if sorted(c["policies"]) != ["ace-nbv", "top-view"]:
@@ -66,9 +66,7 @@ def readme_blocks() -> tuple[str, str]:
         f"({run_minutes(first):.0f} minutes{extra}):",
         end,
     ])
-    start, end = markers("table1-confirmed")
-    confirmed = f"{start}{sum(c['episodes'] for c in confirms):,}{end}"  # inline, in the paragraph under the table
-    return run, confirmed
+    return run
 
 
 def figures(path: Path) -> dict[tuple[str, str], float]:
@@ -152,9 +150,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="fail when the committed files differ from a fresh render")
     args = ap.parse_args()
-    run, confirmed = readme_blocks()
+    run = readme_blocks()
     texts = {README: README.read_text(), GUIDE: GUIDE.read_text()}
-    for path, name, block in ((README, "table1-run", run), (README, "table1-confirmed", confirmed),
+    for path, name, block in ((README, "table1-run", run),
                               (GUIDE, "bench-areas", bench_block()), (GUIDE, "webapp-latency", webapp_latency())):
         new = with_block(texts[path], *markers(name), block)
         if new is None:

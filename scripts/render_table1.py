@@ -68,7 +68,7 @@ from acevis.presets import TABLE1_POLICIES  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
 RUN = RESULTS / "table1"
-CONFIRM = (RESULTS / "table1-r4-confirm",)
+CONFIRM = (RESULTS / "table1-mask-confirm",)
 """The declared confirmatory run(s) of the shipped model: ace-nbv against top-view on fresh scenes
 (several folders are pooled; round 1's two runs: docs/results/table1-confirm/, table1-confirm2/)."""
 POOLED: Path | None = None
@@ -507,10 +507,25 @@ def agreement_block(sums: dict, order: list[str]) -> str:
         "view-tied detector from there, where its grasps succeed least (the per-tilt section above). With their own "
         "6-DoF detector: [table1-paper.md](table1-paper.md).",
         f"- **Top-view is above the paper's** ({pct(sums['top-view'].sr.value)} against {paper_pct(paper['top-view'])}): "
-        "the detector is at its best looking straight down, which is also why ACE-NBV's margin over it is small.",
+        "the detector is at its best looking straight down, which is also why ACE-NBV gains little or nothing over it.",
     ]
     start, end = markers("table1-agreement", "render_table1")
     return "\n".join([start, *lines, end])
+
+
+def verdict_block() -> str:
+    """The README's sentence on ACE-NBV against one top-down view, from the declared confirmatory run(s)."""
+    cf = confirm_pooled()
+    if cf["p"] < 0.05 and cf["d"] > 0:
+        head = f"ACE-NBV is ahead of one top-down view by {100 * cf['d']:.1f} points"
+    elif cf["p"] < 0.05:
+        head = f"ACE-NBV is behind one top-down view by {-100 * cf['d']:.1f} points"
+    else:
+        head = f"ACE-NBV and one top-down view are level ({100 * cf['d']:+.1f} points"
+    tail = (f" [{100 * cf['lo']:+.1f}, {100 * cf['hi']:+.1f}], p = {cf['p']:.2g}, on {cf['n']:,} fresh scenes declared "
+            "beforehand" + (")" if cf["p"] >= 0.05 else ""))
+    start, end = markers("table1-verdict", "render_table1")
+    return f"{start}{head}{tail}{end}"
 
 
 def main() -> int:
@@ -526,7 +541,8 @@ def main() -> int:
     sums, order, n = shared_table()
     wanted = []
     extra = ((PAGE, (*markers("table1-details", "render_table1"), details_block(sums, order, n))),
-             (PAGE, (*markers("table1-agreement", "render_table1"), agreement_block(sums, order))))
+             (PAGE, (*markers("table1-agreement", "render_table1"), agreement_block(sums, order))),
+             (README, (*markers("table1-verdict", "render_table1"), verdict_block())))
     for path, (start, end, block) in ((README, (START, END, readme)), (PAGE, (START, END, page)), *extra,
                                       (PAGE, (TILT_START, TILT_END, tilt_block)),
                                       (CARD, (CARD_START, CARD_END, card)),
