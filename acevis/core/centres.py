@@ -140,7 +140,7 @@ def in_front_of_surface(volume: TSDFVolume | TSDFSnapshot, points_world: NDArray
     shape = P.shape[:-1]
     T = np.linalg.inv(volume.T_world_task)
     coords = ((P.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]) / volume.voxel_size - 0.5).T  # (3, N) voxel index
-    seen = (weight > 0).astype(np.float32)
-    num = map_coordinates(np.where(seen > 0, tsdf, 0.0).astype(np.float32), coords, order=1, mode="constant", cval=0.0)
+    seen = (weight > 0).astype(np.float64)  # float64, as the published runs' masks were computed
+    num = map_coordinates(np.where(seen > 0, tsdf, 0.0).astype(np.float64), coords, order=1, mode="constant", cval=0.0)
     den = map_coordinates(seen, coords, order=1, mode="constant", cval=0.0)
-    return ((den > 1e-6) & (num > free_tsdf * den)).reshape(shape)
+    return ((den > 1e-9) & (num > free_tsdf * np.maximum(den, 1e-9))).reshape(shape)
