@@ -11,6 +11,7 @@ page comes from those files or from the paper's Table 1 (copied below from ace-n
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import sys
@@ -115,6 +116,40 @@ def reading(run_rows: list[dict], rows: list[dict], sums: dict, exec_sums: dict,
     return "\n".join(lines) + "\n"
 
 
+CLEAR_RUN = RESULTS / "table1-paper-clear"
+"""The 6-DoF baselines again with ``--clear-pregrasp`` (outcomes.csv: the per-episode core)."""
+
+
+def clear_section(run_rows: list[dict]) -> str:
+    """The baselines with the pre-grasp clearance check beside the same scenes without it (outcomes.csv)."""
+    from acevis.eval.metrics import mcnemar_exact, wilson
+
+    with (CLEAR_RUN / "outcomes.csv").open() as f:
+        clear = list(csv.DictReader(f))
+    base = {(r["policy"], r["seed"]): r["outcome"] == "success" for r in run_rows}
+    lines = ["| policy | SR [95 % CI] | FR | AR | SR without the check | only with / only without | exact McNemar p |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for p in dict.fromkeys(r["policy"] for r in clear):
+        rr = [r for r in clear if r["policy"] == p]
+        n = len(rr)
+        ok = [r["outcome"] == "success" for r in rr]
+        ok0 = [base[(p, r["seed"])] for r in rr]
+        b = sum(a and not c for a, c in zip(ok, ok0, strict=True))
+        c = sum(a and not x for x, a in zip(ok, ok0, strict=True))
+        w = wilson(sum(ok), n)
+        fr = sum(r["outcome"] == "failure" for r in rr) / n
+        ar = sum(r["outcome"] == "aborted" for r in rr) / n
+        lines.append(f"| {p} | {pct(w.value)} [{pct(w.lo)}, {pct(w.hi)}] | {pct(fr)} | {pct(ar)} | {pct(sum(ok0) / n)} "
+                     f"| {b} / {c} | {mcnemar_exact(b, c):.2g} |")
+    cmd = command_of(CLEAR_RUN)
+    return "\n".join([
+        "## The baselines with a pre-grasp clearance check (`--clear-pregrasp`, not the paper's rule)", "",
+        "The same scenes, each baseline keeping only grasps whose pre-grasp arm is clear of the fused map (as a motion "
+        "planner's known-obstacle check; the paper counts a collision at the pre-grasp as a failure). Collisions become "
+        "aborts; files: [table1-paper-clear/](table1-paper-clear/) (per-episode outcomes; `episodes.csv` sha256 beside "
+        "them).", "", "```", cmd, "```", "", *lines, ""])
+
+
 def render() -> tuple[str, str]:
     run_rows = read_rows(PAPER_RUN / "episodes.csv")
     cfg = json.loads((PAPER_RUN / "config.json").read_text())
@@ -216,6 +251,7 @@ the 6-DoF baselines' raw scale, ACE's calibrated one):
 ## The same episodes as executed (q_min {run_q_min:g}: every episode grasps)
 
 {beside_paper(exec_sums, order)}
+{clear_section(run_rows)}
 ## Beside it: the shared-detector table (`--preset table1`, the policy-only comparison)
 
 {markdown_table(list(s_sums.values()))}
