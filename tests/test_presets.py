@@ -187,3 +187,30 @@ def test_policies_command_names_each_policys_detector(capsys):
     line = next(ln for ln in out.splitlines() if ln.strip().startswith("breyer-ig") and "geometric" in ln)
     assert line.split() == ["breyer-ig", "geometric", "model", "geometric", "6dof"]
     assert "6dof: the learned GIGA-style network" in out
+
+
+@pytest.mark.parametrize("argv", [
+    ["--preset", "table1-paper", "--policies", "top-view,breyer-ig", "--clear-pregrasp"],
+    ["--preset", "table1-paper", "--policies", "top-view", "--no-reachable-only"],
+    ["--policies", "top-view", "--reachable-only", "--no-clear-pregrasp", "--q-min", "0.5"],
+])
+def test_the_recorded_command_reproduces_the_run(argv):
+    """`acevis eval`'s recorded command (config.json runs[].command), parsed again, gives the same loop
+    and policy configs: a boolean flag keeps its sign (it was written inverted: --no-clear-pregrasp
+    for a run with the check on)."""
+    from acevis.commands.evaluate import apply_preset, command_line
+    from acevis.eval.runner import resolve_policy_configs
+
+    def resolved(args_list: list[str]):  # type: ignore[no-untyped-def]
+        parser, _ = _command_parser("eval", args_list)
+        args = parser.parse_args(args_list)
+        args.explicit_options = explicit_dests(parser, args_list)
+        if args.preset:
+            apply_preset(args, args.policies.split(","))
+        return args, (args.reachable_only, args.clear_pregrasp, args.q_min, args.q_max,
+                      resolve_policy_configs(args.policies.split(","), args.policy_arg))
+
+    args, first = resolved(argv)
+    again = command_line(args)[2:]
+    assert not any(a.startswith("--no-no-") for a in again)
+    assert resolved(again)[1] == first

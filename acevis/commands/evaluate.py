@@ -101,10 +101,12 @@ def command_line(args: argparse.Namespace) -> list[str]:
         value = getattr(args, action.dest)
         if value == action.default and action.dest not in ("policies", "episodes", "out"):
             continue
+        if isinstance(action, argparse.BooleanOptionalAction):  # option_strings: --flag, --no-flag
+            yes = next(o for o in action.option_strings if o.startswith("--") and not o.startswith("--no-"))
+            out.append(yes if value else "--no-" + yes[2:])
+            continue
         opt = max(action.option_strings, key=len)
-        if isinstance(action, argparse.BooleanOptionalAction):
-            out.append(opt if value else "--no-" + opt[2:])
-        elif action.nargs == 0:
+        if action.nargs == 0:
             if value:
                 out.append(opt)
         elif isinstance(value, list):
