@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from acevis.core.geometry import Bbox, transform_points
+from acevis.core.geometry import Bbox, invert, transform_points
 from acevis.core.tsdf import TSDFSnapshot, TSDFVolume
 
 SURFACE_FRACTION = 0.8
@@ -138,8 +138,7 @@ def in_front_of_surface(volume: TSDFVolume | TSDFSnapshot, points_world: NDArray
 
     P = np.asarray(points_world, dtype=np.float64)
     shape = P.shape[:-1]
-    T = np.linalg.inv(volume.T_world_task)
-    coords = ((P.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]) / volume.voxel_size - 0.5).T  # (3, N) voxel index
+    coords = (transform_points(invert(volume.T_world_task), P.reshape(-1, 3)) / volume.voxel_size - 0.5).T  # (3, N)
     seen = (weight > 0).astype(np.float64)  # float64, as the published runs' masks were computed
     num = map_coordinates(np.where(seen > 0, tsdf, 0.0).astype(np.float64), coords, order=1, mode="constant", cval=0.0)
     den = map_coordinates(seen, coords, order=1, mode="constant", cval=0.0)
