@@ -28,7 +28,7 @@ from acevis.eval.loop_calibration import calibration_table, loop_calibration  # 
 from acevis.eval.metrics import summarize  # noqa: E402
 from acevis.eval.report import markdown_table  # noqa: E402
 from acevis.eval.store import read_rows  # noqa: E402
-from acevis.eval.thresholds import rethreshold, sweep_table  # noqa: E402
+from acevis.eval.thresholds import q_min_at_abort_rate, rethreshold, sweep_table  # noqa: E402
 from acevis.presets import TABLE1_POLICIES  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
@@ -116,6 +116,67 @@ def reading(run_rows: list[dict], rows: list[dict], sums: dict, exec_sums: dict,
     return "\n".join(lines) + "\n"
 
 
+def detector_groups(order: list[str]) -> dict[str, list[str]]:
+    """Policies by the detector (quality scale) they grasp with: '6-DoF' and 'ACE' (its variants)."""
+    return {"6-DoF": [p for p in order if DETECTOR.get(p) == "6-DoF"],
+            "ACE": [p for p in order if DETECTOR.get(p, "").startswith("ACE")]}
+
+
+def at_paper_abort_rate(run_rows: list[dict], run_q_min: float, order: list[str],
+                        seeds: set[str] | None = None) -> tuple[list[dict], dict[str, tuple[float, float, float]]]:
+    """The paper's rule on each detector's own scale: one q_min per detector, at which its policies
+    in the paper's table abort as often on average as the paper's did (``seeds``: fit on those
+    scenes only). Returns the re-read rows of every policy and, per detector, (q_min, its mean abort
+    rate, the paper's)."""
+    out: list[dict] = []
+    fitted: dict[str, tuple[float, float, float]] = {}
+    for det, ps in detector_groups(order).items():
+        in_paper = [p for p in ps if p in PAPER_TABLE1]
+        if not in_paper:
+            continue
+        target = sum(PAPER_TABLE1[p][2] for p in in_paper) / len(in_paper)
+        fit = [[r for r in run_rows if r["policy"] == p and (seeds is None or r["seed"] in seeds)] for p in in_paper]
+        q, ar = q_min_at_abort_rate(fit, run_q_min, target)
+        fitted[det] = (q, ar, target)
+        out += rethreshold([r for r in run_rows if r["policy"] in ps], q, run_q_min)[0]
+    return out, fitted
+
+
+def abort_rate_section(run_rows: list[dict], run_q_min: float, t_max: int, order: list[str]
+                       ) -> tuple[str, list[dict], dict[str, tuple[float, float, float]]]:
+    """The page's section on the paper's rule at the paper's abort rate, its rows and thresholds."""
+    rows, fitted = at_paper_abort_rate(run_rows, run_q_min, order)
+    sums = {s.policy: s for s in summarize(rows, t_max, order)}
+    seeds = sorted({r["seed"] for r in run_rows}, key=int)
+    halves = [set(seeds[0::2]), set(seeds[1::2])]
+    half_fits = []
+    for k, fit_on in enumerate(halves):
+        _, f = at_paper_abort_rate(run_rows, run_q_min, order, fit_on)
+        other = halves[1 - k]
+        held = {}
+        for det, (q, _, target) in f.items():
+            ps = [p for p in detector_groups(order)[det] if p in PAPER_TABLE1]
+            rr = rethreshold([r for r in run_rows if r["policy"] in ps and r["seed"] in other], q, run_q_min)[0]
+            held[det] = (q, sum(r["outcome"] == "aborted" for r in rr) / max(len(rr), 1), target)
+        half_fits.append(held)
+    thr = "; ".join(f"{det} network q_min {q:.2f} (its policies abort {pct(ar)} on average, the paper's {pct(t)})"
+                    for det, (q, ar, t) in fitted.items())
+    check = "; ".join(
+        f"{det}: fitted on one half of the scenes q_min {half_fits[0][det][0]:.2f} / {half_fits[1][det][0]:.2f}, "
+        f"abort rate on the other half {pct(half_fits[0][det][1])} / {pct(half_fits[1][det][1])}" for det in fitted)
+    text = "\n".join([
+        "## The paper's rule on each network's own scale: one threshold per detector at the paper's abort rate", "",
+        f"The paper aborts below q {PAPER_Q_MIN:g} on VGN's scale, where 10-22 % of its episodes abort; on our "
+        "networks' scales the same number aborts far more (above). Here each detector gets one threshold, the "
+        "one at which the policies grasping with it abort, on average, as often as theirs did in the paper "
+        f"(`acevis.eval.thresholds.q_min_at_abort_rate`, re-read from the same episodes): {thr}. The abort rates "
+        "then match by construction (on average per detector, not per policy); what this compares with the "
+        "paper is how often the executed grasps fail, and how the policies rank at equal selectivity. "
+        f"The thresholds are fitted on these scenes; fitted on half of them: {check}.", "",
+        beside_paper(sums, order)])
+    return text, rows, fitted
+
+
 CLEAR_RUN = RESULTS / "table1-paper-clear"
 """The 6-DoF baselines again with ``--clear-pregrasp`` (outcomes.csv: the per-episode core)."""
 
@@ -187,9 +248,12 @@ def render() -> tuple[str, str]:
         ]
         return out
 
-    t_paper, t_exec = targets_of(sums, rows), targets_of(exec_sums, run_rows)
-    target_rows = "".join(f"| {t} | {m} | {'yes' if ok else '**no**'} | {m2} | {'yes' if ok2 else '**no**'} |\n"
-                          for (t, m, ok), (_, m2, ok2) in zip(t_paper, t_exec, strict=True))
+    ar_text, ar_rows, ar_fit = abort_rate_section(run_rows, run_q_min, t_max, order)
+    ar_sums = {s.policy: s for s in summarize(ar_rows, t_max, order)}
+    t_paper, t_exec, t_ar = targets_of(sums, rows), targets_of(exec_sums, run_rows), targets_of(ar_sums, ar_rows)
+    target_rows = "".join(f"| {t} | {m} | {'yes' if ok else '**no**'} | {m2} | {'yes' if ok2 else '**no**'} "
+                          f"| {m3} | {'yes' if ok3 else '**no**'} |\n"
+                          for (t, m, ok), (_, m2, ok2), (_, m3, ok3) in zip(t_paper, t_exec, t_ar, strict=True))
     sweep = sweep_table([(p, [r for r in run_rows if r["policy"] == p], run_q_min, "latest") for p in order],
                         [0.0, 0.5, 0.7, 0.8, 0.9])
     cmd = command_of(PAPER_RUN) or "acevis eval --preset table1-paper --episodes 400 --workers 2 --out runs/table1-paper"
@@ -215,7 +279,8 @@ with VGN on the fused TSDF, with no tie to the camera. `--preset table1-paper` r
   paper's AR), one whose executed grasp fails is a failure (FR). The run itself uses q_min
   {run_q_min:g} (every episode executes its best grasp) and the table below re-reads it at 0.9
   (`acevis compare --q-min 0.9`; exact: q_min only decides whether the chosen grasp is executed);
-  the second table is the run as it executed.
+  0.9 on our networks' scales aborts far more than on VGN's, so a third reading gives each network
+  one threshold at the paper's abort rate; the last table is the run as it executed.
 
 ```
 {cmd}
@@ -241,13 +306,14 @@ networks trained here.
 
 ## The issue's targets, measured
 
-| target | at q >= {PAPER_Q_MIN:g} | met | as executed (q_min {run_q_min:g}) | met |
-|---|---|---|---|---|
+| target | at q >= {PAPER_Q_MIN:g} | met | as executed (q_min {run_q_min:g}) | met | at the paper's abort rate (below) | met |
+|---|---|---|---|---|---|---|
 """ + target_rows + f"""
 SR (share aborted) had the run used each q_min (`acevis compare docs/results/table1-paper --q-min 0,0.5,0.7,0.8,0.9`;
 the 6-DoF baselines' raw scale, ACE's calibrated one):
 
 {sweep}
+{ar_text}
 ## The same episodes as executed (q_min {run_q_min:g}: every episode grasps)
 
 {beside_paper(exec_sums, order)}
@@ -274,21 +340,27 @@ Every policy with ACE's view-tied grasps, q_min 0 ([table1.md](table1.md)).
 
 {reading(run_rows, rows, sums, exec_sums, order)}"""
     ar6 = [sums[p].ar.value for p in order if DETECTOR.get(p) == "6-DoF"]
+    e_ar = paired_comparison(ar_rows, "ace-nbv", "breyer-ig")
     block = "\n".join([
         START,
         f"**Table 1 as the paper ran it** ({n_seeds} scenes; each baseline with the learned 6-DoF detector, "
         "ACE-NBV with its own grasps; [docs/results/table1-paper.md](docs/results/table1-paper.md)):",
         "",
-        f"| policy | detector | SR, every episode grasps [95 % CI] | SR, abort below q {PAPER_Q_MIN:g} | views | paper SR, views |",
-        "|---|---|---:|---:|---:|---:|",
+        f"| policy | detector | SR, every episode grasps [95 % CI] | SR, abort below q {PAPER_Q_MIN:g} "
+        "| SR (FR), at the paper's abort rate | views | paper SR (FR), views |",
+        "|---|---|---:|---:|---:|---:|---:|",
         *(f"| {p} | {DETECTOR.get(p, '')} | {pct(exec_sums[p].sr.value)} [{pct(exec_sums[p].sr.lo)}, {pct(exec_sums[p].sr.hi)}] | "
-          f"{pct(sums[p].sr.value)} | {exec_sums[p].views.value:.2f} | "
-          + (f"{pct(PAPER_TABLE1[p][0])}, {PAPER_TABLE1[p][3]:.2f} |" if p in PAPER_TABLE1 else "- |") for p in order),
+          f"{pct(sums[p].sr.value)} | {pct(ar_sums[p].sr.value)} ({pct(ar_sums[p].fr.value)}) | {exec_sums[p].views.value:.2f} | "
+          + (f"{pct(PAPER_TABLE1[p][0])} ({pct(PAPER_TABLE1[p][1])}), {PAPER_TABLE1[p][3]:.2f} |" if p in PAPER_TABLE1 else "- |")
+          for p in order),
         "",
         f"Every episode grasping, ACE-NBV vs Breyer's {100 * e_b.sr_difference:+.1f} pts (p = {e_b.p_value:.2g}), vs "
         f"top-view {100 * e_t.sr_difference:+.1f} pts (p = {e_t.p_value:.2g}), paired, in {exec_sums['ace-nbv'].views.value:.2f} "
         f"views against {exec_sums['breyer-ig'].views.value:.2f}. At the paper's threshold {pct(min(ar6))}-{pct(max(ar6))} "
-        f"of the 6-DoF baselines' episodes abort (the paper: 11-22 %; the page has the sweep).",
+        f"of the 6-DoF baselines' episodes abort (the paper: 11-22 %; the page has the sweep); with one threshold per "
+        "network at which its policies abort as often as the paper's (" + ", ".join(
+            f"{det} q {q:.2f}" for det, (q, _, _) in ar_fit.items()) + f"), ACE-NBV vs Breyer's "
+        f"{100 * e_ar.sr_difference:+.1f} pts (p = {e_ar.p_value:.2g}).",
         END,
     ])
     return page, block

@@ -7,6 +7,8 @@ import json
 import shutil
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_eval_fixtures import SeededSource, fading_policy_factory, low_quality_policy_factory
 
 from acevis.cli import main as cli_main
@@ -186,3 +188,44 @@ def test_a_pool_of_different_checkpoints_warns(tmp_path, capsys):
         w.writerows(rows)
     assert cli_main(["compare", f"{tmp_path / 'a'}+{tmp_path / 'c'}"]) == 0
     assert "fixed-traj: the pooled folders used different checkpoints" in capsys.readouterr().err
+
+
+def _rows_from(qualities, outcomes):
+    return [{"seed": str(i), "outcome": o, "success": str(int(o == "success")), "executed_quality": f"{q:.4f}",
+             "budget_outcomes": ""} for i, (q, o) in enumerate(zip(qualities, outcomes, strict=True))]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.tuples(st.floats(0.0, 1.0), st.sampled_from(["success", "failure"])),
+                         min_size=1, max_size=30), min_size=1, max_size=3),
+       st.floats(0.0, 1.0))
+def test_the_threshold_at_an_abort_rate_is_the_grid_point_whose_mean_abort_rate_is_nearest(runs_spec, target):
+    from acevis.eval.thresholds import q_min_at_abort_rate
+
+    runs = [_rows_from([q for q, _ in spec], [o for _, o in spec]) for spec in runs_spec]
+    q, ar = q_min_at_abort_rate(runs, 0.0, target)
+
+    def mean_ar(qq):
+        return sum(sum(r["outcome"] == "aborted" for r in rethreshold(rows, qq, 0.0)[0]) / len(rows)
+                   for rows in runs) / len(runs)
+
+    assert ar == pytest.approx(mean_ar(q))
+    grid = [round(k * 0.01, 10) for k in range(100)]
+    assert q in grid
+    assert all(abs(mean_ar(g) - target) >= abs(ar - target) - 1e-9 for g in grid)
+    # the lowest of the nearest: no lower grid point is as near
+    assert all(abs(mean_ar(g) - target) > abs(ar - target) + 1e-12 for g in grid if g < q - 1e-12)
+
+
+def test_the_threshold_at_an_abort_rate_refuses_what_it_cannot_answer():
+    from acevis.eval.thresholds import q_min_at_abort_rate
+
+    rows = _rows_from([0.5, 0.9], ["success", "failure"])
+    with pytest.raises(ThresholdError, match="at least one run"):
+        q_min_at_abort_rate([], 0.0, 0.1)
+    with pytest.raises(ThresholdError, match="at least one run"):
+        q_min_at_abort_rate([rows, []], 0.0, 0.1)
+    with pytest.raises(ThresholdError, match="1.5"):
+        q_min_at_abort_rate([rows], 0.0, 1.5)
+    q, ar = q_min_at_abort_rate([rows], 0.3, 0.0)  # starts from the run's own q_min
+    assert q == 0.3 and ar == 0.0

@@ -155,3 +155,32 @@ def sweep_table(runs: Sequence[tuple[str, list[dict[str, Any]], float, str]], q_
             cells.append(f"{100 * sr:.1f} % ({100 * ar:.0f} % aborted)")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def q_min_at_abort_rate(runs: Sequence[list[dict[str, Any]]], run_q_min: float, target_ar: float,
+                        execute_grasp: str = "latest", step: float = 0.01) -> tuple[float, float]:
+    """One abort threshold for several runs (one detector's quality scale): the q_min on the grid
+    ``run_q_min, run_q_min + step, ... < 1`` whose abort rate, averaged over ``runs`` (each a
+    policy's episodes.csv rows), is closest to ``target_ar`` (the lowest such q_min on a tie).
+
+    A threshold means different things on two networks' quality scales; matching the abort rate
+    compares detectors at equal selectivity (what is left to compare is how often the executed
+    grasps fail). Returns ``(q_min, mean abort rate there)``."""
+    if not runs or not all(runs):
+        raise ThresholdError("q_min_at_abort_rate needs at least one run, each with episodes")
+    if not 0.0 <= target_ar <= 1.0:
+        raise ThresholdError(f"target abort rate {target_ar!r} is not in [0, 1]")
+    kept = [[r for r in rows if r.get("outcome") != "error"] for rows in runs]
+    best: tuple[float, float, float] | None = None
+    n_grid = int(math.floor((1.0 - run_q_min) / step - 1e-9)) + 1
+    for k in range(n_grid):
+        q = round(run_q_min + k * step, 10)
+        ars = []
+        for rows in kept:
+            new, _ = rethreshold(rows, q, run_q_min, execute_grasp)
+            ars.append(sum(r["outcome"] == ABORTED for r in new) / max(len(new), 1))
+        ar = sum(ars) / len(ars)
+        if best is None or abs(ar - target_ar) < best[0] - 1e-12:
+            best = (abs(ar - target_ar), q, ar)
+    assert best is not None
+    return best[1], best[2]
