@@ -71,6 +71,10 @@ RUN = RESULTS / "table1"
 CONFIRM = (RESULTS / "table1-mask-confirm",)
 """The declared confirmatory run(s) of the shipped model: ace-nbv against top-view on fresh scenes
 (several folders are pooled; round 1's two runs: docs/results/table1-confirm/, table1-confirm2/)."""
+PAPER_RULE_CONFIRM = RESULTS / "table1-paperrule-confirm"
+"""The declared confirmatory run read at the paper's abort rule (DECLARED.md there): outcomes.csv."""
+PAPER_RULE_Q_MINS = (0.9, 0.4, 0.0)
+"""Its declared readings: the paper's q 0.9 (primary), the paper's mean abort rate, the preset's q_min 0."""
 POOLED: Path | None = None
 """A pooled comparison committed beside several confirmatory runs (checked against them), if any."""
 WEIGHTS = ROOT / "acevis" / "core" / "model" / "weights"
@@ -176,6 +180,50 @@ def confirm_pooled() -> dict:
         raise SystemExit(f"render_table1: {POOLED} disagrees with the runs' table.csv / compare.md")
     return {"n": shared, "ace": sr["ace-nbv"], "top": sr["top-view"], "d": d, "lo": d - half, "hi": d + half,
             "p": mcnemar_exact(b, c)}
+
+
+def paper_rule_confirm() -> dict[float, dict] | None:
+    """ace-nbv against top-view in the paper-rule confirmatory run, at each declared q_min (None if absent):
+    shared scenes, SRs, the paired difference with its Wald interval, exact McNemar p."""
+    from acevis.eval.comparisons import paired_comparison
+    from acevis.eval.thresholds import rethreshold
+
+    path = PAPER_RULE_CONFIRM / "outcomes.csv"
+    if not path.exists():
+        return None
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    out = {}
+    for q in PAPER_RULE_Q_MINS:
+        rr, _ = rethreshold(rows, q, 0.0)
+        c = paired_comparison(rr, "ace-nbv", "top-view")
+        b, k, n = c.reference_only, c.other_only, c.n
+        half = Z95 * math.sqrt(b + k - (b - k) ** 2 / n) / n
+        sr = {p: sum(r["outcome"] == "success" for r in rr if r["policy"] == p) / n for p in ("ace-nbv", "top-view")}
+        out[q] = {"n": n, "ace": sr["ace-nbv"], "top": sr["top-view"], "d": c.sr_difference, "lo": c.sr_difference - half,
+                  "hi": c.sr_difference + half, "p": c.p_value, "b": b, "c": k}
+    return out
+
+
+def paper_rule_text() -> str:
+    """One sentence on the paper-rule confirmatory run ('' before it ran)."""
+    pr = paper_rule_confirm()
+    if pr is None:
+        return ""
+    a, z = pr[0.9], pr[0.0]
+    with (PAPER_RULE_CONFIRM / "outcomes.csv").open() as f:
+        cal = loop_calibration(list(csv.DictReader(f)), ["ace-nbv"], n_boot=200)[0]
+    met = a["d"] >= 0.06 and a["p"] < 0.01
+    return (f" Under the paper's abort rule (q 0.9, ACE's calibrated quality), on another {a['n']:,} fresh scenes declared "
+            f"beforehand ([table1-paperrule-confirm/](table1-paperrule-confirm/DECLARED.md)): ace-nbv {pct(a['ace'])}, "
+            f"top-view {pct(a['top'])}, {100 * a['d']:+.1f} points [{100 * a['lo']:+.1f}, {100 * a['hi']:+.1f}] "
+            f"({a['b']} / {a['c']}, p = {a['p']:.2g}; the declared bar of +6, p < 0.01: {'met' if met else 'missed'}); "
+            f"the same episodes with every grasp executed {100 * z['d']:+.1f} points (p = {z['p']:.2g}), at q 0.4 (the "
+            f"paper's abort rate) {100 * pr[0.4]['d']:+.1f} (p = {pr[0.4]['p']:.2g}). Calibration in the loop there: "
+            f"ace-nbv's executed grasps ECE {cal.ece:.3f} against a noise floor of {cal.noise_floor_p95:.3f} (mean quality "
+            f"{cal.mean_q:.3f}, success {pct(cal.success)}): "
+            + ("within it." if cal.ece <= cal.noise_floor_p95 else
+               f"above it, {'over' if cal.mean_q > cal.success else 'under'}confident on fresh scenes."))
 
 
 def checkpoint_calibration(name: str) -> dict:
@@ -494,7 +542,7 @@ def agreement_block(sums: dict, order: list[str]) -> str:
         f"{lo:.0f}-{hi:.0f} points (p <= {pmax:.0e}); against giga-nbv {d('giga-nbv')}; against one top-down view "
         f"{d('top-view')} here and {100 * cf['d']:+.1f} points [{100 * cf['lo']:+.1f}, {100 * cf['hi']:+.1f}] on "
         f"{cf['n']:,} fresh scenes declared beforehand (p = {cf['p']:.2g}; the paper: "
-        f"{100 * (paper['ace-nbv'] - paper['top-view']):+.0f}).",
+        f"{100 * (paper['ace-nbv'] - paper['top-view']):+.0f})." + paper_rule_text(),
         f"- **The ablations**: the full model against the one without C_geo and C_ray {d('ace-nbv-no-geo-ray')}, "
         f"against the one without view synthesis {d('ace-nbv-no-nvs')} (the paper: "
         f"{100 * (paper['ace-nbv'] - paper['ace-nbv-no-geo-ray']):+.0f} and {100 * (paper['ace-nbv'] - paper['ace-nbv-no-nvs']):+.0f})"
@@ -524,6 +572,11 @@ def verdict_block() -> str:
         head = f"ACE-NBV and one top-down view are level ({100 * cf['d']:+.1f} points"
     tail = (f" [{100 * cf['lo']:+.1f}, {100 * cf['hi']:+.1f}], p = {cf['p']:.2g}, on {cf['n']:,} fresh scenes declared "
             "beforehand" + (")" if cf["p"] >= 0.05 else ""))
+    pr = paper_rule_confirm()
+    if pr is not None:
+        a = pr[0.9]
+        tail += (f" (every grasp executed), and {100 * a['d']:+.1f} points [{100 * a['lo']:+.1f}, {100 * a['hi']:+.1f}] "
+                 f"(p = {a['p']:.2g}, {a['n']:,} more) under the paper's rule of aborting below quality 0.9")
     start, end = markers("table1-verdict", "render_table1")
     return f"{start}{head}{tail}{end}"
 
