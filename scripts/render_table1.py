@@ -73,6 +73,8 @@ CONFIRM = (RESULTS / "table1-mask-confirm",)
 (several folders are pooled; round 1's two runs: docs/results/table1-confirm/, table1-confirm2/)."""
 PAPER_RULE_CONFIRM = RESULTS / "table1-paperrule-confirm"
 """The declared confirmatory run read at the paper's abort rule (DECLARED.md there): outcomes.csv."""
+ACE_6DOF = RESULTS / "table1-ace-6dof-mask"
+"""ACE-NBV's views with the 6-DoF network's grasps on Table 1's first scenes (outcomes.csv, config.json)."""
 PAPER_RULE_Q_MINS = (0.9, 0.4, 0.0)
 """Its declared readings: the paper's q 0.9 (primary), the paper's mean abort rate, the preset's q_min 0."""
 POOLED: Path | None = None
@@ -203,6 +205,30 @@ def paper_rule_confirm() -> dict[float, dict] | None:
         out[q] = {"n": n, "ace": sr["ace-nbv"], "top": sr["top-view"], "d": c.sr_difference, "lo": c.sr_difference - half,
                   "hi": c.sr_difference + half, "p": c.p_value, "b": b, "c": k}
     return out
+
+
+def ace_6dof_text(rows: list[dict]) -> str:
+    """The bullet on ACE-NBV's views with the 6-DoF network's grasps, paired with its own grasps (RUN's rows)."""
+    from acevis.eval.metrics import mcnemar_exact
+
+    with (ACE_6DOF / "outcomes.csv").open() as f:
+        other = {r["seed"]: r for r in csv.DictReader(f) if r["policy"] == "ace-nbv"}
+    own = {r["seed"]: r for r in rows if r["policy"] == "ace-nbv" and r["seed"] in other}
+    n = len(own)
+    ok_o = {s: own[s]["outcome"] == "success" for s in own}
+    ok_x = {s: other[s]["outcome"] == "success" for s in own}
+    b = sum(ok_x[s] and not ok_o[s] for s in own)
+    c = sum(ok_o[s] and not ok_x[s] for s in own)
+    v_x = sum(float(other[s]["n_views"]) for s in own) / n
+    v_o = sum(float(own[s]["n_views"]) for s in own) / n
+    cfg = json.loads((ACE_6DOF / "config.json").read_text())
+    cmd, t_max = cfg["runs"][0]["command"], int(cfg["t_max"])
+    return (f"- **ACE-NBV's views with the 6-DoF network's grasps** (`{cmd}`; files in "
+            f"[{ACE_6DOF.name}/]({ACE_6DOF.name}/)): on the first {n} of these scenes {pct(sum(ok_x.values()) / n)} in "
+            f"{v_x:.2f} views, against its own grasps {pct(sum(ok_o.values()) / n)} in {v_o:.2f} views on the same scenes "
+            f"({b} / {c}, p = {mcnemar_exact(b, c):.2g}); the 6-DoF network's calibrated quality seldom reaches the stop "
+            f"rule's 0.9, so {sum(float(other[s]['n_views']) >= t_max for s in own)} of the {n} episodes looked until the "
+            f"{t_max}-view limit. `make demo` runs ACE-NBV with its own grasps.")
 
 
 def paper_rule_text() -> str:
@@ -556,6 +582,7 @@ def agreement_block(sums: dict, order: list[str]) -> str:
         "6-DoF detector: [table1-paper.md](table1-paper.md).",
         f"- **Top-view is above the paper's** ({pct(sums['top-view'].sr.value)} against {paper_pct(paper['top-view'])}): "
         "the detector is at its best looking straight down, which is also why ACE-NBV gains little or nothing over it.",
+        ace_6dof_text(rows),
     ]
     start, end = markers("table1-agreement", "render_table1")
     return "\n".join([start, *lines, end])
