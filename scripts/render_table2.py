@@ -190,7 +190,7 @@ episodes say about why:
 - **{ace.views.value:.2f} views against 3.5, and more than Breyer's {brey.views.value:.2f}.** The stop rule
   (q 0.9, or no candidate imagined better than the current grasp) rarely fires when no reachable grasp
   exists, so ACE-NBV looks until its budget; Breyer's stops when its information gain runs out.
-- **Views to 75 deg do not help** (the follow-up above), and the learned detector is no way out: it
+- {rings75_verdict(rows, r75)}, and the learned detector is no way out: it
   never saw a fixture. What would: training ACE on generated instances of these families (its
   imagination was trained on packed clutter), and a detector whose collision check includes the arm.
 """
@@ -237,14 +237,26 @@ def rings75_section(rows: list[dict[str, str]], r75: list[dict[str, str]]) -> st
     if not r75:
         return ""
     seeds = {r["seed"] for r in r75}
-    pols = [p for p in TABLE1_POLICIES if p in {r["policy"] for r in r75}]
     lines = ["## Follow-up: candidate views down to 75 deg\n",
              f"The oracle's successful grasps sit at 60-75 deg, the table's candidate rings stop at 60. The same "
              f"{len(seeds)} instances (the lowest seeds) with rings 0/15/30/45/60/75 deg "
              "(`--policy-arg polar_deg=0,15,30,45,60,75`, files in [table2-rings75/](table2-rings75/)):\n",
              "| policy | SR, rings to 60 (the table) | SR, rings to 75 | views (60 / 75) | paired: only 75 / only 60, p |",
              "|---|---:|---:|---:|---:|"]
-    for p in pols:
+    for p, c in rings75_pairs(rows, r75).items():
+        lines.append(f"| {p} | {pct(c['sr60'])} | {pct(c['sr75'])} | {c['v60']:.2f} / {c['v75']:.2f} | "
+                     f"{c['only75']} / {c['only60']}, p = {c['p']:.2g} |")
+    return "\n".join(lines) + "\n"
+
+
+def rings75_pairs(rows: list[dict[str, str]], r75: list[dict[str, str]]) -> dict[str, dict]:
+    """Per policy of the follow-up: SR and views with rings to 60 (the table's episodes of the same
+    seeds) and to 75 deg, the paired counts and the exact McNemar p."""
+    from acevis.eval.comparisons import mcnemar_exact
+
+    seeds = {r["seed"] for r in r75}
+    out = {}
+    for p in [p for p in TABLE1_POLICIES if p in {r["policy"] for r in r75}]:
         a = [r for r in rows if r["policy"] == p and r["seed"] in seeds and r.get("outcome") != "error"]
         b = [r for r in r75 if r["policy"] == p and r.get("outcome") != "error"]
         sa = {r["seed"]: r["outcome"] == "success" for r in a}
@@ -252,13 +264,23 @@ def rings75_section(rows: list[dict[str, str]], r75: list[dict[str, str]]) -> st
         shared = sorted(set(sa) & set(sb))
         only_b = sum(1 for s in shared if sb[s] and not sa[s])
         only_a = sum(1 for s in shared if sa[s] and not sb[s])
-        from acevis.eval.comparisons import mcnemar_exact
+        out[p] = {"sr60": sum(sa.values()) / max(len(sa), 1), "sr75": sum(sb.values()) / max(len(sb), 1),
+                  "v60": sum(int(r["n_views"]) for r in a) / max(len(a), 1),
+                  "v75": sum(int(r["n_views"]) for r in b) / max(len(b), 1),
+                  "only75": only_b, "only60": only_a, "p": mcnemar_exact(only_b, only_a)}
+    return out
 
-        va = sum(int(r["n_views"]) for r in a) / max(len(a), 1)
-        vb = sum(int(r["n_views"]) for r in b) / max(len(b), 1)
-        lines.append(f"| {p} | {pct(sum(sa.values()) / max(len(sa), 1))} | {pct(sum(sb.values()) / max(len(sb), 1))} | "
-                     f"{va:.2f} / {vb:.2f} | {only_b} / {only_a}, p = {mcnemar_exact(only_b, only_a):.2g} |")
-    return "\n".join(lines) + "\n"
+
+def rings75_verdict(rows: list[dict[str, str]], r75: list[dict[str, str]]) -> str:
+    """The reading's phrase on the follow-up, from its paired tests."""
+    pairs = rings75_pairs(rows, r75)
+    if not pairs:
+        return "**Views to 75 deg were not tried**"
+    helped = [p for p, c in pairs.items() if c["p"] < 0.05 and c["only75"] > c["only60"]]
+    detail = ", ".join(f"{p} {100 * (c['sr75'] - c['sr60']):+.0f} points, p = {c['p']:.2g}" for p, c in pairs.items())
+    if helped:
+        return f"**Views to 75 deg help {', '.join(helped)}** ({detail}; the follow-up above)"
+    return f"**Views to 75 deg make no significant difference** ({detail}; the follow-up above)"
 
 
 def oracle_verdict(rows: list[dict[str, str]], n_table: int) -> str:
