@@ -229,3 +229,22 @@ def test_the_threshold_at_an_abort_rate_refuses_what_it_cannot_answer():
         q_min_at_abort_rate([rows], 0.0, 1.5)
     q, ar = q_min_at_abort_rate([rows], 0.3, 0.0)  # starts from the run's own q_min
     assert q == 0.3 and ar == 0.0
+
+
+def test_compare_at_an_abort_rate_reads_each_run_at_its_own_threshold(tmp_path, capsys):
+    from acevis.eval.thresholds import q_min_at_abort_rate
+
+    _eval(tmp_path / "a", 0.0, episodes=6)
+    assert cli_main(["compare", str(tmp_path / "a"), "--abort-rate", "0.5"]) == 0
+    out = capsys.readouterr().out
+    rows = read_rows(tmp_path / "a" / "episodes.csv")
+    q, ar = q_min_at_abort_rate([rows], 0.0, 0.5)
+    section = out[out.index("## Each run at the q_min where it aborts 50 % of its episodes"):]
+    assert f"fixed-traj: q_min {q:.2f} (aborts {100 * ar:.1f} %)" in section
+    new, _ = rethreshold(rows, q, 0.0)
+    sr = sum(r["outcome"] == "success" for r in new) / len(new)
+    line = next(x for x in section.splitlines() if x.startswith("| fixed-traj |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]  # policy, N, SR, FR, AR, ...
+    assert cells[2].startswith(f"{100 * sr:.1f} %") and cells[4].startswith(f"{100 * ar:.1f} %")
+    assert cli_main(["compare", str(tmp_path / "a"), "--abort-rate", "1.5"]) == 2
+    assert "--abort-rate: expected a share of episodes in [0, 1], got 1.5" in capsys.readouterr().err

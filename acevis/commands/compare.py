@@ -11,7 +11,8 @@ other seeds (`--seed-base`), so a paired test covers all of their scenes.
 --q-min Q1,Q2,... shows each run as if it had used these thresholds, without re-running: q_min only
 decides whether the chosen grasp is executed or the episode aborted, so a run made with
 --q-min 0 answers every threshold exactly (see acevis/eval/thresholds.py). Values below a run's
-own q_min are shown as '-'.
+own q_min are shown as '-'. --abort-rate AR shows each run at its own q_min where it aborts the share
+AR of its episodes: two detectors' quality scales compared at equal selectivity.
 
 Prints markdown (a sweep table, then per threshold the Table-1 numbers, the failure breakdown and
 the paired tests); --out FILE writes it too; --plot FILE.png draws SR and AR against q_min.
@@ -22,6 +23,7 @@ examples:
   acevis compare runs/top runs/ace --plot sweep.png       SR and AR against q_min, one line per run
   acevis compare runs/a runs/b --reference b/ace-nbv --out compare.md
   acevis compare runs/t1+runs/t1_rep --reference ace-nbv    two seed ranges pooled (800 scenes)
+  acevis compare runs/paper --abort-rate 0.15              each run where it aborts 15 % (equal selectivity)
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policies", default=None, metavar="A,B,...", help="only these policies of each folder")
     p.add_argument("--q-min", default=None, metavar="Q1,Q2,...",
                    help="thresholds to re-read the runs at (default: each run's own q_min)")
+    p.add_argument("--abort-rate", default=None, type=float, metavar="AR",
+                   help="also show each run at the q_min (0.01 steps) where it aborts this share of its episodes, "
+                        "e.g. 0.15: detectors with different quality scales compared at equal selectivity")
     p.add_argument("--reference", default=None, metavar="LABEL",
                    help="the run the others are paired with (a label as printed; default the first run)")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the markdown here")
@@ -73,6 +78,8 @@ def main(args: argparse.Namespace) -> int:
         wanted = [s.strip() for s in args.policies.split(",") if s.strip()] if args.policies else None
         runs = load_runs([parse_pool(d) for d in args.dirs], wanted)
         q_mins = _q_list(args.q_min) if args.q_min else sorted({r.q_min for r in runs})
+        if args.abort_rate is not None and not 0.0 <= args.abort_rate <= 1.0:
+            raise ValueError(f"--abort-rate: expected a share of episodes in [0, 1], got {args.abort_rate:g}")
         ref = args.reference or runs[0].label
         labels = [r.label for r in runs]
         if ref not in labels:
@@ -87,6 +94,8 @@ def main(args: argparse.Namespace) -> int:
           sweep_table([(r.label, r.rows, r.q_min, r.execute_grasp) for r in runs], q_mins)]
     for q in q_mins:
         md.append(_section(runs, ref, q))
+    if args.abort_rate is not None:
+        md.append(_abort_rate_section(runs, ref, args.abort_rate))
     text = "\n".join(md)
     print(text)
     if args.out:
@@ -119,7 +128,20 @@ def _scene_warnings(runs: list[Any], ref: str) -> list[str]:
     return out
 
 
-def _section(runs: list[Any], ref: str, q: float) -> str:
+def _abort_rate_section(runs: list[Any], ref: str, abort_rate: float) -> str:
+    """Each run re-read at its own q_min where it aborts ``abort_rate`` of its episodes (nearest on the grid)."""
+    from acevis.eval.thresholds import q_min_at_abort_rate
+
+    q_by = {r.label: q_min_at_abort_rate([r.rows], r.q_min, abort_rate, r.execute_grasp) for r in runs}
+    head = (f"## Each run at the q_min where it aborts {100 * abort_rate:g} % of its episodes\n\n"
+            + "; ".join(f"{label}: q_min {q:.2f} (aborts {100 * ar:.1f} %)" for label, (q, ar) in q_by.items())
+            + "\n\n")
+    return head + _section(runs, ref, 0.0, {label: q for label, (q, _) in q_by.items()}, title=False)
+
+
+def _section(runs: list[Any], ref: str, q: float, q_by: dict[str, float] | None = None, title: bool = True) -> str:
+    """The Table-1 numbers, k-views SR, failures and paired tests of every run at ``q`` (or at its own
+    ``q_by[label]``)."""
     from acevis.eval.comparisons import failure_table, paired_table
     from acevis.eval.metrics import Interval, summarize
     from acevis.eval.report import k_views_table, markdown_table
@@ -130,9 +152,10 @@ def _section(runs: list[Any], ref: str, q: float) -> str:
     summaries = []
     inexact = []
     for r in runs:
-        if q < r.q_min - 1e-12:
+        qr = q_by[r.label] if q_by is not None else q
+        if qr < r.q_min - 1e-12:
             continue
-        new, exact = rethreshold(r.rows, q, r.q_min, r.execute_grasp)
+        new, exact = rethreshold(r.rows, qr, r.q_min, r.execute_grasp)
         labelled = [dict(x, policy=r.label) for x in new]
         s = summarize(labelled, r.t_max, [r.label], [r.label] if r.single_view else [])[0]
         if not exact:
@@ -143,7 +166,8 @@ def _section(runs: list[Any], ref: str, q: float) -> str:
         summaries.append(s)
         rows += labelled
     names = [s.policy for s in summaries]
-    out = [f"## q_min = {q:g}\n", markdown_table(summaries), "\n### k-views SR\n", k_views_table(summaries)]
+    out = ([f"## q_min = {q:g}\n"] if title else []) + [markdown_table(summaries), "\n### k-views SR\n",
+                                                       k_views_table(summaries)]
     if inexact:
         out.append(f"\nk-views SR N/A for {', '.join(inexact)}: their budget grasps' qualities were not "
                    "recorded (best-seen runs from before the budget_quality column).\n")
