@@ -246,5 +246,6 @@ def test_compare_at_an_abort_rate_reads_each_run_at_its_own_threshold(tmp_path, 
     line = next(x for x in section.splitlines() if x.startswith("| fixed-traj |"))
     cells = [c.strip() for c in line.strip("|").split("|")]  # policy, N, SR, FR, AR, ...
     assert cells[2].startswith(f"{100 * sr:.1f} %") and cells[4].startswith(f"{100 * ar:.1f} %")
-    assert cli_main(["compare", str(tmp_path / "a"), "--abort-rate", "1.5"]) == 2
-    assert "--abort-rate: expected a share of episodes in [0, 1], got 1.5" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as err:
+        cli_main(["compare", str(tmp_path / "a"), "--abort-rate", "1.5"])
+    assert err.value.code == 2 and "--abort-rate: expected a number in [0, 1], got 1.5" in capsys.readouterr().err

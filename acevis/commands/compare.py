@@ -35,12 +35,14 @@ from typing import Any
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from acevis.config import float_in
+
     p.add_argument("dirs", nargs="+", metavar="DIR",
                    help="acevis eval output folders; A+B pools folders of different seeds into one run")
     p.add_argument("--policies", default=None, metavar="A,B,...", help="only these policies of each folder")
     p.add_argument("--q-min", default=None, metavar="Q1,Q2,...",
                    help="thresholds to re-read the runs at (default: each run's own q_min)")
-    p.add_argument("--abort-rate", default=None, type=float, metavar="AR",
+    p.add_argument("--abort-rate", default=None, type=float_in(0.0, 1.0), metavar="AR",
                    help="also show each run at the q_min (0.01 steps) where it aborts this share of its episodes, "
                         "e.g. 0.15: detectors with different quality scales compared at equal selectivity")
     p.add_argument("--reference", default=None, metavar="LABEL",
@@ -78,8 +80,6 @@ def main(args: argparse.Namespace) -> int:
         wanted = [s.strip() for s in args.policies.split(",") if s.strip()] if args.policies else None
         runs = load_runs([parse_pool(d) for d in args.dirs], wanted)
         q_mins = _q_list(args.q_min) if args.q_min else sorted({r.q_min for r in runs})
-        if args.abort_rate is not None and not 0.0 <= args.abort_rate <= 1.0:
-            raise ValueError(f"--abort-rate: expected a share of episodes in [0, 1], got {args.abort_rate:g}")
         ref = args.reference or runs[0].label
         labels = [r.label for r in runs]
         if ref not in labels:
