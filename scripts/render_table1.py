@@ -162,6 +162,11 @@ def paired_counts(md: Path, other: str = "top-view") -> tuple[int, int, int]:
     return int(m[1]), int(m[3]), int(m[4])
 
 
+def paired_half_width(b: int, c: int, n: int) -> float:
+    """Half width of the 95 % Wald interval of a paired SR difference (b, c discordant of n pairs)."""
+    return Z95 * math.sqrt(b + c - (b - c) ** 2 / n) / n
+
+
 def confirm_pooled() -> dict:
     """The confirmatory runs pooled: SRs from their table.csv, paired counts from their compare.md."""
     k: dict[str, int] = {}
@@ -174,7 +179,7 @@ def confirm_pooled() -> dict:
     shared, b, c = (sum(x) for x in zip(*(paired_counts(f / "compare.md") for f in CONFIRM), strict=True))
     sr = {p: k[p] / n[p] for p in n}
     d = (b - c) / shared
-    half = Z95 * math.sqrt(b + c - (b - c) ** 2 / shared) / shared  # Wald interval of a paired difference
+    half = paired_half_width(b, c, shared)
     # the pooled comparison committed beside the runs must say the same
     pooled = POOLED.read_text() if POOLED is not None else None
     if POOLED is not None and pooled is not None and (paired_counts(POOLED) != (shared, b, c) or any(
@@ -200,7 +205,7 @@ def paper_rule_confirm() -> dict[float, dict] | None:
         rr, _ = rethreshold(rows, q, 0.0)
         c = paired_comparison(rr, "ace-nbv", "top-view")
         b, k, n = c.reference_only, c.other_only, c.n
-        half = Z95 * math.sqrt(b + k - (b - k) ** 2 / n) / n
+        half = paired_half_width(b, k, n)
         sr = {p: sum(r["outcome"] == "success" for r in rr if r["policy"] == p) / n for p in ("ace-nbv", "top-view")}
         out[q] = {"n": n, "ace": sr["ace-nbv"], "top": sr["top-view"], "d": c.sr_difference, "lo": c.sr_difference - half,
                   "hi": c.sr_difference + half, "p": c.p_value, "b": b, "c": k}
@@ -209,7 +214,7 @@ def paper_rule_confirm() -> dict[float, dict] | None:
 
 def ace_6dof_text(rows: list[dict]) -> str:
     """The bullet on ACE-NBV's views with the 6-DoF network's grasps, paired with its own grasps (RUN's rows)."""
-    from acevis.eval.metrics import mcnemar_exact
+    from acevis.eval.comparisons import paired_comparison
 
     with (ACE_6DOF / "outcomes.csv").open() as f:
         other = {r["seed"]: r for r in csv.DictReader(f) if r["policy"] == "ace-nbv"}
@@ -217,8 +222,8 @@ def ace_6dof_text(rows: list[dict]) -> str:
     n = len(own)
     ok_o = {s: own[s]["outcome"] == "success" for s in own}
     ok_x = {s: other[s]["outcome"] == "success" for s in own}
-    b = sum(ok_x[s] and not ok_o[s] for s in own)
-    c = sum(ok_o[s] and not ok_x[s] for s in own)
+    pc = paired_comparison([*own.values(), *(dict(other[s], policy="6dof") for s in own)], "6dof", "ace-nbv")
+    b, c = pc.reference_only, pc.other_only
     v_x = sum(float(other[s]["n_views"]) for s in own) / n
     v_o = sum(float(own[s]["n_views"]) for s in own) / n
     cfg = json.loads((ACE_6DOF / "config.json").read_text())
@@ -226,7 +231,7 @@ def ace_6dof_text(rows: list[dict]) -> str:
     return (f"- **ACE-NBV's views with the 6-DoF network's grasps** (`{cmd}`; files in "
             f"[{ACE_6DOF.name}/]({ACE_6DOF.name}/)): on the first {n} of these scenes {pct(sum(ok_x.values()) / n)} in "
             f"{v_x:.2f} views, against its own grasps {pct(sum(ok_o.values()) / n)} in {v_o:.2f} views on the same scenes "
-            f"({b} / {c}, p = {mcnemar_exact(b, c):.2g}); the 6-DoF network's calibrated quality seldom reaches the stop "
+            f"({b} / {c}, p = {pc.p_value:.2g}); the 6-DoF network's calibrated quality seldom reaches the stop "
             f"rule's 0.9, so {sum(float(other[s]['n_views']) >= t_max for s in own)} of the {n} episodes looked until the "
             f"{t_max}-view limit. `make demo` runs ACE-NBV with its own grasps.")
 
