@@ -5,7 +5,8 @@ the README's table, the headline table of docs/results/table1.md and the model c
     .venv/bin/python scripts/render_table1.py [--check]
 
 Also the per-tilt section of docs/results/table1.md, the card's per-tilt row and the arm check's own page
-(ARM_CHECK/arm_check.md), from ARM_CHECK/arm_check.csv (`acevis scenes arm-check` of the shipped network).
+(ARM_CHECK/arm_check.md), from ARM_CHECK/arm_check.csv (`acevis scenes arm-check --view-oracle` of the shipped
+network), and the same with the view chosen by imagined quality (ARM_CHECK_IMAGINED).
 
 Reads docs/results/table1/ (`acevis eval --preset table1`, 8 policies x 400 scenes: episodes.csv,
 config.json), the declared confirmatory run(s) of CONFIRM (their episodes.csv left the tree: the
@@ -112,8 +113,14 @@ BLOCK_START = re.compile(r"^(?:[-+*](?:\s|$)|\d+[.)](?:\s|$)|#|>|\||=+\s*$)")
 ROWS = ("executed grasps succeed", "calibration: cross-validated ECE", "calibration in the loop",
         "... by approach tilt", "grasp-quality AUC", "imagined-depth L1")
 """The first cells of the card's evaluation rows that are rendered here."""
-ARM_CHECK = RESULTS / "arm_check_mask"
-"""`acevis scenes arm-check` of the shipped network (round 1's: docs/results/arm_check/) (the per-tilt row: the oracle, the model's top-1 and the arm's execution)."""
+ARM_CHECK = RESULTS / "arm_check_view"
+"""`acevis scenes arm-check --view-oracle` of the shipped network (round 1's: docs/results/arm_check/; without the
+view oracle: arm_check_mask/, the same oracle and model columns) (the per-tilt row: the oracle, the oracle of the
+model's own view, the model's top-1 and the arm's execution)."""
+ARM_CHECK_IMAGINED = RESULTS / "arm_check_imagined"
+"""The same check with each ring's view chosen by the network's imagined grasp quality (``--view-choice imagined``)."""
+SIDE_TARGETS = {45.0: 0.75, 60.0: 0.65}
+"""Issue 27's arm success targets for the best grasp from a view of that tilt."""
 
 
 
@@ -387,39 +394,48 @@ def tilt_row() -> str:
     n = len({r["seed"] for r in rows})
     model = series([wilson(t.model_arm, t.instances).value for t in tilts])
     oracle = series([wilson(t.with_grasp, t.instances).value for t in tilts])
+    own = series([t.view_with / t.instances for t in tilts])
     arm = series([t.arm_ok / t.arm_n if t.arm_n else float("nan") for t in tilts])
+    chosen = tilt_rows(read_arm_rows(ARM_CHECK_IMAGINED / "arm_check.csv"))
     angles = " / ".join(f"{t.ring:g}" for t in tilts)
     return (f"| {ROWS[3]} {angles} deg ([`acevis scenes arm-check`](../../../{ARM_CHECK.relative_to(ROOT)}/arm_check.md)) | "
-            f"{n} fresh scenes | the model's best grasp from a view of that tilt, executed by the arm: **{model}**; a "
-            f"grasp exists (floating-hand oracle): {oracle}; the arm lifts {arm} of the floating hand's own successful "
-            f"grasps |")
+            f"{n} fresh scenes | the model's best grasp from a random view of that tilt, executed by the arm: **{model}**; "
+            f"from the ring's view it imagines best: **{series([t.model_arm / t.instances for t in chosen])}**; a "
+            f"grasp exists from the ring (floating-hand oracle): {oracle}, from the random view itself: {own}; the arm lifts "
+            f"{arm} of the floating hand's own successful grasps |")
 
 
-def tilt_section() -> tuple[str, str]:
-    """(table1.md's per-tilt block, ARM_CHECK/arm_check.md) from the arm check's CSV."""
+def tilt_section() -> tuple[str, str, str]:
+    """(table1.md's per-tilt block, ARM_CHECK/arm_check.md, ARM_CHECK_IMAGINED/arm_check.md) from the arm
+    checks' CSVs."""
     from acevis.train.arm_check import arm_check_report, check_command, read_arm_rows
 
     rows = read_arm_rows(ARM_CHECK / "arm_check.csv")
     command = check_command(ARM_CHECK.relative_to(ROOT))
     report = arm_check_report(rows, command)
+    chosen_page = arm_check_report(read_arm_rows(ARM_CHECK_IMAGINED / "arm_check.csv"),
+                                   check_command(ARM_CHECK_IMAGINED.relative_to(ROOT)))
     tables = report[report.index("## The same grasps"):].replace("## ", "#### ")
     block = "\n".join([
         TILT_START,
-        "### Side grasps by approach tilt: a grasp exists, the arm executes it, the model does not find it",
+        "### Side grasps by approach tilt: the arm executes them; a random view of a steep ring often has none, the imagined view does",
         "",
-        f"Is it the arm or the model that fails from the side? Per approach tilt, on {len({r['seed'] for r in rows})} "
+        f"Is it the arm, the model or the view that fails from the side? Per approach tilt, on {len({r['seed'] for r in rows})} "
         "fresh packed scenes (the "
         "evaluation's instances of seeds outside every table): the labeller's floating hand tries grasps from rings of "
         "views (the physics oracle), the Panda arm executes up to four of its successful grasps per ring from the very "
         "same settled state, and the ACE network's best reachable grasp from one view of the ring (TSDF of the "
         "initial view and that view, 640x480 with the evaluation's noise) is tried by both. The oracle's column "
-        "counts one view at 0 deg against eight at the other tilts, so it undercounts top-down grasps.",
+        "counts one view at 0 deg against eight at the other tilts, so it undercounts top-down grasps. The last "
+        "table asks the oracle of the very view the model was given (`--view-oracle`).",
         "",
         "```",
         command,
         "```",
         "",
         tables.rstrip("\n"),
+        "",
+        *imagined_table(rows),
         "",
         confident_line(),
         "",
@@ -429,7 +445,44 @@ def tilt_section() -> tuple[str, str]:
         "run before the centre mask and paired with that table: [history](../history/centre-mask-2026-12.md).",
         TILT_END,
     ])
-    return block, report
+    return block, report, chosen_page
+
+
+def imagined_table(random_rows: list[dict[str, str]]) -> list[str]:
+    """table1.md's lines on the ring's view chosen by imagined quality, paired with the random view."""
+    from acevis.eval.metrics import wilson
+    from acevis.train.arm_check import check_command, paired_tilts, read_arm_rows, tilt_rows
+
+    chosen_rows = read_arm_rows(ARM_CHECK_IMAGINED / "arm_check.csv")
+    rand = {t.ring: t for t in tilt_rows(random_rows)}
+    chosen = {t.ring: t for t in tilt_rows(chosen_rows)}
+    out = ["#### The view chosen by imagined grasp quality: ACE-NBV's step, on one ring", "",
+           "The same instances and rings; the model's view is now the ring's azimuth (of 8, the random one among them) "
+           "whose imagined best grasp quality on the initial view's TSDF is highest, as ACE-NBV scores its "
+           "candidates, then the same fusion, grasp and execution. Paired with the random view (exact McNemar; "
+           f"[its page]({ARM_CHECK_IMAGINED.relative_to(RESULTS)}/arm_check.md)):", "",
+           "```", check_command(ARM_CHECK_IMAGINED.relative_to(ROOT)), "```", "",
+           "| tilt (deg) | a grasp exists from the view: random / imagined | the arm lifts with the model's grasp: random / "
+           "imagined | difference (only imagined / only random, p) | imagined - ring oracle (points) | target |",
+           "|---:|---:|---:|---:|---:|---|"]
+    for t in paired_tilts(chosen_rows, random_rows):
+        r, c = rand[t.ring], chosen[t.ring]
+        target = SIDE_TARGETS.get(t.ring)
+        verdict = "" if target is None else (f">= {pct(target)}: " + (
+            "met" if c.model_arm / c.instances >= target else f"missed by {100 * (target - c.model_arm / c.instances):.0f} pts"))
+        out.append(f"| {t.ring:g} | {pct(r.view_with / r.instances)} / {pct(c.view_with / c.instances)} | "
+                   f"{pct(t.b_ok / t.n)} / **{pct(t.a_ok / t.n)}** | {100 * (t.a_ok - t.b_ok) / t.n:+.1f} "
+                   f"({t.only_a} / {t.only_b}, p = {t.p:.2g}) | "
+                   f"{100 * (c.model_arm / c.instances - wilson(c.with_grasp, c.instances).value):+.1f} | {verdict} |")
+    steep = max(rand)
+    r, c = rand[steep], chosen[steep]
+    out += ["", f"From a random view of the {steep:g}-deg ring the floating hand finds a grasp in "
+            f"{pct(r.view_with / r.instances)} of the instances, and the arm lifts the target with the model's grasp in "
+            f"{pct(r.model_arm / r.instances)}: the side targets on random views ask for more than those views hold. The "
+            f"model's gap to its own view's oracle is {', '.join(f'{100 * (t.model_arm - t.view_with) / t.instances:+.0f}' for t in rand.values())} "
+            f"points at {' / '.join(f'{g:g}' for g in rand)} deg. Choosing the view as ACE-NBV does takes the arm to "
+            f"{pct(c.model_arm / c.instances)} there: which side the robot looks from decides whether a side grasp exists."]
+    return out
 
 
 ARM_CHECK_PUSH = RESULTS / "arm_check_push"
@@ -449,7 +502,8 @@ def hand_rule_table() -> list[str]:
            f"`{check_command(ARM_CHECK_PUSH.relative_to(ROOT))}`)", "",
            "The datagen labels fail a floating-hand trial on any contact during the approach (VGN's rule); the arm "
            "pushes on. With a hand that pushes on too, its verdict on the network's grasps matches the arm's, and "
-           "the arm still lifts the extra grasps it labels successful: relabelling with it is the next step.", "",
+           "the arm still lifts the extra grasps it labels successful: round 4 relabelled with it "
+           "([round4-push](round4-push/README.md)).", "",
            "| tilt (deg) | centres labelled successful: fail / push | the network's grasps (each pair: the same grasps), hand (fail) / arm | "
            "hand (push) / arm | the arm lifts the push hand's successes |", "|---:|---:|---:|---:|---:|"]
     for f, p in zip(fail, push, strict=True):
@@ -475,8 +529,8 @@ def confident_line() -> str:
                 below.append(pol)
     bar = "every policy" + (f" but {', '.join(below)}" if below else "")
     return ("Where the learned detector is confident its grasps are precise: of Table 1's executed grasps with "
-            "calibrated q >= 0.9, " + ", ".join(parts) + f" succeeded (the bar of 95 %: {bar}). What the arm misses "
-            "from the side are grasps the network does not find: from a tilted view its best grasp is rarely that confident.")
+            "calibrated q >= 0.9, " + ", ".join(parts) + f" succeeded (the bar of 95 %: {bar}). From a tilted "
+            "view the network's best grasp is rarely that confident (its mean quality by tilt above).")
 
 
 def wrap(text: str, max_lines: int) -> list[str]:
@@ -622,7 +676,7 @@ def main() -> int:
         print(f"render_table1: {CARD} has no {CARD_START} ... {CARD_END} block", file=sys.stderr)
         return 2
     readme, page, card = render(texts[CARD])
-    tilt_block, tilt_page = tilt_section()
+    tilt_block, tilt_page, chosen_page = tilt_section()
     sums, order, n = shared_table()
     wanted = []
     extra = ((PAGE, (*markers("table1-details", "render_table1"), details_block(sums, order, n))),
@@ -639,7 +693,8 @@ def main() -> int:
             return 2
         texts[path] = new
         wanted.append((path, new))
-    wanted = list({p: t for p, t in wanted}.items()) + [(ARM_CHECK / "arm_check.md", tilt_page)]
+    wanted = list({p: t for p, t in wanted}.items()) + [(ARM_CHECK / "arm_check.md", tilt_page),
+                                                         (ARM_CHECK_IMAGINED / "arm_check.md", chosen_page)]
     return write_or_check("render_table1", wanted, args.check)
 
 

@@ -15,7 +15,7 @@ REASONS = ["success", "closed_empty", "collision_pregrasp", "ik_unreachable", "s
 
 
 @st.composite
-def ring_rows(draw):
+def ring_rows(draw, view: bool = False):
     rows = []
     for seed in range(draw(st.integers(1, 6))):
         for ring in ("0", "45"):
@@ -30,6 +30,9 @@ def ring_rows(draw):
                          "model_hand": str(int(draw(st.booleans()))) if model else "",
                          "model_arm": str(int(draw(st.booleans()))) if model else "",
                          "model_reason": draw(st.sampled_from(REASONS)) if model else ""})
+            if view:
+                view_tried = draw(st.integers(1, 128))
+                rows[-1].update(view_tried=str(view_tried), view_ok=str(draw(st.integers(0, view_tried))))
     return rows
 
 
@@ -51,6 +54,35 @@ def test_the_tilt_table_counts_its_rows(rows):
     assert text.count("\n| 0 |") == 2 and text.count("\n| 45 |") == 2  # both tables, one line per tilt
     t0 = tilts[0.0]
     assert f"| 0 | {t0.instances} | " in text
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows=ring_rows(view=True))
+def test_the_view_oracle_table_counts_the_models_own_views(rows):
+    """--view-oracle: per tilt, the share of instances whose own view had a hand grasp, the arm's
+    success with the model's grasp, their difference, and the arm's success where the view had one,
+    each read back from the rendered line."""
+    from acevis.eval.metrics import wilson
+    from acevis.train.arm_check import view_oracle_section
+
+    text = arm_check_report(rows)
+    assert text.count("## The model's own view") == 1
+    section = "\n".join(view_oracle_section(rows))
+    for ring in ("0", "45"):
+        rr = [r for r in rows if r["ring"] == ring]
+        have = [r for r in rr if int(r["view_ok"]) > 0]
+        arm = sum(bool(r["model_q"]) and r["model_arm"] == "1" for r in rr)
+        hit = sum(bool(r["model_q"]) and r["model_arm"] == "1" for r in have)
+        line = next(x for x in section.splitlines() if x.startswith(f"| {ring} | "))
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[1] == str(len(rr))
+        assert cells[3].startswith(f"{100 * len(have) / len(rr):.1f} %")
+        assert cells[4] == f"{sum(int(r['view_ok']) for r in rr)} ({sum(int(r['view_tried']) for r in rr)})"
+        assert float(cells[6]) == pytest.approx(100 * (arm - len(have)) / len(rr), abs=0.051)
+        assert cells[7] == ("-" if not have else f"{100 * wilson(hit, len(have)).value:.1f} % "
+                            f"[{100 * wilson(hit, len(have)).lo:.1f}, {100 * wilson(hit, len(have)).hi:.1f}]")
+    plain = [{k: v for k, v in r.items() if not k.startswith("view_")} for r in rows]
+    assert "## The model's own view" not in arm_check_report(plain)
 
 
 def test_a_torn_last_line_is_not_an_instance(tmp_path):
@@ -122,22 +154,32 @@ def test_the_arm_executes_the_hands_own_successful_grasps(tmp_path):
 
     src = SimSource(SimConfig(width=160, height=120))
     try:
-        check = ArmVsHand(per_ring=3, polar_deg=(0.0, 45.0), source=src, n_azimuth=4)
+        check = ArmVsHand(per_ring=3, polar_deg=(0.0, 45.0), source=src, n_azimuth=4, view_oracle=True)
         rows = check.run(3_000_000)
+        view = [(r.pop("view_tried"), r.pop("view_ok")) for r in rows]  # the model's own views, labelled last
         # the model leg alone over these rows (--oracle-from): the same views, the same model columns
         as_read = {(3_000_000, float(r["ring"])): {k: str(v) for k, v in r.items()} for r in rows}
         again = ArmVsHand(per_ring=3, polar_deg=(0.0, 45.0), source=src, n_azimuth=4,
                           oracle_rows=as_read).run(3_000_000)
+        chosen = ArmVsHand(per_ring=3, polar_deg=(0.0, 45.0), source=src, n_azimuth=4, oracle_rows=as_read,
+                           view_choice="imagined").run(3_000_000)
     finally:
         src.close()
     assert [{k: str(v) for k, v in r.items()} for r in again] == [as_read[(3_000_000, float(r["ring"]))] for r in rows]
     assert [r["ring"] for r in rows] == ["0", "45"]
+    # the imagined choice of a ring's view: top-down there is one view, so ring 0 is the random leg's
+    assert {k: str(v) for k, v in chosen[0].items()} == as_read[(3_000_000, 0.0)]
+    assert chosen[1]["model_q"] == "" or 0.0 <= float(chosen[1]["model_q"]) <= 1.0
     for r in rows:
         assert 0 <= r["arm_ok"] <= r["arm_n"] == min(3, r["hand_ok"]) and r["hand_ok"] <= r["tried"]
         assert len([x for x in r["reasons"].split(";") if x]) == r["arm_n"]
         assert r["model_q"] == "" or 0.0 <= float(r["model_q"]) <= 1.0
     top = rows[0]
     assert top["hand_ok"] > 0 and top["arm_ok"] >= top["arm_n"] - 1, top
+    # the view oracle tries the model's view with the ring's budget (4 copies x 16 centres) and draws
+    # from its own stream: the model-only rerun without it matched every other column above
+    assert all(0 < tried <= 4 * 16 and 0 <= ok <= tried for tried, ok in view), view
+    assert view[0][1] > 0, view  # top-down, where the ring's own (single) view had grasps too
 
 
 @pytest.mark.sim

@@ -63,6 +63,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     arm.add_argument("--clear-pregrasp", action="store_true",
                      help="the model leg keeps only grasps whose pre-grasp arm is clear of the fused map (as "
                      "--clear-pregrasp on acevis eval)")
+    arm.add_argument("--view-choice", choices=("random", "imagined"), default="random",
+                     help="the model leg's view of each ring: a random azimuth (default), or the ring's azimuth with "
+                     "the best imagined grasp quality from the initial view (ACE-NBV's choice, restricted to the ring)")
+    arm.add_argument("--view-oracle", action="store_true",
+                     help="also the oracle of the model's own view: the labeller's floating hand on that one view with "
+                     "a ring's trial budget, so 'a grasp exists' is asked of the side the model saw (slower)")
+    arm.add_argument("--view-copies", type=int_at_least(1), default=8, metavar="K",
+                     help="with --view-oracle: tries of the model's view, 16 fresh centres each (default 8: a ring's "
+                     "budget; more checks that the oracle has found what there is)")
     arm.add_argument("--workers", type=int_at_least(1), default=2, metavar="W", help="processes (default 2)")
     arm.add_argument("--out", default="out/arm_check", metavar="DIR", help="output folder (default out/arm_check)")
     pics = sub.add_parser("pictures", help="one instance of each family from the initial view and from the side (PNG)")
@@ -135,7 +144,9 @@ def _arm_check(args: argparse.Namespace) -> int:
         except CheckpointError as e:
             return _err(f"--checkpoint: {e}")
     spec = ArmCheckSpec(args.scenes, args.lift_height, args.per_ring, hand_approach=args.hand_approach,
-                        checkpoint=args.checkpoint, oracle_from=args.oracle_from, clear_pregrasp=args.clear_pregrasp)
+                        checkpoint=args.checkpoint, oracle_from=args.oracle_from, clear_pregrasp=args.clear_pregrasp,
+                        view_oracle=args.view_oracle, view_copies=args.view_copies,
+                        view_choice=args.view_choice)
     try:
         run_arm_check(spec, list(range(args.seed_base, args.seed_base + args.episodes)), out, workers=args.workers)
     except ValueError as e:

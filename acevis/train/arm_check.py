@@ -22,6 +22,12 @@ reachable grasp), ``model_hand`` / ``model_arm`` 1 where the hand / the arm lift
 it, ``model_reason`` the arm's outcome); a rerun skips the seeds already there.
 ``OUT/arm_check.md`` is the per-tilt table rendered from it.
 
+``view_oracle`` (``--view-oracle``) asks the oracle's question of the very view the model was given:
+the ring's oracle counts a grasp from any of its 8 azimuths, the model sees one. After the rings, the
+labeller tries each ring's model view with the ring's whole budget (8 x 16 centres, fresh in-plane
+angles each time; its own random stream, so every other column is the run's without it):
+``view_tried`` centres, ``view_ok`` lifted.
+
 Another checkpoint against the same instances: ``checkpoint`` names the network of the model leg,
 and ``oracle_from`` (a folder checked before, with the same scenes and settings) copies the oracle and
 arm-of-the-hand columns of each seed and ring from there and runs only the model leg, with the same
@@ -35,9 +41,10 @@ import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from acevis.sim.floating import ApproachContact
@@ -46,10 +53,15 @@ ARM_CHECK_POLAR_DEG: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0)
 """Approach tilts checked (degrees from straight down): the candidate views reach 60 deg."""
 ARM_CHECK_SEED_BASE = 3_000_000
 """Default first seed: outside every evaluation's seeds (acevis eval starts at 1,000,000)."""
+ViewChoice = Literal["random", "imagined"]
+"""How the model leg's view of a ring is chosen: one random azimuth, or the best of the ring's
+azimuths by the network's imagined grasp quality from the initial view (ACE-NBV's choice)."""
 EVAL_WIDTH, EVAL_HEIGHT = 640, 480
 """The model leg's renders: the evaluation camera's resolution."""
 COLUMNS = ["seed", "family", "ring", "tried", "hand_ok", "arm_n", "arm_ok", "reasons", "model_q", "model_hand",
            "model_arm", "model_reason"]
+VIEW_COLUMNS = ["view_tried", "view_ok"]
+"""With ``view_oracle``: the floating hand's grasp centres tried from the model's own view, and how many lifted."""
 
 
 @dataclass
@@ -72,6 +84,13 @@ class ArmCheckSpec:
     clear_pregrasp: bool = False
     """The model leg keeps only grasps whose pre-grasp arm is clear of the fused map
     (``LoopConfig.clear_pregrasp``), as well as reachable ones."""
+    view_oracle: bool = False
+    """Also the oracle of the model's own view: the labeller's stages on that one view with a ring's
+    trial budget (``VIEW_COLUMNS``)."""
+    view_copies: int = 8
+    """How many times the view oracle tries the model's view (16 fresh centres each; 8: a ring's budget)."""
+    view_choice: ViewChoice = "random"
+    """The model leg's view of each ring (:data:`ViewChoice`)."""
 
     def make_worker(self) -> ArmVsHand:
         from acevis.sim.config import SimConfig
@@ -83,7 +102,8 @@ class ArmCheckSpec:
         return ArmVsHand(SimConfig(width=self.width, height=self.height, scenes=self.scenes,
                                    lift_height=self.lift_height), per_ring=self.per_ring,
                          hand_approach=self.hand_approach, checkpoint=self.checkpoint, oracle_rows=oracle_rows,
-                         clear_pregrasp=self.clear_pregrasp)
+                         clear_pregrasp=self.clear_pregrasp,
+                         view_oracle=self.view_oracle, view_copies=self.view_copies, view_choice=self.view_choice)
 
 
 class ArmVsHand:
@@ -93,12 +113,16 @@ class ArmVsHand:
                  source: Any = None, n_azimuth: int = 8, hand_approach: ApproachContact = "fail",
                  checkpoint: str | Path | None = None,
                  oracle_rows: dict[tuple[int, float], dict[str, str]] | None = None,
-                 clear_pregrasp: bool = False) -> None:
+                 clear_pregrasp: bool = False, view_oracle: bool = False, view_copies: int | None = None,
+                 view_choice: ViewChoice = "random") -> None:
         """``sim``: a SimConfig (a source of its own) or ``source``: an open SimSource (not closed here);
         ``hand_approach``: the floating hand's rule for a contact on the way in ('fail' or 'push');
         ``checkpoint``: the model leg's network (None: the shipped one); ``oracle_rows``: rows of an
         earlier check by (seed, ring) whose oracle columns are reused (only the model leg runs);
-        ``clear_pregrasp``: the model leg also drops grasps whose pre-grasp arm meets the fused map."""
+        ``clear_pregrasp``: the model leg also drops grasps whose pre-grasp arm meets the fused map;
+        ``view_oracle``: also label the model's own view of each ring (``VIEW_COLUMNS``), ``view_copies``
+        times over (None: ``n_azimuth``, a ring's budget); ``view_choice``: the model leg's view of a ring
+        (:data:`ViewChoice`; 'imagined' scores the ring's ``n_azimuth`` views, the random one among them)."""
         from acevis.train.oracle import GraspOracle
 
         self.oracle = GraspOracle(sim, polar_deg=polar_deg, n_azimuth=n_azimuth, source=source,
@@ -109,10 +133,16 @@ class ArmVsHand:
         self.checkpoint = checkpoint
         self.oracle_rows = oracle_rows
         self.clear_pregrasp = bool(clear_pregrasp)
+        self.view_oracle = bool(view_oracle)
+        self.view_copies = int(n_azimuth if view_copies is None else view_copies)
+        if view_choice not in ("random", "imagined"):
+            raise ValueError(f"arm check: view_choice must be 'random' or 'imagined', got {view_choice!r}")
+        self.view_choice: ViewChoice = view_choice
         self._detector: Any = None
 
-    def _model_grasp(self, setup: Any, ring: float, rng: np.random.Generator) -> Any:
-        """The ACE network's best reachable grasp from one view of ``ring`` (see module docstring), or None."""
+    def _model_grasp(self, setup: Any, ring: float, rng: np.random.Generator) -> tuple[Any, NDArray[np.float64]]:
+        """The ACE network's best reachable grasp from one view of ``ring`` (see module docstring), or None,
+        and that view's ``T_world_cam`` (4, 4)."""
         import torch
 
         from acevis.core.geometry import task_frame_for_bbox
@@ -128,14 +158,18 @@ class ArmVsHand:
         source = self.oracle.source
         world = source.world
         bbox = setup.target_bbox
-        T = ring_views(bbox.center, ring, 1, self.oracle.distance, float(rng.uniform(0, 2 * np.pi)))[0]
         from acevis.core.geometry import CameraIntrinsics
 
         cfg = source.config
         intr = CameraIntrinsics.from_fov(EVAL_WIDTH, EVAL_HEIGHT, cfg.fov_y_deg)
         vol = TSDFVolume(task_frame_for_bbox(bbox))
-        for Tc in (setup.T_world_cam0, T):
-            vol.integrate(world.render_depth(Tc, intr, noise=True), intr, Tc)
+        vol.integrate(world.render_depth(setup.T_world_cam0, intr, noise=True), intr, setup.T_world_cam0)
+        az = float(rng.uniform(0, 2 * np.pi))
+        T = ring_views(bbox.center, ring, 1, self.oracle.distance, az)[0]
+        if self.view_choice == "imagined" and ring > 0:
+            T = self._imagined_view(vol, bbox, ring_views(bbox.center, ring, self.oracle.n_azimuth,
+                                                          self.oracle.distance, az), intr)
+        vol.integrate(world.render_depth(T, intr, noise=True), intr, T)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         grasps = self._detector.detect(vol, bbox, view_direction(T), gen)
         if self.clear_pregrasp:
@@ -144,7 +178,21 @@ class ArmVsHand:
             grasps, _ = drop_unreachable(grasps, lambda g: arm_clear(vol, source.pregrasp_points(g)))
         else:
             grasps, _ = drop_unreachable(grasps, source.grasp_reachable)
-        return grasps.best() if len(grasps) else None
+        return (grasps.best() if len(grasps) else None), T
+
+    def _imagined_view(self, vol: Any, bbox: Any, views: NDArray[np.float64], intr: Any) -> NDArray[np.float64]:
+        """Of ``views`` (K, 4, 4) ``T_world_cam``, the one whose imagined best grasp quality is highest
+        on ``vol`` (the initial view's TSDF), as ACE-NBV scores its candidates; a fixed generator so
+        the run's other draws do not move."""
+        import torch
+
+        from acevis.core.imagine import imagine
+
+        feats = self._detector.encode(vol)
+        im = imagine(self._detector.model, feats, bbox, views, intr, depth_hw=None,
+                     generator=torch.Generator().manual_seed(0), centre_sampling=self._detector.centre_sampling,
+                     centre_free_tsdf=self._detector.centre_free_tsdf)
+        return np.asarray(views[int(np.argmax(im.scores))], np.float64)
 
     def run(self, seed: int) -> list[dict[str, Any]]:
         from acevis.core.records import GraspOutcome
@@ -159,7 +207,7 @@ class ArmVsHand:
                                f"the first {lab.target} (the instance is not deterministic)")
         world = source.world
         hand, state, rng = self._settled(int(seed))
-        rows = []
+        rows, views = [], []
         for ring in self.polar_deg:
             grasps = lab.successes(ring)
             picks: list[int] = (rng.choice(len(grasps), size=min(self.per_ring, len(grasps)), replace=False).tolist()
@@ -174,21 +222,35 @@ class ArmVsHand:
                                    "tried": lab.result.tried.get(ring, 0), "hand_ok": lab.result.succeeded.get(ring, 0),
                                    "arm_n": len(reasons), "arm_ok": reasons.count("success"), "reasons": ";".join(reasons),
                                    "model_q": "", "model_hand": "", "model_arm": "", "model_reason": ""}
-            row.update(self._model_leg(setup, ring, rng, hand, state, lab.target))
+            leg, T = self._model_leg(setup, ring, rng, hand, state, lab.target)
+            row.update(leg)
             rows.append(row)
+            views.append((ring, T))
+        return self._with_view_oracle(int(seed), rows, views)
+
+    def _with_view_oracle(self, seed: int, rows: list[dict[str, Any]],
+                          views: list[tuple[float, NDArray[np.float64]]]) -> list[dict[str, Any]]:
+        """``rows`` with ``VIEW_COLUMNS`` filled when ``view_oracle`` is on: the labeller on each ring's
+        model view, ``view_copies`` times over (resets the instance, so it runs last)."""
+        if not self.view_oracle:
+            return rows
+        lab = self.oracle.label_views(seed, views, copies=self.view_copies)
+        for row, (ring, _T) in zip(rows, views, strict=True):
+            row["view_tried"], row["view_ok"] = lab.result.tried.get(ring, 0), lab.result.succeeded.get(ring, 0)
         return rows
 
     def _model_leg(self, setup: Any, ring: float, rng: np.random.Generator, hand: Any, state: Any,
-                   target: str) -> dict[str, Any]:
-        """The model columns of one ring: its best grasp tried by the hand, then the arm (state restored)."""
+                   target: str) -> tuple[dict[str, Any], NDArray[np.float64]]:
+        """The model columns of one ring (its best grasp tried by the hand, then the arm; state restored)
+        and the model's view ``T_world_cam``."""
         from acevis.core.grasp import GraspSet
         from acevis.core.records import GraspOutcome
 
         world, executor = self.oracle.source.world, self.oracle.source.executor
-        best = self._model_grasp(setup, ring, rng)
+        best, T = self._model_grasp(setup, ring, rng)
         world.restore_state(state)
         if best is None:
-            return {}
+            return {}, T
         trial = hand.run(GraspSet(best.center[None], best.pose[None, :3, :3], np.array([best.width]),
                                   np.array([best.quality])), target)
         world.restore_state(state)
@@ -196,7 +258,7 @@ class ArmVsHand:
         world.restore_state(state)
         ok = res.outcome is GraspOutcome.SUCCESS
         return {"model_q": f"{best.quality:.4f}", "model_hand": int(trial.success[0]), "model_arm": int(ok),
-                "model_reason": "success" if ok else str(res.info.get("reason", "failure"))}
+                "model_reason": "success" if ok else str(res.info.get("reason", "failure"))}, T
 
     def _settled(self, seed: int) -> tuple[Any, bytes, np.random.Generator]:
         """After the source's reset of ``seed``: the floating hand (in the scene), the saved physics state
@@ -213,7 +275,7 @@ class ArmVsHand:
         assert self.oracle_rows is not None
         setup = self.oracle.source.reset(seed)
         hand, state, rng = self._settled(seed)
-        rows = []
+        rows, views = [], []
         for ring in self.polar_deg:
             old = self.oracle_rows.get((seed, ring))
             if old is None:
@@ -223,9 +285,11 @@ class ArmVsHand:
                 rng.choice(n_ok, size=min(self.per_ring, n_ok), replace=False)
             row: dict[str, Any] = {c: old[c] for c in COLUMNS[:8]}
             row.update(model_q="", model_hand="", model_arm="", model_reason="")
-            row.update(self._model_leg(setup, ring, rng, hand, state, str(setup.info["target"])))
+            leg, T = self._model_leg(setup, ring, rng, hand, state, str(setup.info["target"]))
+            row.update(leg)
             rows.append(row)
-        return rows
+            views.append((ring, T))
+        return self._with_view_oracle(seed, rows, views)
 
     def close(self) -> None:
         self.oracle.close()
@@ -248,6 +312,12 @@ def run_arm_check(spec: ArmCheckSpec, seeds: list[int], out: Path, workers: int 
         meta["hand_approach"] = spec.hand_approach
     if spec.clear_pregrasp:
         meta["clear_pregrasp"] = True
+    if spec.view_choice != "random":
+        meta["view_choice"] = spec.view_choice
+    if spec.view_oracle:
+        meta["view_oracle"] = True
+        if spec.view_copies != 8:
+            meta["view_copies"] = spec.view_copies
     if spec.checkpoint is not None:
         from acevis.core.model.checkpoint import checkpoint_hash
 
@@ -270,7 +340,8 @@ def run_arm_check(spec: ArmCheckSpec, seeds: list[int], out: Path, workers: int 
             raise ValueError(f"--oracle-from {src}: {len(missing)} of the seeds are not there (first {missing[0]}); "
                              f"check --episodes/--seed-base")
         meta["oracle_from"] = src.as_posix()
-    append_rows(spec, seeds, Path(out), "arm_check", COLUMNS, meta, workers, progress, desc="arm check instances")
+    append_rows(spec, seeds, Path(out), "arm_check", COLUMNS + (VIEW_COLUMNS if spec.view_oracle else []), meta, workers,
+                progress, desc="arm check instances")
 
 
 @dataclass(frozen=True)
@@ -296,6 +367,10 @@ class TiltRow:
     model_q: float = float("nan")
     """The model's mean best quality over ``model_n``."""
     model_reasons: Counter[str] = field(default_factory=Counter)
+    view_n: int = 0
+    """Instances whose model view was labelled (``--view-oracle``) ..."""
+    view_with: int = 0
+    """... and where the floating hand lifted the target from that very view."""
 
 
 def tilt_rows(rows: list[dict[str, str]]) -> list[TiltRow]:
@@ -310,11 +385,12 @@ def tilt_rows(rows: list[dict[str, str]]) -> list[TiltRow]:
                            sum(int(r["arm_ok"]) for r in rr), reasons, len(mm), sum(int(r["model_hand"]) for r in mm),
                            sum(int(r["model_arm"]) for r in mm),
                            float(np.mean([float(r["model_q"]) for r in mm])) if mm else float("nan"),
-                           Counter(r["model_reason"] for r in mm if r["model_reason"] != "success")))
+                           Counter(r["model_reason"] for r in mm if r["model_reason"] != "success"),
+                           sum(bool(r.get("view_tried")) for r in rr), sum(int(r.get("view_ok") or 0) > 0 for r in rr)))
     return out
 
 
-def arm_check_report(rows: list[dict[str, str]], command: str = "") -> str:
+def arm_check_report(rows: list[dict[str, str]], command: str = "", view_copies: int = 8) -> str:
     """The markdown of ``OUT/arm_check.md`` for ``rows`` of an arm_check.csv."""
     from acevis.eval.metrics import wilson
 
@@ -345,7 +421,35 @@ def arm_check_report(rows: list[dict[str, str]], command: str = "") -> str:
         e, h, a = wilson(t.with_grasp, t.instances), wilson(t.model_hand, t.instances), wilson(t.model_arm, t.instances)
         lines.append(f"| {t.ring:g} | {t.instances} | {_pct(e)} | {t.model_n} | {t.model_q:.3f} | {_pct(h)} | {_pct(a)} | "
                      f"{100 * (a.value - e.value):+.1f} | {_why(t.model_reasons)} |")
+    if any(t.view_n for t in tilts):
+        lines += view_oracle_section(rows, view_copies)
     return "\n".join(lines) + "\n"
+
+
+def view_oracle_section(rows: list[dict[str, str]], view_copies: int = 8) -> list[str]:
+    """The report's lines on the oracle of the model's own view (rows with ``VIEW_COLUMNS``): per tilt,
+    a grasp exists from the ring (any of its views) against from the very view the model saw, and the
+    model's best grasp against the latter, with the instances where the view had one."""
+    from acevis.eval.metrics import wilson
+
+    lines = ["\n## The model's own view: does a grasp exist from the side it saw?\n",
+             "The ring's oracle above asks whether some view of the ring (8 azimuths, one at 0 deg) leads to a grasp; "
+             "the model is given one of them. Here the labeller's floating hand tries that very view "
+             f"{view_copies} times, 16 fresh centres and in-plane angles each time (a ring: 8 views of 16). "
+             "*Arm, where one exists*: the "
+             "arm's success with the model's best grasp on the instances whose view has a grasp.\n",
+             "| tilt (deg) | instances | a grasp from the ring (oracle) | a grasp from the model's view | hand grasps "
+             "(of centres tried) | arm lifts with the model's grasp | arm - view oracle (points) | "
+             "arm, where one exists |", "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for t in tilt_rows([r for r in rows if r.get("view_tried")]):
+        rr = [r for r in rows if r.get("view_tried") and float(r["ring"]) == t.ring]
+        have = [r for r in rr if int(r["view_ok"]) > 0]
+        hit = sum(bool(r.get("model_q")) and r.get("model_arm") == "1" for r in have)
+        e, v, a = wilson(t.with_grasp, t.instances), wilson(t.view_with, t.instances), wilson(t.model_arm, t.instances)
+        ok, tried = sum(int(r["view_ok"]) for r in rr), sum(int(r["view_tried"]) for r in rr)
+        lines.append(f"| {t.ring:g} | {t.instances} | {_pct(e)} | {_pct(v)} | {ok} ({tried}) | {_pct(a)} | "
+                     f"{100 * (a.value - v.value):+.1f} | {_pct(wilson(hit, len(have))) if have else '-'} |")
+    return lines
 
 
 @dataclass(frozen=True)
@@ -419,6 +523,9 @@ def check_command(out: Path) -> str:
             + (f" --hand-approach {meta['hand_approach']}" if meta.get("hand_approach", "fail") != "fail" else "")
             + (f" --checkpoint {meta['checkpoint']}" if meta.get("checkpoint") else "")
             + (" --clear-pregrasp" if meta.get("clear_pregrasp") else "")
+            + (f" --view-choice {meta['view_choice']}" if meta.get("view_choice") else "")
+            + (" --view-oracle" if meta.get("view_oracle") else "")
+            + (f" --view-copies {meta['view_copies']}" if meta.get("view_copies") else "")
             + (f" --oracle-from {meta['oracle_from']}" if meta.get("oracle_from") else "")
             + f" --out {Path(out).as_posix()}")
 
@@ -427,8 +534,8 @@ def write_arm_check_report(out: Path) -> Path:
     """``out/arm_check.md`` from ``out/arm_check.csv`` (and the command from its settings); returns its path."""
     md = Path(out) / "arm_check.md"
     rows = read_arm_rows(Path(out) / "arm_check.csv")
-    text = arm_check_report(rows, check_command(out))
     meta = json.loads((Path(out) / "arm_check.json").read_text())
+    text = arm_check_report(rows, check_command(out), int(meta.get("view_copies", 8)))
     if meta.get("oracle_from"):  # the model it is compared with ran on the same views
         src = Path(meta["oracle_from"])
         text += "\n" + paired_report(rows, read_arm_rows(src / "arm_check.csv"),
@@ -437,6 +544,6 @@ def write_arm_check_report(out: Path) -> Path:
     return md
 
 
-__all__ = ["ARM_CHECK_POLAR_DEG", "ARM_CHECK_SEED_BASE", "COLUMNS", "ArmCheckSpec", "ArmVsHand", "PairedTilt", "TiltRow",
+__all__ = ["ARM_CHECK_POLAR_DEG", "ARM_CHECK_SEED_BASE", "COLUMNS", "VIEW_COLUMNS", "ArmCheckSpec", "ArmVsHand", "PairedTilt", "TiltRow",
            "arm_check_report", "check_command", "paired_report", "paired_tilts", "read_arm_rows", "run_arm_check",
-           "tilt_rows", "write_arm_check_report"]
+           "tilt_rows", "view_oracle_section", "write_arm_check_report"]

@@ -19,6 +19,7 @@ Usage::
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -135,24 +136,40 @@ class GraspOracle:
 
     def label(self, seed: int) -> LabelledRings:
         """:meth:`check` with the labelled grasps kept: every view's centres, angles and labels."""
+
+        def rings(centre: NDArray[np.floating], rng: np.random.Generator) -> Iterator[tuple[float, NDArray[np.float64]]]:
+            for p in self.polar_deg:  # lazily: each ring's azimuth is drawn after the views before it (the draws' order)
+                for T in ring_views(centre, p, self.n_azimuth, self.distance, float(rng.uniform(0, 2 * np.pi))):
+                    yield p, T
+
+        return self._label_poses(int(seed), rings, 0x0AC1E)
+
+    def label_views(self, seed: int, poses: list[tuple[float, NDArray[np.float64]]], copies: int) -> LabelledRings:
+        """The labeller's stages on the given grasp views of ``seed``'s instance: ``poses`` as (ring
+        in deg, ``T_world_cam`` (4, 4)), each tried ``copies`` times (fresh centres and in-plane angles
+        each time, so one view gets the trial budget of ``copies`` views of a ring). Its own random
+        stream: the draws of :meth:`label` on the same seed are not changed."""
+        return self._label_poses(int(seed), lambda _c, _r: [pt for pt in poses for _ in range(int(copies))], 0x0AC1F)
+
+    def _label_poses(self, seed: int, poses: Any, stream: int) -> LabelledRings:
+        """Reset to ``seed``, then label the views ``poses(target_centre, rng)`` yields as (ring, T)."""
         from acevis.train.geometric import sample_surface
 
         t0 = time.perf_counter()
         setup = self.source.reset(seed)
         w, lab = self.source.world, self.labeller
         target = w.object(setup.info["target"])
-        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x0AC1E]))
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), stream]))
         surf = {o.name: sample_surface(o.world_vertices(), o.shape.faces, lab.cfg.surface_spacing, rng) for o in w.objects}
         all_pts = np.concatenate(list(surf.values()))
         bbox = target.bbox()
         T_world_task = task_frame_for_bbox(bbox)
         views, ring_of = [], []
-        for p in self.polar_deg:
-            for T in ring_views(bbox.center, p, self.n_azimuth, self.distance, float(rng.uniform(0, 2 * np.pi))):
-                depth = w.render(T, lab.intr, noise=False, segmentation=False).depth
-                views.append(dict(T=T, v=T[:3, 2] / np.linalg.norm(T[:3, 2]), angle_base=rng.uniform(0, np.pi / lab.cfg.n_angles),
-                                  centres=lab._centres(T_world_task, bbox, T, depth, rng)))
-                ring_of.append(p)
+        for p, T in poses(bbox.center, rng):
+            depth = w.render(T, lab.intr, noise=False, segmentation=False).depth
+            views.append(dict(T=T, v=T[:3, 2] / np.linalg.norm(T[:3, 2]), angle_base=rng.uniform(0, np.pi / lab.cfg.n_angles),
+                              centres=lab._centres(T_world_task, bbox, T, depth, rng)))
+            ring_of.append(float(p))
         trials0 = lab.stats.get("physics_trials", 0)
         lab._label(target, views, surf[target.name], all_pts)
         res = OracleResult(int(seed), str(setup.info.get("scene_family", "packed")))
