@@ -213,7 +213,7 @@ def render() -> str:
     led = ledger_round(4)
     ho = led["held_out"]
     lines = ["# Round 4: labels that push through approach contacts, as the arm does (shipped 2026-12-24)", "",
-             "The arm check ([table1.md](../table1.md#side-grasps-by-approach-tilt-a-grasp-exists-the-arm-executes-it-the-model-does-not-find-it)) "
+             "The arm check ([table1.md](../table1.md#side-grasps-by-approach-tilt)) "
              "named the model, not the arm, for the failures from the side, and found the datagen labels stricter than "
              "the arm: their floating hand fails on any contact on the way in, the arm pushes on. Round 4 relabels with "
              "a hand that pushes on (`acevis datagen --approach-contact push`) and fine-tunes round 3 on it:", "",

@@ -418,9 +418,10 @@ def tilt_section() -> tuple[str, str, str]:
     tables = report[report.index("## The same grasps"):].replace("## ", "#### ")
     block = "\n".join([
         TILT_START,
-        "### Side grasps by approach tilt: the arm executes them; a random view of a steep ring often has none, the imagined view does",
+        "### Side grasps by approach tilt",
         "",
-        f"Is it the arm, the model or the view that fails from the side? Per approach tilt, on {len({r['seed'] for r in rows})} "
+        "The arm executes side grasps; a random view of a steep ring often has none; the view ACE's network imagines best "
+        f"does. Is it the arm, the model or the view that fails from the side? Per approach tilt, on {len({r['seed'] for r in rows})} "
         "fresh packed scenes (the "
         "evaluation's instances of seeds outside every table): the labeller's floating hand tries grasps from rings of "
         "views (the physics oracle), the Panda arm executes up to four of its successful grasps per ring from the very "
@@ -647,6 +648,27 @@ def agreement_block(sums: dict, order: list[str]) -> str:
     return "\n".join([start, *lines, end])
 
 
+def side_block() -> str:
+    """The README's sentences on side grasps, from the two arm checks (random and imagined view)."""
+    from acevis.train.arm_check import read_arm_rows, tilt_rows
+
+    rand = {t.ring: t for t in tilt_rows(read_arm_rows(ARM_CHECK / "arm_check.csv"))}
+    chosen = {t.ring: t for t in tilt_rows(read_arm_rows(ARM_CHECK_IMAGINED / "arm_check.csv"))}
+    steep, mid = max(rand), sorted(rand)[-2]
+    r = rand[steep]
+    start, end = markers("table1-side", "render_table1")
+    return (f"{start}Why policies that end at tilted views lose in the shared-detector table: they grasp along the last "
+            f"view, and a random view of a steep ring often has no grasp. At {steep:g} deg the floating hand finds one "
+            f"from {pct(r.view_with / r.instances)} of random views and the arm lifts the target with the network's best "
+            f"grasp from {pct(r.model_arm / r.instances)}; from the ring's view that the network imagines best, "
+            f"{pct(chosen[steep].model_arm / chosen[steep].instances)} ({pct(chosen[mid].model_arm / chosen[mid].instances)} "
+            f"at {mid:g} deg against {pct(rand[mid].model_arm / rand[mid].instances)}; `acevis scenes arm-check "
+            f"--view-oracle --view-choice imagined`, [the per-tilt tables](docs/results/table1.md#side-grasps-by-approach-tilt)). "
+            f"From a random view the network's best grasp is within "
+            f"{max(100 * (t.view_with - t.model_arm) / t.instances for t in rand.values()):.0f} points of what that view "
+            f"holds at every tilt.{end}")
+
+
 def verdict_block() -> str:
     """The README's sentence on ACE-NBV against one top-down view, from the declared confirmatory run(s)."""
     cf = confirm_pooled()
@@ -681,7 +703,8 @@ def main() -> int:
     wanted = []
     extra = ((PAGE, (*markers("table1-details", "render_table1"), details_block(sums, order, n))),
              (PAGE, (*markers("table1-agreement", "render_table1"), agreement_block(sums, order))),
-             (README, (*markers("table1-verdict", "render_table1"), verdict_block())))
+             (README, (*markers("table1-verdict", "render_table1"), verdict_block())),
+             (README, (*markers("table1-side", "render_table1"), side_block())))
     for path, (start, end, block) in ((README, (START, END, readme)), (PAGE, (START, END, page)), *extra,
                                       (PAGE, (TILT_START, TILT_END, tilt_block)),
                                       (CARD, (CARD_START, CARD_END, card)),
