@@ -408,14 +408,14 @@ def tilt_row() -> str:
 def tilt_section() -> tuple[str, str, str]:
     """(table1.md's per-tilt block, ARM_CHECK/arm_check.md, ARM_CHECK_IMAGINED/arm_check.md) from the arm
     checks' CSVs."""
-    from acevis.train.arm_check import arm_check_report, check_command, read_arm_rows
+    from acevis.train.arm_check import arm_check_page, check_command, read_arm_rows
 
     rows = read_arm_rows(ARM_CHECK / "arm_check.csv")
     command = check_command(ARM_CHECK.relative_to(ROOT))
-    report = arm_check_report(rows, command)
-    chosen_page = arm_check_report(read_arm_rows(ARM_CHECK_IMAGINED / "arm_check.csv"),
-                                   check_command(ARM_CHECK_IMAGINED.relative_to(ROOT)))
-    tables = report[report.index("## The same grasps"):].replace("## ", "#### ")
+    report = arm_check_page(ARM_CHECK.relative_to(ROOT), ROOT)
+    chosen_page = arm_check_page(ARM_CHECK_IMAGINED.relative_to(ROOT), ROOT)
+    paired = report.find("## The model's best grasp, ")  # the page's comparison with its oracle_from model
+    tables = report[report.index("## The same grasps"):paired if paired >= 0 else None].replace("## ", "#### ")
     block = "\n".join([
         TILT_START,
         "### Side grasps by approach tilt",
@@ -463,6 +463,9 @@ def imagined_table(random_rows: list[dict[str, str]]) -> list[str]:
            "candidates, then the same fusion, grasp and execution. Paired with the random view (exact McNemar; "
            f"[its page]({ARM_CHECK_IMAGINED.relative_to(RESULTS)}/arm_check.md)):", "",
            "```", check_command(ARM_CHECK_IMAGINED.relative_to(ROOT)), "```", "",
+           f"![Per tilt: a grasp exists from the ring, from the model's view, and the arm's success with the model's "
+           f"grasp, for the imagined view (solid) and the random view (dashed)]({ARM_CHECK_IMAGINED.relative_to(RESULTS)}"
+           "/arm_check.png)", "",
            "| tilt (deg) | a grasp exists from the view: random / imagined | the arm lifts with the model's grasp: random / "
            "imagined | difference (only imagined / only random, p) | imagined - ring oracle (points) | target |",
            "|---:|---:|---:|---:|---:|---|"]
@@ -718,6 +721,10 @@ def main() -> int:
         wanted.append((path, new))
     wanted = list({p: t for p, t in wanted}.items()) + [(ARM_CHECK / "arm_check.md", tilt_page),
                                                          (ARM_CHECK_IMAGINED / "arm_check.md", chosen_page)]
+    if not args.check:  # the picture beside the imagined-view page (PNG bytes vary with matplotlib: not checked)
+        from acevis.train.arm_check import write_arm_check_plot
+
+        write_arm_check_plot(ARM_CHECK_IMAGINED.relative_to(ROOT))
     return write_or_check("render_table1", wanted, args.check)
 
 

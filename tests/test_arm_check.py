@@ -195,3 +195,29 @@ def test_the_check_resumes_without_repeating_instances(tmp_path):
     with pytest.raises(ValueError, match="other settings"):
         run_arm_check(ArmCheckSpec(per_ring=2), [3_000_001], tmp_path, workers=1, progress=False)
     assert np.all([int(r["arm_n"]) <= 1 for r in first])
+
+
+@settings(max_examples=15, deadline=None)
+@given(rows=ring_rows(view=True), plain=st.booleans())
+def test_the_picture_draws_the_tables_shares(rows, plain, tmp_path_factory):
+    """arm_check.png's lines are the report's shares (oracle, the model's view, the arm), the
+    reference model's dashed; the PNG decodes at the figure's size."""
+    from PIL import Image
+
+    from acevis.train.arm_check_plot import plot_tilts, tilt_series
+
+    mine = [{k: v for k, v in r.items() if not k.startswith("view_")} for r in rows] if plain else rows
+    series = tilt_series(mine, rows, "random view")
+    kinds = [(s.kind, s.dashed) for s in series]
+    assert kinds == [("oracle", False)] + ([] if plain else [("view", False)]) + [("arm", False), ("view", True),
+                                                                                  ("arm", True)]
+    tilts = tilt_rows(rows)
+    arm = next(s for s in series if s.kind == "arm" and not s.dashed)
+    assert arm.rings == [t.ring for t in tilts]
+    assert arm.value == pytest.approx([t.model_arm / t.instances for t in tilts])
+    view = next(s for s in series if s.kind == "view" and s.dashed)
+    assert view.value == pytest.approx([t.view_with / t.instances for t in tilts])
+    assert all(lo <= v <= hi for s in series for v, lo, hi in zip(s.value, s.lo, s.hi, strict=True))
+    out = plot_tilts(series, tmp_path_factory.mktemp("png") / "arm_check.png", "title")
+    with Image.open(out) as im:
+        assert im.size == (704, 440)

@@ -530,20 +530,51 @@ def check_command(out: Path) -> str:
             + f" --out {Path(out).as_posix()}")
 
 
-def write_arm_check_report(out: Path) -> Path:
-    """``out/arm_check.md`` from ``out/arm_check.csv`` (and the command from its settings); returns its path."""
-    md = Path(out) / "arm_check.md"
-    rows = read_arm_rows(Path(out) / "arm_check.csv")
-    meta = json.loads((Path(out) / "arm_check.json").read_text())
-    text = arm_check_report(rows, check_command(out), int(meta.get("view_copies", 8)))
+def arm_check_page(out: Path, root: Path = Path(".")) -> str:
+    """The markdown of ``out/arm_check.md`` from ``out/arm_check.csv`` and the command from its
+    settings, with ``out`` and its ``oracle_from`` read relative to ``root`` (the command names ``out``
+    as given: to run from ``root``); with ``oracle_from``, the paired comparison with that folder's model."""
+    rows = read_arm_rows(root / out / "arm_check.csv")
+    meta = json.loads((root / out / "arm_check.json").read_text())
+    text = arm_check_report(rows, check_command(root / out).replace(f"--out {(root / out).as_posix()}",
+                                                                     f"--out {Path(out).as_posix()}"),
+                            int(meta.get("view_copies", 8)))
     if meta.get("oracle_from"):  # the model it is compared with ran on the same views
         src = Path(meta["oracle_from"])
-        text += "\n" + paired_report(rows, read_arm_rows(src / "arm_check.csv"),
+        text += "\n" + paired_report(rows, read_arm_rows(root / src / "arm_check.csv"),
                                       Path(meta.get("checkpoint") or "shipped").stem, f"{src.name}'s model")
-    md.write_text(text)
+    return text
+
+
+def write_arm_check_plot(out: Path) -> Path:
+    """``out/arm_check.png`` (:mod:`acevis.train.arm_check_plot`): the per-tilt lines, with the
+    ``oracle_from`` folder's model dashed (named by its view choice where the two differ)."""
+    from acevis.train.arm_check_plot import plot_tilts, tilt_series
+
+    rows = read_arm_rows(Path(out) / "arm_check.csv")
+    meta = json.loads((Path(out) / "arm_check.json").read_text())
+    name, choice = Path(meta.get("checkpoint") or "shipped").stem, meta.get("view_choice", "random")
+    ref, ref_name = None, "reference"
+    if meta.get("oracle_from"):
+        src = Path(meta["oracle_from"])
+        ref = read_arm_rows(src / "arm_check.csv")
+        ref_choice = json.loads((src / "arm_check.json").read_text()).get("view_choice", "random")
+        ref_name = f"{ref_choice} view" if ref_choice != choice else f"{src.name}'s model"
+    title = (f"{name}, {choice} view of each ring, {len({r['seed'] for r in rows})} instances"
+             + (f" (dashed: {ref_name})" if ref is not None else ""))
+    return plot_tilts(tilt_series(rows, ref, ref_name), Path(out) / "arm_check.png", title)
+
+
+def write_arm_check_report(out: Path) -> Path:
+    """``out/arm_check.md`` (:func:`arm_check_page`) and its picture ``out/arm_check.png``
+    (:func:`write_arm_check_plot`); returns the markdown's path."""
+    md = Path(out) / "arm_check.md"
+    md.write_text(arm_check_page(out))
+    write_arm_check_plot(out)
     return md
 
 
 __all__ = ["ARM_CHECK_POLAR_DEG", "ARM_CHECK_SEED_BASE", "COLUMNS", "VIEW_COLUMNS", "ArmCheckSpec", "ArmVsHand", "PairedTilt", "TiltRow",
-           "arm_check_report", "check_command", "paired_report", "paired_tilts", "read_arm_rows", "run_arm_check",
-           "tilt_rows", "view_oracle_section", "write_arm_check_report"]
+           "arm_check_page", "arm_check_report", "check_command", "paired_report", "paired_tilts", "read_arm_rows", "run_arm_check",
+           "tilt_rows", "view_oracle_section", "write_arm_check_plot",
+           "write_arm_check_report"]
