@@ -9,13 +9,17 @@ from vertical, and reports per family how often a grasp of the target exists at 
 one from above (<= 15 deg) does; a family counts when the first is >= 90 % and the second <= 30 %.
 It is resumable: OUT/oracle.csv keeps every instance checked. `arm-check` executes the floating
 hand's successful grasps of each ring (0-60 deg) with the Panda arm from the same settled state and
-reports per tilt how many the arm still lifts, and why the others fail (OUT/arm_check.csv, .md).
+reports per tilt how many the arm still lifts, and why the others fail (OUT/arm_check.csv, .md,
+.png); it also tries the ACE network's best grasp from one view of each ring (a random azimuth, or
+with --view-choice imagined the ring's view it imagines best), and --view-oracle asks the oracle of
+that very view.
 
 examples:
   acevis scenes                                       the scene sets and families
   acevis scenes check --episodes 300 --out runs/oracle   the instances of `acevis eval --preset table2 --episodes 300`
   acevis scenes check --scenes hard:shelf --episodes 10 --out out/shelf
   acevis scenes arm-check --episodes 60 --out runs/arm_check   the arm against the floating hand, per tilt
+  acevis scenes arm-check --episodes 100 --view-oracle --view-choice imagined --out runs/arm_check_imagined
   acevis scenes pictures --out docs/results/table2/families.png
   acevis run --preset table2 --sim-scenes hard:shelf --seed 1000000   one hard episode (then acevis view)
 """
