@@ -113,11 +113,13 @@ BLOCK_START = re.compile(r"^(?:[-+*](?:\s|$)|\d+[.)](?:\s|$)|#|>|\||=+\s*$)")
 ROWS = ("executed grasps succeed", "calibration: cross-validated ECE", "calibration in the loop",
         "... by approach tilt", "grasp-quality AUC", "imagined-depth L1")
 """The first cells of the card's evaluation rows that are rendered here."""
-ARM_CHECK = RESULTS / "arm_check_view"
-"""`acevis scenes arm-check --view-oracle` of the shipped network (round 1's: docs/results/arm_check/; without the
-view oracle: arm_check_mask/, the same oracle and model columns) (the per-tilt row: the oracle, the oracle of the
-model's own view, the model's top-1 and the arm's execution)."""
-ARM_CHECK_IMAGINED = RESULTS / "arm_check_imagined"
+ARM_CHECK = RESULTS / "arm_check_view32"
+"""`acevis scenes arm-check --view-oracle --view-copies 32` of the shipped network (round 1's: docs/results/arm_check/;
+without the view oracle: arm_check_mask/, the same oracle and model columns) (the per-tilt row: the oracle, the
+oracle of the model's own view, the model's top-1 and the arm's execution)."""
+ARM_CHECK_BUDGET = RESULTS / "arm_check_view"
+"""The same check with a quarter of the view oracle's budget (8 tries of the model's view): does the oracle grow with it?"""
+ARM_CHECK_IMAGINED = RESULTS / "arm_check_imagined32"
 """The same check with each ring's view chosen by the network's imagined grasp quality (``--view-choice imagined``)."""
 SIDE_TARGETS = {45.0: 0.75, 60.0: 0.65}
 """Issue 27's arm success targets for the best grasp from a view of that tilt."""
@@ -467,8 +469,9 @@ def imagined_table(random_rows: list[dict[str, str]]) -> list[str]:
            f"grasp, for the imagined view (solid) and the random view (dashed)]({ARM_CHECK_IMAGINED.relative_to(RESULTS)}"
            "/arm_check.png)", "",
            "| tilt (deg) | a grasp exists from the view: random / imagined | the arm lifts with the model's grasp: random / "
-           "imagined | difference (only imagined / only random, p) | imagined - ring oracle (points) | target |",
-           "|---:|---:|---:|---:|---:|---|"]
+           "imagined | difference (only imagined / only random, p) | imagined - ring oracle (points) | imagined - its "
+           "view's oracle (points) | target |",
+           "|---:|---:|---:|---:|---:|---:|---|"]
     for t in paired_tilts(chosen_rows, random_rows):
         r, c = rand[t.ring], chosen[t.ring]
         target = SIDE_TARGETS.get(t.ring)
@@ -477,16 +480,65 @@ def imagined_table(random_rows: list[dict[str, str]]) -> list[str]:
         out.append(f"| {t.ring:g} | {pct(r.view_with / r.instances)} / {pct(c.view_with / c.instances)} | "
                    f"{pct(t.b_ok / t.n)} / **{pct(t.a_ok / t.n)}** | {100 * (t.a_ok - t.b_ok) / t.n:+.1f} "
                    f"({t.only_a} / {t.only_b}, p = {t.p:.2g}) | "
-                   f"{100 * (c.model_arm / c.instances - wilson(c.with_grasp, c.instances).value):+.1f} | {verdict} |")
+                   f"{100 * (c.model_arm / c.instances - wilson(c.with_grasp, c.instances).value):+.1f} | "
+                   f"{100 * (c.model_arm - c.view_with) / c.instances:+.1f} | {verdict} |")
     steep = max(rand)
     r, c = rand[steep], chosen[steep]
+    budget = {t.ring: t for t in tilt_rows(read_arm_rows(ARM_CHECK_BUDGET / "arm_check.csv"))}
+    copies = json.loads((ARM_CHECK / "arm_check.json").read_text()).get("view_copies", 8)
+    small = json.loads((ARM_CHECK_BUDGET / "arm_check.json").read_text()).get("view_copies", 8)
+    rings = " / ".join(f"{g:g}" for g in rand)
     out += ["", f"From a random view of the {steep:g}-deg ring the floating hand finds a grasp in "
             f"{pct(r.view_with / r.instances)} of the instances, and the arm lifts the target with the model's grasp in "
-            f"{pct(r.model_arm / r.instances)}: the side targets on random views ask for more than those views hold. The "
-            f"model's gap to its own view's oracle is {', '.join(f'{100 * (t.model_arm - t.view_with) / t.instances:+.0f}' for t in rand.values())} "
-            f"points at {' / '.join(f'{g:g}' for g in rand)} deg. Choosing the view as ACE-NBV does takes the arm to "
-            f"{pct(c.model_arm / c.instances)} there: which side the robot looks from decides whether a side grasp exists."]
+            f"{pct(r.model_arm / r.instances)}. The model's gap to its own view's oracle is "
+            f"{', '.join(f'{100 * (t.model_arm - t.view_with) / t.instances:+.0f}' for t in rand.values())} points at "
+            f"{rings} deg. That oracle is a lower bound: with {small} tries of the view instead of {copies} "
+            f"([{ARM_CHECK_BUDGET.name}/]({ARM_CHECK_BUDGET.name}/arm_check.md)) it finds a grasp from "
+            f"{' / '.join(f'{100 * t.view_with / t.instances:.0f}' for t in budget.values())} % of the random views, "
+            f"with {copies} {' / '.join(f'{100 * t.view_with / t.instances:.0f}' for t in rand.values())} %. Choosing the "
+            f"view as ACE-NBV does takes the arm to {pct(c.model_arm / c.instances)} at {steep:g} deg: which side the robot "
+            "looks from decides whether a side grasp exists.", "", ring_choice_line(chosen_rows)]
     return out
+
+
+def ring_choice_line(rows: list[dict[str, str]]) -> str:
+    """Which ring to grasp from, per instance of the imagined-view check: the arm's success from the
+    top-down view, from the ring whose grasp has the highest calibrated quality (the shipped network's
+    calibration applied to the check's raw qualities: how ACE-NBV's stop rule compares views), and
+    from the best ring in hindsight (an upper bound for any choice among these views)."""
+    from collections import defaultdict
+
+    import torch
+
+    from acevis.core.model.calibration import QualityCalibration
+    from acevis.core.model.checkpoint import read_metadata
+
+    shipped = read_metadata(WEIGHTS / "ace_nbv.pt")
+    checked = json.loads((ARM_CHECK_IMAGINED / "arm_check.json").read_text()).get("checkpoint_sha256")
+    if shipped["meta"].get("calibrated_from_sha256") != checked:
+        raise SystemExit(f"render_table1: {ARM_CHECK_IMAGINED.name} ran another network than the shipped one was "
+                         "calibrated from: its raw qualities cannot take the shipped calibration")
+    cal = QualityCalibration.from_dict(shipped["calibration"])
+    by: dict[str, dict[float, tuple[bool, float]]] = defaultdict(dict)
+    for r in rows:
+        if r["model_q"]:
+            q = min(max(float(r["model_q"]), 1e-6), 1 - 1e-6)
+            cq = float(cal.apply(torch.tensor(math.log(q / (1 - q)), dtype=torch.float64),
+                                 torch.tensor(math.radians(float(r["ring"])), dtype=torch.float64)))
+            by[r["seed"]][float(r["ring"])] = (r["model_arm"] == "1", cq)
+    n = len({r["seed"] for r in rows})
+    top = sum(v.get(0.0, (False, 0.0))[0] for v in by.values())
+    best = [max(v.items(), key=lambda kv: kv[1][1]) for v in by.values()]
+    chosen = sum(ok for _, (ok, _) in best)
+    chose_top = sum(ring == 0.0 for ring, _ in best)
+    hindsight = sum(any(ok for ok, _ in v.values()) for v in by.values())
+    return (f"Which ring to grasp from (the same {n} instances, each ring's imagined view): the arm succeeds from the "
+            f"top-down view in {pct(top / n)}, from the ring whose grasp has the highest calibrated quality in "
+            f"{pct(chosen / n)} (top-down in {chose_top} of them), from the best ring in hindsight in {pct(hindsight / n)}. "
+            "There is room above one top-down view, but the calibrated quality, which ACE-NBV's stop rule compares "
+            "views by, nearly always prefers the top-down grasp and does not tell which top-down grasps will fail: "
+            "why ACE-NBV's margin over top-view is small in Table 1 when every episode grasps, and wide under the "
+            "paper's abort rule.")
 
 
 ARM_CHECK_PUSH = RESULTS / "arm_check_push"
