@@ -582,8 +582,8 @@ def confident_line() -> str:
             w = wilson(sum(r["outcome"] == "success" for r in hi), len(hi))
             parts.append(f"{pol} {pct(w.value)} of {len(hi)}")
             if w.value < 0.95:
-                below.append(pol)
-    bar = "every policy" + (f" but {', '.join(below)}" if below else "")
+                below.append(f"{pol} [{pct(w.lo)}, {pct(w.hi)}]")
+    bar = "every policy" + (f" but {', '.join(below)}, with their 95 % intervals" if below else "")
     return ("Where the learned detector is confident its grasps are precise: of Table 1's executed grasps with "
             "calibrated q >= 0.9, " + ", ".join(parts) + f" succeeded (the bar of 95 %: {bar}). From a tilted "
             "view the network's best grasp is rarely that confident (its mean quality by tilt above).")
