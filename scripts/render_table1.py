@@ -463,7 +463,10 @@ def imagined_table(random_rows: list[dict[str, str]]) -> list[str]:
            "The same instances and rings; the model's view is now the ring's azimuth (of 8, the random one among them) "
            "whose imagined best grasp quality on the initial view's TSDF is highest, as ACE-NBV scores its "
            "candidates, then the same fusion, grasp and execution. Paired with the random view (exact McNemar; "
-           f"[its page]({ARM_CHECK_IMAGINED.relative_to(RESULTS)}/arm_check.md)):", "",
+           f"[its page]({ARM_CHECK_IMAGINED.relative_to(RESULTS)}/arm_check.md)). The checkpoint it names is the "
+           "shipped network before calibration (gitignored; sha256 in docs/history/checkpoints.md); from a fresh "
+           "clone leave `--checkpoint` out: the shipped, calibrated file gave the same outcome on every row "
+           "(2026-12-24), only the quality column differs.", "",
            "```", check_command(ARM_CHECK_IMAGINED.relative_to(ROOT)), "```", "",
            f"![Per tilt: a grasp exists from the ring, from the model's view, and the arm's success with the model's "
            f"grasp, for the imagined view (solid) and the random view (dashed)]({ARM_CHECK_IMAGINED.relative_to(RESULTS)}"
