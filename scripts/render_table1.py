@@ -121,6 +121,10 @@ ARM_CHECK_BUDGET = RESULTS / "arm_check_view"
 """The same check with a quarter of the view oracle's budget (8 tries of the model's view): does the oracle grow with it?"""
 ARM_CHECK_IMAGINED = RESULTS / "arm_check_imagined32"
 """The same check with each ring's view chosen by the network's imagined grasp quality (``--view-choice imagined``)."""
+ARM_CHECK_REPLICATE = RESULTS / "arm_check_replicate"
+"""The declared replicate of the random-against-imagined comparison on new instances (random/, imagined/)."""
+REPLICATE_DECLARED = "e8669a7"
+"""The commit that declared the replicate before it ran (its bar: the imagined view ahead at 60 deg, p < 0.01)."""
 SIDE_TARGETS = {45.0: 0.75, 60.0: 0.65}
 """Issue 27's arm success targets for the best grasp from a view of that tilt."""
 
@@ -500,8 +504,28 @@ def imagined_table(random_rows: list[dict[str, str]]) -> list[str]:
             f"{' / '.join(f'{100 * t.view_with / t.instances:.0f}' for t in budget.values())} % of the random views, "
             f"with {copies} {' / '.join(f'{100 * t.view_with / t.instances:.0f}' for t in rand.values())} %. Choosing the "
             f"view as ACE-NBV does takes the arm to {pct(c.model_arm / c.instances)} at {steep:g} deg: which side the robot "
-            "looks from decides whether a side grasp exists.", "", ring_choice_line(chosen_rows)]
+            "looks from decides whether a side grasp exists.", "", replicate_line(), "", ring_choice_line(chosen_rows)]
     return out
+
+
+def replicate_line() -> str:
+    """The declared replicate: imagined against random view on new instances, at the two steep rings."""
+    from acevis.train.arm_check import check_command, paired_tilts, read_arm_rows
+
+    rand = read_arm_rows(ARM_CHECK_REPLICATE / "random" / "arm_check.csv")
+    chosen = read_arm_rows(ARM_CHECK_REPLICATE / "imagined" / "arm_check.csv")
+    seeds = sorted({int(r["seed"]) for r in rand})
+    tilts = {t.ring: t for t in paired_tilts(chosen, rand)}
+    steep = max(tilts)
+    t = tilts[steep]
+    held = t.a_ok > t.b_ok and t.p < 0.01
+    parts = [f"at {ring:g} deg {pct(x.b_ok / x.n)} from the random view against {pct(x.a_ok / x.n)} from the imagined one "
+             f"({100 * (x.a_ok - x.b_ok) / x.n:+.0f} points, {x.only_a} / {x.only_b}, p = {x.p:.2g})"
+             for ring, x in sorted(tilts.items()) if ring >= 45.0]
+    return (f"A replicate, declared in commit {REPLICATE_DECLARED} before it ran, on {len(seeds)} new instances (seeds "
+            f"{seeds[0]}-{seeds[-1]}, the shipped file; `{check_command(ARM_CHECK_REPLICATE.relative_to(ROOT) / 'random')}`, "
+            f"then the same with `--view-choice imagined --oracle-from` that folder): " + "; ".join(parts)
+            + f". Its bar (the imagined view ahead at {steep:g} deg, p < 0.01) is " + ("met." if held else "**not met**."))
 
 
 def ring_choice_line(rows: list[dict[str, str]]) -> str:
@@ -774,8 +798,12 @@ def main() -> int:
             return 2
         texts[path] = new
         wanted.append((path, new))
+    from acevis.train.arm_check import arm_check_page
+
     wanted = list({p: t for p, t in wanted}.items()) + [(ARM_CHECK / "arm_check.md", tilt_page),
-                                                         (ARM_CHECK_IMAGINED / "arm_check.md", chosen_page)]
+                                                         (ARM_CHECK_IMAGINED / "arm_check.md", chosen_page)] + [
+        (ARM_CHECK_REPLICATE / leg / "arm_check.md", arm_check_page((ARM_CHECK_REPLICATE / leg).relative_to(ROOT), ROOT))
+        for leg in ("random", "imagined")]
     if not args.check:  # the picture beside the imagined-view page (PNG bytes vary with matplotlib: not checked)
         from acevis.train.arm_check import write_arm_check_plot
 
