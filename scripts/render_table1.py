@@ -564,8 +564,7 @@ def ring_choice_line(rows: list[dict[str, str]]) -> str:
             f"{pct(chosen / n)} (top-down in {chose_top} of them), from the best ring in hindsight in {pct(hindsight / n)}. "
             "There is room above one top-down view, but the calibrated quality, which ACE-NBV's stop rule compares "
             "views by, nearly always prefers the top-down grasp and does not tell which top-down grasps will fail: "
-            "why ACE-NBV's margin over top-view is small in Table 1 when every episode grasps, and wide under the "
-            "paper's abort rule.")
+            "why ACE-NBV's margin over top-view is small in Table 1 when every episode grasps.")
 
 
 ARM_CHECK_PUSH = RESULTS / "arm_check_push"
