@@ -207,7 +207,7 @@ def test_the_picture_draws_the_tables_shares(rows, plain, tmp_path_factory):
     from acevis.train.arm_check_plot import plot_tilts, tilt_series
 
     mine = [{k: v for k, v in r.items() if not k.startswith("view_")} for r in rows] if plain else rows
-    series = tilt_series(mine, rows, "random view")
+    series = tilt_series(tilt_rows(mine), tilt_rows(rows), "random view")
     kinds = [(s.kind, s.dashed) for s in series]
     assert kinds == [("oracle", False)] + ([] if plain else [("view", False)]) + [("arm", False), ("view", True),
                                                                                   ("arm", True)]

@@ -562,7 +562,8 @@ def write_arm_check_plot(out: Path) -> Path:
         ref_name = f"{ref_choice} view" if ref_choice != choice else f"{src.name}'s model"
     title = (f"{name}, {choice} view of each ring, {len({r['seed'] for r in rows})} instances"
              + (f" (dashed: {ref_name})" if ref is not None else ""))
-    return plot_tilts(tilt_series(rows, ref, ref_name), Path(out) / "arm_check.png", title)
+    return plot_tilts(tilt_series(tilt_rows(rows), None if ref is None else tilt_rows(ref), ref_name),
+                      Path(out) / "arm_check.png", title)
 
 
 def write_arm_check_report(out: Path) -> Path:

@@ -5,8 +5,9 @@ same views too, dashed. Wilson 95 % bands."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -27,25 +28,41 @@ class TiltSeries(NamedTuple):
     dashed: bool = False
 
 
-def tilt_series(rows: list[dict[str, str]], reference_rows: list[dict[str, str]] | None = None,
+class TiltCounts(Protocol):
+    """What a line needs of one ring of the report (:class:`acevis.train.arm_check.TiltRow` has it)."""
+
+    @property
+    def ring(self) -> float: ...
+    @property
+    def instances(self) -> int: ...
+    @property
+    def with_grasp(self) -> int: ...
+    @property
+    def model_arm(self) -> int: ...
+    @property
+    def view_n(self) -> int: ...
+    @property
+    def view_with(self) -> int: ...
+
+
+def tilt_series(tilts: Sequence[TiltCounts], reference: Sequence[TiltCounts] | None = None,
                 reference_name: str = "reference") -> list[TiltSeries]:
-    """The picture's lines for ``rows`` of an arm_check.csv (and the model leg of ``reference_rows``,
-    the same instances and rings): shares over all instances per ring, as the report's tables."""
+    """The picture's lines for the rings ``tilts`` of an arm check (``tilt_rows`` of its CSV), and the
+    model leg of ``reference`` (another check's rings, the same instances): shares over all instances
+    per ring, as the report's tables."""
     from acevis.eval.metrics import wilson
-    from acevis.train.arm_check import tilt_rows
 
     def line(label: str, kind: str, counts: list[tuple[float, int, int]], dashed: bool = False) -> TiltSeries:
         ws = [wilson(k, n) for _, k, n in counts]
         return TiltSeries(label, kind, [r for r, _, _ in counts], [w.value for w in ws], [w.lo for w in ws],
                           [w.hi for w in ws], dashed)
 
-    tilts = tilt_rows(rows)
     out = [line("a grasp exists from the ring (oracle)", "oracle", [(t.ring, t.with_grasp, t.instances) for t in tilts])]
     if any(t.view_n for t in tilts):
         out.append(line("a grasp exists from the model's view", "view", [(t.ring, t.view_with, t.instances) for t in tilts]))
     out.append(line("arm lifts with the model's best grasp", "arm", [(t.ring, t.model_arm, t.instances) for t in tilts]))
-    if reference_rows is not None:
-        ref = tilt_rows(reference_rows)
+    if reference is not None:
+        ref = reference
         if any(t.view_n for t in ref):
             out.append(line(f"{reference_name}: a grasp from its view", "view", [(t.ring, t.view_with, t.instances) for t in ref],
                             dashed=True))
