@@ -417,7 +417,7 @@ def tilt_section() -> tuple[str, str, str]:
     from acevis.train.arm_check import arm_check_page, check_command, read_arm_rows
 
     rows = read_arm_rows(ARM_CHECK / "arm_check.csv")
-    command = check_command(ARM_CHECK.relative_to(ROOT))
+    command = check_command(ARM_CHECK.relative_to(ROOT), ROOT)
     report = arm_check_page(ARM_CHECK.relative_to(ROOT), ROOT)
     chosen_page = arm_check_page(ARM_CHECK_IMAGINED.relative_to(ROOT), ROOT)
     paired = report.find("## The model's best grasp, ")  # the page's comparison with its oracle_from model
@@ -471,7 +471,7 @@ def imagined_table(random_rows: list[dict[str, str]]) -> list[str]:
            "shipped network before calibration (gitignored; sha256 in docs/history/checkpoints.md); from a fresh "
            "clone leave `--checkpoint` out: the shipped, calibrated file gave the same outcome on every row "
            "(2026-12-24), only the quality column differs.", "",
-           "```", check_command(ARM_CHECK_IMAGINED.relative_to(ROOT)), "```", "",
+           "```", check_command(ARM_CHECK_IMAGINED.relative_to(ROOT), ROOT), "```", "",
            f"![Per tilt: a grasp exists from the ring, from the model's view, and the arm's success with the model's "
            f"grasp, for the imagined view (solid) and the random view (dashed)]({ARM_CHECK_IMAGINED.relative_to(RESULTS)}"
            "/arm_check.png)", "",
@@ -523,7 +523,7 @@ def replicate_line() -> str:
              f"({100 * (x.a_ok - x.b_ok) / x.n:+.0f} points, {x.only_a} / {x.only_b}, p = {x.p:.2g})"
              for ring, x in sorted(tilts.items()) if ring >= 45.0]
     return (f"A replicate, declared in commit {REPLICATE_DECLARED} before it ran, on {len(seeds)} new instances (seeds "
-            f"{seeds[0]}-{seeds[-1]}, the shipped file; `{check_command(ARM_CHECK_REPLICATE.relative_to(ROOT) / 'random')}`, "
+            f"{seeds[0]}-{seeds[-1]}, the shipped file; `{check_command(ARM_CHECK_REPLICATE.relative_to(ROOT) / 'random', ROOT)}`, "
             f"then the same with `--view-choice imagined --oracle-from` that folder): " + "; ".join(parts)
             + f". Its bar (the imagined view ahead at {steep:g} deg, p < 0.01) is " + ("met." if held else "**not met**."))
 
@@ -535,7 +535,7 @@ def ring_choice_line(rows: list[dict[str, str]]) -> str:
     from the best ring in hindsight (an upper bound for any choice among these views)."""
     from collections import defaultdict
 
-    import torch
+    import numpy as np
 
     from acevis.core.model.calibration import QualityCalibration
     from acevis.core.model.checkpoint import read_metadata
@@ -545,14 +545,12 @@ def ring_choice_line(rows: list[dict[str, str]]) -> str:
     if shipped["meta"].get("calibrated_from_sha256") != checked:
         raise SystemExit(f"render_table1: {ARM_CHECK_IMAGINED.name} ran another network than the shipped one was "
                          "calibrated from: its raw qualities cannot take the shipped calibration")
-    cal = QualityCalibration.from_dict(shipped["calibration"])
+    graded = [r for r in rows if r["model_q"]]
+    calibrated = QualityCalibration.from_dict(shipped["calibration"]).apply_numpy(
+        np.array([float(r["model_q"]) for r in graded]), np.deg2rad([float(r["ring"]) for r in graded]))
     by: dict[str, dict[float, tuple[bool, float]]] = defaultdict(dict)
-    for r in rows:
-        if r["model_q"]:
-            q = min(max(float(r["model_q"]), 1e-6), 1 - 1e-6)
-            cq = float(cal.apply(torch.tensor(math.log(q / (1 - q)), dtype=torch.float64),
-                                 torch.tensor(math.radians(float(r["ring"])), dtype=torch.float64)))
-            by[r["seed"]][float(r["ring"])] = (r["model_arm"] == "1", cq)
+    for r, cq in zip(graded, calibrated, strict=True):
+        by[r["seed"]][float(r["ring"])] = (r["model_arm"] == "1", float(cq))
     n = len({r["seed"] for r in rows})
     top = sum(v.get(0.0, (False, 0.0))[0] for v in by.values())
     best = [max(v.items(), key=lambda kv: kv[1][1]) for v in by.values()]
@@ -581,7 +579,7 @@ def hand_rule_table() -> list[str]:
     fail_rows = [r for r in read_arm_rows(ARM_CHECK / "arm_check.csv") if r["seed"] in seeds]
     fail, push = tilt_rows(fail_rows), tilt_rows(push_rows)
     out = [f"#### The labels' rule against the arm ({len(seeds)} of the scenes, "
-           f"`{check_command(ARM_CHECK_PUSH.relative_to(ROOT))}`)", "",
+           f"`{check_command(ARM_CHECK_PUSH.relative_to(ROOT), ROOT)}`)", "",
            "The datagen labels fail a floating-hand trial on any contact during the approach (VGN's rule); the arm "
            "pushes on. With a hand that pushes on too, its verdict on the network's grasps matches the arm's, and "
            "the arm still lifts the extra grasps it labels successful: round 4 relabelled with it "
@@ -806,7 +804,7 @@ def main() -> int:
     if not args.check:  # the picture beside the imagined-view page (PNG bytes vary with matplotlib: not checked)
         from acevis.train.arm_check import write_arm_check_plot
 
-        write_arm_check_plot(ARM_CHECK_IMAGINED.relative_to(ROOT))
+        write_arm_check_plot(ARM_CHECK_IMAGINED.relative_to(ROOT), ROOT)
     return write_or_check("render_table1", wanted, args.check)
 
 

@@ -512,11 +512,11 @@ def _why(reasons: Counter[str]) -> str:
     return ", ".join(f"{k} {v}" for k, v in reasons.most_common()) or "-"
 
 
-def check_command(out: Path) -> str:
+def check_command(out: Path, root: Path = Path(".")) -> str:
     """The ``acevis scenes arm-check`` command that reproduces ``out`` (its settings from
-    ``out/arm_check.json``, its seeds from the CSV)."""
-    meta = json.loads((Path(out) / "arm_check.json").read_text())
-    seeds = sorted({int(r["seed"]) for r in read_arm_rows(Path(out) / "arm_check.csv")})
+    ``out/arm_check.json``, its seeds from the CSV; both read under ``root``, the command run from there)."""
+    meta = json.loads((root / out / "arm_check.json").read_text())
+    seeds = sorted({int(r["seed"]) for r in read_arm_rows(root / out / "arm_check.csv")})
     first, n = (seeds[0], len(seeds)) if seeds else (ARM_CHECK_SEED_BASE, 0)
     return (f"acevis scenes arm-check --scenes {meta['scenes']} --episodes {n} --seed-base {first} "
             f"--lift-height {meta['lift_height']:g} --per-ring {meta['per_ring']}"
@@ -536,9 +536,7 @@ def arm_check_page(out: Path, root: Path = Path(".")) -> str:
     as given: to run from ``root``); with ``oracle_from``, the paired comparison with that folder's model."""
     rows = read_arm_rows(root / out / "arm_check.csv")
     meta = json.loads((root / out / "arm_check.json").read_text())
-    text = arm_check_report(rows, check_command(root / out).replace(f"--out {(root / out).as_posix()}",
-                                                                     f"--out {Path(out).as_posix()}"),
-                            int(meta.get("view_copies", 8)))
+    text = arm_check_report(rows, check_command(out, root), int(meta.get("view_copies", 8)))
     if meta.get("oracle_from"):  # the model it is compared with ran on the same views
         src = Path(meta["oracle_from"])
         text += "\n" + paired_report(rows, read_arm_rows(root / src / "arm_check.csv"),
@@ -546,24 +544,25 @@ def arm_check_page(out: Path, root: Path = Path(".")) -> str:
     return text
 
 
-def write_arm_check_plot(out: Path) -> Path:
+def write_arm_check_plot(out: Path, root: Path = Path(".")) -> Path:
     """``out/arm_check.png`` (:mod:`acevis.train.arm_check_plot`): the per-tilt lines, with the
-    ``oracle_from`` folder's model dashed (named by its view choice where the two differ)."""
+    ``oracle_from`` folder's model dashed (named by its view choice where the two differ); ``out`` and
+    ``oracle_from`` read under ``root``."""
     from acevis.train.arm_check_plot import plot_tilts, tilt_series
 
-    rows = read_arm_rows(Path(out) / "arm_check.csv")
-    meta = json.loads((Path(out) / "arm_check.json").read_text())
+    rows = read_arm_rows(root / out / "arm_check.csv")
+    meta = json.loads((root / out / "arm_check.json").read_text())
     name, choice = Path(meta.get("checkpoint") or "shipped").stem, meta.get("view_choice", "random")
     ref, ref_name = None, "reference"
     if meta.get("oracle_from"):
         src = Path(meta["oracle_from"])
-        ref = read_arm_rows(src / "arm_check.csv")
-        ref_choice = json.loads((src / "arm_check.json").read_text()).get("view_choice", "random")
+        ref = read_arm_rows(root / src / "arm_check.csv")
+        ref_choice = json.loads((root / src / "arm_check.json").read_text()).get("view_choice", "random")
         ref_name = f"{ref_choice} view" if ref_choice != choice else f"{src.name}'s model"
     title = (f"{name}, {choice} view of each ring, {len({r['seed'] for r in rows})} instances"
              + (f" (dashed: {ref_name})" if ref is not None else ""))
     return plot_tilts(tilt_series(tilt_rows(rows), None if ref is None else tilt_rows(ref), ref_name),
-                      Path(out) / "arm_check.png", title)
+                      root / out / "arm_check.png", title)
 
 
 def write_arm_check_report(out: Path) -> Path:
